@@ -114,7 +114,7 @@ class TimedWire:
 
 
 def wire_pair(host_baud: int, device_baud: int) -> tuple[TimedWire, TimedWire]:
-    """(host→device, device→host) wires for a host UART at `host_baud`, a device at `device_baud`."""
+    """(host→device, device→host) wires between a host UART and a device UART."""
     return (
         TimedWire(host_baud, receiver_baudrate=device_baud),
         TimedWire(device_baud, receiver_baudrate=host_baud),
