@@ -1,0 +1,47 @@
+"""Estimators (pure numpy/scipy): DR, SL, CCL, DCL, CCL-LM, DCL-LM, NAIVE, chosen by name.
+
+    from dcl_hil.estimator import create, method_class, METHODS
+    method = create("DCL-LM", initial={1: (x0, P0), ...}, t0=t0, config=FilterConfig(...), link=link)
+
+The table maps a name to (module, class); a module is imported only when its method is chosen,
+as python-can's BACKENDS does. An unknown name raises `UnknownMethodError` listing the valid ones.
+`SCHMIDT-CCL` is the test oracle of estimation.md §3.1, registered but not part of `METHODS`.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+from dcl_hil.estimator.errors import UnknownMethodError
+
+METHODS: dict[str, tuple[str, str]] = {
+    "DR": ("dcl_hil.estimator.baselines", "DeadReckoning"),
+    "SL": ("dcl_hil.estimator.baselines", "SingleRobotLandmarks"),
+    "CCL": ("dcl_hil.estimator.joint", "CCL"),
+    "DCL": ("dcl_hil.estimator.dcl", "DCL"),
+    "CCL-LM": ("dcl_hil.estimator.joint", "CCLLM"),
+    "DCL-LM": ("dcl_hil.estimator.dcl", "DCLLM"),
+    "NAIVE": ("dcl_hil.estimator.baselines", "Naive"),
+}
+ORACLES: dict[str, tuple[str, str]] = {"SCHMIDT-CCL": ("dcl_hil.estimator.joint", "SchmidtCCL")}
+
+
+def method_class(name: str) -> type:
+    """The class registered under `name` (case-insensitive)."""
+    key = name.upper()
+    entry = METHODS.get(key) or ORACLES.get(key)
+    if entry is None:
+        raise UnknownMethodError(name, [*METHODS, *ORACLES])
+    module, cls = entry
+    return getattr(importlib.import_module(module), cls)
+
+
+def create(name: str, initial, t0: float, config=None, **options):
+    """Build a method; `options` go to its constructor (e.g. `link=` for DCL)."""
+    cls = method_class(name)
+    if "link" in options and not getattr(cls, "uses_link", False):
+        options = {k: v for k, v in options.items() if k != "link"}
+    return cls(initial, t0, config, **options)
+
+
+__all__ = ["METHODS", "ORACLES", "create", "method_class"]

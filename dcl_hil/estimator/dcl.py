@@ -1,0 +1,413 @@
+"""DCL and DCL-LM: per-robot agents after Luft, Schubert, Roumeliotis, Burgard (IJRR 2018).
+
+Each `Agent` holds only its own pose x_i, covariance Σ_ii, input clock, and one 3×3 factor σ_ij
+per robot it has become correlated with (absent = 0); Σ_ij = σ_ij σ_jiᵀ is rebuilt only inside an
+exchange. Memory per robot: 12 + 9(N−1) floats. Algorithms (estimation.md §2):
+
+- prediction (local, exact): x_i ← f(x_i, u), Σ_ii ← FΣ_iiFᵀ + GQGᵀ, σ_ij ← F σ_ij for all j;
+- private landmark update (local, DCL-LM): EKF on (x_i, Σ_ii), Λ_i = Σ_ii⁺(Σ_ii⁻)⁻¹,
+  σ_ij ← Λ_i σ_ij for all j (the paper's §II-E omits this; it is required);
+- joint update when i measures j at t (pairwise, three messages, `messages.py`):
+    1. i predicts to t and sends ObservationNotice(t) to j;
+    2. j predicts to t, keeps its prior, replies BeliefSnapshot(x_j, Σ_jj, σ_ji);
+    3. i rebuilds Σ_ij, checks the 6×6 prior is positive definite, gates with the full joint S,
+       runs the joint Joseph update, scales its third-party factors σ_ik ← Λ_i σ_ik with its prior
+       Σ_ii, stores σ_ij ← Σ_ij⁺, writes its belief and sends JointReply(x_j⁺, Σ_jj⁺);
+    4. j scales σ_jk ← Λ_j σ_jk (k ∉ {i, j}) with its kept prior, sets σ_ji ← I, writes its belief.
+
+Time and the link. Messages go through `link.send` and come back from `link.deliver(now)`, which
+the team calls after every event (repeatedly, so a zero-latency link finishes the exchange at t).
+While an exchange is open, both agents keep a checkpoint of their state at t and log the local
+events (odometry, private updates) they apply after t; when the answer arrives they restore the
+checkpoint, apply the joint step at t and replay the log, which gives the result an instant
+exchange would have given. An agent with an open exchange refuses new ones (counted "busy").
+
+What happens when a message is lost or late (`reply_timeout`, default 1 s after t):
+- notice or snapshot lost / late: the observer gives up at the timeout, its belief is unchanged
+  and the measurement counts as "lost"; a snapshot that arrives after that is ignored;
+- observed robot asked about a time it has already passed (t < its filter time): it answers
+  "stale", the observer drops the measurement ("late");
+- reply lost / late: the observer has already applied the update (σ_ij = Σ_ij⁺) but j has not, so
+  the factor pair is wrong. At the timeout j marks the pair invalid and keeps its own belief; a
+  reply arriving after that is ignored. The next exchange of this pair (either direction) sees
+  the invalid flag and fuses with covariance intersection (`ci_joint_prior`): the joint prior
+  blkdiag(Σ_ii/ω, Σ_jj/(1−ω)) bounds every cross-covariance, ω minimizes trace Σ_ii⁺. That
+  exchange re-establishes the factors. Counted as "ci" in `comm_stats`.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import minimize_scalar
+
+from dcl_hil.estimator.ekf import is_pd, passes_gate, symmetrize
+from dcl_hil.estimator.events import (
+    FilterConfig,
+    LandmarkObservation,
+    OdometryInput,
+    RobotObservation,
+)
+from dcl_hil.estimator.link import InMemoryLink
+from dcl_hil.estimator.messages import (
+    APPLIED,
+    FACTOR_VALID,
+    BeliefSnapshot,
+    JointReply,
+    ObservationNotice,
+    decode,
+    from_ns,
+    to_ns,
+    tri,
+    untri,
+)
+from dcl_hil.estimator.models import (
+    innovation,
+    landmark_model,
+    motion,
+    process_cov,
+    relative_model,
+    wrap,
+    wrap_array,
+)
+from dcl_hil.estimator.team import InputClock, TeamMethod
+
+STALE = 0x04  # BeliefSnapshot flag: the observed robot has moved past t and cannot answer
+BUSY = 0x08  # BeliefSnapshot flag: the observed robot has another exchange open
+
+
+@dataclass
+class Pending:
+    """An open exchange: the agent's checkpoint at t and the local events applied since."""
+
+    role: str  # "observer" | "observed"
+    partner: int
+    seq: int
+    t: float
+    checkpoint: dict
+    z: np.ndarray | None = None
+    R: np.ndarray | None = None
+    log: list = field(default_factory=list)
+
+
+class Agent:
+    """One robot's share of the DCL filter (no access to other agents' state)."""
+
+    def __init__(self, robot: int, x0: np.ndarray, P0: np.ndarray, t0: float, config) -> None:
+        self.id = robot
+        self.config = config
+        self.x = x0.copy()
+        self.P = P0.copy()
+        self.clock = InputClock(t0)
+        self.sigma: dict[int, np.ndarray] = {}
+        self.invalid: set[int] = set()
+        self.pending: Pending | None = None
+
+    # -- state snapshot for replay ---------------------------------------------------------------
+    def checkpoint(self) -> dict:
+        return {
+            "x": self.x.copy(),
+            "P": self.P.copy(),
+            "clock": copy.copy(self.clock),
+            "sigma": {k: v.copy() for k, v in self.sigma.items()},
+        }
+
+    def restore(self, cp: dict) -> None:
+        self.x, self.P = cp["x"].copy(), cp["P"].copy()
+        self.clock = copy.copy(cp["clock"])
+        self.sigma = {k: v.copy() for k, v in cp["sigma"].items()}
+
+    # -- Algorithm 1: prediction -----------------------------------------------------------------
+    def propagate(self, dt: float, v: float, w: float) -> None:
+        x_new, F, G = motion(self.x, v, w, dt, self.config.midpoint)
+        self.x = x_new
+        self.P = symmetrize(F @ self.P @ F.T + process_cov(G, dt, self.config.noise))
+        for k, s in self.sigma.items():
+            self.sigma[k] = F @ s
+
+    def predict_to(self, t: float) -> None:
+        dt = t - self.clock.t
+        if dt > 0.0:
+            self.propagate(dt, self.clock.v, self.clock.w)
+            self.clock.t = t
+
+    def scale_factors(self, P_prior: np.ndarray, exclude: tuple[int, ...] = ()) -> None:
+        """σ_ik ← Λ σ_ik with Λ = Σ_ii⁺ (Σ_ii⁻)⁻¹ (linear solve; Σ symmetric)."""
+        others = [k for k in self.sigma if k not in exclude]
+        if not others:
+            return
+        Lam = np.linalg.solve(P_prior, self.P).T
+        for k in others:
+            self.sigma[k] = Lam @ self.sigma[k]
+
+    # -- Algorithm 2: private update -------------------------------------------------------------
+    def private_update(
+        self, H: np.ndarray, r: np.ndarray, R: np.ndarray, gate: float | None
+    ) -> tuple[bool, float]:
+        """Landmark EKF update of (x_i, Σ_ii) and the factors; returns (applied, NIS)."""
+        PHt = self.P @ H.T
+        S = symmetrize(H @ PHt + R)
+        d2 = float(r @ np.linalg.solve(S, r))
+        if not passes_gate(d2, gate):
+            return False, d2
+        K = np.linalg.solve(S, PHt.T).T
+        A = np.eye(3) - K @ H
+        P_prior = self.P
+        self.x = self.x + K @ r
+        self.x[2] = wrap(self.x[2])
+        self.P = symmetrize(A @ P_prior @ A.T + K @ R @ K.T)
+        self.scale_factors(P_prior)
+        return True, d2
+
+
+def ci_weight(Pii, Pjj, H1, H2, R) -> float:
+    """ω of covariance intersection minimizing trace Σ_ii⁺ for the bound blkdiag(Σ_ii/ω, Σ_jj/(1−ω))."""
+
+    def cost(w: float) -> float:
+        A, B = Pii / w, Pjj / (1.0 - w)
+        S = H1 @ A @ H1.T + H2 @ B @ H2.T + R
+        K1 = A @ H1.T @ np.linalg.inv(S)
+        return float(np.trace(A - K1 @ S @ K1.T))
+
+    return float(minimize_scalar(cost, bounds=(1e-3, 1 - 1e-3), method="bounded").x)
+
+
+class DCL(TeamMethod):
+    """Decentralized CL over a link; relative measurements only (DCL-LM adds landmarks)."""
+
+    name = "DCL"
+    uses_robots = True
+    uses_link = True
+
+    def __init__(
+        self,
+        initial: Mapping[int, tuple[np.ndarray, np.ndarray]],
+        t0: float,
+        config: FilterConfig | None = None,
+        *,
+        use_landmarks: bool | None = None,
+        link=None,
+        reply_timeout: float = 1.0,
+        third_party_scaling: bool = True,
+    ) -> None:
+        super().__init__(initial, t0, config, use_landmarks=use_landmarks)
+        self.agents = {
+            r: Agent(r, x, P, self.t0, self.config) for r, (x, P) in self.initial.items()
+        }
+        self.link = link if link is not None else InMemoryLink()
+        self.reply_timeout = reply_timeout
+        self.third_party_scaling = third_party_scaling
+        self._seq = 0
+        self.comm: dict[str, float] = {
+            "messages": 0, "bytes": 0, "exchanges": 0, "ci": 0, "busy": 0,
+            "timeouts": 0, "ignored": 0,
+        }  # fmt: skip
+        self.bytes_by_type: dict[str, int] = {}
+
+    def _belief(self, robot: int):
+        a = self.agents[robot]
+        return a.x, a.P, a.clock
+
+    def comm_stats(self) -> dict[str, float]:
+        return {**self.comm, **{f"bytes_{k}": v for k, v in self.bytes_by_type.items()}}
+
+    # -- local events ----------------------------------------------------------------------------
+    def process(self, event) -> None:
+        super().process(event)
+        self._expire(event.t)
+        self._pump(event.t)
+
+    def _odometry(self, ev: OdometryInput) -> None:
+        agent = self.agents[ev.robot]
+        if agent.pending is not None:
+            agent.pending.log.append(("odometry", ev, None))
+        self._advance(agent.clock, ev, agent.propagate)
+
+    def _landmark(self, ev: LandmarkObservation, landmark: np.ndarray) -> None:
+        agent = self.agents[ev.robot]
+        if agent.pending is not None:
+            agent.pending.log.append(("landmark", ev, landmark))
+        self._private(agent, ev, landmark, count=True)
+
+    def _private(self, agent: Agent, ev, landmark, count: bool) -> None:
+        agent.predict_to(ev.t)
+        model = landmark_model(agent.x, landmark)
+        if model is None:
+            if count:
+                self.accounting.count("landmark", "rejected")
+            return
+        z_hat, H = model
+        r = innovation(np.array([ev.range, ev.bearing]), z_hat)
+        applied, d2 = agent.private_update(H, r, np.asarray(ev.R, dtype=float), self.config.gate)
+        if count:
+            self.accounting.nis["landmark"].append(d2)
+            self.accounting.count("landmark", "fused" if applied else "gated")
+
+    def _replay(self, agent: Agent, log: list) -> None:
+        for kind, ev, landmark in log:
+            if kind == "odometry":
+                self._advance(agent.clock, ev, agent.propagate)
+            else:
+                self._private(agent, ev, landmark, count=False)
+
+    # -- the exchange ----------------------------------------------------------------------------
+    def _send(self, msg, t: float) -> None:
+        payload = msg.to_bytes()
+        self.comm["messages"] += 1
+        self.comm["bytes"] += len(payload)
+        name = type(msg).__name__
+        self.bytes_by_type[name] = self.bytes_by_type.get(name, 0) + len(payload)
+        self.link.send(msg.src, msg.dst, payload, t)
+
+    def _pump(self, now: float) -> None:
+        while True:
+            batch = self.link.deliver(now)
+            if not batch:
+                return
+            for _, _, dst, payload in batch:
+                msg = decode(payload)
+                handler = {
+                    ObservationNotice: self._on_notice,
+                    BeliefSnapshot: self._on_snapshot,
+                    JointReply: self._on_reply,
+                }[type(msg)]
+                handler(self.agents[dst], msg, now)
+
+    def _expire(self, now: float) -> None:
+        for agent in self.agents.values():
+            p = agent.pending
+            if p is None or now - p.t <= self.reply_timeout:
+                continue
+            self.comm["timeouts"] += 1
+            if p.role == "observer":
+                self.accounting.count("robot", "lost")
+            else:
+                agent.invalid.add(p.partner)
+            agent.pending = None
+
+    def _relative(self, ev: RobotObservation) -> None:
+        i = self.agents[ev.observer]
+        if i.pending is not None:
+            self.comm["busy"] += 1
+            self.accounting.count("robot", "busy")
+            return
+        t_ns = to_ns(ev.t)
+        t = from_ns(t_ns)  # the time both agents agree on, as carried by the messages
+        i.predict_to(t)
+        self._seq = (self._seq + 1) & 0xFFFFFFFF
+        z = np.array([ev.range, ev.bearing])
+        i.pending = Pending("observer", ev.observed, self._seq, t, i.checkpoint(), z, ev.R)
+        self._send(ObservationNotice(i.id, ev.observed, self._seq, t_ns), ev.t)
+
+    def _on_notice(self, j: Agent, msg: ObservationNotice, now: float) -> None:
+        t = msg.t
+        flags = FACTOR_VALID if msg.src not in j.invalid else 0
+        if j.pending is not None:
+            flags |= BUSY
+        elif t < j.clock.t - 1e-9:
+            flags |= STALE
+        else:
+            j.predict_to(t)
+            j.pending = Pending("observed", msg.src, msg.seq, t, j.checkpoint())
+        sigma = j.sigma.get(msg.src, np.zeros((3, 3)))
+        snap = BeliefSnapshot(
+            j.id, msg.src, msg.seq, msg.t_ns, x=tuple(j.x), P=tri(j.P),
+            sigma=tuple(sigma.reshape(-1)), flags=flags,
+        )  # fmt: skip
+        self._send(snap, now)
+
+    def _on_snapshot(self, i: Agent, msg: BeliefSnapshot, now: float) -> None:
+        p = i.pending
+        if p is None or p.role != "observer" or p.seq != msg.seq:
+            self.comm["ignored"] += 1
+            return
+        i.pending = None
+        if msg.flags & (BUSY | STALE):
+            self.accounting.count("robot", "busy" if msg.flags & BUSY else "late")
+            return
+        live_log = p.log
+        i.restore(p.checkpoint)
+        applied, xj, Pjj = self._joint(i, msg, p)
+        self._replay(i, live_log)
+        flags = APPLIED if applied else 0
+        reply = JointReply(i.id, msg.src, msg.seq, msg.t_ns, x=tuple(xj), P=tri(Pjj), flags=flags)
+        self._send(reply, now)
+
+    def _joint(self, i: Agent, msg: BeliefSnapshot, p: Pending):
+        """Steps 3–5 at the observer; returns (applied, x_j⁺, Σ_jj⁺)."""
+        j = msg.src
+        xj, Pjj = np.array(msg.x), untri(msg.P)
+        model = relative_model(i.x, xj)
+        if model is None:
+            self.accounting.count("robot", "rejected")
+            return False, xj, Pjj
+        z_hat, H1, H2 = model
+        r = innovation(p.z, z_hat)
+        R = np.asarray(p.R, dtype=float)
+        use_ci = j in i.invalid or not (msg.flags & FACTOR_VALID)
+        Pii = i.P
+        if use_ci:
+            w = ci_weight(Pii, Pjj, H1, H2, R)
+            A, B, Pij = Pii / w, Pjj / (1.0 - w), np.zeros((3, 3))
+            self.comm["ci"] += 1
+        else:
+            A, B = Pii, Pjj
+            Pij = i.sigma.get(j, np.zeros((3, 3))) @ np.array(msg.sigma).reshape(3, 3).T
+        prior = np.block([[A, Pij], [Pij.T, B]])
+        if not is_pd(prior):
+            self.accounting.count("robot", "not_pd")
+            return False, xj, Pjj
+        H = np.hstack([H1, H2])
+        PHt = prior @ H.T
+        S = symmetrize(H @ PHt + R)
+        d2 = float(r @ np.linalg.solve(S, r))
+        self.accounting.nis["robot"].append(d2)
+        if not passes_gate(d2, self.config.gate):
+            self.accounting.count("robot", "gated")
+            return False, xj, Pjj
+        K = np.linalg.solve(S, PHt.T).T
+        IKH = np.eye(6) - K @ H
+        post = symmetrize(IKH @ prior @ IKH.T + K @ R @ K.T)
+        x = np.concatenate([i.x, xj]) + K @ r
+        x[2::3] = wrap_array(x[2::3])
+        i.x, i.P = x[:3], post[:3, :3]
+        if self.third_party_scaling:
+            i.scale_factors(Pii, exclude=(j,))
+        i.sigma[j] = post[:3, 3:].copy()
+        i.invalid.discard(j)
+        self.accounting.count("robot", "fused")
+        self.comm["exchanges"] += 1
+        return True, x[3:], post[3:, 3:]
+
+    def _on_reply(self, j: Agent, msg: JointReply, now: float) -> None:
+        p = j.pending
+        if p is None or p.role != "observed" or p.seq != msg.seq:
+            self.comm["ignored"] += 1
+            return
+        j.pending = None
+        if not msg.flags & APPLIED:
+            return
+        live_log = p.log
+        j.restore(p.checkpoint)
+        P_prior = j.P
+        j.x, j.P = np.array(msg.x), untri(msg.P)
+        if self.third_party_scaling:
+            j.scale_factors(P_prior, exclude=(msg.src,))
+        j.sigma[msg.src] = np.eye(3)
+        j.invalid.discard(msg.src)
+        self._replay(j, live_log)
+
+    def cross_covariance(self, a: int, b: int) -> np.ndarray:
+        """Σ_ab = σ_ab σ_baᵀ as the two agents would rebuild it (tests and diagnostics)."""
+        zero = np.zeros((3, 3))
+        return self.agents[a].sigma.get(b, zero) @ self.agents[b].sigma.get(a, zero).T
+
+
+class DCLLM(DCL):
+    """DCL with private static-landmark updates (dual landmarks)."""
+
+    name = "DCL-LM"
+    uses_landmarks = True

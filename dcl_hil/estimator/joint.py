@@ -1,0 +1,178 @@
+"""One joint EKF over all robots: CCL, CCL-LM (paper §III) and the Schmidt-CCL test oracle.
+
+State X = [X_1; …; X_N], covariance P (3N×3N). Prediction of robot i touches only its rows and
+columns (P_i· ← F_i P_i·, P_·i ← P_·i F_iᵀ, P_ii += G Q Gᵀ), so robots may sit at different filter
+times: P_ik is always cov(X_i(t_i), X_k(t_k)). This is the paper's eq. 3 with the typo corrected,
+P12⁺ = F1 P12 F2ᵀ, applied one side at a time.
+
+Updates are block-sparse: H has non-zero 2×3 blocks only for the participants, so PHᵀ, S and
+the Joseph form cost O(N²) instead of O(N³). The Schmidt oracle (estimation.md §3.1) zeroes the
+gain rows of every robot outside the participant set; Joseph form is then required (its gain is
+not optimal), and we use Joseph form for the optimal CCL gain too.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+
+from dcl_hil.estimator.ekf import passes_gate, symmetrize
+from dcl_hil.estimator.events import (
+    FilterConfig,
+    LandmarkObservation,
+    OdometryInput,
+    RobotObservation,
+)
+from dcl_hil.estimator.messages import CENTRE, DetectionUpload, OdometryUpload, to_ns
+from dcl_hil.estimator.models import (
+    innovation,
+    landmark_model,
+    motion,
+    process_cov,
+    relative_model,
+    wrap_array,
+)
+from dcl_hil.estimator.team import InputClock, TeamMethod
+
+
+class JointEKF(TeamMethod):
+    """Centralized EKF over the whole team; `schmidt=True` gives the Schmidt-CCL oracle."""
+
+    name = "CCL"
+    uses_robots = True
+    schmidt = False
+
+    def __init__(
+        self,
+        initial: Mapping[int, tuple[np.ndarray, np.ndarray]],
+        t0: float,
+        config: FilterConfig | None = None,
+        *,
+        use_landmarks: bool | None = None,
+        P_cross0: np.ndarray | None = None,
+    ) -> None:
+        super().__init__(initial, t0, config, use_landmarks=use_landmarks)
+        n = len(self.robots)
+        self.index = {r: k for k, r in enumerate(self.robots)}
+        self.X = np.concatenate([self.initial[r][0] for r in self.robots])
+        self.P = np.zeros((3 * n, 3 * n))
+        for r, k in self.index.items():
+            self.P[3 * k : 3 * k + 3, 3 * k : 3 * k + 3] = self.initial[r][1]
+        if P_cross0 is not None:  # tests: a full joint prior, e.g. a non-symmetric P12
+            self.P = symmetrize(np.asarray(P_cross0, dtype=float))
+        self.clocks = {r: InputClock(self.t0) for r in self.robots}
+        self.upload_bytes = 0
+        self.upload_messages = 0
+        self._seq = 0
+
+    def _s(self, robot: int) -> slice:
+        k = 3 * self.index[robot]
+        return slice(k, k + 3)
+
+    def _belief(self, robot: int):
+        s = self._s(robot)
+        return self.X[s], self.P[s, s], self.clocks[robot]
+
+    def covariance(self, a: int, b: int) -> np.ndarray:
+        """The joint block P_ab (a copy)."""
+        return self.P[self._s(a), self._s(b)].copy()
+
+    # -- streaming cost: what each robot would upload to the centre (estimation.md §7.5) --------
+    def _upload(self, message) -> None:
+        self.upload_bytes += len(message.to_bytes())
+        self.upload_messages += 1
+        self._seq += 1
+
+    def comm_stats(self) -> dict[str, float]:
+        return {"upload_messages": self.upload_messages, "upload_bytes": self.upload_bytes}
+
+    # -- prediction ------------------------------------------------------------------------------
+    def _propagator(self, robot: int):
+        s = self._s(robot)
+
+        def propagate(dt: float, v: float, w: float) -> None:
+            x_new, F, G = motion(self.X[s], v, w, dt, self.config.midpoint)
+            self.X[s] = x_new
+            self.P[s, :] = F @ self.P[s, :]
+            self.P[:, s] = self.P[:, s] @ F.T
+            self.P[s, s] = symmetrize(self.P[s, s] + process_cov(G, dt, self.config.noise))
+
+        return propagate
+
+    def _predict(self, robot: int, t: float) -> None:
+        self._predict_with(self.clocks[robot], t, self._propagator(robot))
+
+    def _odometry(self, ev: OdometryInput) -> None:
+        msg = OdometryUpload(ev.robot, CENTRE, self._seq & 0xFFFFFFFF, to_ns(ev.t), v=ev.v, w=ev.w)
+        self._upload(msg)
+        self._advance(self.clocks[ev.robot], ev, self._propagator(ev.robot))
+
+    # -- updates ---------------------------------------------------------------------------------
+    def _update(self, blocks, r: np.ndarray, R: np.ndarray, kind: str) -> None:
+        """Block-sparse Joseph update; blocks = [(robot, H_block 2×3), …]."""
+        P = self.P
+        slices = [(self._s(rb), H) for rb, H in blocks]
+        PHt = sum(P[:, s] @ H.T for s, H in slices)
+        S = symmetrize(sum(H @ PHt[s] for s, H in slices) + R)
+        d2 = float(r @ np.linalg.solve(S, r))
+        self.accounting.nis[kind].append(d2)
+        if not passes_gate(d2, self.config.gate):
+            self.accounting.count(kind, "gated")
+            return
+        K = np.linalg.solve(S, PHt.T).T
+        if self.schmidt:
+            mask = np.zeros(len(self.X), dtype=bool)
+            for s, _ in slices:
+                mask[s] = True
+            K[~mask] = 0.0
+        self.X += K @ r
+        self.X[2::3] = wrap_array(self.X[2::3])
+        A = P - K @ PHt.T
+        AHt = sum(A[:, s] @ H.T for s, H in slices)
+        self.P = symmetrize(A - AHt @ K.T + K @ R @ K.T)
+        self.accounting.count(kind, "fused")
+
+    def _landmark(self, ev: LandmarkObservation, landmark: np.ndarray) -> None:
+        self._upload(DetectionUpload.from_event(ev, self._seq))
+        self._predict(ev.robot, ev.t)
+        model = landmark_model(self.X[self._s(ev.robot)], landmark)
+        if model is None:
+            self.accounting.count("landmark", "rejected")
+            return
+        z_hat, H1 = model
+        r = innovation(np.array([ev.range, ev.bearing]), z_hat)
+        self._update([(ev.robot, H1)], r, np.asarray(ev.R, dtype=float), "landmark")
+
+    def _relative(self, ev: RobotObservation) -> None:
+        self._upload(DetectionUpload.from_event(ev, self._seq))
+        self._predict(ev.observer, ev.t)
+        self._predict(ev.observed, ev.t)
+        model = relative_model(self.X[self._s(ev.observer)], self.X[self._s(ev.observed)])
+        if model is None:
+            self.accounting.count("robot", "rejected")
+            return
+        z_hat, H1, H2 = model
+        r = innovation(np.array([ev.range, ev.bearing]), z_hat)
+        blocks = [(ev.observer, H1), (ev.observed, H2)]
+        self._update(blocks, r, np.asarray(ev.R, dtype=float), "robot")
+
+
+class CCL(JointEKF):
+    """Centralized CL, relative measurements only."""
+
+    name = "CCL"
+
+
+class CCLLM(JointEKF):
+    """Centralized CL with static landmarks (dual landmarks)."""
+
+    name = "CCL-LM"
+    uses_landmarks = True
+
+
+class SchmidtCCL(JointEKF):
+    """Test oracle: centralized, but only participants' gain rows are non-zero (§3.1)."""
+
+    name = "SCHMIDT-CCL"
+    schmidt = True

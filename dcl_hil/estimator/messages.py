@@ -1,0 +1,235 @@
+"""Typed inter-robot messages with one explicit binary layout each (struct, little endian).
+
+Every message starts with the same 18-byte header
+
+    version u8 | type u8 | src u16 | dst u16 | seq u32 | t int64 [ns]
+
+followed by a fixed float64 body. `to_bytes()` is the only encoder and `from_bytes()` (or
+`decode()` for any type) the only decoder; both refuse a wrong length, version or type with
+`MessageFormatError`. Bytes on the link are counted as `len(msg.to_bytes())`.
+
+DCL exchange (Luft 2018 Algorithm 3, estimation.md §2.1), observer i measured robot j at t:
+  ObservationNotice  i → j   "send me your belief at t"                      header only
+  BeliefSnapshot     j → i   x_j, Σ_jj (upper triangle), σ_ji (3×3), flags   18 scalars
+  JointReply         i → j   x_j⁺, Σ_jj⁺ (upper triangle), flags             9 scalars
+Baselines, encoded the same way:
+  StateBroadcast     i → all x_i, Σ_ii (full 3×3) — continuous broadcast     12 scalars
+  OdometryUpload     i → centre (v, ω) — CCL streaming                        2 scalars
+  DetectionUpload    i → centre target kind/id, ρ, φ, R (triangle) — CCL      5 scalars
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+
+from dcl_hil.estimator.errors import MessageFormatError
+
+VERSION = 1
+HEADER = struct.Struct("<BBHHIq")
+BROADCAST = 0xFFFF
+CENTRE = 0xFFFE
+_TRI = np.triu_indices(3)
+
+# flags
+FACTOR_VALID = 0x01  # BeliefSnapshot: σ_ji is trustworthy (no lost reply since the last exchange)
+APPLIED = 0x02  # JointReply: the update was applied (otherwise gated/refused: keep your belief)
+
+
+def to_ns(t: float) -> int:
+    return round(t * 1e9)
+
+
+def from_ns(t_ns: int) -> float:
+    return t_ns * 1e-9
+
+
+def tri(P: np.ndarray) -> tuple[float, ...]:
+    """Upper triangle of a symmetric 3×3, row major: P00 P01 P02 P11 P12 P22."""
+    return tuple(float(v) for v in np.asarray(P)[_TRI])
+
+
+def untri(values) -> np.ndarray:
+    P = np.zeros((3, 3))
+    P[_TRI] = values
+    return P + np.triu(P, 1).T
+
+
+@dataclass(frozen=True, slots=True)
+class _Message:
+    TYPE: ClassVar[int] = 0
+    BODY: ClassVar[struct.Struct] = struct.Struct("<")
+
+    src: int
+    dst: int
+    seq: int
+    t_ns: int
+
+    @property
+    def t(self) -> float:
+        return from_ns(self.t_ns)
+
+    def _body(self) -> tuple:
+        return ()
+
+    @classmethod
+    def _from_body(cls, head: dict, body: tuple):
+        return cls(**head)
+
+    def to_bytes(self) -> bytes:
+        head = HEADER.pack(VERSION, self.TYPE, self.src, self.dst, self.seq, self.t_ns)
+        return head + self.BODY.pack(*self._body())
+
+    @classmethod
+    def size(cls) -> int:
+        return HEADER.size + cls.BODY.size
+
+    @classmethod
+    def from_bytes(cls, data: bytes):
+        if len(data) != cls.size():
+            raise MessageFormatError(
+                f"{cls.__name__}: {len(data)} bytes, expected {cls.size()} (header+body)"
+            )
+        version, mtype, src, dst, seq, t_ns = HEADER.unpack_from(data)
+        if version != VERSION:
+            raise MessageFormatError(f"{cls.__name__}: version {version}, expected {VERSION}")
+        if mtype != cls.TYPE:
+            raise MessageFormatError(f"{cls.__name__}: type byte {mtype}, expected {cls.TYPE}")
+        head = {"src": src, "dst": dst, "seq": seq, "t_ns": t_ns}
+        return cls._from_body(head, cls.BODY.unpack_from(data, HEADER.size))
+
+
+@dataclass(frozen=True, slots=True)
+class ObservationNotice(_Message):
+    TYPE: ClassVar[int] = 1
+
+
+@dataclass(frozen=True, slots=True)
+class BeliefSnapshot(_Message):
+    TYPE: ClassVar[int] = 2
+    BODY: ClassVar[struct.Struct] = struct.Struct("<B18d")
+
+    x: tuple[float, ...] = (0.0,) * 3
+    P: tuple[float, ...] = (0.0,) * 6
+    sigma: tuple[float, ...] = (0.0,) * 9
+    flags: int = FACTOR_VALID
+
+    def _body(self) -> tuple:
+        return (self.flags, *self.x, *self.P, *self.sigma)
+
+    @classmethod
+    def _from_body(cls, head, body):
+        return cls(**head, flags=body[0], x=body[1:4], P=body[4:10], sigma=body[10:19])
+
+
+@dataclass(frozen=True, slots=True)
+class JointReply(_Message):
+    TYPE: ClassVar[int] = 3
+    BODY: ClassVar[struct.Struct] = struct.Struct("<B9d")
+
+    x: tuple[float, ...] = (0.0,) * 3
+    P: tuple[float, ...] = (0.0,) * 6
+    flags: int = APPLIED
+
+    def _body(self) -> tuple:
+        return (self.flags, *self.x, *self.P)
+
+    @classmethod
+    def _from_body(cls, head, body):
+        return cls(**head, flags=body[0], x=body[1:4], P=body[4:10])
+
+
+@dataclass(frozen=True, slots=True)
+class StateBroadcast(_Message):
+    TYPE: ClassVar[int] = 4
+    BODY: ClassVar[struct.Struct] = struct.Struct("<12d")
+
+    x: tuple[float, ...] = (0.0,) * 3
+    P: tuple[float, ...] = (0.0,) * 9
+
+    def _body(self) -> tuple:
+        return (*self.x, *self.P)
+
+    @classmethod
+    def _from_body(cls, head, body):
+        return cls(**head, x=body[:3], P=body[3:])
+
+
+@dataclass(frozen=True, slots=True)
+class OdometryUpload(_Message):
+    TYPE: ClassVar[int] = 5
+    BODY: ClassVar[struct.Struct] = struct.Struct("<2d")
+
+    v: float = 0.0
+    w: float = 0.0
+
+    def _body(self) -> tuple:
+        return (self.v, self.w)
+
+    @classmethod
+    def _from_body(cls, head, body):
+        return cls(**head, v=body[0], w=body[1])
+
+
+@dataclass(frozen=True, slots=True)
+class DetectionUpload(_Message):
+    TYPE: ClassVar[int] = 6
+    BODY: ClassVar[struct.Struct] = struct.Struct("<BH5d")
+    LANDMARK: ClassVar[int] = 0
+    ROBOT: ClassVar[int] = 1
+
+    kind: int = 0
+    target: int = 0
+    range: float = 0.0
+    bearing: float = 0.0
+    R: tuple[float, ...] = (0.0,) * 3
+
+    @classmethod
+    def from_event(cls, ev, seq: int) -> DetectionUpload:
+        """From a LandmarkObservation or RobotObservation (duck-typed on `landmark`)."""
+        landmark = getattr(ev, "landmark", None)
+        src = ev.robot if landmark is not None else ev.observer
+        kind, target = (
+            (cls.LANDMARK, landmark) if landmark is not None else (cls.ROBOT, ev.observed)
+        )
+        R = np.asarray(ev.R, dtype=float)
+        return cls(
+            src=src, dst=CENTRE, seq=seq & 0xFFFFFFFF, t_ns=to_ns(ev.t), kind=kind,
+            target=target, range=ev.range, bearing=ev.bearing,
+            R=(float(R[0, 0]), float(R[0, 1]), float(R[1, 1])),
+        )  # fmt: skip
+
+    def _body(self) -> tuple:
+        return (self.kind, self.target, self.range, self.bearing, *self.R)
+
+    @classmethod
+    def _from_body(cls, head, body):
+        return cls(**head, kind=body[0], target=body[1], range=body[2], bearing=body[3], R=body[4:])
+
+
+MESSAGE_TYPES = {
+    m.TYPE: m
+    for m in (
+        ObservationNotice,
+        BeliefSnapshot,
+        JointReply,
+        StateBroadcast,
+        OdometryUpload,
+        DetectionUpload,
+    )
+}
+
+
+def decode(data: bytes) -> _Message:
+    """Decode any message by its type byte."""
+    if len(data) < HEADER.size:
+        raise MessageFormatError(f"{len(data)} bytes: shorter than the {HEADER.size}-byte header")
+    if data[0] != VERSION:
+        raise MessageFormatError(f"version {data[0]}, expected {VERSION}")
+    cls = MESSAGE_TYPES.get(data[1])
+    if cls is None:
+        raise MessageFormatError(f"unknown type byte {data[1]}; known {sorted(MESSAGE_TYPES)}")
+    return cls.from_bytes(data)

@@ -1,0 +1,123 @@
+"""Motion and measurement models of the paper (estimation.md §1.1–1.2), with their Jacobians.
+
+Unicycle motion with the midpoint heading φ = θ + ωΔt/2 (second order on arcs) or Euler (φ = θ);
+every filter in this package takes the same choice from `FilterConfig.midpoint`, which the
+DCL = CCL equality needs. Measurements are range–bearing, predicted as in §1.2 (the paper's eq. 4
+gives the Cartesian point in robot 1's frame; we predict its range and bearing).
+Small fixed-size algebra is written with `math` on scalars: at 3×3 it is several times cheaper than
+numpy dispatch, and the filters call it hundreds of thousands of times on MRCLAM.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+TWO_PI = 2.0 * math.pi
+
+
+def wrap(angle: float) -> float:
+    """Wrap to (−π, π] (REP 103)."""
+    a = math.fmod(angle + math.pi, TWO_PI)
+    if a <= 0.0:
+        a += TWO_PI
+    return a - math.pi
+
+
+def wrap_array(angle: np.ndarray) -> np.ndarray:
+    """Vectorized `wrap` to (−π, π]."""
+    a = np.mod(np.asarray(angle, dtype=float) + np.pi, TWO_PI)
+    a = np.where(a <= 0.0, a + TWO_PI, a)
+    return a - np.pi
+
+
+@dataclass(frozen=True, slots=True)
+class ProcessNoise:
+    """Input noise as spectral densities, so a step cut into pieces adds the same total variance.
+
+    q_v [m²/s] and q_w [rad²/s] are the densities of V and ω: a step of length Δt gets the input
+    covariance Q = diag(q_v, q_w)/Δt (the variance of a white-noise average over Δt), i.e. the
+    rule "a partial step δ of an encoder interval Δt_E gets Q·(Δt_E/δ)" of estimation.md §1.1.
+    q_theta [rad²/s] is an optional heading random walk added directly to Σ_θθ.
+    """
+
+    q_v: float
+    q_w: float
+    q_theta: float = 0.0
+
+    @classmethod
+    def per_sample(cls, sigma_v: float, sigma_w: float, dt: float, q_theta: float = 0.0):
+        """The paper's Q = diag(σ_V², σ_ω²) for input samples that are averages over `dt` s."""
+        return cls(sigma_v**2 * dt, sigma_w**2 * dt, q_theta)
+
+    def input_cov(self, dt: float) -> np.ndarray:
+        """Q for a step of `dt` > 0 s."""
+        return np.array([[self.q_v / dt, 0.0], [0.0, self.q_w / dt]])
+
+
+def motion(
+    x: np.ndarray, v: float, w: float, dt: float, midpoint: bool = True
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One unicycle step (paper eq. 1): (x⁺, F = ∂f/∂X, G = ∂f/∂u) as in estimation.md §1.1."""
+    th = float(x[2])
+    phi = th + 0.5 * w * dt if midpoint else th
+    c, s = math.cos(phi), math.sin(phi)
+    vdt = v * dt
+    h = 0.5 * vdt * dt if midpoint else 0.0
+    x_new = np.array([x[0] + vdt * c, x[1] + vdt * s, wrap(th + w * dt)])
+    F = np.array([[1.0, 0.0, -vdt * s], [0.0, 1.0, vdt * c], [0.0, 0.0, 1.0]])
+    G = np.array([[dt * c, -h * s], [dt * s, h * c], [0.0, dt]])
+    return x_new, F, G
+
+
+def process_cov(G: np.ndarray, dt: float, noise: ProcessNoise) -> np.ndarray:
+    """G Q Gᵀ (paper eq. 2) plus the optional heading random walk, for a step of `dt` s."""
+    if dt <= 0.0:
+        return np.zeros((3, 3))
+    Qx = G @ noise.input_cov(dt) @ G.T
+    Qx[2, 2] += noise.q_theta * dt
+    return Qx
+
+
+def range_bearing(
+    x1: np.ndarray, p2: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Predicted z = [ρ, φ] of point p2 seen from pose x1, with H1 (2×3) and H2 (2×2, ∂/∂p2).
+
+    None when the two positions coincide (ρ = 0: the bearing is undefined).
+    """
+    dx, dy = float(p2[0] - x1[0]), float(p2[1] - x1[1])
+    q = dx * dx + dy * dy
+    if q < 1e-18:
+        return None
+    rho = math.sqrt(q)
+    z = np.array([rho, wrap(math.atan2(dy, dx) - float(x1[2]))])
+    H2 = np.array([[dx / rho, dy / rho], [-dy / q, dx / q]])
+    H1 = np.array([[-dx / rho, -dy / rho, 0.0], [dy / q, -dx / q, -1.0]])
+    return z, H1, H2
+
+
+def relative_model(
+    x1: np.ndarray, x2: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Robot 1 observes robot 2 (paper eq. 4, range–bearing): ẑ, H1 (2×3), H2 (2×3)."""
+    out = range_bearing(x1, x2[:2])
+    if out is None:
+        return None
+    z, H1, H2p = out
+    return z, H1, np.hstack([H2p, np.zeros((2, 1))])
+
+
+def landmark_model(x1: np.ndarray, landmark: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """Robot 1 observes the known static landmark L_k (paper eq. 11): ẑ, H1 (2×3)."""
+    out = range_bearing(x1, landmark)
+    if out is None:
+        return None
+    return out[0], out[1]
+
+
+def innovation(z: np.ndarray, z_hat: np.ndarray) -> np.ndarray:
+    """r = z − ẑ with the bearing wrapped."""
+    return np.array([z[0] - z_hat[0], wrap(float(z[1] - z_hat[1]))])

@@ -1,0 +1,208 @@
+"""The team-level interface every method implements, and the bookkeeping they share.
+
+A method is built from each robot's initial belief and fed time-ordered events (`events.py`):
+
+    method = create("DCL", initial={1: (x0, P0), 2: (x0, P0)}, t0=0.0, config=cfg)
+    for event in events:            # OdometryInput | LandmarkObservation | RobotObservation
+        method.process(event)
+    x, P = method.estimate(1, t)    # robot 1's pose and 3×3 covariance, predicted to t
+
+`process` validates first (NaN/inf, R not positive definite, unknown ids, self-observation,
+events older than the robot's filter time) and counts every event in `accounting` under exactly
+one outcome. `estimate` never changes the filter: it predicts a copy with the held input, so the
+evaluation grid cannot change the result.
+
+Filter clock (estimation.md §5.1): each robot keeps its filter time t_f and its current input.
+A prediction to t integrates [t_f, t] and sets t_f = t, so no interval is integrated twice.
+With `input_mode="hold"` an input that repeats the held one changes nothing and is not
+integrated separately (MRCLAM repeats each command ~4 times).
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from dcl_hil.errors import ConfigError
+from dcl_hil.estimator.ekf import Accounting, finite, symmetrize, valid_R
+from dcl_hil.estimator.events import (
+    Event,
+    FilterConfig,
+    LandmarkObservation,
+    OdometryInput,
+    RobotObservation,
+)
+from dcl_hil.estimator.models import motion, process_cov
+
+# Events this much older than the filter time still count as "now" (duplicate stamps, rounding).
+TIME_EPS = 1e-9
+
+
+@dataclass
+class InputClock:
+    """One robot's filter time and held input."""
+
+    t: float
+    v: float = 0.0
+    w: float = 0.0
+
+
+def predict_pose(
+    x: np.ndarray, P: np.ndarray, clock: InputClock, t: float, config: FilterConfig
+) -> tuple[np.ndarray, np.ndarray]:
+    """(x, P) predicted from clock.t to t with the held input (a copy; used by `estimate`)."""
+    dt = t - clock.t
+    if dt <= 0.0:
+        return x.copy(), P.copy()
+    x_new, F, G = motion(x, clock.v, clock.w, dt, config.midpoint)
+    return x_new, symmetrize(F @ P @ F.T + process_cov(G, dt, config.noise))
+
+
+def check_initial(initial: Mapping[int, tuple[np.ndarray, np.ndarray]]) -> dict:
+    """Validate {robot: (x0, P0)}: 3-vector and 3×3 symmetric positive-definite covariance."""
+    if not initial:
+        raise ConfigError("initial", "needs at least one robot")
+    out = {}
+    for robot, (x0, P0) in initial.items():
+        x0 = np.asarray(x0, dtype=float).reshape(-1)
+        P0 = np.asarray(P0, dtype=float)
+        if x0.shape != (3,) or P0.shape != (3, 3) or not np.all(np.isfinite(P0)):
+            raise ConfigError(f"initial[{robot}]", "needs a 3-vector pose and a finite 3×3 P0")
+        if not np.all(np.isfinite(x0)) or np.any(np.linalg.eigvalsh(symmetrize(P0)) <= 0):
+            raise ConfigError(f"initial[{robot}]", "pose must be finite and P0 positive definite")
+        out[int(robot)] = (x0, symmetrize(P0))
+    return out
+
+
+class TeamMethod(ABC):
+    """Base of DR, SL, CCL, DCL, CCL-LM, DCL-LM, NAIVE and the Schmidt-CCL oracle."""
+
+    name = ""
+    uses_landmarks = False
+    uses_robots = False
+
+    def __init__(
+        self,
+        initial: Mapping[int, tuple[np.ndarray, np.ndarray]],
+        t0: float,
+        config: FilterConfig | None = None,
+        *,
+        use_landmarks: bool | None = None,
+    ) -> None:
+        self.config = config or FilterConfig()
+        self.initial = check_initial(initial)
+        self.robots = sorted(self.initial)
+        self.t0 = float(t0)
+        if use_landmarks is not None:
+            self.uses_landmarks = bool(use_landmarks)
+        self.accounting = Accounting()
+
+    # -- the interface -------------------------------------------------------------------------
+    def process(self, event: Event) -> None:
+        """Validate, count and apply one event; events must come in time order."""
+        if isinstance(event, OdometryInput):
+            self._process_odometry(event)
+        elif isinstance(event, LandmarkObservation):
+            self._process_landmark(event)
+        elif isinstance(event, RobotObservation):
+            self._process_robot(event)
+        else:
+            raise TypeError(f"not an estimator event: {event!r}")
+
+    def estimate(self, robot: int, t: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Robot's pose and covariance at t (default: its filter time), without changing state."""
+        x, P, clock = self._belief(robot)
+        return predict_pose(x, P, clock, clock.t if t is None else t, self.config)
+
+    def comm_stats(self) -> dict[str, float]:
+        """Messages and bytes on the inter-robot link (empty for methods that send nothing)."""
+        return {}
+
+    # -- what subclasses provide ---------------------------------------------------------------
+    @abstractmethod
+    def _belief(self, robot: int) -> tuple[np.ndarray, np.ndarray, InputClock]:
+        """Current (x, P, clock) of one robot (references, not copies)."""
+
+    @abstractmethod
+    def _odometry(self, event: OdometryInput) -> None: ...
+
+    def _landmark(self, event: LandmarkObservation, landmark: np.ndarray) -> None:
+        raise NotImplementedError
+
+    def _relative(self, event: RobotObservation) -> None:
+        raise NotImplementedError
+
+    # -- shared validation and accounting ------------------------------------------------------
+    def _clock(self, robot: int) -> InputClock:
+        return self._belief(robot)[2]
+
+    def _late(self, robot: int, t: float) -> bool:
+        return t < self._clock(robot).t - TIME_EPS
+
+    def _process_odometry(self, ev: OdometryInput) -> None:
+        acc = self.accounting
+        acc.count("odometry", "received")
+        if ev.robot not in self.initial:
+            acc.count("odometry", "unknown")
+        elif not finite(ev.t, ev.v, ev.w):
+            acc.count("odometry", "rejected")
+        else:
+            late = self._late(ev.robot, ev.t)
+            self._odometry(ev)
+            acc.count("odometry", "late" if late else "fused")
+
+    def _process_landmark(self, ev: LandmarkObservation) -> None:
+        acc = self.accounting
+        acc.count("landmark", "received")
+        allowed = self.config.landmark_robots
+        if not self.uses_landmarks or (allowed is not None and ev.robot not in allowed):
+            acc.count("landmark", "unused")
+            return
+        landmark = self.config.landmark_array(ev.landmark)
+        if ev.robot not in self.initial or landmark is None:
+            acc.count("landmark", "unknown")
+        elif not finite(ev.t, ev.range, ev.bearing) or not valid_R(ev.R):
+            acc.count("landmark", "rejected")
+        elif self._late(ev.robot, ev.t):
+            acc.count("landmark", "late")
+        else:
+            self._landmark(ev, landmark)
+
+    def _process_robot(self, ev: RobotObservation) -> None:
+        acc = self.accounting
+        acc.count("robot", "received")
+        if not self.uses_robots:
+            acc.count("robot", "unused")
+        elif ev.observer not in self.initial or ev.observed not in self.initial:
+            acc.count("robot", "unknown")
+        elif (
+            ev.observer == ev.observed
+            or not finite(ev.t, ev.range, ev.bearing)
+            or not valid_R(ev.R)
+        ):
+            acc.count("robot", "rejected")
+        elif self._late(ev.observer, ev.t) or self._late(ev.observed, ev.t):
+            acc.count("robot", "late")
+        else:
+            self._relative(ev)
+
+    def _advance(self, clock: InputClock, ev: OdometryInput, propagate) -> None:
+        """Apply an input under the configured semantics; `propagate(dt, v, w)` moves the belief."""
+        if self.config.input_mode == "interval":
+            clock.v, clock.w = ev.v, ev.w
+            self._predict_with(clock, ev.t, propagate)
+            return
+        if ev.v == clock.v and ev.w == clock.w:
+            return
+        self._predict_with(clock, ev.t, propagate)
+        clock.v, clock.w = ev.v, ev.w
+
+    @staticmethod
+    def _predict_with(clock: InputClock, t: float, propagate) -> None:
+        dt = t - clock.t
+        if dt > 0.0:
+            propagate(dt, clock.v, clock.w)
+            clock.t = t
