@@ -1,7 +1,7 @@
 """Estimators (pure numpy/scipy): DR, SL, CCL, DCL, CCL-LM, DCL-LM, NAIVE, chosen by name.
 
     from dcl_hil.estimator import create, method_class, METHODS
-    method = create("DCL-LM", initial={1: (x0, P0), ...}, t0=t0, config=FilterConfig(...), link=link)
+    method = create("DCL-LM", initial={1: (x0, P0), ...}, t0=t0, config=cfg, link=link)
 
 The table maps a name to (module, class); a module is imported only when its method is chosen,
 as python-can's BACKENDS does. An unknown name raises `UnknownMethodError` listing the valid ones.

@@ -73,7 +73,7 @@ from dcl_hil.estimator.models import (
     wrap,
     wrap_array,
 )
-from dcl_hil.estimator.team import InputClock, TeamMethod
+from dcl_hil.estimator.team import TIME_EPS, InputClock, TeamMethod
 
 STALE = 0x04  # BeliefSnapshot flag: the observed robot has moved past t and cannot answer
 BUSY = 0x08  # BeliefSnapshot flag: the observed robot has another exchange open
@@ -164,7 +164,7 @@ class Agent:
 
 
 def ci_weight(Pii, Pjj, H1, H2, R) -> float:
-    """ω of covariance intersection minimizing trace Σ_ii⁺ for the bound blkdiag(Σ_ii/ω, Σ_jj/(1−ω))."""
+    """CI weight ω minimizing trace Σ_ii⁺ under the bound blkdiag(Σ_ii/ω, Σ_jj/(1−ω))."""
 
     def cost(w: float) -> float:
         A, B = Pii / w, Pjj / (1.0 - w)
@@ -192,11 +192,15 @@ class DCL(TeamMethod):
         link=None,
         reply_timeout: float = 1.0,
         third_party_scaling: bool = True,
+        cross0: Mapping[tuple[int, int], np.ndarray] | None = None,
     ) -> None:
         super().__init__(initial, t0, config, use_landmarks=use_landmarks)
         self.agents = {
             r: Agent(r, x, P, self.t0, self.config) for r, (x, P) in self.initial.items()
         }
+        for (a, b), Pab in (cross0 or {}).items():  # Σ_ab = σ_ab σ_baᵀ with σ_ba = I
+            self.agents[a].sigma[b] = np.array(Pab, dtype=float)
+            self.agents[b].sigma[a] = np.eye(3)
         self.link = link if link is not None else InMemoryLink()
         self.reply_timeout = reply_timeout
         self.third_party_scaling = third_party_scaling
@@ -307,7 +311,7 @@ class DCL(TeamMethod):
         flags = FACTOR_VALID if msg.src not in j.invalid else 0
         if j.pending is not None:
             flags |= BUSY
-        elif t < j.clock.t - 1e-9:
+        elif t < j.clock.t - TIME_EPS:
             flags |= STALE
         else:
             j.predict_to(t)

@@ -50,7 +50,7 @@ class JointEKF(TeamMethod):
         config: FilterConfig | None = None,
         *,
         use_landmarks: bool | None = None,
-        P_cross0: np.ndarray | None = None,
+        cross0: Mapping[tuple[int, int], np.ndarray] | None = None,
     ) -> None:
         super().__init__(initial, t0, config, use_landmarks=use_landmarks)
         n = len(self.robots)
@@ -59,8 +59,9 @@ class JointEKF(TeamMethod):
         self.P = np.zeros((3 * n, 3 * n))
         for r, k in self.index.items():
             self.P[3 * k : 3 * k + 3, 3 * k : 3 * k + 3] = self.initial[r][1]
-        if P_cross0 is not None:  # tests: a full joint prior, e.g. a non-symmetric P12
-            self.P = symmetrize(np.asarray(P_cross0, dtype=float))
+        for (a, b), Pab in (cross0 or {}).items():  # initial correlation, e.g. a non-symmetric P12
+            self.P[self._s(a), self._s(b)] = Pab
+            self.P[self._s(b), self._s(a)] = np.asarray(Pab).T
         self.clocks = {r: InputClock(self.t0) for r in self.robots}
         self.upload_bytes = 0
         self.upload_messages = 0

@@ -37,8 +37,9 @@ from dcl_hil.estimator.events import (
 )
 from dcl_hil.estimator.models import motion, process_cov
 
-# Events this much older than the filter time still count as "now" (duplicate stamps, rounding).
-TIME_EPS = 1e-9
+# Events this much older than the filter time still count as "now" (duplicate stamps, and the
+# integer-ns times of DCL messages: at Unix-epoch magnitudes a float64 second has 0.24 µs steps).
+TIME_EPS = 1e-6
 
 
 @dataclass

@@ -1,0 +1,1 @@
+"""Real-data loaders (UTIAS MRCLAM)."""

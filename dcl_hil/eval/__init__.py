@@ -1,0 +1,1 @@
+"""Evaluation: replaying events through methods, Table I metrics, consistency, link bytes."""

@@ -1,0 +1,121 @@
+"""Run the estimators on a UTIAS MRCLAM sub-dataset and report the metrics JSON.
+
+Protocol (the untuned reference protocol of estimation.md §9.6, so the numbers are comparable):
+Euler unicycle; commands held, zeroed after 1.5 s; input noise densities σ_v = 0.05 m/s/√Hz,
+σ_ω = 0.10 rad/s/√Hz plus a heading random walk of 0.002 rad/√s; σ_r = 0.15 m, σ_b = 0.05 rad for
+both measurement kinds; gate χ²₂(0.99) = 9.21; initial pose from ground truth with P0 = 0.05²·I;
+the common ground-truth span (772 s on dataset 6); measurements applied at their own stamps (not
+rounded to a grid); evaluation on a uniform grid of `eval_dt` (0.1 s) with ground-truth dropouts
+longer than 0.5 s masked. `regime="blind"`: only robots 1 and 2 use landmarks.
+
+Method names follow the paper: CCL/DCL fuse robot–robot measurements only, the -LM variants add the
+static landmarks; NAIVE uses both. In MRCLAM every robot carries the camera, so every robot observes.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from dcl_hil.datasets import mrclam
+from dcl_hil.errors import ConfigError
+from dcl_hil.estimator import METHODS, create
+from dcl_hil.estimator.events import CHI2_2_99, FilterConfig
+from dcl_hil.estimator.messages import StateBroadcast
+from dcl_hil.estimator.models import ProcessNoise
+from dcl_hil.eval.metrics import bandwidth_reduction, method_metrics, nis_summary
+from dcl_hil.eval.replay import replay
+
+REGIMES = {"full": None, "blind": frozenset({1, 2})}
+
+
+@dataclass(frozen=True)
+class MrclamProtocol:
+    sigma_v: float = 0.05
+    sigma_w: float = 0.10
+    sigma_theta_rw: float = 0.002
+    sigma_r: float = 0.15
+    sigma_b: float = 0.05
+    gate: float | None = CHI2_2_99
+    p0_std: float = 0.05
+    midpoint: bool = False
+    eval_dt: float = 0.1
+    stale_after: float = 1.5
+    broadcast_hz: float = 6.0  # baseline continuous broadcast rate for the bandwidth figure
+
+
+def run_mrclam(
+    directory,
+    regime: str = "full",
+    methods: Sequence[str] | None = None,
+    protocol: MrclamProtocol | None = None,
+    window: tuple[float, float] | None = None,
+    data: mrclam.MrclamDataset | None = None,
+) -> dict:
+    """Metrics JSON for `methods` (default: all) on one sub-dataset.
+
+    `window` = (start, end) seconds relative to the common span start (None: the whole span).
+    """
+    if regime not in REGIMES:
+        raise ConfigError("regime", f"{regime!r}; choose from {sorted(REGIMES)}")
+    methods = list(methods or METHODS)
+    for name in methods:
+        if name.upper() not in METHODS:
+            raise ConfigError("methods", f"unknown method {name!r}; choose from {list(METHODS)}")
+    proto = protocol or MrclamProtocol()
+    data = data or mrclam.load(directory)
+    t0, t1 = data.common_span
+    if window is not None:
+        t0, t1 = t0 + window[0], min(t1, t0 + window[1])
+    R = np.diag([proto.sigma_r**2, proto.sigma_b**2])
+    events = mrclam.events(data, t0, t1, R, R, proto.stale_after)
+    config = FilterConfig(
+        noise=ProcessNoise(proto.sigma_v**2, proto.sigma_w**2, proto.sigma_theta_rw**2),
+        midpoint=proto.midpoint,
+        gate=proto.gate,
+        input_mode="hold",
+        landmarks=data.landmarks,
+        landmark_robots=REGIMES[regime],
+    )
+    grid = np.arange(t0, t1, proto.eval_dt)
+    truth = {n: mrclam.groundtruth_at(rd, grid) for n, rd in data.robots.items()}
+    initial = {n: (truth[n][0][0].copy(), proto.p0_std**2 * np.eye(3)) for n in data.robots}
+    initial = {
+        n: (np.array([x[0], x[1], np.angle(np.exp(1j * x[2]))]), P) for n, (x, P) in initial.items()
+    }
+    report: dict = {"methods": {}, "nis": {}, "counts": {}, "comm": {}, "cpu_s": {}}
+    duration = t1 - t0
+    for name in methods:
+        started = time.process_time()
+        method = create(name.upper(), initial, t0, config)
+        estimates = replay(method, events, grid)
+        key = method.name
+        report["cpu_s"][key] = time.process_time() - started
+        report["methods"][key] = method_metrics(estimates, truth)
+        report["nis"][key] = {k: nis_summary(v) for k, v in method.accounting.nis.items()}
+        report["counts"][key] = method.accounting.as_dict()
+        comm = dict(method.comm_stats())
+        if "bytes" in comm:  # DCL: event-triggered exchange vs continuous broadcast
+            rate = comm["bytes"] / duration
+            size = StateBroadcast.size()
+            comm["bytes_per_s"] = rate
+            comm["broadcast_bytes_per_s"] = len(data.robots) * proto.broadcast_hz * size
+            comm["reduction_vs_broadcast"] = bandwidth_reduction(
+                rate, len(data.robots), proto.broadcast_hz, size
+            )
+        if comm:
+            report["comm"][key] = comm
+    report["dataset"] = {
+        "path": str(data.path),
+        "regime": regime,
+        "span_s": duration,
+        "t0": t0,
+        "eval_dt": proto.eval_dt,
+        "events": len(events),
+        "loader_counts": data.counts,
+        "protocol": proto.__dict__,
+    }
+    return report
