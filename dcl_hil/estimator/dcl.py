@@ -25,8 +25,11 @@ exchange would have given. An agent with an open exchange refuses new ones (coun
 What happens when a message is lost or late (`reply_timeout`, default 1 s after t):
 - notice or snapshot lost / late: the observer gives up at the timeout, its belief is unchanged
   and the measurement counts as "lost"; a snapshot that arrives after that is ignored;
-- observed robot asked about a time it has already passed (t < its filter time): it answers
-  "stale", the observer drops the measurement ("late");
+- latency: the observed robot keeps a short history (`history_s`, default = `reply_timeout`) of
+  its local events with the state before each, so it can answer about a time it has already
+  passed: it rebuilds its belief at t, answers, and replays. If t is older than that history (or
+  than its last completed exchange, after which the history is cleared) it answers "stale" and
+  the observer drops the measurement ("late");
 - reply lost / late: the observer has already applied the update (σ_ij = Σ_ij⁺) but j has not, so
   the factor pair is wrong. At the timeout j marks the pair invalid and keeps its own belief; a
   reply arriving after that is ignored. The next exchange of this pair (either direction) sees
@@ -105,6 +108,9 @@ class Agent:
         self.sigma: dict[int, np.ndarray] = {}
         self.invalid: set[int] = set()
         self.pending: Pending | None = None
+        # (t, kind, event, landmark, state before the event): lets the agent answer a notice
+        # about a time it has already passed (link latency). Cleared when an exchange completes.
+        self.history: list[tuple] = []
 
     # -- state snapshot for replay ---------------------------------------------------------------
     def checkpoint(self) -> dict:
@@ -192,6 +198,7 @@ class DCL(TeamMethod):
         link=None,
         reply_timeout: float = 1.0,
         third_party_scaling: bool = True,
+        history_s: float | None = None,
         cross0: Mapping[tuple[int, int], np.ndarray] | None = None,
     ) -> None:
         super().__init__(initial, t0, config, use_landmarks=use_landmarks)
@@ -203,6 +210,7 @@ class DCL(TeamMethod):
             self.agents[b].sigma[a] = np.eye(3)
         self.link = link if link is not None else InMemoryLink()
         self.reply_timeout = reply_timeout
+        self.history_s = reply_timeout if history_s is None else history_s
         self.third_party_scaling = third_party_scaling
         self._seq = 0
         self.comm: dict[str, float] = {
@@ -224,16 +232,23 @@ class DCL(TeamMethod):
         self._expire(event.t)
         self._pump(event.t)
 
+    def _record(self, agent: Agent, kind: str, ev, landmark) -> None:
+        if agent.pending is not None:
+            agent.pending.log.append((kind, ev, landmark))
+        if self.history_s > 0.0:
+            h = agent.history
+            h.append((ev.t, kind, ev, landmark, agent.checkpoint()))
+            while h and h[0][0] < ev.t - self.history_s:
+                h.pop(0)
+
     def _odometry(self, ev: OdometryInput) -> None:
         agent = self.agents[ev.robot]
-        if agent.pending is not None:
-            agent.pending.log.append(("odometry", ev, None))
+        self._record(agent, "odometry", ev, None)
         self._advance(agent.clock, ev, agent.propagate)
 
     def _landmark(self, ev: LandmarkObservation, landmark: np.ndarray) -> None:
         agent = self.agents[ev.robot]
-        if agent.pending is not None:
-            agent.pending.log.append(("landmark", ev, landmark))
+        self._record(agent, "landmark", ev, landmark)
         self._private(agent, ev, landmark, count=True)
 
     def _private(self, agent: Agent, ev, landmark, count: bool) -> None:
@@ -271,14 +286,19 @@ class DCL(TeamMethod):
             batch = self.link.deliver(now)
             if not batch:
                 return
-            for _, _, dst, payload in batch:
+            for t_arrival, _, dst, payload in batch:
                 msg = decode(payload)
                 handler = {
                     ObservationNotice: self._on_notice,
                     BeliefSnapshot: self._on_snapshot,
                     JointReply: self._on_reply,
                 }[type(msg)]
-                handler(self.agents[dst], msg, now)
+                handler(self.agents[dst], msg, t_arrival)  # answered on arrival
+
+    def flush(self, now: float) -> None:
+        """Deliver what has arrived by `now` (answers included), then apply timeouts."""
+        self._pump(now)
+        self._expire(now)
 
     def _expire(self, now: float) -> None:
         for agent in self.agents.values():
@@ -311,17 +331,24 @@ class DCL(TeamMethod):
         flags = FACTOR_VALID if msg.src not in j.invalid else 0
         if j.pending is not None:
             flags |= BUSY
-        elif t < j.clock.t - TIME_EPS:
-            flags |= STALE
         else:
-            j.predict_to(t)
-            j.pending = Pending("observed", msg.src, msg.seq, t, j.checkpoint())
-        sigma = j.sigma.get(msg.src, np.zeros((3, 3)))
-        snap = BeliefSnapshot(
-            j.id, msg.src, msg.seq, msg.t_ns, x=tuple(j.x), P=tri(j.P),
-            sigma=tuple(sigma.reshape(-1)), flags=flags,
-        )  # fmt: skip
-        self._send(snap, now)
+            later = [h for h in j.history if h[0] > t + TIME_EPS]
+            base = later[0][4] if later else j.checkpoint()
+            if t < base["clock"].t - TIME_EPS:
+                flags |= STALE  # t lies before what the history covers
+            else:
+                log = [(kind, ev, lm) for _, kind, ev, lm, _ in later]
+                j.restore(base)
+                j.predict_to(t)
+                j.pending = Pending("observed", msg.src, msg.seq, t, j.checkpoint())
+                x, P, sigma = j.x.copy(), j.P.copy(), j.sigma.get(msg.src, np.zeros((3, 3)))
+                self._replay(j, log)
+                j.pending.log = log
+        if not flags & (BUSY | STALE):
+            values = {"x": tuple(x), "P": tri(P), "sigma": tuple(sigma.reshape(-1))}
+        else:
+            values = {}
+        self._send(BeliefSnapshot(j.id, msg.src, msg.seq, msg.t_ns, flags=flags, **values), now)
 
     def _on_snapshot(self, i: Agent, msg: BeliefSnapshot, now: float) -> None:
         p = i.pending
@@ -336,6 +363,7 @@ class DCL(TeamMethod):
         i.restore(p.checkpoint)
         applied, xj, Pjj = self._joint(i, msg, p)
         self._replay(i, live_log)
+        i.history.clear()
         flags = APPLIED if applied else 0
         reply = JointReply(i.id, msg.src, msg.seq, msg.t_ns, x=tuple(xj), P=tri(Pjj), flags=flags)
         self._send(reply, now)
@@ -403,6 +431,7 @@ class DCL(TeamMethod):
         j.sigma[msg.src] = np.eye(3)
         j.invalid.discard(msg.src)
         self._replay(j, live_log)
+        j.history.clear()
 
     def cross_covariance(self, a: int, b: int) -> np.ndarray:
         """Σ_ab = σ_ab σ_baᵀ as the two agents would rebuild it (tests and diagnostics)."""
