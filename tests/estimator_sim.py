@@ -31,9 +31,11 @@ def simulate(
     encounters,  # callable(k) -> list of (observer, observed) at step k
     landmark_robots=(),  # robots that see every landmark each `landmark_every` steps
     landmark_every: int = 3,
-    R=np.diag([0.05**2, 0.02**2]),
-    P0=np.diag([0.05**2, 0.05**2, 0.02**2]),
+    R=None,
+    P0=None,
 ) -> SimRun:
+    R = np.diag([0.05**2, 0.02**2]) if R is None else R
+    P0 = np.diag([0.05**2, 0.05**2, 0.02**2]) if P0 is None else P0
     robots = list(range(1, n_robots + 1))
     x = {r: np.array([1.5 * r, 0.5 * (r % 2), 0.3 * r]) for r in robots}
     initial = {}

@@ -114,7 +114,7 @@ def test_messages_round_trip_and_refuse_bad_bytes():
 def test_registry_names_and_unknown_name():
     assert list(METHODS) == ["DR", "SL", "CCL", "DCL", "CCL-LM", "DCL-LM", "NAIVE"]
     assert method_class("dcl-lm").name == "DCL-LM"
-    with pytest.raises(UnknownMethodError, match="choose from .*'DCL'"):
+    with pytest.raises(UnknownMethodError, match=r"choose from .*'DCL'"):
         method_class("EKF")
 
 
@@ -143,8 +143,9 @@ def test_bad_inputs_are_rejected_and_counted():
 def _sim():
     cfg = FilterConfig(noise=ProcessNoise(0.02**2, 0.05**2), gate=None, input_mode="interval",
                        landmarks={10: (0.0, 5.0)})  # fmt: skip
+    schedule = {0: [(1, 2)], 3: [(2, 3)]}
     sim = simulate(np.random.default_rng(7), 3, 120, 0.125, cfg,
-                   lambda k: {0: [(1, 2)], 3: [(2, 3)]}.get(k % 6, []), landmark_robots=(1,))  # fmt: skip
+                   lambda k: schedule.get(k % 6, []), landmark_robots=(1,))  # fmt: skip
     return cfg, sim
 
 

@@ -96,6 +96,48 @@ class Pending:
     log: list = field(default_factory=list)
 
 
+class Factors:
+    """An agent's cross-covariance factors σ_ij, stacked (M×3×3) so that the prediction and the
+    Λ-scalings are one batched matmul whatever the team size."""
+
+    def __init__(self) -> None:
+        self.ids: dict[int, int] = {}
+        self.stack = np.zeros((0, 3, 3))
+
+    def get(self, j: int, default=None):
+        k = self.ids.get(j)
+        return default if k is None else self.stack[k]
+
+    def __contains__(self, j: int) -> bool:
+        return j in self.ids
+
+    def __setitem__(self, j: int, value: np.ndarray) -> None:
+        k = self.ids.get(j)
+        if k is None:
+            self.ids[j] = len(self.ids)
+            self.stack = np.concatenate([self.stack, np.asarray(value, dtype=float)[None]])
+        else:
+            self.stack[k] = value
+
+    def left_multiply(self, M: np.ndarray, exclude: tuple[int, ...] = ()) -> None:
+        """σ_ij ← M σ_ij for every j not in `exclude`."""
+        if not self.ids:
+            return
+        if not exclude:
+            self.stack = np.matmul(M, self.stack)
+            return
+        keep = [self.ids[j] for j in exclude if j in self.ids]
+        saved = self.stack[keep].copy()
+        self.stack = np.matmul(M, self.stack)
+        self.stack[keep] = saved
+
+    def copy(self) -> Factors:
+        out = Factors()
+        out.ids = dict(self.ids)
+        out.stack = self.stack.copy()
+        return out
+
+
 class Agent:
     """One robot's share of the DCL filter (no access to other agents' state)."""
 
@@ -105,7 +147,7 @@ class Agent:
         self.x = x0.copy()
         self.P = P0.copy()
         self.clock = InputClock(t0)
-        self.sigma: dict[int, np.ndarray] = {}
+        self.sigma = Factors()
         self.invalid: set[int] = set()
         self.pending: Pending | None = None
         # (t, kind, event, landmark, state before the event): lets the agent answer a notice
@@ -118,21 +160,20 @@ class Agent:
             "x": self.x.copy(),
             "P": self.P.copy(),
             "clock": copy.copy(self.clock),
-            "sigma": {k: v.copy() for k, v in self.sigma.items()},
+            "sigma": self.sigma.copy(),
         }
 
     def restore(self, cp: dict) -> None:
         self.x, self.P = cp["x"].copy(), cp["P"].copy()
         self.clock = copy.copy(cp["clock"])
-        self.sigma = {k: v.copy() for k, v in cp["sigma"].items()}
+        self.sigma = cp["sigma"].copy()
 
     # -- Algorithm 1: prediction -----------------------------------------------------------------
     def propagate(self, dt: float, v: float, w: float) -> None:
         x_new, F, G = motion(self.x, v, w, dt, self.config.midpoint)
         self.x = x_new
         self.P = symmetrize(F @ self.P @ F.T + process_cov(G, dt, self.config.noise))
-        for k, s in self.sigma.items():
-            self.sigma[k] = F @ s
+        self.sigma.left_multiply(F)
 
     def predict_to(self, t: float) -> None:
         dt = t - self.clock.t
@@ -142,12 +183,8 @@ class Agent:
 
     def scale_factors(self, P_prior: np.ndarray, exclude: tuple[int, ...] = ()) -> None:
         """σ_ik ← Λ σ_ik with Λ = Σ_ii⁺ (Σ_ii⁻)⁻¹ (linear solve; Σ symmetric)."""
-        others = [k for k in self.sigma if k not in exclude]
-        if not others:
-            return
-        Lam = np.linalg.solve(P_prior, self.P).T
-        for k in others:
-            self.sigma[k] = Lam @ self.sigma[k]
+        if any(k not in exclude for k in self.sigma.ids):
+            self.sigma.left_multiply(np.linalg.solve(P_prior, self.P).T, exclude)
 
     # -- Algorithm 2: private update -------------------------------------------------------------
     def private_update(

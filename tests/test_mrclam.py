@@ -1,0 +1,91 @@
+"""MRCLAM dataset 6 end to end (loader, all seven methods, metrics JSON) and the CLI.
+
+One full run per session (module fixture, ~25 s CPU for all methods over the 772 s span); the
+targets checked are those of issue 5 under the reference protocol of estimation.md §9.6. The
+MRCLAM "CCL"/"DCL" of the reference used landmarks, i.e. this package's CCL-LM / DCL-LM.
+"""
+
+from __future__ import annotations
+
+import gzip
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from dcl_hil.datasets import mrclam
+from dcl_hil.eval.mrclam_experiment import run_mrclam
+from tests.conftest import REPO
+
+
+@pytest.fixture(scope="module")
+def d6(shared_dir):
+    return shared_dir / "data" / "mrclam" / "MRCLAM_Dataset6"
+
+
+@pytest.fixture(scope="module")
+def report(d6):
+    return run_mrclam(d6)
+
+
+def test_loader_maps_barcodes_and_counts_unknowns(d6):
+    data = mrclam.load(d6)
+    assert data.barcodes[5] == 1 and data.barcodes[14] == 2 and data.barcodes[25] == 20
+    assert data.counts["unknown_barcode"] == 6  # barcodes 43, 34, 50 (estimation.md §9.1)
+    assert len(data.landmarks) == 15
+    t0, t1 = data.common_span
+    assert t1 - t0 == pytest.approx(772, abs=1)
+
+
+def test_loader_reads_plain_files_and_zeroes_stale_commands(tmp_path, d6):
+    for src in d6.iterdir():
+        (tmp_path / src.name.removesuffix(".gz")).write_bytes(gzip.decompress(src.read_bytes()))
+    data = mrclam.load(tmp_path)
+    assert data.counts == mrclam.load(d6).counts
+    odo = data.robots[1].odometry
+    t_last = odo[-1, 0]
+    cmds = mrclam._commands(odo[:100], odo[0, 0], odo[99, 0] + 5.0, stale_after=1.5)
+    assert cmds[-1] == (pytest.approx(odo[99, 0] + 1.5), 0.0, 0.0)
+    assert t_last > odo[99, 0]
+    with pytest.raises(mrclam.DatasetError, match="not a directory"):
+        mrclam.load(tmp_path / "nowhere")
+
+
+def test_dataset6_targets(report):
+    team = {name: m["team"] for name, m in report["methods"].items()}
+    print(json.dumps({k: {m: round(v[m], 3) for m in ("rmse_pos", "rmse_theta", "mean_nees")}
+                      for k, v in team.items()}, indent=1))  # fmt: skip
+    assert set(team) == {"DR", "SL", "CCL", "DCL", "CCL-LM", "DCL-LM", "NAIVE"}
+    assert team["DR"]["rmse_pos"] == pytest.approx(2.6, abs=0.15)
+    assert team["CCL-LM"]["rmse_pos"] < team["SL"]["rmse_pos"]
+    assert team["DCL-LM"]["rmse_pos"] < team["SL"]["rmse_pos"]
+    # reproduces the reference implementation (±10 %, estimation.md §9.7): CCL 0.196, DCL 0.214
+    assert team["CCL-LM"]["rmse_pos"] == pytest.approx(0.196, rel=0.1)
+    assert team["DCL-LM"]["rmse_pos"] == pytest.approx(0.214, rel=0.1)
+    # relative-only CL cannot observe the global pose: better than DR, far from the -LM variants
+    assert team["CCL-LM"]["rmse_pos"] < team["CCL"]["rmse_pos"] < team["DR"]["rmse_pos"]
+    # NAIVE is the most overconfident of the cooperative filters with landmarks
+    assert team["NAIVE"]["mean_nees"] > team["CCL-LM"]["mean_nees"]
+    for name in ("CCL-LM", "DCL-LM"):
+        counts = report["counts"][name]["robot"]
+        assert counts["fused"] + counts["gated"] == counts["received"]
+    assert report["comm"]["DCL-LM"]["bytes"] > 0
+
+
+def test_cli_writes_json(tmp_path, d6):
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    out = tmp_path / "m.json"
+    proc = subprocess.run(
+        [sys.executable, "-m", "dcl_hil", "mrclam", str(d6), "--methods", "DR", "SL",
+         "--json", str(out), "--eval-dt", "1.0"],
+        cwd=REPO, env=env, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(out.read_text())
+    assert set(data["methods"]) == {"DR", "SL"}
+    assert {"robot1", "robot5", "team"} <= set(data["methods"]["SL"])
+    bad = subprocess.run([sys.executable, "-m", "dcl_hil", "mrclam", str(tmp_path)],
+                         cwd=REPO, env=env, capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert bad.returncode == 2 and "Traceback" not in bad.stderr
