@@ -1,9 +1,19 @@
 """Estimator cost: a DCL agent's prediction + relative update vs the CCL joint update (100 robots),
 and the CPU time of the full MRCLAM dataset-6 run of all seven methods.
 
-Both sides of the speedup are measured in this run on the same machine: per-operation time of
-(one agent prediction + one DCL relative update, observer side, incl. message encoding) against
-(one CCL joint prediction of one robot + one joint relative update) on a 300-state team.
+Both sides are measured in this run on the same machine, on a team of 100 robots in which the
+observer has met every other robot once (99 correlated partners, so the DCL agent's factor work
+and the CCL's 300×300 covariance are both at full size), per filter step of the team:
+- CCL centre: the predictions of all 100 robots (each robot's odometry reaches the centre every
+  step) + one joint relative update, through `process`;
+- DCL agent: the observer's prediction (`Agent.propagate`, all 99 factors) + its joint update
+  (`DCL._joint`: rebuild Σ_ij, PD check, gate, Joseph, third-party scaling) + the observed
+  robot's step 7 (third-party scaling). This is the per-agent computation; it excludes the
+  simulated link and message encoding, whose cost the team-level figure
+  `dcl_team_sim_vs_ccl_update_speedup_100_robots` includes (both agents simulated in one
+  process, three encoded messages).
+`dcl_agent_vs_ccl_single_update_speedup_100_robots` charges the CCL with one robot's prediction
+only (the centre's cost per relative measurement, ignoring the other robots' predictions).
 """
 
 from __future__ import annotations
@@ -14,12 +24,16 @@ import time
 import numpy as np
 
 from dcl_hil.estimator import create
+from dcl_hil.estimator.dcl import Pending
 from dcl_hil.estimator.events import FilterConfig, OdometryInput, RobotObservation
+from dcl_hil.estimator.messages import BeliefSnapshot, tri
 
 DATA = (
     pathlib.Path(__file__).resolve().parents[2] / "shared" / "data" / "mrclam" / "MRCLAM_Dataset6"
 )
 R = np.diag([0.05**2, 0.02**2])
+N = 100
+REPS = 300
 
 
 def _team(n: int):
@@ -28,26 +42,55 @@ def _team(n: int):
             for r in range(1, n + 1)}  # fmt: skip
 
 
-def _cost(method, n: int, reps: int) -> float:
-    """Seconds per (prediction of robot 1 + relative update 1 observes 2), gate off."""
+def _warm(method, n: int) -> float:
     t = 0.0
-    for k in range(2, n + 1):  # robot 1 has met everyone once: 99 correlated partners
+    for k in range(2, n + 1):  # robot 1 meets everyone once
         t += 1e-3
         method.process(RobotObservation(1, k, t, 5.0, 0.1, R))
+    return t
+
+
+def _team_cost(method, n: int, predicted: int = 1, reps: int = REPS) -> float:
+    """Seconds per (odometry of `predicted` robots + relative update 1 observes 2)."""
+    t = _warm(method, n)
     started = time.perf_counter()
     for _ in range(reps):
         t += 0.01
-        method.process(OdometryInput(1, t, 0.1, 0.01))
+        for r in range(1, predicted + 1):
+            method.process(OdometryInput(r, t, 0.1, 0.01))
         method.process(RobotObservation(1, 2, t, 5.0, 0.1, R))
     return (time.perf_counter() - started) / reps
 
 
+def _agent_cost(dcl, n: int) -> float:
+    """Seconds per DCL agent prediction + joint update (observer) + step 7 (observed)."""
+    _warm(dcl, n)
+    i, j = dcl.agents[1], dcl.agents[2]
+    started = time.perf_counter()
+    for k in range(REPS):
+        i.propagate(0.01, 0.1, 0.01)
+        snap = BeliefSnapshot(2, 1, k, 0, x=tuple(j.x), P=tri(j.P),
+                              sigma=tuple(j.sigma.get(1, np.zeros((3, 3))).reshape(-1)))  # fmt: skip
+        pending = Pending("observer", 2, k, 0.0, {}, np.array([5.0, 0.1]), R)
+        P_prior = j.P
+        applied, xj, Pjj = dcl._joint(i, snap, pending)
+        j.x, j.P = xj, Pjj
+        j.scale_factors(P_prior, exclude=(1,))
+        j.sigma[1] = np.eye(3)
+    return (time.perf_counter() - started) / REPS
+
+
 def run() -> dict[str, float]:
-    n = 100
     cfg = FilterConfig(gate=None, input_mode="interval")
-    ccl = _cost(create("CCL", _team(n), 0.0, cfg), n, 200)
-    dcl = _cost(create("DCL", _team(n), 0.0, cfg), n, 200)
-    figures = {"dcl_agent_vs_ccl_update_speedup_100_robots": ccl / dcl}
+    ccl_step = _team_cost(create("CCL", _team(N), 0.0, cfg), N, predicted=N, reps=60)
+    ccl_one = _team_cost(create("CCL", _team(N), 0.0, cfg), N)
+    dcl_team = _team_cost(create("DCL", _team(N), 0.0, cfg), N)
+    dcl_agent = _agent_cost(create("DCL", _team(N), 0.0, cfg), N)
+    figures = {
+        "dcl_agent_vs_ccl_update_speedup_100_robots": ccl_step / dcl_agent,
+        "dcl_agent_vs_ccl_single_update_speedup_100_robots": ccl_one / dcl_agent,
+        "dcl_team_sim_vs_ccl_update_speedup_100_robots": ccl_one / dcl_team,
+    }
     from dcl_hil.eval.mrclam_experiment import run_mrclam
 
     started = time.process_time()

@@ -74,12 +74,21 @@ from dcl_hil.estimator.models import (
     process_cov,
     relative_model,
     wrap,
-    wrap_array,
 )
 from dcl_hil.estimator.team import TIME_EPS, InputClock, TeamMethod
 
 STALE = 0x04  # BeliefSnapshot flag: the observed robot has moved past t and cannot answer
 BUSY = 0x08  # BeliefSnapshot flag: the observed robot has another exchange open
+
+
+I6 = np.eye(6)
+
+
+def inv2(S: np.ndarray) -> np.ndarray:
+    """Inverse of a 2×2 (closed form: cheaper than a LAPACK call at this size)."""
+    a, b, c, d = S[0, 0], S[0, 1], S[1, 0], S[1, 1]
+    det = a * d - b * c
+    return np.array([[d, -b], [-c, a]]) / det
 
 
 @dataclass
@@ -247,9 +256,13 @@ class DCL(TeamMethod):
             self.agents[b].sigma[a] = np.eye(3)
         self.link = link if link is not None else InMemoryLink()
         self.reply_timeout = reply_timeout
-        self.history_s = reply_timeout if history_s is None else history_s
+        # history is only needed when answers can be late; the default (perfect) link needs none
+        if history_s is None:
+            history_s = 0.0 if link is None else reply_timeout
+        self.history_s = history_s
         self.third_party_scaling = third_party_scaling
         self._seq = 0
+        self._open: list[Agent] = []  # agents that may have an exchange open
         self.comm: dict[str, float] = {
             "messages": 0, "bytes": 0, "exchanges": 0, "ci": 0, "busy": 0,
             "timeouts": 0, "ignored": 0,
@@ -338,9 +351,12 @@ class DCL(TeamMethod):
         self._expire(now)
 
     def _expire(self, now: float) -> None:
-        for agent in self.agents.values():
+        if not self._open:
+            return
+        self._open = [a for a in self._open if a.pending is not None]
+        for agent in self._open:
             p = agent.pending
-            if p is None or now - p.t <= self.reply_timeout:
+            if now - p.t <= self.reply_timeout:
                 continue
             self.comm["timeouts"] += 1
             if p.role == "observer":
@@ -361,6 +377,7 @@ class DCL(TeamMethod):
         self._seq = (self._seq + 1) & 0xFFFFFFFF
         z = np.array([ev.range, ev.bearing])
         i.pending = Pending("observer", ev.observed, self._seq, t, i.checkpoint(), z, ev.R)
+        self._open.append(i)
         self._send(ObservationNotice(i.id, ev.observed, self._seq, t_ns), ev.t)
 
     def _on_notice(self, j: Agent, msg: ObservationNotice, now: float) -> None:
@@ -378,6 +395,7 @@ class DCL(TeamMethod):
                 j.restore(base)
                 j.predict_to(t)
                 j.pending = Pending("observed", msg.src, msg.seq, t, j.checkpoint())
+                self._open.append(j)
                 x, P, sigma = j.x.copy(), j.P.copy(), j.sigma.get(msg.src, np.zeros((3, 3)))
                 self._replay(j, log)
                 j.pending.log = log
@@ -425,23 +443,26 @@ class DCL(TeamMethod):
         else:
             A, B = Pii, Pjj
             Pij = i.sigma.get(j, np.zeros((3, 3))) @ np.array(msg.sigma).reshape(3, 3).T
-        prior = np.block([[A, Pij], [Pij.T, B]])
+        prior = np.empty((6, 6))
+        prior[:3, :3], prior[:3, 3:], prior[3:, :3], prior[3:, 3:] = A, Pij, Pij.T, B
         if not is_pd(prior):
             self.accounting.count("robot", "not_pd")
             return False, xj, Pjj
-        H = np.hstack([H1, H2])
+        H = np.empty((2, 6))
+        H[:, :3], H[:, 3:] = H1, H2
         PHt = prior @ H.T
         S = symmetrize(H @ PHt + R)
-        d2 = float(r @ np.linalg.solve(S, r))
+        S_inv = inv2(S)
+        d2 = float(r @ S_inv @ r)
         self.accounting.nis["robot"].append(d2)
         if not passes_gate(d2, self.config.gate):
             self.accounting.count("robot", "gated")
             return False, xj, Pjj
-        K = np.linalg.solve(S, PHt.T).T
-        IKH = np.eye(6) - K @ H
+        K = PHt @ S_inv
+        IKH = I6 - K @ H
         post = symmetrize(IKH @ prior @ IKH.T + K @ R @ K.T)
         x = np.concatenate([i.x, xj]) + K @ r
-        x[2::3] = wrap_array(x[2::3])
+        x[2], x[5] = wrap(x[2]), wrap(x[5])
         i.x, i.P = x[:3], post[:3, :3]
         if self.third_party_scaling:
             i.scale_factors(Pii, exclude=(j,))

@@ -9,7 +9,8 @@ rounded to a grid); evaluation on a uniform grid of `eval_dt` (0.1 s) with groun
 longer than 0.5 s masked. `regime="blind"`: only robots 1 and 2 use landmarks.
 
 Method names follow the paper: CCL/DCL fuse robot–robot measurements only, the -LM variants
-add the static landmarks; NAIVE uses both. In MRCLAM every robot carries the camera, so every robot observes.
+add the static landmarks; NAIVE uses both. In MRCLAM every robot carries the camera, so every
+robot observes.
 """
 
 from __future__ import annotations
