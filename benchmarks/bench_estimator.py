@@ -69,11 +69,11 @@ def _agent_cost(dcl, n: int) -> float:
     started = time.perf_counter()
     for k in range(REPS):
         i.propagate(0.01, 0.1, 0.01)
-        snap = BeliefSnapshot(2, 1, k, 0, x=tuple(j.x), P=tri(j.P),
-                              sigma=tuple(j.sigma.get(1, np.zeros((3, 3))).reshape(-1)))  # fmt: skip
+        sigma = tuple(j.sigma.get(1, np.zeros((3, 3))).reshape(-1))
+        snap = BeliefSnapshot(2, 1, k, 0, x=tuple(j.x), P=tri(j.P), sigma=sigma)
         pending = Pending("observer", 2, k, 0.0, {}, np.array([5.0, 0.1]), R)
         P_prior = j.P
-        applied, xj, Pjj = dcl._joint(i, snap, pending)
+        _, xj, Pjj = dcl._joint(i, snap, pending)
         j.x, j.P = xj, Pjj
         j.scale_factors(P_prior, exclude=(1,))
         j.sigma[1] = np.eye(3)
