@@ -74,6 +74,19 @@ def test_dataset6_targets(report):
     assert report["comm"]["DCL-LM"]["bytes"] > 0
 
 
+def test_dataset6_calibrated_noise_meets_the_consistency_targets(d6):
+    """R calibrated against ground truth (reported separately: tuned on the same data)."""
+    rep = run_mrclam(d6, methods=["SL", "CCL-LM", "DCL-LM"], noise="calibrated")
+    team = {name: m["team"] for name, m in rep["methods"].items()}
+    cal = rep["dataset"]["calibration"]["landmark"]
+    assert 0.9 < cal["rho_range"] < 1.0 and 0.5 < cal["rho_bearing"] < 0.8
+    assert team["CCL-LM"]["rmse_pos"] <= 0.19 and team["DCL-LM"]["rmse_pos"] <= 0.20
+    assert team["CCL-LM"]["rmse_pos"] < team["SL"]["rmse_pos"] > team["DCL-LM"]["rmse_pos"]
+    for name in ("CCL-LM", "DCL-LM"):
+        assert team[name]["mean_nees"] <= 6.0
+        assert 1.0 < rep["nis"][name]["landmark"]["mean"] < 3.0
+
+
 def test_cli_writes_json(tmp_path, d6):
     env = dict(os.environ, PYTHONPATH=str(REPO))
     out = tmp_path / "m.json"

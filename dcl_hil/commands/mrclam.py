@@ -17,6 +17,8 @@ def add_parser(subparsers) -> None:
     p.add_argument("--methods", nargs="+", metavar="NAME", help="default: all seven")
     p.add_argument("--out", metavar="OUTDIR", help="write metrics.json (and plots) here")
     p.add_argument("--json", metavar="FILE", help="write the metrics JSON to FILE")
+    p.add_argument("--noise", choices=["reference", "calibrated"], default="reference",
+                   help="reference protocol, or R calibrated against ground truth")  # fmt: skip
     p.add_argument("--eval-dt", type=float, default=0.1, help="evaluation grid step [s]")
     p.set_defaults(func=run)
 
@@ -29,7 +31,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--eval-dt", f"{args.eval_dt!r} must be > 0")
     try:
         report = run_mrclam(args.directory, args.regime, args.methods,
-                            MrclamProtocol(eval_dt=args.eval_dt))  # fmt: skip
+                            MrclamProtocol(eval_dt=args.eval_dt), noise=args.noise)  # fmt: skip
     except DatasetError as exc:
         raise ConfigError("DIR", str(exc)) from exc
     text = json.dumps(report, indent=2, sort_keys=True)

@@ -125,11 +125,16 @@ def events(
     data: MrclamDataset,
     t0: float,
     t1: float,
-    R_landmark: np.ndarray,
-    R_robot: np.ndarray,
+    R_landmark,
+    R_robot,
     stale_after: float = 1.5,
 ) -> list:
-    """Estimator events of all robots with t in [t0, t1], in processing order (module doc)."""
+    """Estimator events of all robots with t in [t0, t1], in processing order (module doc).
+
+    `R_landmark`, `R_robot`: a 2×2 covariance, or a function of the measured range returning one.
+    """
+    R_lm = R_landmark if callable(R_landmark) else (lambda _rng, R=R_landmark: R)
+    R_rb = R_robot if callable(R_robot) else (lambda _rng, R=R_robot: R)
     keyed = []
     for n, rd in data.robots.items():
         for idx, (t, v, w) in enumerate(_commands(rd.odometry, t0, t1, stale_after)):
@@ -139,12 +144,11 @@ def events(
         for idx in inside:
             t, subject, rng, bearing = m[idx]
             subject = int(subject)
+            t, rng, bearing = float(t), float(rng), float(bearing)
             if subject in data.robots:
-                ev = RobotObservation(n, subject, float(t), float(rng), float(bearing), R_robot)
+                ev = RobotObservation(n, subject, t, rng, bearing, R_rb(rng))
             else:
-                ev = LandmarkObservation(
-                    n, float(t), subject, float(rng), float(bearing), R_landmark
-                )
+                ev = LandmarkObservation(n, t, subject, rng, bearing, R_lm(rng))
             keyed.append(((float(t), 1, n, int(idx)), ev))
     keyed.sort(key=lambda item: item[0])
     return [ev for _, ev in keyed]

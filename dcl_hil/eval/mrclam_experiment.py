@@ -8,6 +8,11 @@ the common ground-truth span (772 s on dataset 6); measurements applied at their
 rounded to a grid); evaluation on a uniform grid of `eval_dt` (0.1 s) with ground-truth dropouts
 longer than 0.5 s masked. `regime="blind"`: only robots 1 and 2 use landmarks.
 
+`noise="calibrated"` (reported separately, it is tuned on the same data): R per measurement kind
+from `mrclam_calibration` — range σ growing linearly with range and the RMS bearing residual,
+measured against ground truth, with each variance inflated for the measured lag-1 correlation of
+successive residuals. Everything else stays as in the reference protocol.
+
 Method names follow the paper: CCL/DCL fuse robot–robot measurements only, the -LM variants
 add the static landmarks; NAIVE uses both. In MRCLAM every robot carries the camera, so every
 robot observes.
@@ -28,9 +33,11 @@ from dcl_hil.estimator.events import CHI2_2_99, FilterConfig
 from dcl_hil.estimator.messages import StateBroadcast
 from dcl_hil.estimator.models import ProcessNoise
 from dcl_hil.eval.metrics import bandwidth_reduction, method_metrics, nis_summary
+from dcl_hil.eval.mrclam_calibration import calibrate
 from dcl_hil.eval.replay import replay
 
 REGIMES = {"full": None, "blind": frozenset({1, 2})}
+NOISE_MODELS = ("reference", "calibrated")
 
 
 @dataclass(frozen=True)
@@ -39,6 +46,7 @@ class MrclamProtocol:
     sigma_w: float = 0.10
     sigma_theta_rw: float = 0.002
     sigma_r: float = 0.15
+    sigma_r_per_m: float = 0.0  # range std grows by this per metre of range (0: constant)
     sigma_b: float = 0.05
     gate: float | None = CHI2_2_99
     p0_std: float = 0.05
@@ -55,11 +63,14 @@ def run_mrclam(
     protocol: MrclamProtocol | None = None,
     window: tuple[float, float] | None = None,
     data: mrclam.MrclamDataset | None = None,
+    noise: str = "reference",
 ) -> dict:
     """Metrics JSON for `methods` (default: all) on one sub-dataset.
 
     `window` = (start, end) seconds relative to the common span start (None: the whole span).
     """
+    if noise not in NOISE_MODELS:
+        raise ConfigError("noise", f"{noise!r}; choose from {list(NOISE_MODELS)}")
     if regime not in REGIMES:
         raise ConfigError("regime", f"{regime!r}; choose from {sorted(REGIMES)}")
     methods = list(methods or METHODS)
@@ -71,8 +82,17 @@ def run_mrclam(
     t0, t1 = data.common_span
     if window is not None:
         t0, t1 = t0 + window[0], min(t1, t0 + window[1])
-    R = np.diag([proto.sigma_r**2, proto.sigma_b**2])
-    events = mrclam.events(data, t0, t1, R, R, proto.stale_after)
+    calibration = {}
+    if noise == "calibrated":
+        calibration = {k: calibrate(data, k).inflated() for k in ("landmark", "robot")}
+        R_landmark, R_robot = calibration["landmark"].R, calibration["robot"].R
+    else:
+
+        def R_landmark(rho: float) -> np.ndarray:
+            return np.diag([(proto.sigma_r + proto.sigma_r_per_m * rho) ** 2, proto.sigma_b**2])
+
+        R_robot = R_landmark
+    events = mrclam.events(data, t0, t1, R_landmark, R_robot, proto.stale_after)
     config = FilterConfig(
         noise=ProcessNoise(proto.sigma_v**2, proto.sigma_w**2, proto.sigma_theta_rw**2),
         midpoint=proto.midpoint,
@@ -118,5 +138,7 @@ def run_mrclam(
         "events": len(events),
         "loader_counts": data.counts,
         "protocol": proto.__dict__,
+        "noise": noise,
+        "calibration": {k: v.__dict__ for k, v in calibration.items()},
     }
     return report
