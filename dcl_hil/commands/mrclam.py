@@ -15,7 +15,7 @@ def add_parser(subparsers) -> None:
     p.add_argument("--regime", choices=["full", "blind"], default="full",
                    help="blind: only robots 1 and 2 use landmarks")  # fmt: skip
     p.add_argument("--methods", nargs="+", metavar="NAME", help="default: all seven")
-    p.add_argument("--out", metavar="OUTDIR", help="write metrics.json (and plots) here")
+    p.add_argument("--out", metavar="OUTDIR", help="write metrics.json and plots/ here")
     p.add_argument("--json", metavar="FILE", help="write the metrics JSON to FILE")
     p.add_argument("--noise", choices=["reference", "calibrated"], default="reference",
                    help="reference protocol, or R calibrated against ground truth")  # fmt: skip
@@ -29,9 +29,11 @@ def run(args: argparse.Namespace) -> int:
 
     if not args.eval_dt > 0:
         raise ConfigError("--eval-dt", f"{args.eval_dt!r} must be > 0")
+    plot_dir = pathlib.Path(args.out) / "plots" if args.out else None
     try:
         report = run_mrclam(args.directory, args.regime, args.methods,
-                            MrclamProtocol(eval_dt=args.eval_dt), noise=args.noise)  # fmt: skip
+                            MrclamProtocol(eval_dt=args.eval_dt), noise=args.noise,
+                            plot_dir=plot_dir)  # fmt: skip
     except DatasetError as exc:
         raise ConfigError("DIR", str(exc)) from exc
     text = json.dumps(report, indent=2, sort_keys=True)

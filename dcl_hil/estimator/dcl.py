@@ -20,7 +20,9 @@ the team calls after every event (repeatedly, so a zero-latency link finishes th
 While an exchange is open, both agents keep a checkpoint of their state at t and log the local
 events (odometry, private updates) they apply after t; when the answer arrives they restore the
 checkpoint, apply the joint step at t and replay the log, which gives the result an instant
-exchange would have given. An agent with an open exchange refuses new ones (counted "busy").
+exchange would have given. An agent with an open exchange refuses new ones (counted "busy"), and
+`estimate()` returns the live belief, which does not include an exchange still open. Call
+`flush(now)` at the end of the data to let open exchanges complete or time out.
 
 What happens when a message is lost or late (`reply_timeout`, default 1 s after t):
 - notice or snapshot lost / late: the observer gives up at the timeout, its belief is unchanged
@@ -47,7 +49,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import minimize_scalar
 
-from dcl_hil.estimator.ekf import is_pd, passes_gate, symmetrize
+from dcl_hil.estimator.ekf import ekf_update, is_pd, passes_gate, symmetrize
 from dcl_hil.estimator.events import (
     FilterConfig,
     LandmarkObservation,
@@ -199,18 +201,13 @@ class Agent:
     def private_update(
         self, H: np.ndarray, r: np.ndarray, R: np.ndarray, gate: float | None
     ) -> tuple[bool, float]:
-        """Landmark EKF update of (x_i, Σ_ii) and the factors; returns (applied, NIS)."""
-        PHt = self.P @ H.T
-        S = symmetrize(H @ PHt + R)
-        d2 = float(r @ np.linalg.solve(S, r))
-        if not passes_gate(d2, gate):
+        """Landmark EKF update of (x_i, Σ_ii), then σ_ij ← Λ_i σ_ij; returns (applied, NIS)."""
+        x, P, d2 = ekf_update(self.x, self.P, H, r, R, gate)
+        if x is None:
             return False, d2
-        K = np.linalg.solve(S, PHt.T).T
-        A = np.eye(3) - K @ H
         P_prior = self.P
-        self.x = self.x + K @ r
-        self.x[2] = wrap(self.x[2])
-        self.P = symmetrize(A @ P_prior @ A.T + K @ R @ K.T)
+        x[2] = wrap(x[2])
+        self.x, self.P = x, P
         self.scale_factors(P_prior)
         return True, d2
 

@@ -55,10 +55,6 @@ class RobotObservation:
 Event = OdometryInput | LandmarkObservation | RobotObservation
 
 
-def event_time(event: Event) -> float:
-    return event.t
-
-
 @dataclass(frozen=True)
 class FilterConfig:
     """What every method of one comparison must share (equal inputs, noise, gate, model).

@@ -20,6 +20,7 @@ robot observes.
 
 from __future__ import annotations
 
+import pathlib
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -64,10 +65,12 @@ def run_mrclam(
     window: tuple[float, float] | None = None,
     data: mrclam.MrclamDataset | None = None,
     noise: str = "reference",
+    plot_dir=None,
 ) -> dict:
     """Metrics JSON for `methods` (default: all) on one sub-dataset.
 
     `window` = (start, end) seconds relative to the common span start (None: the whole span).
+    `plot_dir`: if given, write trajectory and error plots per method there (matplotlib Agg).
     """
     if noise not in NOISE_MODELS:
         raise ConfigError("noise", f"{noise!r}; choose from {list(NOISE_MODELS)}")
@@ -129,6 +132,12 @@ def run_mrclam(
             )
         if comm:
             report["comm"][key] = comm
+        if plot_dir is not None:
+            from dcl_hil.eval.plots import plot_method
+
+            plot_dir = pathlib.Path(plot_dir)
+            plot_dir.mkdir(parents=True, exist_ok=True)
+            plot_method(key, grid, estimates, truth, plot_dir)
     report["dataset"] = {
         "path": str(data.path),
         "regime": regime,
@@ -139,6 +148,9 @@ def run_mrclam(
         "loader_counts": data.counts,
         "protocol": proto.__dict__,
         "noise": noise,
+        "landmark_robots": sorted(REGIMES[regime] or data.robots),
+        "note": "SL of a robot without landmark access is its dead reckoning; CCL/DCL use "
+        "robot-robot measurements only, the -LM variants add landmarks (REGIMES).",
         "calibration": {k: v.__dict__ for k, v in calibration.items()},
     }
     return report
