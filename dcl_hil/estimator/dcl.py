@@ -393,7 +393,8 @@ class DCL(TeamMethod):
                 j.predict_to(t)
                 j.pending = Pending("observed", msg.src, msg.seq, t, j.checkpoint())
                 self._open.append(j)
-                x, P, sigma = j.x.copy(), j.P.copy(), j.sigma.get(msg.src, np.zeros((3, 3)))
+                x, P = j.x.copy(), j.P.copy()
+                sigma = j.sigma.get(msg.src, np.zeros((3, 3))).copy()
                 self._replay(j, log)
                 j.pending.log = log
         if not flags & (BUSY | STALE):

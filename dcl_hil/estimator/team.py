@@ -114,7 +114,10 @@ class TeamMethod(ABC):
             raise TypeError(f"not an estimator event: {event!r}")
 
     def estimate(self, robot: int, t: float | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Robot's pose and covariance at t (default: its filter time), without changing state."""
+        """Robot's pose and covariance at t (default: its filter time), without changing state.
+
+        A t before the filter time returns the current belief (there is no back-prediction).
+        """
         x, P, clock = self._belief(robot)
         return predict_pose(x, P, clock, clock.t if t is None else t, self.config)
 
