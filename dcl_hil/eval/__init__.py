@@ -1,0 +1,1 @@
+"""Evaluation outputs: metrics, the Table I report, plots, ROS 2 bags and TUM trajectories."""
