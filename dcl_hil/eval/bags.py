@@ -35,6 +35,7 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
 from dcl_hil.errors import DclHilError
+from dcl_hil.eval.errors import OutputExistsError
 from dcl_hil.samples import Scan
 
 TYPESTORE = get_typestore(Stores.ROS2_HUMBLE)
@@ -71,7 +72,7 @@ Odometry = _T["nav_msgs/msg/Odometry"]
 LaserScan = _T["sensor_msgs/msg/LaserScan"]
 
 
-class BagExistsError(DclHilError, FileExistsError):
+class BagExistsError(OutputExistsError):
     """The output bag exists already: bags are never overwritten."""
 
 
