@@ -178,3 +178,28 @@ def test_bad_config_names_the_field(mapping: dict, field: str) -> None:
         link_config(mapping)
     assert err.value.field == field
     assert str(err.value).startswith(field + ":")
+
+
+def test_per_message_chain_and_scenario_link_model() -> None:
+    from types import SimpleNamespace
+
+    ge = SimpleNamespace(p_good_to_bad=0.1, p_bad_to_good=0.4, loss_in_bad=1.0)
+    model = SimpleNamespace(
+        latency=0.02, jitter=0.005, loss=0.0, burst=ge, bandwidth=1000.0, outages=((1.0, 2.0),)
+    )
+    cfg = LinkConfig.from_scenario(model)
+    assert cfg.bandwidth_bps == 8000.0
+    assert cfg.burst_loss == BurstLoss(0.1, 0.4, 1.0, step_s=None)
+    assert cfg.outages == ((1.0, 2.0),)
+    # Per-message chain: many messages at one instant still see bursts and the stationary rate.
+    link = InMemoryLink(LinkConfig(burst_loss=cfg.burst_loss), seed=5)
+    for k in range(20000):
+        link.send(1, 2, k.to_bytes(4, "little"), 0.0)
+    got = {int.from_bytes(p, "little") for *_, p in link.deliver(1.0)}
+    lost = np.array([k not in got for k in range(20000)])
+    assert lost.mean() == pytest.approx(0.2, abs=0.02)
+    assert lost[1:][lost[:-1]].mean() == pytest.approx(0.6, abs=0.03)
+    no_burst = SimpleNamespace(**{**vars(model), "burst": SimpleNamespace(
+        p_good_to_bad=0.0, p_bad_to_good=1.0, loss_in_bad=1.0), "bandwidth": 0.0})  # fmt: skip
+    cfg = LinkConfig.from_scenario(no_burst)
+    assert cfg.burst_loss is None and cfg.bandwidth_bps is None

@@ -59,13 +59,13 @@ class BurstLoss:
     p_enter: float
     p_exit: float
     loss_in_burst: float = 1.0
-    step_s: float = 0.1
+    step_s: float | None = 0.1
 
     def __post_init__(self) -> None:
         _number(self.p_enter, "link.burst_loss.p_enter", hi=1.0)
         _number(self.p_exit, "link.burst_loss.p_exit", hi=1.0)
         _number(self.loss_in_burst, "link.burst_loss.loss_in_burst", hi=1.0)
-        if _number(self.step_s, "link.burst_loss.step_s") <= 0:
+        if self.step_s is not None and _number(self.step_s, "link.burst_loss.step_s") <= 0:
             raise ConfigError("link.burst_loss.step_s", f"must be > 0, got {self.step_s!r}")
         if self.p_enter + self.p_exit <= 0:
             raise ConfigError("link.burst_loss", "p_enter and p_exit cannot both be 0")
@@ -81,7 +81,7 @@ class BurstLoss:
         for key in ("p_enter", "p_exit"):
             if key not in m:
                 raise ConfigError(f"{name}.{key}", "required")
-        return cls(**{k: _number(v, f"{name}.{k}") for k, v in m.items()})
+        return cls(**{k: None if v is None else _number(v, f"{name}.{k}") for k, v in m.items()})
 
 
 @dataclass(frozen=True, slots=True)
@@ -127,6 +127,23 @@ class LinkConfig:
 
     def in_outage(self, t: float) -> bool:
         return any(start <= t < end for start, end in self.outages)
+
+    @classmethod
+    def from_scenario(cls, model: Any) -> LinkConfig:
+        """From `dcl_hil.scenario.LinkModel` (duck-typed): bandwidth there is bytes/s with 0 =
+        unlimited, and its Gilbert–Elliott chain steps per message (`step_s=None` here)."""
+        b = model.burst
+        burst = None
+        if b.p_good_to_bad > 0:
+            burst = BurstLoss(b.p_good_to_bad, b.p_bad_to_good, b.loss_in_bad, step_s=None)
+        return cls(
+            latency_s=model.latency,
+            jitter_s=model.jitter,
+            loss=model.loss,
+            burst_loss=burst,
+            bandwidth_bps=8.0 * model.bandwidth if model.bandwidth > 0 else None,
+            outages=tuple(tuple(o) for o in model.outages),
+        )
 
     @classmethod
     def from_mapping(cls, value: Any, name: str = "link") -> LinkConfig:

@@ -101,7 +101,10 @@ class InMemoryLink:
         if ge is None:
             return False
         pair = frozenset((src, dst))
-        step = math.floor(t / ge.step_s)
+        if ge.step_s is None:  # per-message chain: one step per message of the pair
+            step = self._burst[pair][1] + 1 if pair in self._burst else 0
+        else:
+            step = math.floor(t / ge.step_s)
         if pair not in self._burst:
             bad = bool(self._rng.random() < ge.stationary_bad)
             self._burst[pair] = (bad, step)
