@@ -1,0 +1,258 @@
+"""Headless figures of a run (matplotlib, object API, no pyplot): trajectories in the room like
+the paper's figure, per-axis errors with 3σ bands, NEES with χ² bounds (ros-outputs.md §9).
+
+Inputs are plain arrays: `truth[robot] = Track(t, pose)`, `estimates[method][robot] =
+Track(t, pose, cov)`, with poses (K, 3) = x, y, θ in `map` and covariances (K, 3, 3). Errors are
+taken at the estimate times against ground truth interpolated there (heading through the unwrapped
+angle), θ errors wrapped to (−π, π]. Colours are fixed per method so figures are comparable.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from matplotlib.figure import Figure
+from matplotlib.patches import Rectangle
+from scipy.stats import chi2
+
+COLORS = {
+    "GT": "black",
+    "DR": "tab:gray",
+    "SL": "tab:brown",
+    "CCL": "tab:blue",
+    "CCL-LM": "tab:cyan",
+    "DCL": "tab:red",
+    "DCL-LM": "tab:orange",
+    "NAIVE": "tab:purple",
+}
+_EXTRA = ("tab:green", "tab:pink", "tab:olive")
+DPI = 120
+
+
+@dataclass(frozen=True)
+class Track:
+    """t (K,) [s], pose (K, 3) = x, y, θ, optional cov (K, 3, 3)."""
+
+    t: np.ndarray
+    pose: np.ndarray
+    cov: np.ndarray | None = None
+
+
+def _color(method: str, methods: Sequence[str]) -> str:
+    if method in COLORS:
+        return COLORS[method]
+    others = [m for m in methods if m not in COLORS]
+    return _EXTRA[others.index(method) % len(_EXTRA)]
+
+
+def wrap(a: np.ndarray) -> np.ndarray:
+    """Angles to (−π, π]."""
+    return np.pi - np.mod(np.pi - a, 2 * np.pi)
+
+
+def errors(est: Track, truth: Track) -> np.ndarray:
+    """est − truth at the estimate times (K, 3), θ wrapped; NaN outside the truth's time span."""
+    th = np.unwrap(truth.pose[:, 2])
+    gt = np.column_stack([np.interp(est.t, truth.t, c) for c in (*truth.pose[:, :2].T, th)])
+    e = est.pose - gt
+    e[:, 2] = wrap(e[:, 2])
+    e[(est.t < truth.t[0]) | (est.t > truth.t[-1])] = np.nan
+    return e
+
+
+def nees(est: Track, truth: Track, dof: int = 3) -> np.ndarray:
+    """ε_k = eᵀP⁻¹e over the pose (dof 3) or the position block (dof 2)."""
+    e = errors(est, truth)[:, :dof]
+    P = est.cov[:, :dof, :dof]
+    return np.einsum("ki,ki->k", e, np.linalg.solve(P, e[..., None])[..., 0])
+
+
+def _methods(estimates: Mapping[str, Mapping[int, Track]]) -> list[str]:
+    return list(estimates)
+
+
+def plot_trajectories(
+    path: str | Path,
+    truth: Mapping[int, Track],
+    estimates: Mapping[str, Mapping[int, Track]],
+    *,
+    room: tuple[float, float, float, float] = (0.0, 0.0, 6.0, 7.0),
+    obstacles: Sequence[tuple[float, float, float, float]] = (),
+    landmarks: np.ndarray | Sequence[Sequence[float]] = (),
+    events: Mapping[int, np.ndarray] | None = None,
+) -> Figure:
+    """One panel per robot: room outline (x0, y0, x1, y1), obstacles (cx, cy, size_x, size_y),
+    landmarks (L, 2), ground truth and every method; start ○, end ×; `events[robot]` are the
+    mutual-observation times, marked on the ground truth."""
+    robots = sorted(truth)
+    methods = _methods(estimates)
+    fig = Figure(figsize=(6.0 * len(robots), 6.5), layout="constrained")
+    axes = fig.subplots(1, len(robots), squeeze=False)[0]
+    lm = np.asarray(landmarks, dtype=float).reshape(-1, 2)
+    x0, y0, x1, y1 = room
+    for ax, r in zip(axes, robots, strict=True):
+        ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, lw=2, ec="k"))
+        for cx, cy, sx, sy in obstacles:
+            ax.add_patch(Rectangle((cx - sx / 2, cy - sy / 2), sx, sy, fc="0.7", ec="k"))
+        if len(lm):
+            ax.plot(lm[:, 0], lm[:, 1], "k^", ms=9, label="landmarks")
+        g = truth[r]
+        ax.plot(g.pose[:, 0], g.pose[:, 1], "--", color=COLORS["GT"], lw=2.0, zorder=5,
+                label="ground truth")  # fmt: skip
+        ax.plot(g.pose[0, 0], g.pose[0, 1], "ko", ms=7, zorder=6, label="start")
+        ax.plot(g.pose[-1, 0], g.pose[-1, 1], "kx", ms=9, mew=2, zorder=6, label="end")
+        if events and r in events and len(events[r]):
+            ex = np.interp(events[r], g.t, g.pose[:, 0])
+            ey = np.interp(events[r], g.t, g.pose[:, 1])
+            ax.plot(ex, ey, "o", mfc="none", mec="tab:green", mew=2, ms=9, zorder=7,
+                    label="mutual observation")  # fmt: skip
+        for m in methods:
+            if r not in estimates[m]:
+                continue
+            p = estimates[m][r].pose
+            c = _color(m, methods)
+            ax.plot(p[:, 0], p[:, 1], color=c, lw=1.3, label=m)
+            ax.plot(p[0, 0], p[0, 1], "o", color=c, ms=5)
+            ax.plot(p[-1, 0], p[-1, 1], "x", color=c, ms=7, mew=2)
+        ax.set_aspect("equal")
+        pad = 0.3
+        ax.set_xlim(x0 - pad, x1 + pad)
+        ax.set_ylim(y0 - pad, y1 + pad)
+        ax.set_xlabel("x [m] (map)")
+        ax.set_ylabel("y [m] (map)")
+        ax.set_title(f"Robot {r}")
+        ax.grid(alpha=0.3)
+    _legend(axes)
+    fig.savefig(path, dpi=DPI)
+    return fig
+
+
+def _legend(axes: Sequence) -> None:
+    """One legend beside the last panel with every label of every panel, once."""
+    seen: dict[str, object] = {}
+    for ax in axes:
+        for h, lab in zip(*ax.get_legend_handles_labels(), strict=True):
+            seen.setdefault(lab, h)
+    axes[-1].legend(seen.values(), seen.keys(), loc="upper left", bbox_to_anchor=(1.01, 1.0),
+                    fontsize=9)  # fmt: skip
+
+
+def plot_errors(
+    path: str | Path,
+    robot: int,
+    truth: Track,
+    estimates: Mapping[str, Track],
+) -> Figure:
+    """Rows x, y, θ; one column per method: e(t) with ±3σ from the filter; titles give the RMSE
+    and the fraction of epochs inside ±3σ."""
+    methods = list(estimates)
+    fig = Figure(figsize=(2.8 * len(methods) + 1.0, 7.0), layout="constrained")
+    axes = fig.subplots(3, len(methods), squeeze=False, sharex=True, sharey="row")
+    units = ("m", "m", "rad")
+    for j, m in enumerate(methods):
+        est = estimates[m]
+        e = errors(est, truth)
+        sig = None if est.cov is None else np.sqrt(np.diagonal(est.cov, axis1=1, axis2=2))
+        c = _color(m, methods)
+        for i, name in enumerate("xyθ"):
+            ax = axes[i, j]
+            ok = np.isfinite(e[:, i])
+            rmse = float(np.sqrt(np.mean(e[ok, i] ** 2))) if ok.any() else float("nan")
+            label = f"RMSE {rmse:.3f} {units[i]}"
+            if sig is not None:
+                ax.fill_between(est.t, -3 * sig[:, i], 3 * sig[:, i], color=c, alpha=0.2, lw=0)
+                inside = float(np.mean(np.abs(e[ok, i]) <= 3 * sig[ok, i])) if ok.any() else 0.0
+                label += f", {100 * inside:.0f} % in ±3σ"
+            ax.plot(est.t, e[:, i], color=c, lw=1.0)
+            ax.axhline(0.0, color="k", lw=0.6)
+            ax.text(0.02, 0.97, label, transform=ax.transAxes, va="top", fontsize=9,
+                    bbox={"fc": "white", "alpha": 0.8, "lw": 0})  # fmt: skip
+            if i == 0:
+                ax.set_title(m, fontsize=12, color=c)
+            ax.grid(alpha=0.3)
+            if j == 0:
+                ax.set_ylabel(f"e_{name} [{units[i]}]")
+            if i == 2:
+                ax.set_xlabel("t [s]")
+    fig.suptitle(f"Robot {robot}: estimate − ground truth, shaded ±3σ (filter)")
+    fig.savefig(path, dpi=DPI)
+    return fig
+
+
+def nees_bounds(dof: int, n_runs: int = 1) -> tuple[float, float]:
+    """Two-sided 95 % interval of the (average over n_runs) NEES (estimation.md §7.3)."""
+    lo, hi = chi2.ppf([0.025, 0.975], n_runs * dof) / n_runs
+    return float(lo), float(hi)
+
+
+def plot_nees(
+    path: str | Path,
+    truth: Mapping[int, Track],
+    estimates: Mapping[str, Mapping[int, Track]],
+    *,
+    dof: int = 3,
+    n_runs: int = 1,
+    nees_values: Mapping[str, Mapping[int, tuple[np.ndarray, np.ndarray]]] | None = None,
+) -> Figure:
+    """One panel per robot, NEES of every method with a covariance (log scale), the one-sided 95 %
+    line χ²_n(0.95) and, for n_runs > 1 (ANEES over Monte Carlo runs, pass `nees_values[method]
+    [robot] = (t, ε̄)`), the two-sided bounds."""
+    robots = sorted(truth)
+    methods = _methods(estimates)
+    fig = Figure(figsize=(6.5 * len(robots), 4.5), layout="constrained")
+    axes = fig.subplots(1, len(robots), squeeze=False, sharey=True)[0]
+    one_sided = float(chi2.ppf(0.95, dof))
+    for ax, r in zip(axes, robots, strict=True):
+        for m in methods:
+            if nees_values is not None and r in nees_values.get(m, {}):
+                t, eps = nees_values[m][r]
+            elif r in estimates[m] and estimates[m][r].cov is not None:
+                t, eps = estimates[m][r].t, nees(estimates[m][r], truth[r], dof)
+            else:
+                continue
+            ax.plot(t, eps, color=_color(m, methods), lw=1.0, label=m)
+        if n_runs == 1:
+            ax.axhline(
+                one_sided,
+                color="k",
+                ls="--",
+                lw=1,
+                label=rf"$\chi^2_{dof}(0.95)$ = {one_sided:.2f}",
+            )
+        else:
+            lo, hi = nees_bounds(dof, n_runs)
+            for b in (lo, hi):
+                ax.axhline(b, color="k", ls="--", lw=1)
+            ax.axhspan(lo, hi, color="k", alpha=0.07, label=f"95 % bounds, {n_runs} runs")
+        ax.axhline(dof, color="k", lw=0.6, label=f"expected = {dof}")
+        ax.set_yscale("log")
+        ax.set_xlabel("t [s]")
+        ax.set_ylabel("ANEES" if n_runs > 1 else f"NEES (n = {dof})")
+        ax.set_title(f"Robot {r}")
+        ax.grid(alpha=0.3, which="both")
+    _legend(axes)
+    fig.savefig(path, dpi=DPI)
+    return fig
+
+
+def save_all(
+    out_dir: str | Path,
+    truth: Mapping[int, Track],
+    estimates: Mapping[str, Mapping[int, Track]],
+    **room_kwargs: object,
+) -> list[Path]:
+    """trajectories.png, errors_robotN.png per robot and nees.png in `out_dir`."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = [out / "trajectories.png"]
+    plot_trajectories(paths[0], truth, estimates, **room_kwargs)  # type: ignore[arg-type]
+    for r in sorted(truth):
+        p = out / f"errors_robot{r}.png"
+        plot_errors(p, r, truth[r], {m: e[r] for m, e in estimates.items() if r in e})
+        paths.append(p)
+    paths.append(out / "nees.png")
+    plot_nees(paths[-1], truth, estimates)
+    return paths
