@@ -11,6 +11,7 @@ from dcl_hil.eval.errors import OutputExistsError
 from dcl_hil.eval.paper import PAPER_TABLE_I, TABLE_I_METHODS, TABLE_I_METRICS
 from dcl_hil.eval.report import (
     claims,
+    comm_section,
     consistency,
     link_figures,
     ordered_methods,
@@ -134,3 +135,21 @@ def test_text_and_markdown_reports(tmp_path) -> None:
     assert path.read_text() == md
     with pytest.raises(OutputExistsError):
         write_table_md(path, metrics)
+
+
+def test_comm_section_from_link_stats() -> None:
+    from dcl_hil.link import InMemoryLink
+
+    link = InMemoryLink({"loss": 0.5}, seed=1)
+    for k in range(100):
+        link.send(1, 2, bytes(232), k * 0.2)
+    link.deliver(100.0)
+    comm = comm_section({"DCL": link.stats}, 20.0, broadcast_robots=2, broadcast_rate_hz=6.0,
+                        broadcast_message_bytes=114)  # fmt: skip
+    metrics = {"methods": {}, "comm": comm}
+    row = next(ln for ln in link_figures(metrics).splitlines() if ln.startswith("DCL "))
+    s = link.stats.total()
+    assert row.split()[1:6] == [
+        "100", str(s.delivered_msgs), str(100 - s.delivered_msgs), "23200", "1160.0",
+    ]  # fmt: skip
+    assert f"{100 * (1 - 1160 / 1368):.1f} %" in row

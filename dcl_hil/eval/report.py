@@ -121,6 +121,29 @@ def _comm_methods(comm: Mapping[str, Any]) -> dict[str, Mapping[str, Any]]:
     return {k: v for k, v in comm.items() if isinstance(v, Mapping) and "offered_bytes" in v}
 
 
+def comm_section(
+    link_stats: Mapping[str, Any],
+    duration_s: float,
+    *,
+    broadcast_robots: int,
+    broadcast_rate_hz: float,
+    broadcast_message_bytes: int,
+) -> dict[str, Any]:
+    """Build metrics['comm'] from each method's link counters (`LinkStats` or its `as_dict()`);
+    the baseline is every robot broadcasting (x, P) of `broadcast_message_bytes` at the rate."""
+    return {
+        "duration_s": float(duration_s),
+        "methods": {
+            m: s.as_dict() if hasattr(s, "as_dict") else dict(s) for m, s in link_stats.items()
+        },
+        "broadcast": {
+            "robots": int(broadcast_robots),
+            "rate_hz": float(broadcast_rate_hz),
+            "message_bytes": int(broadcast_message_bytes),
+        },
+    }
+
+
 def broadcast_rate(comm: Mapping[str, Any]) -> float | None:
     """Bytes/s of the continuous-broadcast baseline: robots × rate × message size."""
     b = comm.get("broadcast")
