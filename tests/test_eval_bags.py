@@ -25,7 +25,8 @@ N_BEAMS = 400
 
 
 def _scan(t0: float, seed: int) -> Scan:
-    # A CW device: device angle 0 → 2π in measurement order, φ_ROS = π − θ_device (rplidar_ros).
+    # A CW device: device angle 0 → 2π in measurement order; φ = π − θ_device here (any CCW
+    # convention: the bag sorts by angle). Quality in the SDK's HQ convention (6-bit << 2).
     rng = np.random.default_rng(seed)
     theta_dev = np.arange(N_BEAMS) * 2 * np.pi / N_BEAMS
     rng_m = rng.uniform(0.2, 6.0, N_BEAMS)
@@ -35,7 +36,7 @@ def _scan(t0: float, seed: int) -> Scan:
         stamp=float(t[-1]),
         angle=np.pi - theta_dev,
         range=rng_m,
-        quality=rng.integers(0, 64, N_BEAMS),
+        quality=rng.integers(0, 64, N_BEAMS) << 2,
         t=t,
     )
 
@@ -209,7 +210,8 @@ def test_scan_is_filled_as_rplidar_ros_does(run_bag) -> None:
     np.testing.assert_array_equal(ranges, expected)
     assert np.isposinf(ranges).sum() == (src.range == 0).sum() > 0
     np.testing.assert_array_equal(
-        np.asarray(scan.intensities), src.quality[::-1].astype(np.float32)
+        np.asarray(scan.intensities),
+        (src.quality >> 2)[::-1],  # rplidar_ros: quality >> 2
     )
     assert scan.angle_min == pytest.approx(src.angle.min(), abs=1e-6)
     assert scan.angle_max == pytest.approx(src.angle.max(), abs=1e-6)
@@ -235,3 +237,20 @@ def test_pose_topic_names_and_shape_checks() -> None:
     assert pose_topic(3, "DCL-LM") == "/robot3/pose/dcl_lm"
     with pytest.raises(ValueError, match="shape"):
         Trajectory(t=np.zeros(3), pose=np.zeros((3, 2)))
+
+
+def test_scan_wrapping_at_minus_pi_is_sorted(tmp_path) -> None:
+    # The project's driver gives φ = −θ_device wrapped to [−π, π): the revolution wraps mid-scan.
+    theta = np.arange(N_BEAMS) * 2 * np.pi / N_BEAMS + 0.001
+    phi = (np.pi - theta) % (2 * np.pi) - np.pi
+    scan = Scan(stamp=0.1, angle=phi, range=1.0 + theta, quality=np.full(N_BEAMS, 188),
+                t=0.1 + np.arange(N_BEAMS) * 2.5e-4)  # fmt: skip
+    from dcl_hil.eval.bags import laser_scan
+
+    msg = laser_scan(scan, frame_id="robot1/laser", range_min=0.15, range_max=12.0)
+    beams = msg.angle_min + np.arange(N_BEAMS) * msg.angle_increment
+    order = np.argsort(phi)
+    np.testing.assert_allclose(beams, phi[order], atol=1e-9)
+    np.testing.assert_allclose(msg.ranges, (1.0 + theta)[order].astype(np.float32))
+    assert msg.angle_min == pytest.approx(-np.pi, abs=0.02)
+    assert np.all(msg.intensities == 47)

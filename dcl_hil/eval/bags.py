@@ -167,11 +167,16 @@ def laser_scan(scan: Scan, *, frame_id: str, range_min: float, range_max: float)
     Points are put in increasing CCW angle (rplidar_ros reverses the CW device order the same
     way), angle_min/max are the first/last angles and angle_increment = (max − min)/(N − 1): the
     real, slightly uneven spacing is approximated as uniform, as rplidar_ros does. A range of 0
-    (no return) becomes +inf (REP 117). Intensities are `Scan.quality` as given (rplidar_ros
-    publishes the protocol's 6-bit quality, SDK quality >> 2). The stamp is the first measured
-    point's time (REP: first ray; rplidar_ros ROS 1 stamps just before the grab),
-    time_increment = measured span/(N − 1) and scan_time = the revolution period from
-    `Scan.frequency_hz` (both non-zero, so de-skewing consumers work).
+    (no return) becomes +inf (REP 117). Intensities are `Scan.quality >> 2`: the driver keeps the
+    SDK's HQ quality convention (6-bit quality << 2), and rplidar_ros publishes quality >> 2.
+    The stamp is the first measured point's time (REP: first ray; rplidar_ros ROS 1 stamps just
+    before the grab), time_increment = measured span/(N − 1) and scan_time = the revolution
+    period from `Scan.frequency_hz` (both non-zero, so de-skewing consumers work).
+
+    One documented difference: angles are `Scan.angle` as the driver gives them (REP 103, device
+    0° along +x of robotN/laser, i.e. φ = −θ_device), whereas rplidar_ros publishes
+    φ = π − θ_device (device 0° along −x). The base_link → laser mount in /tf_static must be
+    given for the driver's convention.
     """
     n = len(scan.angle)
     order = np.argsort(scan.angle, kind="stable")
@@ -190,7 +195,7 @@ def laser_scan(scan: Scan, *, frame_id: str, range_min: float, range_max: float)
         range_min=range_min,
         range_max=range_max,
         ranges=np.where(r > 0.0, r, np.inf).astype(np.float32),
-        intensities=np.asarray(scan.quality, dtype=np.float32)[order],
+        intensities=(np.asarray(scan.quality, dtype=np.int64)[order] >> 2).astype(np.float32),
     )
 
 
