@@ -254,3 +254,17 @@ def test_scan_wrapping_at_minus_pi_is_sorted(tmp_path) -> None:
     np.testing.assert_allclose(msg.ranges, (1.0 + theta)[order].astype(np.float32))
     assert msg.angle_min == pytest.approx(-np.pi, abs=0.02)
     assert np.all(msg.intensities == 47)
+
+
+def test_link_packets_are_recorded_raw(tmp_path) -> None:
+    rec = RobotRecord(robot=1, ground_truth=_traj(np.array([0.0, 1.0]), 0.0, with_cov=False))
+    packets = [(0.5, 1, 2, bytes(range(40))), (0.7, 2, 1, b"\x01\x02"), (0.9, 1, 2, b"")]
+    counts = write_run_bag(tmp_path / "run", [rec, RobotRecord(robot=2)], link_packets=packets)
+    assert counts["/link/robot1_to_robot2"] == 2 and counts["/link/robot2_to_robot1"] == 1
+    *_, msgs = _read(tmp_path / "run")
+    got = msgs["/link/robot1_to_robot2"]
+    assert [lt for lt, *_ in got] == [500_000_000, 900_000_000]
+    assert bytes(got[0][1].data) == bytes(range(40))
+    assert got[0][1].layout.dim[0].label == "robot1->robot2"
+    assert got[0][2] == "std_msgs/msg/UInt8MultiArray"
+    assert bytes(msgs["/link/robot2_to_robot1"][0][1].data) == b"\x01\x02"

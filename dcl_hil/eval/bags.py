@@ -9,6 +9,7 @@ Topics and frames follow ros-outputs.md §5 and REP 105 (one shared `map`, per-r
     /robotN/ground_truth    nav_msgs/msg/Odometry            map → robotN/base_link
     /tf                     tf2_msgs/msg/TFMessage           odom → base_link; map → odom (1 method)
     /tf_static              tf2_msgs/msg/TFMessage           base_link → laser (transient local)
+    /link/robotS_to_robotD  std_msgs/msg/UInt8MultiArray     raw inter-robot payloads (optional)
 
 <method> is the method name in lower case with '-' → '_' (ROS names allow no '-'): DCL-LM →
 /robot1/pose/dcl_lm. Stamps are integer nanoseconds of the run clock, and every message's bag log
@@ -70,6 +71,9 @@ TransformStamped = _T["geometry_msgs/msg/TransformStamped"]
 TFMessage = _T["tf2_msgs/msg/TFMessage"]
 Odometry = _T["nav_msgs/msg/Odometry"]
 LaserScan = _T["sensor_msgs/msg/LaserScan"]
+UInt8MultiArray = _T["std_msgs/msg/UInt8MultiArray"]
+MultiArrayLayout = _T["std_msgs/msg/MultiArrayLayout"]
+MultiArrayDimension = _T["std_msgs/msg/MultiArrayDimension"]
 
 
 class BagExistsError(OutputExistsError):
@@ -112,6 +116,10 @@ class RobotRecord:
 
 def pose_topic(robot: int, method: str) -> str:
     return f"/robot{robot}/pose/{method.lower().replace('-', '_')}"
+
+
+def link_topic(src: int, dst: int) -> str:
+    return f"/link/robot{src}_to_robot{dst}"
 
 
 def frames(robot: int) -> dict[str, str]:
@@ -210,7 +218,9 @@ def map_to_odom(pose_map: np.ndarray, pose_odom: np.ndarray) -> tuple[float, flo
 
 class RunBagWriter:
     """Streaming writer: every connection is added on open; `/tf_static` (one base_link → laser
-    per robot) is written with the stamp of the first message. Use as a context manager."""
+    per robot) is written with the stamp of the first message. Use as a context manager.
+    With `record_link`, one /link topic per ordered robot pair carries the raw payloads
+    (log time = send time), so the inter-robot traffic can be replayed or plotted."""
 
     def __init__(
         self,
@@ -221,8 +231,10 @@ class RunBagWriter:
         laser_mounts: Mapping[int, tuple[float, float, float]] | None = None,
         range_min: float = 0.15,
         range_max: float = 12.0,
+        record_link: bool = False,
     ) -> None:
         self.path = Path(path)
+        self.record_link = record_link
         self.robots = tuple(robots)
         self.methods = tuple(methods)
         self.laser_mounts = {r: (0.0, 0.0, 0.0) for r in self.robots} | dict(laser_mounts or {})
@@ -249,6 +261,11 @@ class RunBagWriter:
                 self._add(pose_topic(r, m), PoseWithCovarianceStamped)
         self._add("/tf", TFMessage)
         self._add("/tf_static", TFMessage, qos=(TF_STATIC_QOS,))
+        if self.record_link:
+            for s in self.robots:
+                for d in self.robots:
+                    if s != d:
+                        self._add(link_topic(s, d), UInt8MultiArray)
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -328,6 +345,16 @@ class RunBagWriter:
         msg = PoseWithCovarianceStamped(header=_header(ns, "map"), pose=_pose_cov(pose, cov))
         self._write(pose_topic(robot, method), ns, msg)
 
+    def link_packet(self, t: float, src: int, dst: int, payload: bytes) -> None:
+        """A raw inter-robot payload as sent at t (needs `record_link=True`)."""
+        n = len(payload)
+        dim = MultiArrayDimension(label=f"robot{src}->robot{dst}", size=n, stride=n)
+        msg = UInt8MultiArray(
+            layout=MultiArrayLayout(dim=[dim], data_offset=0),
+            data=np.frombuffer(bytes(payload), dtype=np.uint8),
+        )
+        self._write(link_topic(src, dst), to_ns(t), msg)
+
     def map_odom(self, robot: int, t: float, pose_map: np.ndarray, pose_odom: np.ndarray) -> None:
         """/tf map → robotN/odom from one estimator's map pose and the odometry pose at t."""
         ns, f = to_ns(t), frames(robot)
@@ -349,8 +376,11 @@ def write_run_bag(
     tf_method: str | None = "DCL",
     range_min: float = 0.15,
     range_max: float = 12.0,
+    link_packets: Sequence[tuple[float, int, int, bytes]] | None = None,
 ) -> dict[str, int]:
     """Write a whole run in stamp order; return the message count per topic.
+
+    `link_packets` (send time, src, dst, payload), if given, go on the /link topics.
 
     `tf_method` is the one estimator whose map → odom goes on /tf (a frame has one parent); it is
     computed at that method's estimate times lying within the odometry's time span, with the
@@ -369,7 +399,10 @@ def write_run_bag(
         laser_mounts={rec.robot: rec.laser_mount for rec in records},
         range_min=range_min,
         range_max=range_max,
+        record_link=link_packets is not None,
     ) as bag:
+        for t, src, dst, payload in link_packets or ():
+            add(t, 5, bag.link_packet, t, src, dst, payload)
         for rec in records:
             r = rec.robot
             for s in rec.scans:
