@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from dcl_hil.errors import ConfigError
-from dcl_hil.link import PRESETS, BurstLoss, InMemoryLink, LinkConfig, link_config
+from dcl_hil.link import PRESETS, BurstLoss, InMemoryLink, LinkConfig, RecordingLink, link_config
 
 
 def _send_many(link: InMemoryLink, n: int, dt: float, size: int = 10, src: int = 1, dst: int = 2):
@@ -203,3 +203,12 @@ def test_per_message_chain_and_scenario_link_model() -> None:
         p_good_to_bad=0.0, p_bad_to_good=1.0, loss_in_bad=1.0), "bandwidth": 0.0})  # fmt: skip
     cfg = LinkConfig.from_scenario(no_burst)
     assert cfg.burst_loss is None and cfg.bandwidth_bps is None
+
+
+def test_recording_link_keeps_what_was_offered() -> None:
+    link = RecordingLink(InMemoryLink(LinkConfig(outages=((1.0, 2.0),))))
+    link.send(1, 2, b"a", 0.5)
+    link.send(2, 1, bytearray(b"bc"), 1.5)  # dropped by the outage, still recorded
+    assert link.sent == [(0.5, 1, 2, b"a"), (1.5, 2, 1, b"bc")]
+    assert link.deliver(3.0) == [(0.5, 1, 2, b"a")]
+    assert link.stats[(2, 1)].dropped_msgs["outage"] == 1

@@ -12,6 +12,7 @@ from typing import Protocol
 
 from dcl_hil.link.config import PRESETS, BurstLoss, LinkConfig, link_config, preset
 from dcl_hil.link.memory import Delivery, InMemoryLink
+from dcl_hil.link.recording import RecordingLink
 from dcl_hil.link.stats import DROP_REASONS, DirectionStats, LinkStats
 
 
@@ -33,6 +34,7 @@ __all__ = [
     "Link",
     "LinkConfig",
     "LinkStats",
+    "RecordingLink",
     "link_config",
     "preset",
 ]
