@@ -106,3 +106,18 @@ def test_loopback_endpoints_and_bad_endpoint() -> None:
     )
     with pytest.raises(ConfigError, match=r"link\.zenoh\.connect"):
         ZenohLink([1], connect=["127.0.0.1:7447"])
+
+
+@pytest.mark.realtime
+def test_robots_in_one_process_reach_each_other_without_endpoints() -> None:
+    with (
+        ZenohLink([1, 2], impairment={"outages": [[0.0, 1e12]]}) as blocked,
+        ZenohLink([3, 4]) as link,
+    ):
+        link.send(3, 4, b"hi", time.monotonic())
+        blocked.send(1, 2, b"lost", time.monotonic())
+        got = _wait_for(link, 1, 5.0)
+        assert [(s, d, p) for _, s, d, p in got] == [(3, 4, b"hi")]
+        time.sleep(0.2)
+        assert blocked.deliver(time.monotonic()) == []
+        assert blocked.impairment.stats[(1, 2)].dropped_msgs["outage"] == 1
