@@ -37,7 +37,10 @@ from rosbags.typesys import Stores, get_typestore
 
 from dcl_hil.errors import DclHilError
 from dcl_hil.eval.errors import OutputExistsError
+from dcl_hil.eval.trajectory import Trajectory
 from dcl_hil.samples import Scan
+
+__all__ = ["BagExistsError", "RobotRecord", "RunBagWriter", "Trajectory", "write_run_bag"]
 
 TYPESTORE = get_typestore(Stores.ROS2_HUMBLE)
 UNKNOWN_VARIANCE = 1e6
@@ -78,26 +81,6 @@ MultiArrayDimension = _T["std_msgs/msg/MultiArrayDimension"]
 
 class BagExistsError(OutputExistsError):
     """The output bag exists already: bags are never overwritten."""
-
-
-@dataclass(frozen=True)
-class Trajectory:
-    """Planar poses over time: t (K,) [s], pose (K, 3) = x, y, θ, optional cov (K, 3, 3) and
-    twist (K, 2) = v [m/s], ω [rad/s] in the body frame."""
-
-    t: np.ndarray
-    pose: np.ndarray
-    cov: np.ndarray | None = None
-    twist: np.ndarray | None = None
-
-    def __post_init__(self) -> None:
-        k = len(self.t)
-        if np.shape(self.pose) != (k, 3):
-            raise ValueError(f"pose must have shape ({k}, 3), got {np.shape(self.pose)}")
-        if self.cov is not None and np.shape(self.cov) != (k, 3, 3):
-            raise ValueError(f"cov must have shape ({k}, 3, 3), got {np.shape(self.cov)}")
-        if self.twist is not None and np.shape(self.twist) != (k, 2):
-            raise ValueError(f"twist must have shape ({k}, 2), got {np.shape(self.twist)}")
 
 
 @dataclass(frozen=True)

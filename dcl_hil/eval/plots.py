@@ -1,22 +1,24 @@
 """Headless figures of a run (matplotlib, object API, no pyplot): trajectories in the room like
 the paper's figure, per-axis errors with 3σ bands, NEES with χ² bounds (ros-outputs.md §9).
 
-Inputs are plain arrays: `truth[robot] = Track(t, pose)`, `estimates[method][robot] =
-Track(t, pose, cov)`, with poses (K, 3) = x, y, θ in `map` and covariances (K, 3, 3). Errors are
-taken at the estimate times against ground truth interpolated there (heading through the unwrapped
-angle), θ errors wrapped to (−π, π]. Colours are fixed per method so figures are comparable.
+Inputs are plain arrays: `truth[robot] = Trajectory(t, pose)`, `estimates[method][robot] =
+Trajectory(t, pose, cov)` (`Track` here is the same class), with poses (K, 3) = x, y, θ in `map`
+and covariances (K, 3, 3). Errors are taken at the estimate times against ground truth
+interpolated there (heading through the unwrapped angle), θ errors wrapped to (−π, π]. Colours
+are fixed per method so figures are comparable.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 from scipy.stats import chi2
+
+from dcl_hil.eval.trajectory import Trajectory as Track
 
 COLORS = {
     "GT": "black",
@@ -30,15 +32,6 @@ COLORS = {
 }
 _EXTRA = ("tab:green", "tab:pink", "tab:olive")
 DPI = 120
-
-
-@dataclass(frozen=True)
-class Track:
-    """t (K,) [s], pose (K, 3) = x, y, θ, optional cov (K, 3, 3)."""
-
-    t: np.ndarray
-    pose: np.ndarray
-    cov: np.ndarray | None = None
 
 
 def _color(method: str, methods: Sequence[str]) -> str:
