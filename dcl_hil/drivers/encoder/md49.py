@@ -1,0 +1,271 @@
+"""Host driver for the Devantech MD49 board: encoder polling, speed commands, configuration.
+
+The port is a pyserial URL (`/dev/ttyUSB0`, `rfc2217://127.0.0.1:P`, a pty path, `loop://`) opened
+with `serial.serial_for_url`, or an already open port object with the pyserial subset
+(`read/write/in_waiting/reset_input_buffer/close`), e.g. `dcl_hil.transport.WirePort`.
+
+One poll: flush stale input (counted as rejected: a late reply would otherwise shift every later
+reading undetectably) → write `00 25` → read exactly 8 bytes → decode `>ii`. A short read is a
+miss, never a partial decode; misses are retried, then the port is reopened, then `EncoderTimeout`.
+
+Times come from `clock` (default `time.monotonic`). A sample's `stamp` is the arrival of its last
+byte (`port.last_arrival_time()` when the port offers it, else `clock()` after the read);
+`device_time` is the estimated latch: request write time + request wire time (the board latches when
+the command byte completes). Two ways to use it:
+
+- blocking: `read_encoders()`, `samples(n)` (paced at `rate_hz` with `sleep`);
+- lockstep, non-blocking: `start_read_encoders()` then `collect()` each step, which returns the
+  sample once its bytes are in, None before; it never advances any clock.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import serial
+
+from dcl_hil.drivers.encoder import md49_protocol as p
+from dcl_hil.drivers.encoder.emg49 import DISCONTINUITY
+from dcl_hil.drivers.encoder.errors import EncoderDisconnected, EncoderTimeout
+from dcl_hil.samples import WheelTicks
+from dcl_hil.transport.uart import byte_time
+
+CHECK = "check the 24 V supply, the TX/RX wiring and the baud jumper (38400 fitted, 9600 removed)"
+
+
+class MD49:
+    """One MD49 board. Motor 1 is reported as `WheelTicks.left`, motor 2 as `.right`."""
+
+    def __init__(
+        self,
+        port: str | Any,
+        *,
+        baudrate: int = 38400,
+        timeout: float = 0.05,
+        rate_hz: float = 6.0,
+        retries: int = 2,
+        reopen_attempts: int = 3,
+        backoff: float = 0.1,
+        clock: Callable[[], float] = time.monotonic,
+        sleep: Callable[[float], None] = time.sleep,
+    ) -> None:
+        if rate_hz <= 0:
+            raise ValueError(f"rate_hz must be > 0, got {rate_hz!r}")
+        self.url = port if isinstance(port, str) else getattr(port, "name", repr(port))
+        self.baudrate = baudrate
+        self.timeout = timeout
+        self.period = 1.0 / rate_hz
+        self.retries = retries
+        self.reopen_attempts = reopen_attempts
+        self.backoff = backoff
+        self.clock = clock
+        self.sleep = sleep
+        self.reader = p.ReplyReader()
+        self.reconnects = 0
+        self.mode = 0
+        self._deadline = float("inf")
+        self._rebaseline = True
+        self._owns_port = isinstance(port, str)
+        self._port = self._open() if self._owns_port else port
+
+    # -- lifecycle ------------------------------------------------------------------------------
+    def _open(self) -> Any:
+        return serial.serial_for_url(self.url, baudrate=self.baudrate, timeout=self.timeout)
+
+    def reopen(self) -> None:
+        """Close and reopen the port with growing back-off; the next sample re-baselines."""
+        last: Exception | None = None
+        for attempt in range(self.reopen_attempts):
+            try:
+                self._port.close()
+            except (OSError, serial.SerialException):
+                pass
+            self.sleep(self.backoff * (attempt + 1))
+            try:
+                if self._owns_port:
+                    self._port = self._open()
+                else:
+                    self._port.open()
+                self.reconnects += 1
+                self._rebaseline = True
+                self.reader.abandon()
+                return
+            except (OSError, serial.SerialException) as exc:
+                last = exc
+        raise EncoderDisconnected(
+            f"MD49 on {self.url}: could not reopen after {self.reopen_attempts} attempts "
+            f"({last}); check the cable/USB adapter and that no other program holds the port"
+        )
+
+    def close(self) -> None:
+        self._port.close()
+
+    def __enter__(self) -> MD49:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- blocking requests ----------------------------------------------------------------------
+    def read_encoders(self) -> WheelTicks:
+        """Both counters latched together (GET ENCODERS), with retries and reopen on failure."""
+        reply = self._transact(p.Command.GET_ENCODERS)
+        return self._ticks(reply)
+
+    def samples(self, count: int | None = None) -> Iterator[WheelTicks]:
+        """Poll at `rate_hz` (sleeping between polls), `count` samples or forever."""
+        n = 0
+        next_t = self.clock()
+        while count is None or n < count:
+            yield self.read_encoders()
+            n += 1
+            next_t += self.period
+            delay = next_t - self.clock()
+            if delay > 0:
+                self.sleep(delay)
+            else:
+                next_t = self.clock()  # fell behind: do not burst to catch up
+
+    def get(self, command: p.Command) -> int | tuple[int, ...]:
+        """Any GET command's decoded value (see `md49_protocol.decode_reply`)."""
+        return self._transact(p.Command(command)).value
+
+    def volts(self) -> int:
+        return int(self.get(p.Command.GET_VOLTS))  # type: ignore[arg-type]
+
+    def currents(self) -> tuple[float, float]:
+        """(motor 1, motor 2) current [A]; both scaled alike (the byte is 10 × A)."""
+        _, c1, c2 = self.get(p.Command.GET_VI)  # type: ignore[misc]
+        return c1 / 10.0, c2 / 10.0
+
+    def error(self) -> int:
+        """The error byte (`md49_protocol.ERR_*` bits)."""
+        return int(self.get(p.Command.GET_ERROR))  # type: ignore[arg-type]
+
+    def version(self) -> int:
+        return int(self.get(p.Command.GET_VERSION))  # type: ignore[arg-type]
+
+    def speeds(self) -> tuple[int, int]:
+        """(speed 1, speed 2/turn) setpoints in the current mode's reading."""
+        s1 = self.get(p.Command.GET_SPEED_1)
+        s2 = self.get(p.Command.GET_SPEED_2)
+        return p.speed_value(int(s1), self.mode), p.speed_value(int(s2), self.mode)  # type: ignore[arg-type]
+
+    # -- SET commands (no reply) ----------------------------------------------------------------
+    def set_speeds(self, speed1: int, speed2: int) -> None:
+        """Motor 1 and motor 2 (or speed and turn in modes 2/3) in the current mode's encoding.
+
+        Re-send every cycle: the board stops the motors after 2 s without commands.
+        """
+        b1, b2 = p.speed_byte(speed1, self.mode), p.speed_byte(speed2, self.mode)
+        self._write(p.encode(p.Command.SET_SPEED_1, b1) + p.encode(p.Command.SET_SPEED_2_TURN, b2))
+
+    def set_mode(self, mode: int) -> None:
+        if mode not in (0, 1, 2, 3):
+            raise ValueError(f"MD49 mode must be 0..3, got {mode!r}")
+        self._write(p.encode(p.Command.SET_MODE, mode))
+        self.mode = mode
+
+    def set_acceleration(self, accel: int) -> None:
+        if not 1 <= accel <= 10:
+            raise ValueError(f"MD49 acceleration must be 1..10, got {accel!r}")
+        self._write(p.encode(p.Command.SET_ACCELERATION, accel))
+
+    def reset_encoders(self) -> None:
+        """Zero both counters; the next sample re-baselines instead of producing a delta."""
+        self._write(p.encode(p.Command.RESET_ENCODERS))
+        self._rebaseline = True
+
+    def set_regulator(self, enabled: bool) -> None:
+        cmd = p.Command.ENABLE_REGULATOR if enabled else p.Command.DISABLE_REGULATOR
+        self._write(p.encode(cmd))
+
+    def set_timeout(self, enabled: bool) -> None:
+        self._write(p.encode(p.Command.ENABLE_TIMEOUT if enabled else p.Command.DISABLE_TIMEOUT))
+
+    # -- lockstep, non-blocking -----------------------------------------------------------------
+    def start_read_encoders(self) -> None:
+        """Flush and write GET ENCODERS; `collect()` returns the sample when it has arrived."""
+        if self.reader.pending is not None:
+            self.reader.abandon()
+        self._flush()
+        t = self.clock()
+        self._write(self.reader.request(p.Command.GET_ENCODERS, t))
+        self._deadline = t + self.timeout
+
+    def collect(self) -> WheelTicks | None:
+        """The pending poll's sample if all 8 bytes are in; None if not yet or if it timed out
+        (then the miss is counted in `reader.misses` and no poll is pending)."""
+        if self.reader.pending is None:
+            return None
+        waiting = self._port.in_waiting
+        if waiting:
+            data = self._port.read(waiting)
+            self.reader.receive_data(data, self._arrival())
+        reply = self.reader.next_reply()
+        if reply is not None:
+            return self._ticks(reply)
+        if self.clock() >= self._deadline:
+            self.reader.abandon()
+        return None
+
+    @property
+    def pending(self) -> bool:
+        return self.reader.pending is not None
+
+    # -- internals ------------------------------------------------------------------------------
+    def _transact(self, command: p.Command) -> p.Reply:
+        size = p.REPLY_LENGTH[command]
+        for round_ in range(self.reopen_attempts + 1):
+            if round_:
+                self.reopen()
+            try:
+                for _ in range(self.retries + 1):
+                    self._flush()
+                    self._write(self.reader.request(command, self.clock()))
+                    data = self._port.read(size)
+                    self.reader.receive_data(data, self._arrival())
+                    reply = self.reader.next_reply()
+                    if reply is not None:
+                        return reply
+                    self.reader.abandon()
+            except serial.SerialException:
+                self.reader.abandon()
+        raise EncoderTimeout(
+            f"MD49 on {self.url} at {self.baudrate} baud: no complete {command.name} reply "
+            f"within {self.timeout} s ({self.retries + 1} tries, {self.reopen_attempts} reopens); "
+            f"{CHECK}"
+        )
+
+    def _ticks(self, reply: p.Reply) -> WheelTicks:
+        latch = reply.t_request + p.request_length(reply.command) * byte_time(self.baudrate)
+        left, right = reply.value  # type: ignore[misc]
+        flags = DISCONTINUITY if self._rebaseline else 0
+        self._rebaseline = False
+        return WheelTicks(
+            stamp=reply.t_arrival,
+            left=left,
+            right=right,
+            counter_bits=32,
+            device_time=latch,
+            flags=flags,
+        )
+
+    def _flush(self) -> None:
+        stale = self._port.in_waiting
+        self._port.reset_input_buffer()
+        self.reader.discard(stale)
+
+    def _write(self, data: bytes) -> None:
+        """Write; a vanished port is reopened once (raising EncoderDisconnected if it cannot be)."""
+        try:
+            self._port.write(data)
+        except serial.SerialException:
+            self.reopen()
+            self._port.write(data)
+
+    def _arrival(self) -> float:
+        last = getattr(self._port, "last_arrival_time", None)
+        return last() if last is not None else self.clock()

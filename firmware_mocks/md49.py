@@ -1,0 +1,293 @@
+"""Devantech MD49 dual motor board, as seen from its serial port (`SerialDevice`).
+
+What it does, from the reference (§2, §3.1, §8.3):
+
+- the command parser of `md49_protocol.CommandParser` (no resync on 0x00 data bytes);
+- speed modes 0–3 with the documented turn mixing (`turn_sign` configurable, +1 = the doc);
+- acceleration ramps: every 16 ms each motor output moves `min(accel, |target − output|)` units
+  toward its target (ticks on a fixed 16 ms grid from the board's start);
+- regulator on: output-shaft speed = `rated_rpm` · output/127 (a speed target); off: output is a
+  power level, speed follows `no_load_rpm` · output/127 through a first-order lag `motor_tau`;
+- the 2 s serial timeout (any complete valid command refreshes it [INF]); on expiry the outputs and
+  the speed registers go to stop;
+- error bits: under 16 V / over 30 V from `set_volts` (with the doc's 18 V / 28 V release), latched
+  short/trip bits from `inject_error`; a faulted motor stops;
+- encoder counters: `floor(motor-side angle · CPR / 2π)` from a `WheelSource` (or from the board's
+  own integrated speeds when no source is given), zeroed by RESET ENCODERS, int32-wrapped on the wire;
+- replies latched when the command byte completes, ready `turnaround` s later.
+
+Wrong host baud → garbage: that is the transport's job (`TimedWire`/`SerialEndpoint` resample at
+`baudrate`, the jumper setting), exactly as a real UART would garble it.
+
+Conventions: motor 1 drives the left wheel unless `swap`; `invert[k]` says motor k+1 turns its wheel
+backward for a positive output (mirror-mounted). `wheel_speed_targets(t)` returns (left, right)
+output-shaft rad/s, positive = rolling the robot forward, after all of the above — a simulated
+robot's wheel joints follow it. Choice [INF]: SET MODE resets both speed registers to the new mode's
+stop value, so a mode change never reinterprets an old byte as full speed.
+"""
+
+from __future__ import annotations
+
+import math
+
+from dcl_hil.drivers.encoder import md49_protocol as p
+from dcl_hil.transport.uart import byte_time
+from firmware_mocks.device import WheelSource
+
+TICK = 0.016  # acceleration step period [s]
+RPM_TO_RAD_S = 2.0 * math.pi / 60.0
+NO_LOAD_CURRENT = 0.5  # [A] at full no-load speed
+
+
+class MD49Board:
+    """An MD49 board with two EMG49 motors (see module docstring)."""
+
+    def __init__(
+        self,
+        wheels: WheelSource | None = None,
+        *,
+        baudrate: int = 38400,
+        counts_per_rev: int = 980,
+        turnaround: float = 1e-3,
+        volts: float = 24.0,
+        version: int = 1,
+        turn_sign: int = 1,
+        swap: bool = False,
+        invert: tuple[bool, bool] = (False, False),
+        rated_rpm: float = 122.0,
+        no_load_rpm: float = 143.0,
+        motor_tau: float = 0.1,
+        serial_timeout: float = 2.0,
+    ) -> None:
+        self.wheels = wheels
+        self.baudrate = baudrate
+        self.counts_per_rev = counts_per_rev
+        self.turnaround = turnaround
+        self.version = version
+        self.turn_sign = turn_sign
+        self.swap = swap
+        self.invert = invert
+        self.rated_rpm = rated_rpm
+        self.no_load_rpm = no_load_rpm
+        self.motor_tau = motor_tau
+        self.serial_timeout = serial_timeout
+        self.parser = p.CommandParser()
+        # registers
+        self.mode = 0
+        self.accel = 5
+        self.regulator = True
+        self.timeout_enabled = True
+        self.speed1 = p.stop_byte(0)
+        self.speed2 = p.stop_byte(0)
+        self._latched_errors = 0
+        self._volt_error = 0
+        self.volts = 0.0
+        self.set_volts(volts)
+        # motor state (motor order, signed units / motor-shaft rad/s / rad)
+        self.output = [0, 0]
+        self._omega = [0.0, 0.0]
+        self._angle = [0.0, 0.0]
+        self._offset = [0, 0]
+        self._t = 0.0
+        self._tick = 1  # index of the next 16 ms ramp tick
+        self._last_command = 0.0
+        self._timed_out = False
+        self._outbox: list[tuple[float, bytes]] = []
+        self.timeouts = 0
+
+    # -- SerialDevice ---------------------------------------------------------------------------
+    def receive(self, data: bytes, t: float) -> None:
+        bt = byte_time(self.baudrate)
+        n = len(data)
+        for event in self.parser.feed(data):
+            t_byte = t - (n - 1 - event.index) * bt
+            self._advance(max(t_byte, self._t))
+            self._apply(event.command, event.data)
+
+    def transmit(self, t: float) -> list[tuple[float, bytes]]:
+        ready = [chunk for chunk in self._outbox if chunk[0] <= t]
+        self._outbox = self._outbox[len(ready) :]
+        return ready
+
+    def set_dtr(self, level: bool, t: float) -> None:
+        """The MD49 has no modem lines."""
+
+    # -- for the world and for tests ------------------------------------------------------------
+    def wheel_speed_targets(self, t: float) -> tuple[float, float]:
+        """(left, right) output-shaft angular velocity [rad/s] at `t`, positive forward."""
+        self._advance(t)
+        wheel = [-w if inv else w for w, inv in zip(self._omega, self.invert, strict=True)]
+        return (wheel[1], wheel[0]) if self.swap else (wheel[0], wheel[1])
+
+    def counts(self, t: float) -> tuple[int, int]:
+        """(encoder 1, encoder 2) as the board's int32 registers hold them at `t`."""
+        self._advance(t)
+        raw = self._raw_counts(t)
+        return (
+            p.wrap_int32(raw[0] - self._offset[0]),
+            p.wrap_int32(raw[1] - self._offset[1]),
+        )
+
+    def set_volts(self, volts: float) -> None:
+        """Battery voltage; sets/clears UNDER 16V (release ≥ 18 V) and OVER 30V (release ≤ 28 V)."""
+        self.volts = volts
+        if volts < 16.0:
+            self._volt_error |= p.ERR_UNDER_16V
+        elif volts >= 18.0:
+            self._volt_error &= ~p.ERR_UNDER_16V
+        if volts > 30.0:
+            self._volt_error |= p.ERR_OVER_30V
+        elif volts <= 28.0:
+            self._volt_error &= ~p.ERR_OVER_30V
+
+    def inject_error(self, bits: int) -> None:
+        """Latch MOTOR SHORT / TRIP bits (until a new board is made: a power cycle)."""
+        self._latched_errors |= bits & 0x3C
+
+    @property
+    def error_byte(self) -> int:
+        return self._volt_error | self._latched_errors
+
+    # -- command handling -----------------------------------------------------------------------
+    def _apply(self, command: p.Command, data: int | None) -> None:
+        self._last_command = self._t
+        self._timed_out = False
+        C = p.Command
+        if command in p.REPLY_LENGTH:
+            reply = p.encode_reply(command, self._register(command))
+            self._outbox.append((self._t + self.turnaround, reply))
+        elif command is C.SET_SPEED_1:
+            self.speed1 = data  # type: ignore[assignment]
+        elif command is C.SET_SPEED_2_TURN:
+            self.speed2 = data  # type: ignore[assignment]
+        elif command is C.SET_ACCELERATION:
+            if 1 <= data <= 10:  # type: ignore[operator]
+                self.accel = data  # type: ignore[assignment]
+        elif command is C.SET_MODE:
+            if data in (0, 1, 2, 3):
+                self.mode = data  # type: ignore[assignment]
+                self.speed1 = self.speed2 = p.stop_byte(self.mode)
+        elif command is C.RESET_ENCODERS:
+            self._offset = self._raw_counts(self._t)
+        elif command in (C.DISABLE_REGULATOR, C.ENABLE_REGULATOR):
+            self.regulator = command is C.ENABLE_REGULATOR
+        elif command in (C.DISABLE_TIMEOUT, C.ENABLE_TIMEOUT):
+            self.timeout_enabled = command is C.ENABLE_TIMEOUT
+
+    def _register(self, command: p.Command) -> int | tuple[int, ...]:
+        C = p.Command
+        t = self._t
+        if command is C.GET_ENCODERS:
+            return self.counts(t)
+        if command is C.GET_ENCODER_1:
+            return self.counts(t)[0]
+        if command is C.GET_ENCODER_2:
+            return self.counts(t)[1]
+        currents = [self._current_byte(k) for k in (0, 1)]
+        return {
+            C.GET_SPEED_1: self.speed1,
+            C.GET_SPEED_2: self.speed2,
+            C.GET_VOLTS: int(self.volts),
+            C.GET_CURRENT_1: currents[0],
+            C.GET_CURRENT_2: currents[1],
+            C.GET_VERSION: self.version,
+            C.GET_ACCELERATION: self.accel,
+            C.GET_MODE: self.mode,
+            C.GET_VI: (int(self.volts), currents[0], currents[1]),
+            C.GET_ERROR: self.error_byte,
+        }[command]
+
+    def _current_byte(self, k: int) -> int:
+        full = self.no_load_rpm * RPM_TO_RAD_S
+        return min(255, round(10 * NO_LOAD_CURRENT * abs(self._omega[k]) / full))
+
+    # -- motor model ----------------------------------------------------------------------------
+    def targets(self) -> tuple[int, int]:
+        """Motor output targets (signed units, −128..127) from the registers, mode and faults."""
+        if self._volt_error or self._timed_out:
+            return 0, 0
+        s1 = p.signed_speed(self.speed1, self.mode)
+        s2 = p.signed_speed(self.speed2, self.mode)
+        if self.mode in p.TURN_MODES:
+            turn = self.turn_sign * s2
+            m1, m2 = (s1 - turn, s1 + turn) if s1 >= 0 else (s1 + turn, s1 - turn)
+            # one side past full output: shift both by the excess to keep the difference
+            excess = max(m1, m2) - 127
+            if excess > 0:
+                m1, m2 = m1 - excess, m2 - excess
+            deficit = -128 - min(m1, m2)
+            if deficit > 0:
+                m1, m2 = m1 + deficit, m2 + deficit
+            s1, s2 = m1, m2
+        out = [max(-128, min(127, s)) for s in (s1, s2)]
+        faults = (p.ERR_MOTOR1_SHORT | p.ERR_MOTOR1_TRIP, p.ERR_MOTOR2_SHORT | p.ERR_MOTOR2_TRIP)
+        for k, bits in enumerate(faults):
+            if self._latched_errors & bits:
+                out[k] = 0
+        return out[0], out[1]
+
+    def _omega_target(self, k: int) -> float:
+        rpm = self.rated_rpm if self.regulator else self.no_load_rpm
+        return rpm * RPM_TO_RAD_S * self.output[k] / 127.0
+
+    def _settled(self) -> bool:
+        return tuple(self.output) == self.targets() and all(
+            abs(self._omega[k] - self._omega_target(k)) < 1e-9 for k in (0, 1)
+        )
+
+    def _expiry(self) -> float:
+        if not self.timeout_enabled or self._timed_out:
+            return math.inf
+        return self._last_command + self.serial_timeout
+
+    def _advance(self, t: float) -> None:
+        while self._t < t:
+            settled = self._settled()
+            t_tick = self._tick * TICK
+            t_next = min(t, self._expiry()) if settled else min(t, t_tick, self._expiry())
+            self._integrate(t_next - self._t)
+            self._t = t_next
+            if self._t >= self._expiry():
+                self._timed_out = True
+                self.timeouts += 1
+                self.speed1 = self.speed2 = p.stop_byte(self.mode)
+                self.output = [0, 0]
+                if self.regulator:
+                    self._omega = [0.0, 0.0]
+            if settled:
+                self._tick = max(self._tick, math.floor(self._t / TICK + 1e-9) + 1)
+            elif self._t >= t_tick:
+                self._ramp()
+                self._tick += 1
+
+    def _ramp(self) -> None:
+        for k, target in enumerate(self.targets()):
+            step = min(self.accel, abs(target - self.output[k]))
+            self.output[k] += step if target > self.output[k] else -step
+            if self.regulator:
+                self._omega[k] = self._omega_target(k)
+
+    def _integrate(self, dt: float) -> None:
+        if dt <= 0:
+            return
+        for k in (0, 1):
+            target = self._omega_target(k)
+            if self.regulator:
+                self._omega[k] = target
+                self._angle[k] += target * dt
+            else:
+                decay = math.exp(-dt / self.motor_tau)
+                w0 = self._omega[k]
+                self._angle[k] += target * dt + (w0 - target) * self.motor_tau * (1.0 - decay)
+                self._omega[k] = target + (w0 - target) * decay
+
+    def _raw_counts(self, t: float) -> list[int]:
+        """Unwrapped floor(motor angle · CPR/2π) of both motors (motor order)."""
+        if self.wheels is None:
+            angles = list(self._angle)
+        else:
+            left, right = self.wheels.wheel_angles(t)
+            wheel = (right, left) if self.swap else (left, right)
+            angles = [-a if inv else a for a, inv in zip(wheel, self.invert, strict=True)]
+        scale = self.counts_per_rev / (2.0 * math.pi)
+        return [math.floor(a * scale) for a in angles]
