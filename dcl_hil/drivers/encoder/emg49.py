@@ -28,11 +28,8 @@ COUNTS_PER_REV = 980  # EMG49 vendor figure, per output-shaft turn
 WHEEL_DIAMETER = 0.125  # "Wheel 125" [m]
 EXACT_ARC_MIN_DTHETA = 1e-6
 
-# WheelTicks.flags bits. 0..3 mirror the CAN node's error byte; DISCONTINUITY is set by a driver.
-FLAG_LEFT_FAULT = 0x01
-FLAG_RIGHT_FAULT = 0x02
-FLAG_COUNTER_RESET = 0x04
-FLAG_TX_OVERFLOW = 0x08
+# WheelTicks.flags: bits 0..3 mirror the CAN node's error byte (can_codec.FLAG_*); a driver sets
+# DISCONTINUITY on the first sample after a counter reset, reconnect or reboot.
 DISCONTINUITY = 0x100
 
 

@@ -1,0 +1,212 @@
+"""CAN node mock + driver: cadence, lost frames, duplicates, resets, faults, lockstep and virtual bus."""
+
+from __future__ import annotations
+
+import can
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from dcl_hil.drivers.encoder import can_codec
+from dcl_hil.drivers.encoder.can import CanWheelEncoder
+from dcl_hil.drivers.encoder.emg49 import DISCONTINUITY, count_delta
+from dcl_hil.transport import SimClock
+from firmware_mocks.analytic_sources import AnalyticWheels
+from firmware_mocks.can_encoder_node import CanEncoderNode
+from firmware_mocks.sim_can_bus import SimCanNetwork
+
+RATE = 2336 * 2 * 3.141592653589793 / 980 * 0.5  # half full speed [rad/s]
+
+
+@pytest.fixture
+def sim():
+    """(clock, node, driver) on a simulated CAN segment, node sending every clock step."""
+    clock = SimClock(step=1e-3)
+    network = SimCanNetwork(lambda: clock.now)
+    node_bus, host_bus = network.bus(), network.bus()
+    node = CanEncoderNode(AnalyticWheels(RATE, -RATE / 2))
+    clock.add_ticker(lambda now: node.send_due(node_bus, now))
+    yield clock, node, CanWheelEncoder(host_bus)
+    node_bus.shutdown()
+    host_bus.shutdown()
+
+
+def run(clock, driver, duration):
+    out = []
+    end = clock.now + duration
+    while clock.now < end - 1e-12:
+        clock.advance()
+        out += driver.poll()
+    return out
+
+
+def test_ticks_at_6_hz_and_status_at_1_hz(sim):
+    clock, node, driver = sim
+    samples = run(clock, driver, 3.01)
+    assert len(samples) == 18
+    stamps = [s.stamp for s in samples]
+    gaps = [b - a for a, b in zip(stamps, stamps[1:], strict=False)]
+    assert gaps == pytest.approx([1 / 6] * 17, abs=1e-3)  # 1 ms clock step
+    assert driver.status is not None and driver.status.seq == 2
+    assert [s.seq for s in samples] == list(range(18))
+
+
+def test_latch_time_is_rx_time_minus_latch_age_and_bus_time(sim):
+    clock, node, driver = sim
+    first = run(clock, driver, 0.2)[0]
+    assert first.latch_age == pytest.approx(node.queue_delay)
+    assert first.device_time == pytest.approx(1 / 6, abs=1e-4)
+    assert first.stamp > first.device_time
+
+
+def test_counts_match_the_floored_wheel_angles(sim):
+    clock, node, driver = sim
+    samples = run(clock, driver, 1.0)
+    for s in samples:
+        assert (s.left, s.right) == tuple(can_codec.wrap_int24(c) for c in node.counts(s.device_time))
+
+
+def test_lost_frames_are_counted_and_lose_no_distance(sim):
+    clock, node, driver = sim
+    run(clock, driver, 0.5)
+    node.drop_next(3)
+    samples = run(clock, driver, 1.5)
+    assert driver.lost == 3
+    seqs = [s.seq for s in samples]
+    assert any(b - a == 4 for a, b in zip(seqs, seqs[1:], strict=False))
+    total = sum(
+        count_delta(b.left, a.left, 24) for a, b in zip(samples, samples[1:], strict=False)
+    )
+    assert total == samples[-1].left - samples[0].left  # cumulative counts: nothing missing
+    assert not any(s.flags & DISCONTINUITY for s in samples)
+
+
+def test_duplicates_are_ignored(sim):
+    clock, node, driver = sim
+    msg = can_codec.encode_ticks(10, 10, 0, 0.0, timestamp=1.0)
+    assert driver.feed(msg) is not None
+    assert driver.feed(msg) is None
+    assert driver.duplicates == 1
+
+
+def test_counter_reset_flag_forces_a_rebaseline(sim):
+    clock, node, driver = sim
+    run(clock, driver, 1.5)
+    node.reset_counters(clock.now)
+    samples = run(clock, driver, 1.5)
+    flagged = [s for s in samples if s.flags & DISCONTINUITY]
+    assert len(flagged) == 1  # caught by the jump check; the later status flag is not a second one
+    assert (flagged[0].left, flagged[0].right) == (0, 0)
+    assert driver.status.flags & can_codec.FLAG_COUNTER_RESET
+    assert driver.discontinuities == 1
+
+
+def test_a_small_reset_is_caught_by_the_status_flag():
+    driver = CanWheelEncoder(bus=None)  # type: ignore[arg-type]
+    enc = can_codec.encode_ticks
+    driver.feed(can_codec.encode_status(1000, 0, 24.0, 0, timestamp=0.9))
+    driver.feed(enc(100, 100, 0, 0.0, timestamp=1.0))
+    assert driver.feed(enc(1, 1, 1, 0.0, timestamp=1 + 1 / 6)).flags == 0  # looks like motion
+    driver.feed(can_codec.encode_status(2000, can_codec.FLAG_COUNTER_RESET, 24.0, 1, 1.9))
+    after = driver.feed(enc(3, 3, 2, 0.0, timestamp=2.0))
+    assert after.flags & DISCONTINUITY
+    assert after.flags & can_codec.FLAG_COUNTER_RESET
+
+
+def test_reboot_forces_a_rebaseline(sim):
+    clock, node, driver = sim
+    run(clock, driver, 2.5)
+    node.reboot(clock.now)
+    samples = run(clock, driver, 2.5)
+    assert sum(bool(s.flags & DISCONTINUITY) for s in samples) == 1
+
+
+def test_an_impossible_jump_is_a_discontinuity():
+    driver = CanWheelEncoder(bus=None)  # type: ignore[arg-type]
+    driver.feed(can_codec.encode_ticks(0, 0, 0, 0.0, timestamp=1.0))
+    jump = driver.feed(can_codec.encode_ticks(100_000, 0, 1, 0.0, timestamp=1 + 1 / 6))
+    assert jump.flags & DISCONTINUITY
+
+
+def test_deltas_are_modular_across_the_int24_wrap():
+    driver = CanWheelEncoder(bus=None)  # type: ignore[arg-type]
+    a = driver.feed(can_codec.encode_ticks(2**23 - 100, 0, 0, 0.0, timestamp=1.0))
+    b = driver.feed(can_codec.encode_ticks(2**23 + 200, 0, 1, 0.0, timestamp=1 + 1 / 6))
+    assert b.left == -(2**23) + 200
+    assert count_delta(b.left, a.left, 24) == 300
+    assert not b.flags & DISCONTINUITY
+
+
+def test_encoder_fault_flags_reach_the_samples(sim):
+    clock, node, driver = sim
+    node.set_encoder_fault(left=False, right=True)
+    samples = run(clock, driver, 1.5)
+    assert samples[-1].flags & can_codec.FLAG_RIGHT_FAULT
+    assert not samples[-1].flags & can_codec.FLAG_LEFT_FAULT
+
+
+def test_bus_off_loses_frames_not_distance_and_raises_tx_overflow(sim):
+    clock, node, driver = sim
+    run(clock, driver, 1.2)
+    node.bus_off(clock.now, 0.5)
+    samples = run(clock, driver, 1.5)
+    assert driver.lost == 3
+    assert driver.status.flags & can_codec.FLAG_TX_OVERFLOW
+    assert not any(s.flags & DISCONTINUITY for s in samples)
+
+
+def test_error_frames_are_counted():
+    driver = CanWheelEncoder(bus=None)  # type: ignore[arg-type]
+    driver.feed(can.Message(is_error_frame=True, arbitration_id=0x040, data=bytes(8)))
+    assert (driver.error_frames, driver.bus_off) == (1, 1)
+
+
+def test_the_same_frames_over_the_python_can_virtual_bus():
+    kwargs = {"interface": "virtual", "channel": "enc-test", "ignore_config": True}
+    with can.Bus(preserve_timestamps=True, **kwargs) as tx, can.Bus(**kwargs) as rx:
+        node = CanEncoderNode(AnalyticWheels(RATE, RATE))
+        driver = CanWheelEncoder(rx, timeout=0.5)
+        node.send_due(tx, 1.05)  # six WHEEL_TICKS and one WHEEL_STATUS
+        got = [driver.read() for _ in range(6)]
+        assert [s.seq for s in got] == list(range(6))
+        assert got[-1].left == node.counts(1.0)[0]
+        assert driver.poll() == []
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.lists(
+        st.tuples(
+            st.sampled_from([0x120, 0x121, 0x7FF, 0x040]),
+            st.binary(max_size=8),
+            st.booleans(),
+            st.booleans(),
+        ),
+        max_size=40,
+    )
+)
+def test_random_frames_never_escape_and_every_frame_is_accounted(frames):
+    driver = CanWheelEncoder(bus=None)  # type: ignore[arg-type]
+    for k, (arb, data, error, extended) in enumerate(frames):
+        msg = can.Message(
+            timestamp=k * 0.1,
+            arbitration_id=arb,
+            data=data,
+            is_error_frame=error,
+            is_extended_id=extended,
+        )
+        driver.feed(msg)
+    statuses = sum(
+        1
+        for arb, data, error, extended in frames
+        if arb == 0x121 and len(data) == 8 and not error and not extended
+    )
+    accounted = (
+        driver.samples_out
+        + driver.duplicates
+        + driver.rejected
+        + driver.ignored
+        + driver.error_frames
+        + statuses
+    )
+    assert accounted == driver.frames == len(frames)
