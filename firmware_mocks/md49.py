@@ -94,6 +94,7 @@ class MD49Board:
         self._timed_out = False
         self._outbox: list[tuple[float, bytes]] = []
         self.timeouts = 0
+        self.speed_commands = 0
 
     # -- SerialDevice ---------------------------------------------------------------------------
     def receive(self, data: bytes, t: float) -> None:
@@ -158,8 +159,10 @@ class MD49Board:
             self._outbox.append((self._t + self.turnaround, reply))
         elif command is C.SET_SPEED_1:
             self.speed1 = data  # type: ignore[assignment]
+            self.speed_commands += 1
         elif command is C.SET_SPEED_2_TURN:
             self.speed2 = data  # type: ignore[assignment]
+            self.speed_commands += 1
         elif command is C.SET_ACCELERATION:
             if 1 <= data <= 10:  # type: ignore[operator]
                 self.accel = data  # type: ignore[assignment]

@@ -1,0 +1,107 @@
+"""`dcl-hil serve encoders`: the MD49 board (pty + RFC 2217) and the CAN node (SLCAN pty) in real
+time, on an analytic wheel source turning at `--speed L,R` rim speeds [m/s].
+
+With `--md49`, once a host sends SET SPEED the board's commanded wheel speeds (after its mode,
+ramp, regulator and timeout logic) drive the wheels, so both encoders see what the host commanded.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from dcl_hil.emulator.serial_endpoint import RealtimeLoop, SerialEndpoint, write_ports_file
+from dcl_hil.errors import ConfigError
+from firmware_mocks.analytic_sources import AnalyticWheels
+from firmware_mocks.can_encoder_node import CanEncoderNode
+from firmware_mocks.md49 import MD49Board
+from firmware_mocks.slcan_adapter import SlcanAdapter
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser("encoders", help="MD49 on a pty + RFC 2217, CAN node on SLCAN pty")
+    p.add_argument("--md49", action="store_true", help="serve the MD49 board")
+    p.add_argument("--can", action="store_true", help="serve the CAN node via an SLCAN adapter")
+    p.add_argument("--ports-file", metavar="F", help="write the endpoints here as JSON")
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S s")
+    p.add_argument("--speed", default="0,0", metavar="L,R", help="rim speeds [m/s] until commanded")
+    p.add_argument("--baud", type=int, default=38400, choices=(9600, 38400), help="MD49 jumper")
+    p.add_argument("--rfc2217-port", type=int, default=0, help="TCP port (0: any free)")
+    p.add_argument("--period", type=float, default=0.0005, help="service period [s]")
+    p.set_defaults(func=run)
+
+
+def parse_speed(text: str) -> tuple[float, float]:
+    try:
+        left, right = (float(x) for x in text.split(","))
+    except ValueError:
+        raise ConfigError("--speed", f"expected L,R in m/s (e.g. 0.2,0.3), got {text!r}") from None
+    if max(abs(left), abs(right)) > 2.0:
+        raise ConfigError("--speed", f"rim speeds beyond 2 m/s are not an EMG49, got {text!r}")
+    return left, right
+
+
+def serve(
+    *,
+    md49: bool,
+    can: bool,
+    speed: tuple[float, float],
+    ports_file: str | None = None,
+    duration: float | None = None,
+    baudrate: int = 38400,
+    rfc2217_port: int = 0,
+    period: float = 0.0005,
+) -> dict[str, dict[str, str]]:
+    """Serve until `duration` (or Ctrl-C); return the endpoint map that was published."""
+    wheels = AnalyticWheels.from_rim_speeds(*speed)
+    loop = RealtimeLoop(period)
+    endpoints: dict[str, dict[str, str]] = {}
+    closers = []
+    if md49:
+        board = MD49Board(wheels, baudrate=baudrate)
+        endpoint = SerialEndpoint(board, pty=True, rfc2217_port=rfc2217_port)
+        closers.append(endpoint.close)
+        endpoints["md49"] = dict(endpoint.endpoints)
+
+        def serve_md49(now: float) -> None:
+            endpoint.service(now)
+            if board.speed_commands:
+                wheels.set_rates(now, *board.wheel_speed_targets(now))
+
+        loop.add(serve_md49)
+    if can:
+        node = CanEncoderNode(wheels)
+        adapter = SlcanAdapter()
+        closers.append(adapter.close)
+        endpoints["can"] = {"slcan": adapter.path}
+
+        def serve_can(now: float) -> None:
+            adapter.service(now)  # host frames have no listener on this bus
+            for msg in node.transmit(now):
+                adapter.deliver(msg)
+
+        loop.add(serve_can)
+    try:
+        if ports_file:
+            write_ports_file(ports_file, endpoints)
+        print(json.dumps(endpoints), flush=True)
+        loop.run(duration)
+    finally:
+        for close in closers:
+            close()
+    return endpoints
+
+
+def run(args: argparse.Namespace) -> int:
+    both = not (args.md49 or args.can)
+    serve(
+        md49=args.md49 or both,
+        can=args.can or both,
+        speed=parse_speed(args.speed),
+        ports_file=args.ports_file,
+        duration=args.duration,
+        baudrate=args.baud,
+        rfc2217_port=args.rfc2217_port,
+        period=args.period,
+    )
+    return 0
