@@ -13,7 +13,8 @@ What it does, from the reference (§2, §3.1, §8.3):
 - error bits: under 16 V / over 30 V from `set_volts` (with the doc's 18 V / 28 V release), latched
   short/trip bits from `inject_error`; a faulted motor stops;
 - encoder counters: `floor(motor-side angle · CPR / 2π)` from a `WheelSource` (or from the board's
-  own integrated speeds when no source is given), zeroed by RESET ENCODERS, int32-wrapped on the wire;
+  own integrated speeds when no source is given), zeroed by RESET ENCODERS, int32-wrapped on the
+  wire;
 - replies latched when the command byte completes, ready `turnaround` s later.
 
 Wrong host baud → garbage: that is the transport's job (`TimedWire`/`SerialEndpoint` resample at

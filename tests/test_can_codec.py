@@ -1,4 +1,4 @@
-"""The shipped DBC and the codec: reference examples byte for byte, checked by an independent load."""
+"""The shipped DBC and the codec: reference examples byte for byte, independently loaded."""
 
 from __future__ import annotations
 

@@ -1,6 +1,8 @@
-"""CAN node mock + driver: cadence, lost frames, duplicates, resets, faults, lockstep and virtual bus."""
+"""CAN node mock + driver: cadence, lost frames, duplicates, resets, faults, both bus kinds."""
 
 from __future__ import annotations
+
+import itertools
 
 import can
 import pytest
@@ -41,11 +43,11 @@ def run(clock, driver, duration):
 
 
 def test_ticks_at_6_hz_and_status_at_1_hz(sim):
-    clock, node, driver = sim
+    clock, _node, driver = sim
     samples = run(clock, driver, 3.01)
     assert len(samples) == 18
     stamps = [s.stamp for s in samples]
-    gaps = [b - a for a, b in zip(stamps, stamps[1:], strict=False)]
+    gaps = [b - a for a, b in itertools.pairwise(stamps)]
     assert gaps == pytest.approx([1 / 6] * 17, abs=1e-3)  # 1 ms clock step
     assert driver.status is not None and driver.status.seq == 2
     assert [s.seq for s in samples] == list(range(18))
@@ -63,7 +65,9 @@ def test_counts_match_the_floored_wheel_angles(sim):
     clock, node, driver = sim
     samples = run(clock, driver, 1.0)
     for s in samples:
-        assert (s.left, s.right) == tuple(can_codec.wrap_int24(c) for c in node.counts(s.device_time))
+        assert (s.left, s.right) == tuple(
+            can_codec.wrap_int24(c) for c in node.counts(s.device_time)
+        )
 
 
 def test_lost_frames_are_counted_and_lose_no_distance(sim):
@@ -73,16 +77,14 @@ def test_lost_frames_are_counted_and_lose_no_distance(sim):
     samples = run(clock, driver, 1.5)
     assert driver.lost == 3
     seqs = [s.seq for s in samples]
-    assert any(b - a == 4 for a, b in zip(seqs, seqs[1:], strict=False))
-    total = sum(
-        count_delta(b.left, a.left, 24) for a, b in zip(samples, samples[1:], strict=False)
-    )
+    assert any(b - a == 4 for a, b in itertools.pairwise(seqs))
+    total = sum(count_delta(b.left, a.left, 24) for a, b in itertools.pairwise(samples))
     assert total == samples[-1].left - samples[0].left  # cumulative counts: nothing missing
     assert not any(s.flags & DISCONTINUITY for s in samples)
 
 
 def test_duplicates_are_ignored(sim):
-    clock, node, driver = sim
+    _clock, _node, driver = sim
     msg = can_codec.encode_ticks(10, 10, 0, 0.0, timestamp=1.0)
     assert driver.feed(msg) is not None
     assert driver.feed(msg) is None

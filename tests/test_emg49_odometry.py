@@ -127,7 +127,7 @@ def test_swap_and_signs_map_channels_to_wheels():
 
 
 def test_through_the_md49_board_with_swapped_and_inverted_wiring():
-    """A world turning left; the board reports through mirrored wiring; odometry still turns left."""
+    """A world turning left, reported through mirrored wiring: odometry still turns left."""
     wheels = AnalyticWheels.from_rim_speeds(0.3, 0.5)
     board = MD49Board(wheels, swap=True, invert=(True, False))
     clock, port = lockstep(board)

@@ -228,7 +228,7 @@ def test_wheel_source_rates_become_counts():
 
 def test_a_host_at_the_wrong_baud_gets_no_valid_reply():
     board = MD49Board(StaticWheels(980.5 * COUNT, 0.0), baudrate=38400)
-    clock, port = lockstep(board, host_baud=9600)
+    _clock, port = lockstep(board, host_baud=9600)
     port.write(b"\x00\x25")
     data = port.read(8)
     assert data != bytes.fromhex("000003D400000000")

@@ -1,7 +1,8 @@
-"""The MD49 host driver against the board mock in lockstep: polling, stale input, misses, recovery."""
+"""The MD49 host driver against the board mock in lockstep: polls, stale input, misses, recovery."""
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import pytest
@@ -28,7 +29,7 @@ def driver_for(board, **kwargs):
 
 def test_read_encoders_decodes_and_timestamps_the_latch_and_the_last_byte():
     board = MD49Board(StaticWheels(980.5 * COUNT, -979.5 * COUNT))
-    clock, port, md49 = driver_for(board)
+    clock, _port, md49 = driver_for(board)
     t0 = clock.now
     ticks = md49.read_encoders()
     assert (ticks.left, ticks.right, ticks.counter_bits) == (980, -980, 32)
@@ -63,13 +64,13 @@ class MuteFirst(MD49Board):
 
 
 def test_a_missed_reply_is_retried_and_counted():
-    clock, port, md49 = driver_for(MuteFirst(1, wheels=StaticWheels(10.5 * COUNT, 0.0)))
+    _clock, _port, md49 = driver_for(MuteFirst(1, wheels=StaticWheels(10.5 * COUNT, 0.0)))
     assert md49.read_encoders().left == 10
     assert (md49.reader.misses, md49.reader.replies) == (1, 1)
 
 
 def test_a_dead_board_raises_a_typed_error_naming_the_port_and_what_to_check():
-    clock, port, md49 = driver_for(MuteFirst(10**6), retries=1, reopen_attempts=1)
+    _clock, _port, md49 = driver_for(MuteFirst(10**6), retries=1, reopen_attempts=1)
     with pytest.raises(EncoderTimeout, match=r"md49-wire at 38400 baud.*24 V supply"):
         md49.read_encoders()
     assert md49.reader.misses == 4  # (retries + 1) × (reopen_attempts + 1)
@@ -77,7 +78,7 @@ def test_a_dead_board_raises_a_typed_error_naming_the_port_and_what_to_check():
 
 def test_recovery_after_reopen_rebaselines():
     board = MuteFirst(0, wheels=StaticWheels(10.5 * COUNT, 0.0))
-    clock, port, md49 = driver_for(board, retries=2)
+    _clock, _port, md49 = driver_for(board, retries=2)
     md49.read_encoders()  # baseline is consumed by the first sample
     board.mute = 3
     ticks = md49.read_encoders()
@@ -90,7 +91,7 @@ def test_a_short_reply_is_never_decoded():
         def transmit(self, t):
             return [(tr, chunk[:5]) for tr, chunk in super().transmit(t)]
 
-    clock, port, md49 = driver_for(Truncating(), retries=0, reopen_attempts=0)
+    _clock, _port, md49 = driver_for(Truncating(), retries=0, reopen_attempts=0)
     with pytest.raises(EncoderTimeout):
         md49.read_encoders()
     assert md49.reader.rejected_bytes == 5
@@ -98,21 +99,26 @@ def test_a_short_reply_is_never_decoded():
 
 def test_wrong_baud_yields_a_timeout_not_a_wrong_count():
     board = MD49Board(StaticWheels(980.5 * COUNT, 0.0), baudrate=9600)
-    clock, port, md49 = driver_for(board, retries=0, reopen_attempts=0)
+    _clock, _port, md49 = driver_for(board, retries=0, reopen_attempts=0)
     with pytest.raises(EncoderTimeout):
         md49.read_encoders()
 
 
 def test_speed_mode_and_config_commands_reach_the_board():
     board = MD49Board()
-    clock, port, md49 = driver_for(board)
+    clock, _port, md49 = driver_for(board)
     md49.set_mode(1)
     md49.set_acceleration(10)
     md49.set_timeout(False)
     md49.set_regulator(False)
     md49.set_speeds(-128, 0)  # 0x00 data byte: stop in mode 1
     clock.advance(0.01)
-    assert (board.mode, board.accel, board.timeout_enabled, board.regulator) == (1, 10, False, False)
+    assert (board.mode, board.accel, board.timeout_enabled, board.regulator) == (
+        1,
+        10,
+        False,
+        False,
+    )
     assert (board.speed1, board.speed2) == (0x80, 0x00)
     assert md49.speeds() == (-128, 0)
     assert md49.volts() == 24
@@ -123,7 +129,7 @@ def test_speed_mode_and_config_commands_reach_the_board():
 
 def test_reset_encoders_rebaselines_the_next_sample():
     board = MD49Board(StaticWheels(100.5 * COUNT, 100.5 * COUNT))
-    clock, port, md49 = driver_for(board)
+    _clock, _port, md49 = driver_for(board)
     md49.read_encoders()
     md49.reset_encoders()
     ticks = md49.read_encoders()
@@ -133,7 +139,7 @@ def test_reset_encoders_rebaselines_the_next_sample():
 
 def test_lockstep_poll_and_collect_never_advance_the_clock():
     board = MD49Board(StaticWheels(7.5 * COUNT, 8.5 * COUNT))
-    clock, port, md49 = driver_for(board)
+    clock, _port, md49 = driver_for(board)
     md49.start_read_encoders()
     t_start = clock.now
     assert md49.collect() is None
@@ -149,7 +155,7 @@ def test_lockstep_poll_and_collect_never_advance_the_clock():
 
 
 def test_lockstep_collect_gives_up_after_the_timeout():
-    clock, port, md49 = driver_for(MuteFirst(1), timeout=0.05)
+    clock, _port, md49 = driver_for(MuteFirst(1), timeout=0.05)
     md49.start_read_encoders()
     clock.advance(0.06)
     assert md49.collect() is None
@@ -157,9 +163,9 @@ def test_lockstep_collect_gives_up_after_the_timeout():
 
 
 def test_samples_are_paced_at_the_configured_rate():
-    clock, port, md49 = driver_for(MD49Board(), rate_hz=6.0)
+    _clock, _port, md49 = driver_for(MD49Board(), rate_hz=6.0)
     stamps = [s.stamp for s in md49.samples(4)]
-    gaps = [b - a for a, b in zip(stamps, stamps[1:], strict=False)]
+    gaps = [b - a for a, b in itertools.pairwise(stamps)]
     assert gaps == pytest.approx([1 / 6] * 3, abs=2e-4)
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import struct
 
 import pytest
@@ -106,7 +107,7 @@ def test_a_stream_split_anywhere_parses_identically(data, cuts):
     parser = p.CommandParser()
     pieces = []
     bounds = [0, *sorted(c for c in cuts if c <= len(data)), len(data)]
-    for a, b in zip(bounds, bounds[1:], strict=False):
+    for a, b in itertools.pairwise(bounds):
         pieces += [(e.command, e.data) for e in parser.feed(data[a:b])]
     assert pieces == whole
 

@@ -3,6 +3,7 @@ SLCAN pty read by an unmodified python-can `slcan` client in another process."""
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import os
@@ -31,8 +32,19 @@ def cli_env() -> dict[str, str]:
 def served(tmp_path_factory):
     ports = tmp_path_factory.mktemp("serve") / "ports.json"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "dcl_hil", "serve", "encoders", "--ports-file", str(ports)]
-        + ["--duration", "20", "--speed", "0.2,0.3"],
+        [
+            sys.executable,
+            "-m",
+            "dcl_hil",
+            "serve",
+            "encoders",
+            "--ports-file",
+            str(ports),
+            "--duration",
+            "20",
+            "--speed",
+            "0.2,0.3",
+        ],
         cwd=REPO,
         env=cli_env(),
         stdout=subprocess.PIPE,
@@ -106,16 +118,26 @@ def test_an_unmodified_python_can_slcan_client_reads_the_node(served):
     assert all(not ext for _, ext, _ in frames)
     assert len(ticks) >= 6
     seqs = [t["seq"] for t in ticks]
-    assert all((b - a) % 256 == 1 for a, b in zip(seqs, seqs[1:], strict=False))
-    per_frame = [b["right_count"] - a["right_count"] for a, b in zip(ticks, ticks[1:], strict=False)]
+    assert all((b - a) % 256 == 1 for a, b in itertools.pairwise(seqs))
+    per_frame = [b["right_count"] - a["right_count"] for a, b in itertools.pairwise(ticks)]
     # 0.3 m/s rim speed → ≈ 125 counts per 1/6 s (unless the MD49 test stopped the wheels)
     assert all(abs(d) <= 0.35 * COUNTS_PER_M / 6 for d in per_frame)
 
 
 def test_dcl_hil_encoders_read_over_slcan(served):
     done = subprocess.run(
-        [sys.executable, "-m", "dcl_hil", "encoders", "read", "--can"]
-        + [f"slcan:{served['can']['slcan']}", "--samples", "3", "--json"],
+        [
+            sys.executable,
+            "-m",
+            "dcl_hil",
+            "encoders",
+            "read",
+            "--can",
+            f"slcan:{served['can']['slcan']}",
+            "--samples",
+            "3",
+            "--json",
+        ],
         capture_output=True,
         timeout=20,
         cwd=REPO,

@@ -105,9 +105,7 @@ def decode(arbitration_id: int, data: bytes) -> TicksFrame | StatusFrame | None:
         raise ValueError(f"frame 0x{arbitration_id:03X} needs 8 data bytes, got {len(data)}")
     s = database().get_message_by_frame_id(arbitration_id).decode(bytes(data))
     if arbitration_id == TICKS_ID:
-        return TicksFrame(
-            s["left_count"], s["right_count"], s["seq"], s["latch_age"] * 1e-3
-        )
+        return TicksFrame(s["left_count"], s["right_count"], s["seq"], s["latch_age"] * 1e-3)
     flags = (
         s["err_left_encoder"]
         | s["err_right_encoder"] << 1

@@ -9,8 +9,8 @@ Conventions (binding for the drivers, the mocks and the emulator):
 - Body frame REP 103: x forward, y left, θ counter-clockwise. v = (ΔR + ΔL)/2 / Δt and
   ω = (ΔR − ΔL)/b / Δt, so a faster right wheel turns the robot left (ω > 0).
 - Deltas are modular in the counter width (`count_delta`), so wrap at ±2**31 (MD49) or ±2**23 (CAN)
-  is invisible. A sample flagged `DISCONTINUITY` (counter reset, reconnect, node reboot) re-baselines
-  instead of producing a delta.
+  is invisible. A sample flagged `DISCONTINUITY` (counter reset, reconnect, node reboot)
+  re-baselines instead of producing a delta.
 - Δt is taken between latch times (`device_time`) when both samples carry one, else between stamps.
 - The pose integrates the exact arc, falling back to the midpoint rule when |Δθ| < 1e-6 (ROS 2).
 """
@@ -56,7 +56,7 @@ def integrate_arc(
 
 @dataclass(frozen=True, slots=True)
 class Emg49Geometry:
-    """Wheel and drive geometry. `track_width` [m] has no default: it is the robot's, not the motor's.
+    """Wheel and drive geometry. `track_width` [m] has no default: it belongs to the robot.
 
     `left_diameter` / `right_diameter` [m] default to `wheel_diameter` (UMBmark E_d correction).
     """

@@ -1,9 +1,9 @@
 """Errors of the wheel-encoder drivers (MD49 serial board, CAN wheel-tick node).
 
-    DeviceError (dcl_hil.errors)
-    └── EncoderError            an encoder source misbehaves
-        ├── EncoderTimeout      no (complete) reply or frame in time: check power, port, baud/bitrate
-        └── EncoderDisconnected the port or bus is gone and reopening failed
+DeviceError (dcl_hil.errors)
+└── EncoderError            an encoder source misbehaves
+    ├── EncoderTimeout      no (complete) reply or frame in time: check power, port, baud/bitrate
+    └── EncoderDisconnected the port or bus is gone and reopening failed
 """
 
 from __future__ import annotations

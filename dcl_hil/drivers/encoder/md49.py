@@ -20,6 +20,7 @@ the command byte completes). Two ways to use it:
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections.abc import Callable, Iterator
 from typing import Any
@@ -78,10 +79,8 @@ class MD49:
         """Close and reopen the port with growing back-off; the next sample re-baselines."""
         last: Exception | None = None
         for attempt in range(self.reopen_attempts):
-            try:
+            with contextlib.suppress(OSError, serial.SerialException):
                 self._port.close()
-            except (OSError, serial.SerialException):
-                pass
             self.sleep(self.backoff * (attempt + 1))
             try:
                 if self._owns_port:

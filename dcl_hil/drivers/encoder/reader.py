@@ -24,7 +24,9 @@ def parse_can_spec(spec: str) -> tuple[str, str]:
     """'INTERFACE:CHANNEL' → (interface, channel); ConfigError naming --can otherwise."""
     interface, sep, channel = spec.partition(":")
     if not sep or not interface or not channel:
-        raise ConfigError("--can", f"expected INTERFACE:CHANNEL (e.g. socketcan:can0), got {spec!r}")
+        raise ConfigError(
+            "--can", f"expected INTERFACE:CHANNEL (e.g. socketcan:can0), got {spec!r}"
+        )
     return interface, channel
 
 
