@@ -161,3 +161,33 @@ def test_encoders_read_bad_can_spec_is_a_one_line_config_error():
     assert done.stderr.decode().strip() == (
         "dcl-hil: error: --can: expected INTERFACE:CHANNEL (e.g. socketcan:can0), got 'can0'"
     )
+
+
+def test_a_vanished_port_raises_a_typed_error_naming_it():
+    import threading
+
+    from dcl_hil.drivers.encoder.errors import EncoderError
+    from dcl_hil.emulator.serial_endpoint import RealtimeLoop, SerialEndpoint
+    from firmware_mocks.md49 import MD49Board
+
+    endpoint = SerialEndpoint(MD49Board(), rfc2217_port=None)
+    loop = RealtimeLoop(period=0.0005)
+    loop.add(endpoint.service)
+    thread = threading.Thread(target=loop.run, kwargs={"duration": 10}, daemon=True)
+    thread.start()
+    path = endpoint.endpoints["pty"]
+    md49 = MD49(path, timeout=0.1, backoff=0.01, reopen_attempts=2)
+    assert md49.read_encoders().counter_bits == 32
+    loop.stop()
+    thread.join(timeout=5)
+    endpoint.close()  # the "USB cable" is pulled: the pty master goes away
+    with pytest.raises(EncoderError, match=path):
+        md49.read_encoders()
+    md49.close()
+
+
+def test_opening_a_missing_port_is_a_typed_error():
+    from dcl_hil.drivers.encoder.errors import EncoderDisconnected
+
+    with pytest.raises(EncoderDisconnected, match="/dev/ttyNOPE0"):
+        MD49("/dev/ttyNOPE0")

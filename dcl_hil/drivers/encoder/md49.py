@@ -65,11 +65,20 @@ class MD49:
         self.sleep = sleep
         self.reader = p.ReplyReader()
         self.reconnects = 0
-        self.mode = 0
+        self.mode = 0  # the speed encoding `set_speeds` uses; `set_mode`/`speeds` update it
         self._deadline = float("inf")
         self._rebaseline = True
         self._owns_port = isinstance(port, str)
-        self._port = self._open() if self._owns_port else port
+        if self._owns_port:
+            try:
+                self._port = self._open()
+            except (OSError, ValueError) as exc:
+                raise EncoderDisconnected(
+                    f"MD49: cannot open {self.url!r}: {exc}; check the port name, that the USB "
+                    f"adapter is plugged in and that you may open it (dialout group)"
+                ) from exc
+        else:
+            self._port = port
 
     # -- lifecycle ------------------------------------------------------------------------------
     def _open(self) -> Any:
@@ -79,7 +88,7 @@ class MD49:
         """Close and reopen the port with growing back-off; the next sample re-baselines."""
         last: Exception | None = None
         for attempt in range(self.reopen_attempts):
-            with contextlib.suppress(OSError, serial.SerialException):
+            with contextlib.suppress(OSError):
                 self._port.close()
             self.sleep(self.backoff * (attempt + 1))
             try:
@@ -91,7 +100,7 @@ class MD49:
                 self._rebaseline = True
                 self.reader.abandon()
                 return
-            except (OSError, serial.SerialException) as exc:
+            except OSError as exc:  # SerialException included
                 last = exc
         raise EncoderDisconnected(
             f"MD49 on {self.url}: could not reopen after {self.reopen_attempts} attempts "
@@ -147,7 +156,8 @@ class MD49:
         return int(self.get(p.Command.GET_VERSION))  # type: ignore[arg-type]
 
     def speeds(self) -> tuple[int, int]:
-        """(speed 1, speed 2/turn) setpoints in the current mode's reading."""
+        """(speed 1, speed 2/turn) setpoints in the board's current mode (read with GET MODE)."""
+        self.mode = int(self.get(p.Command.GET_MODE))  # type: ignore[arg-type]
         s1 = self.get(p.Command.GET_SPEED_1)
         s2 = self.get(p.Command.GET_SPEED_2)
         return p.speed_value(int(s1), self.mode), p.speed_value(int(s2), self.mode)  # type: ignore[arg-type]
@@ -189,20 +199,28 @@ class MD49:
         """Flush and write GET ENCODERS; `collect()` returns the sample when it has arrived."""
         if self.reader.pending is not None:
             self.reader.abandon()
-        self._flush()
+        try:
+            self._flush()
+        except OSError:
+            self.reopen()
         t = self.clock()
         self._write(self.reader.request(p.Command.GET_ENCODERS, t))
         self._deadline = t + self.timeout
 
     def collect(self) -> WheelTicks | None:
         """The pending poll's sample if all 8 bytes are in; None if not yet or if it timed out
-        (then the miss is counted in `reader.misses` and no poll is pending)."""
+        (then the miss is counted in `reader.misses` and no poll is pending). Only a failing port
+        (reopened with `sleep` back-off) makes it wait."""
         if self.reader.pending is None:
             return None
-        waiting = self._port.in_waiting
-        if waiting:
-            data = self._port.read(waiting)
-            self.reader.receive_data(data, self._arrival())
+        try:
+            waiting = self._port.in_waiting
+            if waiting:
+                self.reader.receive_data(self._port.read(waiting), self._arrival())
+        except OSError:
+            self.reader.abandon()
+            self.reopen()
+            return None
         reply = self.reader.next_reply()
         if reply is not None:
             return self._ticks(reply)
@@ -230,7 +248,7 @@ class MD49:
                     if reply is not None:
                         return reply
                     self.reader.abandon()
-            except serial.SerialException:
+            except OSError:  # SerialException, or EIO from an ioctl on a vanished device
                 self.reader.abandon()
         raise EncoderTimeout(
             f"MD49 on {self.url} at {self.baudrate} baud: no complete {command.name} reply "
@@ -261,7 +279,7 @@ class MD49:
         """Write; a vanished port is reopened once (raising EncoderDisconnected if it cannot be)."""
         try:
             self._port.write(data)
-        except serial.SerialException:
+        except OSError:
             self.reopen()
             self._port.write(data)
 
