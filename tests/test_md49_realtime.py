@@ -196,8 +196,10 @@ def test_opening_a_missing_port_is_a_typed_error():
 def test_a_client_at_the_wrong_baud_gets_no_sample(served):
     from dcl_hil.drivers.encoder.errors import EncoderTimeout
 
-    with MD49(
-        served["md49"]["rfc2217"], baudrate=9600, timeout=0.1, retries=0, reopen_attempts=0
-    ) as md49:
-        with pytest.raises(EncoderTimeout, match="9600 baud"):
-            md49.read_encoders()
+    with (
+        MD49(
+            served["md49"]["rfc2217"], baudrate=9600, timeout=0.1, retries=0, reopen_attempts=0
+        ) as md49,
+        pytest.raises(EncoderTimeout, match="9600 baud"),
+    ):
+        md49.read_encoders()
