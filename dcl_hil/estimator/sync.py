@@ -58,8 +58,14 @@ class ApproximateTimeSynchronizer:
         self.queue_size = queue_size
         self.slop_ns = to_ns(slop)
         self.allow_headerless = allow_headerless
-        self.counts = {"added": 0, "overwritten": 0, "evicted": 0, "matched_sets": 0,
-                       "headerless_rejected": 0, "no_candidate": 0}
+        self.counts = {
+            "added": 0,
+            "overwritten": 0,
+            "evicted": 0,
+            "matched_sets": 0,
+            "headerless_rejected": 0,
+            "no_candidate": 0,
+        }
 
     def add(
         self, index: int, msg: Any, stamp: float | None, now: float | None = None
@@ -80,8 +86,9 @@ class ApproximateTimeSynchronizer:
         others = [q for j, q in enumerate(self.queues) if j != index]
         candidates = []
         for q in others:
-            near = sorted(((s, abs(s - t)) for s in q if abs(s - t) <= self.slop_ns),
-                          key=lambda item: item[1])
+            near = sorted(
+                ((s, abs(s - t)) for s in q if abs(s - t) <= self.slop_ns), key=lambda item: item[1]
+            )
             if not near:
                 self.counts["no_candidate"] += 1
                 return None
@@ -153,8 +160,11 @@ def integrate_arc(pose: np.ndarray, v: float, w: float, dt: float) -> np.ndarray
         return np.array([x + v * dt * math.cos(c), y + v * dt * math.sin(c), th + w * dt])
     th1 = th + w * dt
     return np.array(
-        [x + v / w * (math.sin(th1) - math.sin(th)), y - v / w * (math.cos(th1) - math.cos(th)),
-         th1]
+        [
+            x + v / w * (math.sin(th1) - math.sin(th)),
+            y - v / w * (math.cos(th1) - math.cos(th)),
+            th1,
+        ]
     )
 
 

@@ -73,10 +73,11 @@ def segment(points: ScanPoints, lam: float, sigma_r: float) -> Segmentation:
     if n == 0:
         empty = np.zeros(0, dtype=int)
         return Segmentation(x, y, r, a, points.t, empty, empty, empty > 0, empty > 0, step)
-    # rotate so point 0 follows a break (if the scan has no break at all, keep as is)
+    # rotate so point 0 follows a break; a scan without any break is a closed ring, cut after
+    # its farthest point so that no near object straddles the cut
     breaks = np.flatnonzero(brk)
-    shift = int(breaks[-1] + 1) % n if len(breaks) else 0
-    if not brk[n - 1] and len(breaks):
+    shift = int(breaks[-1] + 1) % n if len(breaks) else (int(np.argmax(r)) + 1) % n
+    if not brk[n - 1]:
         rot = np.roll(np.arange(n), -shift)
         x, y, r, a, t = x[rot], y[rot], r[rot], a[rot], points.t[rot]
         brk, split, adjacent = brk[rot], split[rot], adjacent[rot]

@@ -62,7 +62,6 @@ class FrontEndConfig:
     sigma_r: float = 0.02
     abd_lambda: float = math.radians(10.0)
     abd_sigma_r: float | None = None
-    n_min_fit: int = 3
     n_min_classify: int = 5
     chord_margin_sigma: float = 3.0
     residual_rms_max_sigma: float = 2.0
@@ -89,9 +88,10 @@ class FrontEndConfig:
             _positive(name, getattr(self, name))
         if not 0.0 <= self.range_min < self.range_max:
             raise ConfigError("frontend.range_min", f"{self.range_min!r} must be in [0, range_max)")
-        if not 3 <= self.n_min_fit <= self.n_min_classify:
+        if self.n_min_classify < 4:
             raise ConfigError(
-                "frontend.n_min_fit", "need 3 <= n_min_fit <= n_min_classify (a circle needs 3)"
+                "frontend.n_min_classify",
+                f"{self.n_min_classify!r}: need >= 4 (IAV needs 2 interior points, a line 3)",
             )
         if self.occlusion not in ("reject", "inflate"):
             raise ConfigError(

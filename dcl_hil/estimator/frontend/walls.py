@@ -42,9 +42,9 @@ def bulge_runs(
     i = np.arange(n)
     half = np.arcsin(np.minimum(1.0, (radius + 3.0 * sigma_r) / seg.range))
     k = np.ceil(half / seg.step).astype(int) + 1
-    lo, hi = i - k, i + k
-    inside = (lo >= seg.start[labels]) & (hi < seg.stop[labels]) & ~skip[labels]
-    lo, hi = np.clip(lo, 0, n - 1), np.clip(hi, 0, n - 1)
+    lo = np.maximum(i - k, seg.start[labels])
+    hi = np.minimum(i + k, seg.stop[labels] - 1)
+    inside = (lo < i) & (hi > i) & ~skip[labels]
     ax, ay = seg.x[lo], seg.y[lo]
     ux, uy = seg.x[hi] - ax, seg.y[hi] - ay
     norm = np.hypot(ux, uy)
@@ -55,6 +55,68 @@ def bulge_runs(
     flagged = inside & (dev > min_sigma * sigma_r)
     edges = np.diff(np.concatenate(([0], flagged.astype(np.int8), [0])))
     starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
-    # runs never cross segments: a flagged point is ≥ k ≥ 1 points from both segment ends
+    # runs never cross segments: a flagged point has a neighbour on both sides in its segment
     keep = (stops - starts) >= n_min
     return starts[keep], stops[keep]
+
+
+def end_arcs(
+    seg: Segmentation, skip: np.ndarray, radius: float, n_min: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Tails [start, stop) where a cylinder merged with the wall on one side only.
+
+    At a segment end that is an ABD break toward a farther neighbour, the last points may be a
+    cylinder whose other side touches the wall: take as many points as a cylinder of `radius` at
+    that range spans.
+    """
+    n = len(seg.x)
+    if n == 0 or seg.step <= 0.0:
+        empty = np.zeros(0, dtype=int)
+        return empty, empty
+    first, last = seg.start, seg.stop - 1
+    near_start = seg.split_before & (seg.range[first] < seg.range[(first - 1) % n])
+    near_end = seg.split_after & (seg.range[last] < seg.range[seg.stop % n])
+    # points a cylinder spans when its near surface is at range r: 2·asin(R/(r + R)) / step
+    span = 2.0 * np.arcsin(np.minimum(1.0, radius / (seg.range + radius))) / seg.step
+    k_start, k_end = np.floor(span[first]).astype(int), np.floor(span[last]).astype(int)
+    long_enough = seg.length > np.maximum(k_start, k_end) + n_min
+    ok_s = near_start & ~skip & long_enough & (k_start >= n_min)
+    ok_e = near_end & ~skip & long_enough & (k_end >= n_min)
+    starts = np.concatenate((first[ok_s], seg.stop[ok_e] - k_end[ok_e]))
+    stops = np.concatenate((first[ok_s] + k_start[ok_s], seg.stop[ok_e]))
+    return starts, stops
+
+
+def on_straight_wall(
+    seg: Segmentation,
+    start: np.ndarray,
+    stop: np.ndarray,
+    flank: int,
+    sigma_r: float,
+    min_sigma: float,
+) -> np.ndarray:
+    """Keep runs whose flanking points (up to `flank` each side, same segment) lie on one line
+    (RMS ≤ 2σ_r) with the run standing out toward the sensor by > min_sigma·σ_r (median).
+
+    A convex corner or a box face end also bulges, but its flanks are two lines or the run lies
+    on the flank line; a cylinder against a straight wall has one line through both flanks.
+    """
+    keep = np.zeros(len(start), dtype=bool)
+    labels = seg.labels
+    for j, (a, b) in enumerate(zip(start, stop, strict=True)):
+        s = labels[a]
+        lo, hi = max(seg.start[s], a - flank), min(seg.stop[s], b + flank)
+        fx = np.concatenate((seg.x[lo:a], seg.x[b:hi]))
+        fy = np.concatenate((seg.y[lo:a], seg.y[b:hi]))
+        if len(fx) < 3:
+            continue
+        mx, my = fx.mean(), fy.mean()
+        evals, evecs = np.linalg.eigh(np.cov(np.stack([fx - mx, fy - my]), bias=True))
+        normal = evecs[:, 0]
+        if normal @ np.array([-mx, -my]) < 0.0:
+            normal = -normal  # toward the sensor
+        dev = (seg.x[a:b] - mx) * normal[0] + (seg.y[a:b] - my) * normal[1]
+        keep[j] = np.sqrt(max(evals[0], 0.0)) <= 2.0 * sigma_r and np.median(dev) > (
+            min_sigma * sigma_r
+        )
+    return keep
