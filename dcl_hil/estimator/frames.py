@@ -11,23 +11,27 @@ t_k) gives, with both robots' odometry poses a_k (in O1) and b_k (in O2) at t_k,
 a 2-D point registration with known correspondences. Method:
 1. closed form: weighted Procrustes (Umeyama without scale) of the observed points m_k onto
    robot 2's own odometry points q_k; any ψ in [−π, π) is found, no initial guess needed;
-2. refinement: Gauss–Newton on the range–bearing residuals, each weighted by
-   S_k = R_k + H_a Σa_k H_aᵀ + H_b Σb_k H_bᵀ (measurement plus both odometry covariances, taken
-   as independent across k: an approximation, since dead-reckoning errors are correlated);
-   Cov(T) = (Σ J_kᵀ S_k⁻¹ J_k)⁻¹; residuals beyond the χ²₂ gate are dropped and the fit redone.
+2. refinement: Gauss–Newton on the range–bearing residuals weighted by R_k⁻¹; fixes whose
+   residual, with their own odometry covariance added, falls beyond the χ²₂ gate are dropped
+   and the fit redone;
+3. covariance: the measurement part (Σ J_kᵀR_k⁻¹J_k)⁻¹ plus the odometry part, propagating both
+   robots' dead-reckoning covariances Σa_k, Σb_k (caller-supplied, odometry frames) as a random
+   walk, i.e. correlated across fixes (treating them as independent was measured 3× optimistic).
 
 Observability. One fix gives robot 2's position but leaves ψ free: the heading comes from
 robot 2's *own* displacement between fixes, seen in both frames. So it needs ≥ 2 fixes at
 distinct robot-2 odometry positions (robot 2 must translate; robot 1's motion alone does not
 help; robot 2 turning on the spot helps only through a non-zero c2), and ψ's std is about
-σ_point/(spread·√n). `ready` requires n ≥ min_observations, robot-2 spread ≥ min_spread and
-std(ψ), std(t) below their limits; `reason` says which condition is missing.
+σ_point/(spread·√n), spread being the RMS distance of robot 2's odometry positions from their
+mean. `ready` requires n ≥ min_observations, robot-2 spread ≥ min_spread and
+std(ψ) and the std of robot 2's mapped position at the latest fix below their limits (t itself
+depends on where O2's origin lies); `reason` says which condition is missing.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -48,7 +52,7 @@ class BootstrapConfig:
     """Readiness limits and the robot-2 cylinder offset c2 (in robot 2's base_link)."""
 
     min_observations: int = 3
-    min_spread: float = 0.2
+    min_spread: float = 0.1
     max_heading_std: float = math.radians(3.0)
     max_position_std: float = 0.1
     gate: float = CHI2_2DOF_99
@@ -134,7 +138,7 @@ def _procrustes(m: np.ndarray, q: np.ndarray, w: np.ndarray) -> np.ndarray:
 
 
 def _linearize(o: MutualObservation, T: np.ndarray, offset2: np.ndarray):
-    """Residual (2,), Jacobian wrt T (2, 3) and innovation covariance (2, 2) of one fix."""
+    """Residual (2,), Jacobians wrt T (2, 3), robot 1's pose (2, 3), robot 2's O2 pose (2, 3)."""
     r_psi = rot(T[2])
     q = o.pose2[:2] + rot(o.pose2[2]) @ offset2
     p2 = r_psi @ q + T[:2]
@@ -145,12 +149,61 @@ def _linearize(o: MutualObservation, T: np.ndarray, offset2: np.ndarray):
     hp = np.array([[d[0] / rho, d[1] / rho], [-d[1] / qq, d[0] / qq]])  # ∂ẑ/∂p2
     perp = np.array([[0.0, -1.0], [1.0, 0.0]])
     jac = np.hstack([hp, (hp @ perp @ r_psi @ q)[:, None]])
-    h1 = np.hstack([-hp, np.array([[0.0], [-1.0]])])  # ∂ẑ/∂(robot 1 pose)
+    h1 = np.hstack([-hp, np.array([[0.0], [-1.0]])])
     h2 = np.hstack([hp @ r_psi, (hp @ r_psi @ perp @ rot(o.pose2[2]) @ offset2)[:, None]])
-    s = o.R + h1 @ o.cov1 @ h1.T + h2 @ o.cov2 @ h2.T
     res = o.z - h
     res[1] = float(wrap_angle(res[1]))
-    return res, jac, s
+    return res, jac, h1, h2
+
+
+def _gauss_newton(obs, T, offset2, iterations):
+    """Weighted by the measurement R only; returns T and the information Σ JᵀR⁻¹J."""
+    info = np.zeros((3, 3))
+    for _ in range(iterations):
+        info, grad = np.zeros((3, 3)), np.zeros(3)
+        for o in obs:
+            res, jac, _, _ = _linearize(o, T, offset2)
+            w = np.linalg.inv(o.R)
+            info += jac.T @ w @ jac
+            grad += jac.T @ w @ res
+        try:
+            step = np.linalg.solve(info, grad)
+        except np.linalg.LinAlgError:
+            break
+        T = T + step
+        T[2] = float(wrap_angle(T[2]))
+        if np.abs(step).max() < 1e-12:
+            break
+    return T, info
+
+
+def _covariance(obs, T, offset2, info):
+    """Cov(T): measurement part info⁻¹ plus the odometry part, with dead-reckoning errors as a
+    random walk, Cov(e_j, e_k) = Σ_min(j,k) (fixes in time order; the heading-to-position coupling
+    between fixes is neglected). With increments ΔΣ_m and suffix sums S_m = Σ_{j≥m} B_j of the
+    sensitivities B_j = −info⁻¹J_jᵀR_j⁻¹[H_a,j H_b,j], the double sum is Σ_m S_m ΔΣ_m S_mᵀ: O(n).
+    """
+    info_inv = np.linalg.inv(info)
+    order = sorted(range(len(obs)), key=lambda k: obs[k].t)
+    sens, covs = [], []
+    for k in order:
+        o = obs[k]
+        _, jac, h1, h2 = _linearize(o, T, offset2)
+        sens.append(-info_inv @ jac.T @ np.linalg.inv(o.R) @ np.hstack([h1, h2]))
+        c = np.zeros((6, 6))
+        c[:3, :3], c[3:, 3:] = o.cov1, o.cov2
+        covs.append(c)
+    suffix = np.cumsum(np.array(sens)[::-1], axis=0)[::-1]
+    incr = np.diff(np.array(covs), axis=0, prepend=np.zeros((1, 6, 6)))
+    cov = info_inv + np.einsum("mij,mjk,mlk->il", suffix, incr, suffix)
+    return 0.5 * (cov + cov.T)
+
+
+def _marginal_d2(o: MutualObservation, T, offset2) -> float:
+    """Gate statistic of one fix with its own odometry covariance."""
+    res, _, h1, h2 = _linearize(o, T, offset2)
+    s = o.R + h1 @ o.cov1 @ h1.T + h2 @ o.cov2 @ h2.T
+    return float(res @ np.linalg.solve(s, res))
 
 
 def solve_transform(
@@ -159,71 +212,48 @@ def solve_transform(
     """Closed-form start, gated Gauss–Newton refinement, covariance and readiness (see module)."""
     cfg = config or BootstrapConfig()
     offset2 = np.asarray(cfg.offset2, dtype=float)
-    nan3 = np.full(3, np.nan)
     if len(obs) < 2:
+        reason = f"{len(obs)} observation(s): need >= {cfg.min_observations}"
         return FrameEstimate(
-            nan3,
-            np.full((3, 3), np.inf),
-            False,
-            len(obs),
-            0,
-            0.0,
-            f"{len(obs)} observation(s): need >= {cfg.min_observations}",
+            np.full(3, np.nan), np.full((3, 3), np.inf), False, len(obs), 0, 0.0, reason
         )
     m, q = _points(obs, offset2)
     keep = np.ones(len(obs), dtype=bool)
     T = _procrustes(m, q, 1.0 / np.array([o.R[0, 0] + o.z[0] ** 2 * o.R[1, 1] for o in obs]))
-    info = np.zeros((3, 3))
     for _ in range(3):
-        for _it in range(cfg.iterations):
-            info, grad = np.zeros((3, 3)), np.zeros(3)
-            for o in (o for o, k in zip(obs, keep, strict=True) if k):
-                res, jac, s = _linearize(o, T, offset2)
-                s_inv = np.linalg.inv(s)
-                info += jac.T @ s_inv @ jac
-                grad += jac.T @ s_inv @ res
-            try:
-                step = np.linalg.solve(info, grad)
-            except np.linalg.LinAlgError:
-                break
-            T = T + step
-            T[2] = float(wrap_angle(T[2]))
-            if np.abs(step).max() < 1e-12:
-                break
-        d2 = np.array(
-            [
-                res @ np.linalg.solve(s, res)
-                for res, _, s in (_linearize(o, T, offset2) for o in obs)
-            ]
+        T, info = _gauss_newton(
+            [o for o, k in zip(obs, keep, strict=True) if k], T, offset2, cfg.iterations
         )
-        new_keep = d2 <= cfg.gate
+        new_keep = np.array([_marginal_d2(o, T, offset2) <= cfg.gate for o in obs])
         if new_keep.sum() < 2 or (new_keep == keep).all():
             break
         keep = new_keep
-    try:
-        cov = np.linalg.inv(info)
-        cov = 0.5 * (cov + cov.T)
-    except np.linalg.LinAlgError:
-        cov = np.full((3, 3), np.inf)
+    used = [o for o, k in zip(obs, keep, strict=True) if k]
+    eig = np.linalg.eigvalsh(info)
+    if eig.min() <= 1e-12 * max(eig.max(), 1e-300):
+        cov = np.full((3, 3), np.inf)  # ψ (or more) unobservable from these fixes
+    else:
+        cov = _covariance(used, T, offset2, info)
     qk = q[keep]
-    spread = float(np.sqrt(np.linalg.eigvalsh(np.cov(qk.T)).max())) if len(qk) > 1 else 0.0
-    n = int(keep.sum())
+    spread = float(np.sqrt(np.mean(np.sum((qk - qk.mean(0)) ** 2, axis=1))))
+    n = len(used)
     reasons = []
     if n < cfg.min_observations:
         reasons.append(f"{n} observations: need >= {cfg.min_observations}")
     if spread < cfg.min_spread:
         reasons.append(f"robot 2 moved {spread:.3f} m (spread): need >= {cfg.min_spread} m")
-    heading_std = math.sqrt(cov[2, 2]) if np.isfinite(cov[2, 2]) and cov[2, 2] >= 0 else np.inf
-    pos_std = (
-        math.sqrt(max(np.linalg.eigvalsh(cov[:2, :2]).max(), 0.0))
-        if np.isfinite(cov).all()
-        else np.inf
-    )
+    estimate = FrameEstimate(T, cov, False, n, len(obs) - n, spread, "")
+    finite = bool(np.isfinite(cov).all())
+    heading_std = math.sqrt(max(cov[2, 2], 0.0)) if finite else math.inf
+    # t itself depends on where O2's origin is; judge robot 2's mapped position instead
+    latest = max(used, key=lambda o: o.t)
+    pos_cov = estimate.apply(latest.pose2)[1][:2, :2] if finite else None
+    pos_std = math.sqrt(max(np.linalg.eigvalsh(pos_cov).max(), 0.0)) if finite else math.inf
     if not heading_std <= cfg.max_heading_std:
         reasons.append(f"heading std {math.degrees(heading_std):.2f} deg too large")
     if not pos_std <= cfg.max_position_std:
-        reasons.append(f"position std {pos_std:.3f} m too large")
-    return FrameEstimate(T, cov, not reasons, n, len(obs) - n, spread, "; ".join(reasons) or "ok")
+        reasons.append(f"robot 2 position std {pos_std:.3f} m too large")
+    return replace(estimate, ready=not reasons, reason="; ".join(reasons) or "ok")
 
 
 class FrameBootstrap:
