@@ -78,6 +78,8 @@ def fit_taubin(x: np.ndarray, y: np.ndarray, mask: np.ndarray) -> tuple[np.ndarr
             new = root - val / slope
             new_val = a0 + new * (a1 + new * (a2 + new * a3))
             ok = np.isfinite(new) & (np.abs(new_val) < np.abs(val))
+            if not ok.any():
+                break  # every fit has converged (Newton stopped decreasing |P(root)|)
             root, val = np.where(ok, new, root), np.where(ok, new_val, val)
         det = root * root - root * mz + cov_xy
         ux = (mxz * (myy - root) - myz * mxy) / det / 2.0

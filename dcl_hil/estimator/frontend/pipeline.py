@@ -64,7 +64,12 @@ class CylinderDetector:
         counts.update({f"rejected_{r}": 0 for r in REJECT_REASONS})
         big = seg.length >= cfg.n_min_classify
         counts["rejected_few_points"] = int(np.count_nonzero(~big))
-        cand = np.flatnonzero(big)
+        # cheap gate before any fit: walls are far longer than a cylinder's chord
+        last = seg.stop - 1
+        chord = np.hypot(seg.x[last] - seg.x[seg.start], seg.y[last] - seg.y[seg.start])
+        short = chord <= 2.0 * cfg.max_radius + cfg.chord_margin_sigma * cfg.sigma_r
+        counts["rejected_chord"] = int(np.count_nonzero(big & ~short))
+        cand = np.flatnonzero(big & short)
         found = self._circle_test(seg, seg.start[cand], seg.length[cand], counts)
         accepted = np.zeros(len(seg.start), dtype=bool)
         accepted[cand[found.index]] = True
