@@ -270,3 +270,31 @@ def test_empty_buffer_and_bad_config():
         OdometryBuffer().pose_at(1.0)
     with pytest.raises(ConfigError, match="extrapolation"):
         OdometryBuffer(extrapolation="cubic")
+
+
+def test_epsilon_policy_emits_heads_within_epsilon_and_drops_the_rest():
+    from dcl_hil.estimator.sync import ApproximateEpsilonTime
+
+    ts = ApproximateEpsilonTime(2, 5, 0.05)
+    assert ts.add(0, "a0", 0.00) == []
+    assert ts.add(0, "a1", 0.10) == []
+    # heads 0.00 and 0.12: a0 is alone in its window and is dropped; then 0.10, 0.12 match
+    assert ts.add(1, "b0", 0.12) == [("a1", "b0")]
+    assert ts.counts["dropped_unsynced"] == 1
+    assert ts.add(1, "b1", 0.25) == []  # waits for input 0
+    assert ts.add(0, "a2", 0.30) == [("a2", "b1")]  # 0.25 + 0.05 >= 0.30: inclusive
+    # heads are arrival order: a late 0.35 behind 0.50 is not reordered
+    ts.add(0, "a3", 0.50)
+    ts.add(0, "a_late", 0.35)
+    assert ts.add(1, "b2", 0.36) == []  # oldest head is b2 (0.36): a3 outside, b2 dropped
+    assert [len(q) for q in ts.queues] == [2, 0]
+
+
+def test_epsilon_policy_queue_size_applies_while_an_input_is_empty():
+    from dcl_hil.estimator.sync import ApproximateEpsilonTime
+
+    ts = ApproximateEpsilonTime(2, 2, 0.01)
+    for k in range(4):
+        ts.add(0, k, k * 0.1)
+    assert [m for _, m in ts.queues[0]] == [2, 3] and ts.counts["evicted"] == 2
+    assert ts.add(1, "b", 0.305) == [(3, "b")]

@@ -6,6 +6,8 @@ by integer-nanosecond stamps, the arriving message as the pivot, candidates with
 (inclusive) sorted by distance to the pivot, the first `itertools.product` combination with
 spread strictly below slop wins, at most one set per arrival.
 
+`ApproximateEpsilonTime` is the ROS 2 C++ epsilon policy (reference §5.3), for comparison.
+
 `OdometryBuffer` is an out-of-order-safe store of `Odometry` samples answering "input, pose at
 time t", with the paper's extrapolation (eq. 10, reference §5.2) beyond the last sample.
 """
@@ -107,6 +109,51 @@ class ApproximateTimeSynchronizer:
     def pending(self) -> list[list[float]]:
         """Stamps (s) waiting on each input, sorted."""
         return [sorted(s / 1e9 for s in q) for q in self.queues]
+
+
+class ApproximateEpsilonTime:
+    """message_filters' C++ `sync_policies::ApproximateEpsilonTime(queue_size, ε)` (ROS 2).
+
+    Per input a list in *arrival* order (heads are the earliest arrivals, not the oldest
+    stamps). While every input has a message: if every head lies within the oldest head + ε
+    (inclusive), the heads are emitted and popped; otherwise every head inside that window, the
+    oldest included, is dropped, and the loop repeats. `queue_size` is enforced only on an input
+    that arrives while some other input is empty. `add` returns every set emitted (maybe none).
+    """
+
+    def __init__(self, n_inputs: int, queue_size: int, epsilon: float) -> None:
+        if n_inputs < 1 or queue_size < 1:
+            raise ConfigError("sync.queue_size", "need n_inputs >= 1 and queue_size >= 1")
+        if not (math.isfinite(epsilon) and epsilon >= 0.0):
+            raise ConfigError("sync.epsilon", f"{epsilon!r} must be a finite number >= 0")
+        self.queues: list[list[tuple[int, Any]]] = [[] for _ in range(n_inputs)]
+        self.queue_size = queue_size
+        self.epsilon_ns = to_ns(epsilon)
+        self.counts = {"added": 0, "evicted": 0, "dropped_unsynced": 0, "matched_sets": 0}
+
+    def add(self, index: int, msg: Any, stamp: float) -> list[tuple[Any, ...]]:
+        queue = self.queues[index]
+        queue.append((to_ns(stamp), msg))
+        self.counts["added"] += 1
+        out: list[tuple[Any, ...]] = []
+        if not all(self.queues):
+            if len(queue) > self.queue_size:
+                del queue[0]
+                self.counts["evicted"] += 1
+            return out
+        while all(self.queues):
+            heads = [q[0][0] for q in self.queues]
+            oldest = min(heads)  # first input wins a tie, as in the C++ fold
+            limit = oldest + self.epsilon_ns
+            if all(h <= limit for h in heads):
+                out.append(tuple(q.pop(0)[1] for q in self.queues))
+                self.counts["matched_sets"] += 1
+            else:
+                for q in self.queues:
+                    if q[0][0] <= limit:
+                        del q[0]
+                        self.counts["dropped_unsynced"] += 1
+        return out
 
 
 class Extrapolation(enum.Enum):
