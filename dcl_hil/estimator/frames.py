@@ -26,6 +26,10 @@ help; robot 2 turning on the spot helps only through a non-zero c2), and ψ's st
 mean. `ready` requires n ≥ min_observations, robot-2 spread ≥ min_spread and
 std(ψ) and the std of robot 2's mapped position at the latest fix below their limits (t itself
 depends on where O2's origin lies); `reason` says which condition is missing.
+
+Use: feed fixes (`FrameBootstrap.add` / `add_detection`) until `estimate().ready`; then start
+robot 2's filter in O1 at `estimate.apply(pose2, cov2)` and keep feeding it robot 2's odometry
+increments (frame-free), so every filter runs in one common frame from there on.
 """
 
 from __future__ import annotations
