@@ -1,1 +1,1 @@
-"""Evaluation: replaying events through methods, Table I metrics, consistency, link bytes."""
+"""Evaluation outputs: metrics, the Table I report, plots, ROS 2 bags and TUM trajectories."""

@@ -36,6 +36,7 @@ from dcl_hil.estimator.models import ProcessNoise
 from dcl_hil.eval.metrics import bandwidth_reduction, method_metrics, nis_summary
 from dcl_hil.eval.mrclam_calibration import calibrate
 from dcl_hil.eval.replay import replay
+from dcl_hil.eval.trajectory import Trajectory
 
 REGIMES = {"full": None, "blind": frozenset({1, 2})}
 NOISE_MODELS = ("reference", "calibrated")
@@ -111,6 +112,7 @@ def run_mrclam(
         n: (np.array([x[0], x[1], np.angle(np.exp(1j * x[2]))]), P) for n, (x, P) in initial.items()
     }
     report: dict = {"methods": {}, "nis": {}, "counts": {}, "comm": {}, "cpu_s": {}}
+    tracks: dict = {}
     duration = t1 - t0
     for name in methods:
         started = time.process_time()
@@ -133,11 +135,9 @@ def run_mrclam(
         if comm:
             report["comm"][key] = comm
         if plot_dir is not None:
-            from dcl_hil.eval.plots import plot_method
-
-            plot_dir = pathlib.Path(plot_dir)
-            plot_dir.mkdir(parents=True, exist_ok=True)
-            plot_method(key, grid, estimates, truth, plot_dir)
+            tracks[key] = {r: Trajectory(grid, xs, Ps) for r, (xs, Ps) in estimates.items()}
+    if plot_dir is not None:
+        _plot(pathlib.Path(plot_dir), data, t0, t1, tracks)
     report["dataset"] = {
         "path": str(data.path),
         "regime": regime,
@@ -154,3 +154,17 @@ def run_mrclam(
         "calibration": {k: v.__dict__ for k, v in calibration.items()},
     }
     return report
+
+
+def _plot(out: pathlib.Path, data: mrclam.MrclamDataset, t0: float, t1: float, tracks) -> None:
+    """trajectories.png, errors_robotN.png, nees.png (eval.plots) in the dataset's own extent."""
+    from dcl_hil.eval.plots import save_all
+
+    truth = {}
+    for n, rd in data.robots.items():
+        gt = rd.groundtruth[(rd.groundtruth[:, 0] >= t0) & (rd.groundtruth[:, 0] <= t1)]
+        truth[n] = Trajectory(gt[:, 0], gt[:, 1:4])
+    lm = np.array(list(data.landmarks.values()))
+    xy = np.concatenate([lm, *[t.pose[:, :2] for t in truth.values()]])
+    lo, hi = xy.min(axis=0) - 0.5, xy.max(axis=0) + 0.5
+    save_all(out, truth, tracks, room=(lo[0], lo[1], hi[0], hi[1]), landmarks=lm)
