@@ -7,7 +7,7 @@ import pytest
 
 from dcl_hil.estimator import create
 from dcl_hil.estimator.ekf import is_pd
-from dcl_hil.estimator.events import FilterConfig, OdometryInput
+from dcl_hil.estimator.events import FilterConfig, LandmarkObservation, OdometryInput
 from dcl_hil.estimator.models import ProcessNoise, motion, process_cov
 from dcl_hil.eval.metrics import anees_bounds, errors, nees
 from dcl_hil.eval.replay import replay
@@ -150,14 +150,7 @@ def test_t3_n_robots_merge_only_history_equals_schmidt():
     schedule = {3: [(1, 2)], 9: [(3, 4)], 15: [(2, 3)], 21: [(1, 5)]}
     sim = simulate(rng, 5, 30, DT, cfg, lambda k: schedule.get(k, []))
     private = {6: 1, 12: 3, 18: 2, 24: 5}  # landmark fixes by one robot at these steps
-    events = []
-    for ev in sim.events:
-        robot = getattr(ev, "robot", None)
-        if hasattr(ev, "landmark"):
-            continue
-        events.append(ev)
-    from dcl_hil.estimator.events import LandmarkObservation
-
+    events = list(sim.events)  # odometry and the four joint encounters
     for k, r in private.items():
         t = (k + 1) * DT
         x = sim.truth[r][k]
@@ -165,7 +158,6 @@ def test_t3_n_robots_merge_only_history_equals_schmidt():
         z = (np.hypot(*d) + 0.03, np.arctan2(d[1], d[0]) - x[2] - 0.01)
         events.append(LandmarkObservation(r, t, 10, *z, np.diag([0.05**2, 0.02**2])))
     events.sort(key=lambda e: (e.t, 0 if isinstance(e, OdometryInput) else 1))
-    del robot
     sim.events = events
     m = run_all(
         ["DCL-LM", "SCHMIDT-CCL", "CCL-LM"], sim, cfg, **{"SCHMIDT-CCL": {"use_landmarks": True}}

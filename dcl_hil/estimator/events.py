@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from dcl_hil.errors import ConfigError
 from dcl_hil.estimator.models import ProcessNoise
 
 # χ²₂(0.99): the innovation gate of estimation.md §6.5 / §9.6.
@@ -77,8 +78,6 @@ class FilterConfig:
     landmark_robots: frozenset[int] | None = None
 
     def __post_init__(self) -> None:
-        from dcl_hil.errors import ConfigError
-
         if self.input_mode not in ("hold", "interval"):
             raise ConfigError("input_mode", f"{self.input_mode!r} is not 'hold' or 'interval'")
         if self.gate is not None and not (self.gate > 0 and math.isfinite(self.gate)):
