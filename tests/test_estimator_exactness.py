@@ -237,6 +237,15 @@ def test_t4_loops_three_robots_stay_pd_and_within_bounds():
         options={"DCL-LM": {"third_party_scaling": False}},
     )  # fmt: skip
     print("ANEES loops DCL-LM:", result, "without step 4:", ablation, "bounds", (lo, hi))
+    cfg = config()
+    sim = simulate(np.random.default_rng(9), 3, 150, DT, cfg, lambda k: cycle[k % 3],
+                   landmark_robots=(1,))  # fmt: skip
+    oracles = run_all(["DCL-LM", "CCL-LM", "SCHMIDT-CCL"], sim, cfg,
+                      **{"SCHMIDT-CCL": {"use_landmarks": True}})  # fmt: skip
+    for name in ("CCL-LM", "SCHMIDT-CCL"):  # approximate here: report the distance, both > 0
+        distance = max_diff(oracles["DCL-LM"], oracles[name], (1, 2, 3))
+        print(f"loops: max |DCL-LM − {name}| = {distance:.3g}")
+        assert distance > 1e-9
     assert lo <= result["DCL-LM"] <= hi
     assert ablation["DCL-LM"] != pytest.approx(result["DCL-LM"], abs=1e-3)
 

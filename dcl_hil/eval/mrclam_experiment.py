@@ -26,6 +26,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.stats import chi2
 
 from dcl_hil.datasets import mrclam
 from dcl_hil.errors import ConfigError
@@ -33,7 +34,7 @@ from dcl_hil.estimator import METHODS, create
 from dcl_hil.estimator.events import CHI2_2_99, FilterConfig
 from dcl_hil.estimator.messages import StateBroadcast
 from dcl_hil.estimator.models import ProcessNoise
-from dcl_hil.eval.metrics import bandwidth_reduction, method_metrics, nis_summary
+from dcl_hil.eval.metrics import anees_bounds, bandwidth_reduction, method_metrics, nis_summary
 from dcl_hil.eval.mrclam_calibration import calibrate
 from dcl_hil.eval.replay import replay
 from dcl_hil.eval.trajectory import Trajectory
@@ -148,6 +149,8 @@ def run_mrclam(
         "loader_counts": data.counts,
         "protocol": proto.__dict__,
         "noise": noise,
+        "nees_bounds_95_single_run": list(anees_bounds(3, 1)),
+        "nees_in_bounds_threshold": float(chi2.ppf(0.95, 3)),
         "landmark_robots": sorted(REGIMES[regime] or data.robots),
         "note": "SL of a robot without landmark access is its dead reckoning; CCL/DCL use "
         "robot-robot measurements only, the -LM variants add landmarks (REGIMES).",
