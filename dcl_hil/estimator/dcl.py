@@ -38,18 +38,39 @@ What happens when a message is lost or late (`reply_timeout`, default 1 s after 
   the invalid flag and fuses with covariance intersection (`ci_joint_prior`): the joint prior
   blkdiag(Σ_ii/ω, Σ_jj/(1−ω)) bounds every cross-covariance, ω minimizes trace Σ_ii⁺. That
   exchange re-establishes the factors. Counted as "ci" in `comm_stats`.
+
+One process per robot (the node). An instance hosts the agents of `local` (default: every robot
+in `initial`) and reaches every other robot only through `link`; handlers touch the addressed
+local agent only, so the same code runs as one team or split across processes:
+
+    node1 = DCL(initial={1: (x1, P1)}, t0=t0, config=cfg, link=endpoint1, local={1})
+    node2 = DCL(initial={2: (x2, P2)}, t0=t0, config=cfg, link=endpoint2, local={2})
+    node1.process(RobotObservation(observer=1, observed=2, ...))   # node 1 knows only the id 2
+    settle([node1, node2], t, hub.next_arrival)                     # lockstep, one process
+
+In real time each node calls `poll(now)` from its loop; in lockstep `settle` polls every node at
+each arrival time up to `now` (polling one node far ahead of its partner would time out exchanges
+whose answer the partner has not been polled to send yet). Each node gets only its own robots'
+events (others count "unknown") and `estimate(r)` only for r in `local`. `peers` restricts which
+remote ids may be observed (default: any id not hosted). The link must hand each instance only
+messages for its robots (a `ZenohLink(local=…)`, or a `dcl_hil.link.LinkHub` endpoint in one
+process); a message for another robot raises. With the same events and a deterministic link the
+split team gives the single-instance team's result (tests/test_estimator_nodes.py).
+`cross0={(a, b): Σ_ab}` sets σ_ab at a and σ_ba = I at b, each where hosted.
 """
 
 from __future__ import annotations
 
 import copy
-from collections.abc import Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import minimize_scalar
 
+from dcl_hil.errors import ConfigError
 from dcl_hil.estimator.ekf import ekf_update, is_pd, passes_gate, symmetrize
+from dcl_hil.estimator.errors import EstimatorError
 from dcl_hil.estimator.events import (
     FilterConfig,
     LandmarkObservation,
@@ -243,14 +264,22 @@ class DCL(TeamMethod):
         third_party_scaling: bool = True,
         history_s: float | None = None,
         cross0: Mapping[tuple[int, int], np.ndarray] | None = None,
+        local: Iterable[int] | None = None,
+        peers: Iterable[int] | None = None,
     ) -> None:
         super().__init__(initial, t0, config, use_landmarks=use_landmarks)
-        self.agents = {
-            r: Agent(r, x, P, self.t0, self.config) for r, (x, P) in self.initial.items()
-        }
+        hosted = set(self.initial) if local is None else {int(r) for r in local}
+        missing = sorted(hosted - set(self.initial))
+        if not hosted or missing:
+            raise ConfigError("local", f"robots {missing or '{}'} need an initial belief")
+        self.peers = None if peers is None else frozenset(int(r) for r in peers) - hosted
+        self.agents = {r: Agent(r, *self.initial[r], self.t0, self.config) for r in sorted(hosted)}
+        self.robots = sorted(self.agents)
         for (a, b), Pab in (cross0 or {}).items():  # Σ_ab = σ_ab σ_baᵀ with σ_ba = I
-            self.agents[a].sigma[b] = np.array(Pab, dtype=float)
-            self.agents[b].sigma[a] = np.eye(3)
+            if a in self.agents:
+                self.agents[a].sigma[b] = np.array(Pab, dtype=float)
+            if b in self.agents:
+                self.agents[b].sigma[a] = np.eye(3)
         self.link = link if link is not None else InMemoryLink()
         self.reply_timeout = reply_timeout
         # history is only needed when answers can be late; the default (perfect) link needs none
@@ -266,8 +295,16 @@ class DCL(TeamMethod):
         }  # fmt: skip
         self.bytes_by_type: dict[str, int] = {}
 
+    def _hosts(self, robot: int) -> bool:
+        return robot in self.agents
+
+    def _knows(self, robot: int) -> bool:
+        return robot in self.agents or self.peers is None or robot in self.peers
+
     def _belief(self, robot: int):
-        a = self.agents[robot]
+        a = self.agents.get(robot)
+        if a is None:
+            raise EstimatorError(f"robot {robot} is not hosted here (local: {self.robots})")
         return a.x, a.P, a.clock
 
     def comm_stats(self) -> dict[str, float]:
@@ -276,8 +313,16 @@ class DCL(TeamMethod):
     # -- local events ----------------------------------------------------------------------------
     def process(self, event) -> None:
         super().process(event)
-        self._expire(event.t)
-        self._pump(event.t)
+        self.poll(event.t)
+
+    def poll(self, now: float) -> int:
+        """Handle every message that has arrived by `now` (answers to answers included), each
+        after the timeouts due by its arrival time, then the timeouts due by `now`; returns how
+        many were handled. Per-node use: call it on every node until a whole round handles
+        none, so a zero-latency exchange completes at `now`. Polling late changes nothing."""
+        handled = self._pump(now)
+        self._expire(now)
+        return handled
 
     def _record(self, agent: Agent, kind: str, ev, landmark) -> None:
         if agent.pending is not None:
@@ -328,12 +373,20 @@ class DCL(TeamMethod):
         self.bytes_by_type[name] = self.bytes_by_type.get(name, 0) + len(payload)
         self.link.send(msg.src, msg.dst, payload, t)
 
-    def _pump(self, now: float) -> None:
+    def _pump(self, now: float) -> int:
+        handled = 0
         while True:
             batch = self.link.deliver(now)
             if not batch:
-                return
+                return handled
             for t_arrival, _, dst, payload in batch:
+                if dst not in self.agents:
+                    raise EstimatorError(
+                        f"link delivered a message for robot {dst} to the DCL hosting "
+                        f"{self.robots}: give each node its own endpoint (dcl_hil.link.LinkHub)"
+                    )
+                handled += 1
+                self._expire(t_arrival)
                 msg = decode(payload)
                 handler = {
                     ObservationNotice: self._on_notice,
@@ -343,9 +396,8 @@ class DCL(TeamMethod):
                 handler(self.agents[dst], msg, t_arrival)  # answered on arrival
 
     def flush(self, now: float) -> None:
-        """Deliver what has arrived by `now` (answers included), then apply timeouts."""
-        self._pump(now)
-        self._expire(now)
+        """End of data: `poll(now)` (kept for callers of the single-process team)."""
+        self.poll(now)
 
     def _expire(self, now: float) -> None:
         if not self._open:
@@ -405,7 +457,7 @@ class DCL(TeamMethod):
 
     def _on_snapshot(self, i: Agent, msg: BeliefSnapshot, now: float) -> None:
         p = i.pending
-        if p is None or p.role != "observer" or p.seq != msg.seq:
+        if p is None or p.role != "observer" or p.seq != msg.seq or p.partner != msg.src:
             self.comm["ignored"] += 1
             return
         i.pending = None
@@ -472,7 +524,7 @@ class DCL(TeamMethod):
 
     def _on_reply(self, j: Agent, msg: JointReply, now: float) -> None:
         p = j.pending
-        if p is None or p.role != "observed" or p.seq != msg.seq:
+        if p is None or p.role != "observed" or p.seq != msg.seq or p.partner != msg.src:
             self.comm["ignored"] += 1
             return
         j.pending = None
@@ -490,7 +542,7 @@ class DCL(TeamMethod):
         j.history.clear()
 
     def cross_covariance(self, a: int, b: int) -> np.ndarray:
-        """Σ_ab = σ_ab σ_baᵀ as the two agents would rebuild it (tests and diagnostics)."""
+        """Σ_ab = σ_ab σ_baᵀ as the two agents would rebuild it (both hosted here; tests)."""
         zero = np.zeros((3, 3))
         return self.agents[a].sigma.get(b, zero) @ self.agents[b].sigma.get(a, zero).T
 
@@ -500,3 +552,19 @@ class DCLLM(DCL):
 
     name = "DCL-LM"
     uses_landmarks = True
+
+
+def settle(
+    nodes: Iterable[DCL], now: float, next_arrival: Callable[[], float | None] | None = None
+) -> None:
+    """Lockstep driver for nodes sharing one process: poll all of them at every message arrival
+    up to `now` (`next_arrival`: e.g. `InMemoryLink.next_arrival`, or a hub's), then at `now`;
+    at each instant until a whole round handles nothing."""
+    nodes = list(nodes)
+    while True:
+        t = next_arrival() if next_arrival is not None else None
+        step = now if t is None or t > now else t
+        while sum(node.poll(step) for node in nodes):
+            pass
+        if step >= now:
+            return

@@ -44,7 +44,8 @@ def to_ns(t: float) -> int:
 
 
 def from_ns(t_ns: int) -> float:
-    return t_ns * 1e-9
+    """Seconds, correctly rounded (a division, not `* 1e-9`: exact wherever t is representable)."""
+    return t_ns / 1e9
 
 
 def tri(P: np.ndarray) -> tuple[float, ...]:

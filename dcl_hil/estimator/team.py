@@ -143,13 +143,21 @@ class TeamMethod(ABC):
     def _clock(self, robot: int) -> InputClock:
         return self._belief(robot)[2]
 
+    def _hosts(self, robot: int) -> bool:
+        """Whether this instance holds `robot`'s state (all of `initial` unless split per node)."""
+        return robot in self.initial
+
+    def _knows(self, robot: int) -> bool:
+        """Whether `robot` may be observed: hosted here, or (per-node DCL) reachable remotely."""
+        return robot in self.initial
+
     def _late(self, robot: int, t: float) -> bool:
         return t < self._clock(robot).t - TIME_EPS
 
     def _process_odometry(self, ev: OdometryInput) -> None:
         acc = self.accounting
         acc.count("odometry", "received")
-        if ev.robot not in self.initial:
+        if not self._hosts(ev.robot):
             acc.count("odometry", "unknown")
         elif not finite(ev.t, ev.v, ev.w):
             acc.count("odometry", "rejected")
@@ -166,7 +174,7 @@ class TeamMethod(ABC):
             acc.count("landmark", "unused")
             return
         landmark = self.config.landmark_array(ev.landmark)
-        if ev.robot not in self.initial or landmark is None:
+        if not self._hosts(ev.robot) or landmark is None:
             acc.count("landmark", "unknown")
         elif not finite(ev.t, ev.range, ev.bearing) or not valid_R(ev.R):
             acc.count("landmark", "rejected")
@@ -180,7 +188,7 @@ class TeamMethod(ABC):
         acc.count("robot", "received")
         if not self.uses_robots:
             acc.count("robot", "unused")
-        elif ev.observer not in self.initial or ev.observed not in self.initial:
+        elif not self._hosts(ev.observer) or not self._knows(ev.observed):
             acc.count("robot", "unknown")
         elif (
             ev.observer == ev.observed
@@ -188,7 +196,9 @@ class TeamMethod(ABC):
             or not valid_R(ev.R)
         ):
             acc.count("robot", "rejected")
-        elif self._late(ev.observer, ev.t) or self._late(ev.observed, ev.t):
+        elif self._late(ev.observer, ev.t) or (
+            self._hosts(ev.observed) and self._late(ev.observed, ev.t)
+        ):
             acc.count("robot", "late")
         else:
             self._relative(ev)

@@ -1,0 +1,127 @@
+"""Per-node DCL: one instance per robot, joined only by link endpoints, equals the team DCL."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dcl_hil.estimator import create
+from dcl_hil.estimator.dcl import DCL, DCLLM, settle
+from dcl_hil.estimator.errors import EstimatorError
+from dcl_hil.estimator.events import (
+    FilterConfig,
+    LandmarkObservation,
+    OdometryInput,
+    RobotObservation,
+)
+from dcl_hil.estimator.messages import ObservationNotice
+from dcl_hil.estimator.models import ProcessNoise
+from dcl_hil.link import InMemoryLink, LinkConfig, LinkHub
+from tests.estimator_sim import simulate
+
+CFG = FilterConfig(noise=ProcessNoise(0.02**2, 0.05**2), gate=None, input_mode="interval",
+                   landmarks={10: (0.0, 5.0)})  # fmt: skip
+SCHEDULE = {0: [(1, 2)], 2: [(3, 1)], 4: [(2, 3)]}
+
+
+def _sim():
+    return simulate(np.random.default_rng(11), 3, 160, 0.125, CFG,
+                    lambda k: SCHEDULE.get(k % 6, []), landmark_robots=(1,))  # fmt: skip
+
+
+def owner(ev) -> int:
+    return ev.observer if isinstance(ev, RobotObservation) else ev.robot
+
+
+def run_nodes(cls, sim, link_config, **options):
+    """One DCL per robot, each knowing only its own initial belief; events go to their robot."""
+    hub = LinkHub(InMemoryLink(link_config))
+    nodes = {
+        r: cls({r: sim.initial[r]}, 0.0, CFG, link=hub.endpoint({r}), local={r}, **options)
+        for r in sim.initial
+    }
+
+    for ev in sim.events:
+        nodes[owner(ev)].process(ev)
+        settle(nodes.values(), ev.t, hub.next_arrival)
+    settle(nodes.values(), sim.events[-1].t + 2.0, hub.next_arrival)
+    return nodes
+
+
+def run_team(cls, sim, link_config, **options):
+    team = cls(sim.initial, 0.0, CFG, link=InMemoryLink(link_config), **options)
+    for ev in sim.events:
+        team.process(ev)
+    team.flush(sim.events[-1].t + 2.0)
+    return team
+
+
+def assert_same(team, nodes, tol):
+    for r, node in nodes.items():
+        xt, Pt = team.estimate(r)
+        xn, Pn = node.estimate(r)
+        np.testing.assert_allclose(xn, xt, rtol=0, atol=tol)
+        np.testing.assert_allclose(Pn, Pt, rtol=0, atol=tol)
+    fused = sum(n.accounting.counts["robot"]["fused"] for n in nodes.values())
+    assert fused == team.accounting.counts["robot"]["fused"] > 20
+    assert sum(n.comm["bytes"] for n in nodes.values()) == team.comm["bytes"]
+
+
+@pytest.mark.parametrize("cls", [DCL, DCLLM])
+def test_split_nodes_equal_single_process_dcl_on_a_perfect_link(cls):
+    sim = _sim()
+    team = create(cls.name, sim.initial, 0.0, CFG)  # the default instant link
+    for ev in sim.events:
+        team.process(ev)
+    nodes = run_nodes(cls, sim, LinkConfig())
+    assert_same(team, nodes, 1e-9)
+    # the split run is informative: relative updates pulled the nodes away from dead reckoning
+    dr = create("DR", sim.initial, 0.0, CFG)
+    for ev in sim.events:
+        dr.process(ev)
+    assert np.abs(dr.estimate(2)[0] - nodes[2].estimate(2)[0]).max() > 1e-3
+
+
+def test_split_nodes_equal_team_dcl_under_the_same_latency():
+    sim = _sim()
+    lat = LinkConfig(latency_s=0.2)  # an exchange (3 messages) outlasts the 0.25 s schedule
+    team = run_team(DCLLM, sim, lat)
+    nodes = run_nodes(DCLLM, sim, lat)
+    assert_same(team, nodes, 1e-9)
+    # latency made exchanges collide: the same measurements were refused on both sides
+    busy = sum(n.accounting.counts["robot"]["busy"] for n in nodes.values())
+    assert busy == team.accounting.counts["robot"]["busy"] > 0
+
+
+def test_a_node_knows_the_observed_robot_by_id_only_and_refuses_foreign_state():
+    sent = []
+
+    class Wire:
+        def send(self, src, dst, payload, t):
+            sent.append((src, dst, payload))
+
+        def deliver(self, now):
+            return []
+
+    x0, P0 = np.zeros(3), 0.01 * np.eye(3)
+    R = np.diag([0.01, 0.001])
+    node = DCL({1: (x0, P0)}, 0.0, CFG, link=Wire(), local={1})
+    node.process(OdometryInput(2, 0.1, 0.3, 0.0))  # another robot's input: not this node's
+    node.process(LandmarkObservation(2, 0.1, 10, 5.0, 0.0, R))
+    node.process(RobotObservation(1, 7, 0.2, 1.0, 0.1, R))  # robot 7 lives elsewhere
+    assert node.accounting.counts["odometry"]["unknown"] == 1
+    assert [(s, d) for s, d, _ in sent] == [(1, 7)]
+    assert isinstance(ObservationNotice.from_bytes(sent[0][2]), ObservationNotice)
+    with pytest.raises(EstimatorError):
+        node.estimate(7)
+    restricted = DCL({1: (x0, P0)}, 0.0, CFG, link=Wire(), local={1}, peers={2})
+    restricted.process(RobotObservation(1, 3, 0.2, 1.0, 0.1, R))
+    assert restricted.accounting.counts["robot"]["unknown"] == 1
+
+
+def test_a_message_for_a_robot_hosted_elsewhere_raises():
+    link = InMemoryLink()
+    a = DCL({1: (np.zeros(3), np.eye(3))}, 0.0, CFG, link=link, local={1})
+    link.send(1, 2, ObservationNotice(1, 2, 1, 0).to_bytes(), 0.0)
+    with pytest.raises(EstimatorError, match="LinkHub"):
+        a.poll(0.0)
