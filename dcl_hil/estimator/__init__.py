@@ -5,7 +5,9 @@
 
 The table maps a name to (module, class); a module is imported only when its method is chosen,
 as python-can's BACKENDS does. An unknown name raises `UnknownMethodError` listing the valid ones.
-`SCHMIDT-CCL` is the test oracle of estimation.md §3.1, registered but not part of `METHODS`.
+`SCHMIDT-CCL` is the test oracle of estimation.md §3.1, registered but not part of `METHODS`;
+`CCL-DEPLOYED` / `CCL-LM-DEPLOYED` (`deployed_ccl.py`) stream raw data over `link=` to a centre
+(options `late="drop"|"reprocess"`, `centre=`, `horizon_s=`), also outside `METHODS`.
 """
 
 from __future__ import annotations
@@ -23,15 +25,20 @@ METHODS: dict[str, tuple[str, str]] = {
     "DCL-LM": ("dcl_hil.estimator.dcl", "DCLLM"),
     "NAIVE": ("dcl_hil.estimator.baselines", "Naive"),
 }
+# The same methods as deployed over a link (not in the default list; the runner asks for them).
+DEPLOYED: dict[str, tuple[str, str]] = {
+    "CCL-DEPLOYED": ("dcl_hil.estimator.deployed_ccl", "DeployedCCL"),
+    "CCL-LM-DEPLOYED": ("dcl_hil.estimator.deployed_ccl", "DeployedCCLLM"),
+}
 ORACLES: dict[str, tuple[str, str]] = {"SCHMIDT-CCL": ("dcl_hil.estimator.joint", "SchmidtCCL")}
 
 
 def method_class(name: str) -> type:
     """The class registered under `name` (case-insensitive)."""
     key = name.upper()
-    entry = METHODS.get(key) or ORACLES.get(key)
+    entry = METHODS.get(key) or DEPLOYED.get(key) or ORACLES.get(key)
     if entry is None:
-        raise UnknownMethodError(name, [*METHODS, *ORACLES])
+        raise UnknownMethodError(name, [*METHODS, *DEPLOYED, *ORACLES])
     module, cls = entry
     return getattr(importlib.import_module(module), cls)
 
@@ -44,4 +51,4 @@ def create(name: str, initial, t0: float, config=None, **options):
     return cls(initial, t0, config, **options)
 
 
-__all__ = ["METHODS", "ORACLES", "create", "method_class"]
+__all__ = ["DEPLOYED", "METHODS", "ORACLES", "create", "method_class"]
