@@ -45,6 +45,14 @@ def test_points_are_rep103_sorted_and_invalid_dropped():
     assert pts.n_beams - len(pts) == 4
 
 
+def test_a_beam_at_exactly_pi_takes_the_estimator_wide_wrap_and_sorts_last():
+    angle = np.array([-np.pi, 0.0, -np.pi / 2])  # models.wrap_array: (−π, π], so −π → +π
+    scan = Scan(stamp=0.0, angle=angle, range=np.ones(3), quality=np.zeros(3), t=np.zeros(3))
+    pts = scan_points(scan, 0.15, 12.0)
+    assert pts.angle.tolist() == [-np.pi / 2, 0.0, np.pi]
+    assert np.allclose(pts.x, [0.0, 1.0, -1.0]) and pts.seam_adjacent
+
+
 @pytest.mark.parametrize(
     ("step_deg", "expected_cm"), [(0.45, (7.7, 17.2, 31.4)), (0.9, (12.9, 32.8, 62.6))]
 )

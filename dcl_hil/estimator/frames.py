@@ -40,7 +40,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from dcl_hil.errors import ConfigError
-from dcl_hil.estimator.frontend.points import wrap_angle
+from dcl_hil.estimator.models import wrap
 from dcl_hil.estimator.sync import OdometryBuffer
 
 CHI2_2DOF_99 = 9.210340371976182
@@ -104,7 +104,7 @@ class FrameEstimate:
         tx, ty, psi = self.transform
         r = rot(psi)
         p = r @ np.asarray(pose2[:2]) + np.array([tx, ty])
-        pose = np.array([p[0], p[1], float(wrap_angle(pose2[2] + psi))])
+        pose = np.array([p[0], p[1], wrap(pose2[2] + psi)])
         j_t = np.zeros((3, 3))
         j_t[:2, :2] = np.eye(2)
         j_t[:2, 2] = np.array([[0.0, -1.0], [1.0, 0.0]]) @ r @ np.asarray(pose2[:2])
@@ -156,7 +156,7 @@ def _linearize(o: MutualObservation, T: np.ndarray, offset2: np.ndarray):
     h1 = np.hstack([-hp, np.array([[0.0], [-1.0]])])
     h2 = np.hstack([hp @ r_psi, (hp @ r_psi @ perp @ rot(o.pose2[2]) @ offset2)[:, None]])
     res = o.z - h
-    res[1] = float(wrap_angle(res[1]))
+    res[1] = wrap(res[1])
     return res, jac, h1, h2
 
 
@@ -175,7 +175,7 @@ def _gauss_newton(obs, T, offset2, iterations):
         except np.linalg.LinAlgError:
             break
         T = T + step
-        T[2] = float(wrap_angle(T[2]))
+        T[2] = wrap(T[2])
         if np.abs(step).max() < 1e-12:
             break
     return T, info

@@ -18,6 +18,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 from scipy.stats import chi2
 
+from dcl_hil.estimator.models import wrap_array
 from dcl_hil.eval.trajectory import Trajectory as Track
 
 COLORS = {
@@ -41,17 +42,12 @@ def _color(method: str, methods: Sequence[str]) -> str:
     return _EXTRA[others.index(method) % len(_EXTRA)]
 
 
-def wrap(a: np.ndarray) -> np.ndarray:
-    """Angles to (−π, π]."""
-    return np.pi - np.mod(np.pi - a, 2 * np.pi)
-
-
 def errors(est: Track, truth: Track) -> np.ndarray:
     """est − truth at the estimate times (K, 3), θ wrapped; NaN outside the truth's time span."""
     th = np.unwrap(truth.pose[:, 2])
     gt = np.column_stack([np.interp(est.t, truth.t, c) for c in (*truth.pose[:, :2].T, th)])
     e = est.pose - gt
-    e[:, 2] = wrap(e[:, 2])
+    e[:, 2] = wrap_array(e[:, 2])
     e[(est.t < truth.t[0]) | (est.t > truth.t[-1])] = np.nan
     return e
 

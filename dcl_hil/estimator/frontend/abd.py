@@ -14,7 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dcl_hil.estimator.frontend.points import TWO_PI, ScanPoints
+from dcl_hil.estimator.frontend.points import ScanPoints
+from dcl_hil.estimator.models import TWO_PI
 
 
 def abd_threshold(r_prev: np.ndarray, dphi: np.ndarray, lam: float, sigma_r: float) -> np.ndarray:

@@ -15,7 +15,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from dcl_hil.estimator.frontend.detection import Detection
-from dcl_hil.estimator.frontend.points import wrap_angle
+from dcl_hil.estimator.models import wrap_array
 
 CHI2_2DOF_95 = 5.991464547107979
 
@@ -65,7 +65,7 @@ def mahalanobis2(detections: list[Detection], targets: list[Target]) -> np.ndarr
     zt = np.array([t.z for t in targets])[None]
     s = r + np.array([t.S_pred for t in targets])[None]
     nu = z - zt
-    nu[..., 1] = wrap_angle(nu[..., 1])
+    nu[..., 1] = wrap_array(nu[..., 1])
     d2 = np.einsum("...i,...i->...", nu, np.linalg.solve(s, nu[..., None])[..., 0])
     ok = np.array([[t.cls is None or t.cls == d.cls for t in targets] for d in detections])
     return np.where(ok, d2, np.inf)

@@ -11,14 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dcl_hil.estimator.models import wrap_array
 from dcl_hil.samples import Scan
-
-TWO_PI = 2.0 * np.pi
-
-
-def wrap_angle(a: np.ndarray | float) -> np.ndarray | float:
-    """Wrap to [−π, π)."""
-    return (np.asarray(a) + np.pi) % TWO_PI - np.pi
 
 
 @dataclass(frozen=True, slots=True)
@@ -44,7 +38,7 @@ class ScanPoints:
 
 def scan_points(scan: Scan, range_min: float, range_max: float) -> ScanPoints:
     """Sort the beams by CCW angle, drop invalid ranges, convert to x, y."""
-    angle = wrap_angle(np.asarray(scan.angle, dtype=float))
+    angle = wrap_array(scan.angle)  # (−π, π]: a beam at exactly ±π sorts last
     rng = np.asarray(scan.range, dtype=float)
     t = np.broadcast_to(np.asarray(scan.t, dtype=float), rng.shape)
     order = np.argsort(angle, kind="stable")
