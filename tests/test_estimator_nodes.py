@@ -125,3 +125,53 @@ def test_a_message_for_a_robot_hosted_elsewhere_raises():
     link.send(1, 2, ObservationNotice(1, 2, 1, 0).to_bytes(), 0.0)
     with pytest.raises(EstimatorError, match="LinkHub"):
         a.poll(0.0)
+
+
+@pytest.mark.realtime
+def test_two_nodes_over_zenoh_equal_the_team_dcl():
+    """The same split nodes on real Zenoh sessions (loopback). The links' clock is the event
+    time, held while an exchange is in transit, so the result is the instant-exchange one."""
+    import socket
+    import time
+
+    from dcl_hil.link.zenoh_link import ZenohLink
+
+    sim = simulate(np.random.default_rng(3), 2, 48, 0.125, CFG, lambda k: [(1, 2)] if k % 2 else
+                   [(2, 1)] if k % 3 == 0 else [])  # fmt: skip
+    ports = []
+    for _ in range(2):
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            ports.append(s.getsockname()[1])
+    now = [0.0]
+    clock = lambda: now[0]  # noqa: E731
+    ep1, ep2 = (f"tcp/127.0.0.1:{p}" for p in ports)
+    with (
+        ZenohLink([1], listen=[ep1], clock=clock) as l1,
+        ZenohLink([2], listen=[ep2], connect=[ep1], clock=clock) as l2,
+    ):
+        deadline = time.monotonic() + 10.0
+        while not l2.deliver(0.0):  # until the sessions have met
+            assert time.monotonic() < deadline, "zenoh peers did not connect within 10 s"
+            l1.send(1, 2, b"hello", 0.0)
+            time.sleep(0.02)
+        time.sleep(0.1)
+        l2.deliver(0.0)
+        nodes = {r: DCL({r: sim.initial[r]}, 0.0, CFG, link=link, local={r})
+                 for r, link in ((1, l1), (2, l2))}  # fmt: skip
+        for ev in sim.events:
+            now[0] = ev.t
+            nodes[owner(ev)].process(ev)
+            deadline = time.monotonic() + 5.0
+            while any(a.pending for n in nodes.values() for a in n.agents.values()):
+                assert time.monotonic() < deadline, "an exchange did not complete over zenoh"
+                for n in nodes.values():
+                    n.poll(ev.t)
+                time.sleep(0.001)
+    team = create("DCL", sim.initial, 0.0, CFG)
+    for ev in sim.events:
+        team.process(ev)
+    for r, node in nodes.items():
+        np.testing.assert_allclose(node.estimate(r)[0], team.estimate(r)[0], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(node.estimate(r)[1], team.estimate(r)[1], rtol=0, atol=1e-9)
+    assert sum(n.accounting.counts["robot"]["fused"] for n in nodes.values()) > 20
