@@ -204,3 +204,22 @@ def test_robot_side_accounting_and_bad_options(sim):
         create("CCL-DEPLOYED", sim.initial, 0.0, CFG, late="later")
     with pytest.raises(ConfigError, match="horizon_s"):
         create("CCL-DEPLOYED", sim.initial, 0.0, CFG, late="reprocess", horizon_s=0)
+
+
+def test_drop_fuses_an_equal_stamp_straggler_against_a_stale_prior_and_counts_it(sim):
+    # robot 2's odometry arrives 10 ms after its stamp: after detections of the same instant
+    def delay(src, payload):
+        return 0.01 if src == 2 and isinstance(decode(payload), OdometryUpload) else 0.0
+
+    m = feed(create("CCL-DEPLOYED", sim.initial, 0.0, CFG, link=DelayLink(delay)), sim)
+    about_2 = [ev for ev in sim.events if getattr(ev, "observed", None) is not None
+               and 2 in (ev.observer, ev.observed)]  # fmt: skip
+    stats = m.comm_stats()
+    assert stats["late"] == 0 and stats["out_of_order"] == len(about_2) > 20
+    ref = reference("CCL", sim)
+    assert max_diff(ref, m) > 1e-4  # the interval up to each such t used the previous input
+    m = feed(create("CCL-DEPLOYED", sim.initial, 0.0, CFG, link=DelayLink(delay),
+                    late="reprocess"), sim)  # fmt: skip
+    # every robot-2 odometry now arrives after robot 3's of the same stamp, which it precedes
+    n_odo_2 = sum(1 for ev in sim.events if isinstance(ev, OdometryInput) and ev.robot == 2)
+    assert m.comm_stats()["rollbacks"] == n_odo_2 and max_diff(ref, m) < 1e-9

@@ -20,8 +20,11 @@ robot: its own uploads are handed over locally (no bytes on the link, no delay).
 Late data (`late`), an upload whose stamp is older than what the centre has already fused:
 - "drop": an upload older than the centre's filter time of a robot it involves (the observer and
   the observed for a robot detection) is dropped and counted "late". One stamped at the filter
-  time itself is fused (its prediction step is empty). Data arriving out of order but newer than
-  the filter time are fused against the current (possibly already updated) prior.
+  time itself is fused (its prediction step is empty). Data arriving out of order but not older
+  than the filter time are fused against the current (possibly already updated) prior; those
+  are counted as `out_of_order` in `comm_stats` (e.g. robot 2's odometry stamped t arriving
+  after robot 1's detection of robot 2 at t: the interval up to t was already predicted with
+  robot 2's previous input).
 - "reprocess": buffered re-processing. The centre keeps its received uploads in time order, each
   with the filter state before it, for `horizon_s` seconds behind the newest stamp. A late upload
   is inserted at its place, the state before it restored and every later upload re-run, so late
@@ -118,6 +121,8 @@ class CCLCentre:
         self.received = dict.fromkeys(_KIND.values(), 0)
         self.rollbacks = 0
         self.rerun = 0
+        self.out_of_order = 0  # "drop": fused after a later upload about the same robot
+        self._newest: dict[int, tuple] = {}  # robot -> newest key fused about it ("drop")
         self._buffer: list[_Entry] = []
         self._floor: tuple | None = None  # key of the newest upload no longer buffered
 
@@ -152,17 +157,21 @@ class CCLCentre:
         self.received[_KIND[type(ev)]] += 1
         key = (msg.t_ns, _RANK[type(ev)], msg.src, msg.seq)
         if self.late == "drop":
-            if self._older_than_filter(ev):
-                self.dropped_late[_KIND[type(ev)]] += 1
-            else:
-                self.filter.process(ev)
-            return
-        self._reprocess(key, ev)
+            self._drop_or_fuse(key, ev)
+        else:
+            self._reprocess(key, ev)
 
-    def _older_than_filter(self, ev: Event) -> bool:
+    def _drop_or_fuse(self, key: tuple, ev: Event) -> None:
         robots = (ev.observer, ev.observed) if isinstance(ev, RobotObservation) else (ev.robot,)
         clocks = self.filter.clocks
-        return any(r in clocks and ev.t < clocks[r].t - TIME_EPS for r in robots)
+        if any(r in clocks and ev.t < clocks[r].t - TIME_EPS for r in robots):
+            self.dropped_late[_KIND[type(ev)]] += 1
+            return
+        if any(key < self._newest.get(r, key) for r in robots):
+            self.out_of_order += 1
+        for r in robots:
+            self._newest[r] = max(key, self._newest.get(r, key))
+        self.filter.process(ev)
 
     def _reprocess(self, key: tuple, ev: Event) -> None:
         buf = self._buffer
@@ -317,6 +326,7 @@ class DeployedCCL:
             "local_messages": self.comm["local_messages"],
             "received": sum(c.received.values()),
             "late": sum(c.dropped_late.values()),
+            "out_of_order": c.out_of_order,
             "rollbacks": c.rollbacks,
             "rerun": c.rerun,
             **{f"bytes_{k}": v for k, v in self.bytes_by_type.items()},
