@@ -97,16 +97,35 @@ def test_reprocess_under_jittered_latency_ends_at_ccl_on_the_same_events(sim):
     stats = m.comm_stats()
     assert stats["rollbacks"] > 20 and stats["late"] == 0
     assert max_diff(reference("CCL-LM", sim), m) < 1e-9
-    # the same link with "drop" loses data and ends elsewhere
-    link = InMemoryLink(LinkConfig(latency_s=0.1, jitter_s=0.08, reorder=True), seed=4)
+    # the same link with "drop" loses exactly the uploads it reordered past a filter time
+    link = TapLink(InMemoryLink(LinkConfig(latency_s=0.1, jitter_s=0.08, reorder=True), seed=4))
     dropped = feed(create("CCL-LM-DEPLOYED", sim.initial, 0.0, CFG, link=link, late="drop"), sim)
-    assert dropped.comm_stats()["late"] > 0 and max_diff(m, dropped) > 1e-4
+    expected = expected_late(link.log)
+    assert min(expected[k] for k in ("odometry", "landmark", "robot")) > 0
+    for kind in ("odometry", "landmark", "robot"):
+        assert dropped.accounting.counts[kind]["late"] == expected[kind]
+    assert max_diff(m, dropped) > 1e-4
 
 
-def involves(msg):
-    if isinstance(msg, DetectionUpload) and msg.kind == DetectionUpload.ROBOT:
-        return {msg.src, msg.target}
-    return {msg.src}
+def kind_of(msg):
+    if isinstance(msg, OdometryUpload):
+        return "odometry"
+    return "landmark" if msg.kind == DetectionUpload.LANDMARK else "robot"
+
+
+def expected_late(arrivals):
+    """Uploads stamped before a robot's filter time when they arrive, from the arrival order
+    alone: an upload is late iff one about the same robot with a later stamp was fused before
+    it (interval inputs and no gate: every fused upload advances its robots' filter time)."""
+    late, newest = Counter(), {}
+    for msg in arrivals:
+        robots = {msg.src, msg.target} if kind_of(msg) == "robot" else {msg.src}
+        if any(msg.t_ns < newest.get(r, -1) for r in robots):
+            late[kind_of(msg)] += 1
+        else:
+            for r in robots:
+                newest[r] = max(newest.get(r, -1), msg.t_ns)
+    return late
 
 
 def test_drop_counts_exactly_the_uploads_the_link_delayed_past_the_filter_time(sim):
@@ -117,17 +136,8 @@ def test_drop_counts_exactly_the_uploads_the_link_delayed_past_the_filter_time(s
 
     link = DelayLink(delay)
     m = feed(create("CCL-DEPLOYED", sim.initial, 0.0, CFG, link=link, late="drop"), sim)
-    # independently: an upload is late iff an upload about the same robot with a later stamp
-    # arrived before it (the delayed ones are odometry, so no dropped upload advanced a clock)
-    expected, newest = Counter(), {}
-    for msg in link.log:
-        robots = involves(msg)
-        if any(msg.t_ns < newest.get(r, -1) for r in robots):
-            expected["odometry" if isinstance(msg, OdometryUpload) else "detection"] += 1
-        else:
-            for r in robots:
-                newest[r] = max(newest.get(r, -1), msg.t_ns)
-    assert expected["detection"] == 0 and expected["odometry"] > 10
+    expected = expected_late(link.log)
+    assert set(expected) == {"odometry"} and expected["odometry"] > 10
     counts = m.accounting.counts
     assert counts["odometry"]["late"] == expected["odometry"] == m.comm_stats()["late"]
     assert (
@@ -156,23 +166,17 @@ class TapLink:
     """Counts what an inner link offered and delivered, by message type."""
 
     def __init__(self, inner):
-        self.inner, self.offered, self.delivered = inner, Counter(), Counter()
-
-    @staticmethod
-    def kind(payload):
-        msg = decode(payload)
-        if isinstance(msg, OdometryUpload):
-            return "odometry"
-        return "landmark" if msg.kind == DetectionUpload.LANDMARK else "robot"
+        self.inner, self.offered, self.delivered, self.log = inner, Counter(), Counter(), []
 
     def send(self, src, dst, payload, t):
-        self.offered[self.kind(payload)] += 1
+        self.offered[kind_of(decode(payload))] += 1
         self.inner.send(src, dst, payload, t)
 
     def deliver(self, now):
         out = self.inner.deliver(now)
         for d in out:
-            self.delivered[self.kind(d[3])] += 1
+            self.log.append(decode(d[3]))
+            self.delivered[kind_of(self.log[-1])] += 1
         return out
 
 

@@ -28,9 +28,15 @@ Late data (`late`), an upload whose stamp is older than what the centre has alre
 - "reprocess": buffered re-processing. The centre keeps its received uploads in time order, each
   with the filter state before it, for `horizon_s` seconds behind the newest stamp. A late upload
   is inserted at its place, the state before it restored and every later upload re-run, so late
-  data are fused as if they had arrived in order. Only an upload older than the horizon is dropped
-  ("late"). Order at equal stamps: odometry, then landmark, then robot detections, then by robot
-  and sequence number (odometry stamped t covers the interval ending at t, so it goes first).
+  data are fused as if they had arrived in order. Only an upload older than the horizon is
+  dropped ("late"). [OPEN, chosen] `horizon_s` = 2 s: far beyond the WiFi presets' delays, so
+  only data held up by an outage are dropped; the buffer costs one 3N×3N copy per upload.
+  Order at equal stamps: odometry, then landmark, then robot detections, then by robot and
+  sequence number (odometry stamped t covers the interval ending at t, so it goes first).
+
+Split across processes, a robot sends `upload(event, seq, centre).to_bytes()` and the centre's
+process feeds what its link delivers to `CCLCentre.receive(payload)`; `DeployedCCL` is both ends
+in one process (lockstep), with the team-method interface.
 
 Accounting: every event handed to `process` counts once, under "received" and one outcome: at the
 robot ("unused": the method does not use it, nothing sent; "unknown": not a team robot), at the
