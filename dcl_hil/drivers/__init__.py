@@ -1,0 +1,1 @@
+"""Device drivers: sans-I/O protocol cores plus thin pyserial / python-can I/O wrappers."""

@@ -1,0 +1,41 @@
+"""Errors of the RPLIDAR driver and codec.
+
+    DeviceError (dcl_hil.errors)
+    └── RplidarError                 anything this package raises on purpose
+        ├── LocalProtocolError       we misused the codec (bad PWM, payload on a payload-less cmd)
+        ├── DeviceProtocolError      the device answered something that does not fit the request
+        ├── DeviceTimeout            no (complete) answer in time; also a TimeoutError
+        └── DeviceHealthError        the device reports Warning/Error health; carries the code
+
+Messages say what to check: the port, the baud rate (115200 for an A2M8), power/USB cable, the
+motor, or the health code.
+"""
+
+from __future__ import annotations
+
+from dcl_hil.errors import DeviceError
+
+
+class RplidarError(DeviceError):
+    """Base of every deliberate RPLIDAR error."""
+
+
+class LocalProtocolError(RplidarError, ValueError):
+    """The caller asked the codec for something the protocol cannot express."""
+
+
+class DeviceProtocolError(RplidarError):
+    """The device sent a well-framed answer that does not fit what was asked."""
+
+
+class DeviceTimeout(RplidarError, TimeoutError):
+    """The device did not answer (completely) in time."""
+
+
+class DeviceHealthError(RplidarError):
+    """The device reports a health problem (status 1 Warning, 2 Error = Protection Stop)."""
+
+    def __init__(self, status: int, error_code: int, message: str) -> None:
+        super().__init__(message)
+        self.status = status
+        self.error_code = error_code

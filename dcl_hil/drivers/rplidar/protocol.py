@@ -1,0 +1,1009 @@
+"""RPLIDAR A2 wire protocol, sans-I/O, both directions (host and device role).
+
+Byte layouts follow `shared/reference/rplidar-a2-protocol.md` (section numbers below refer to it).
+Nothing here touches a port, a clock or a thread: callers pass bytes and the arrival time of their
+last byte, and get typed events back; encoders return bytes.
+
+Host role:   `encode_request` / helpers  ->  bytes to send
+             `Decoder.feed(data, t)`     ->  Descriptor, DeviceInfo, Health, ..., Nodes events
+             `ScanAssembler.push(nodes)` ->  `dcl_hil.samples.Scan` per revolution
+Device role: `RequestDecoder.feed(data, t)` -> Request events
+             `encode_response`, `encode_nodes`, `encode_capsules`, `encode_ultra_capsules`
+
+Every measurement path yields nodes in the Slamtec SDK's HQ-node convention (§5.5): `sync_flag`
+(bit 0 start of revolution, bit 1 its inverse on capsule paths), `quality` (0..255),
+`angle_z_q14` (degrees = v·90/16384, clockwise), `dist_mm_q2` (mm = v/4). Decoding is vectorized
+over whole buffers with numpy; resynchronization is byte-wise and every byte fed is either
+decoded, still buffered, or counted in `Decoder.rejected` by reason.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import struct
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from dcl_hil.drivers.rplidar.errors import LocalProtocolError
+from dcl_hil.samples import Scan
+
+SYNC = 0xA5
+SYNC2 = 0x5A
+DESCRIPTOR_LEN = 7
+NODE_LEN = 5
+CAPSULE_LEN = 84
+ULTRA_CAPSULE_LEN = 132
+MAX_MOTOR_PWM = 1023
+DEFAULT_MOTOR_PWM = 660
+REQUEST_TIMEOUT_S = 5.0  # a partial request older than this is discarded (§2.1)
+MAX_SINGLE_RESPONSE = 1024  # longer single-response descriptors are treated as noise
+Q6_FULL = 360 << 6  # 23040
+Q16_FULL = 360 << 16
+
+
+class Command(enum.IntEnum):
+    """Request command bytes (§3.1). Bit 7 set means size, payload and checksum follow."""
+
+    STOP = 0x25
+    RESET = 0x40
+    SCAN = 0x20
+    FORCE_SCAN = 0x21
+    EXPRESS_SCAN = 0x82
+    GET_INFO = 0x50
+    GET_HEALTH = 0x52
+    GET_SAMPLERATE = 0x59
+    GET_LIDAR_CONF = 0x84
+    SET_MOTOR_PWM = 0xF0
+    GET_ACC_BOARD_FLAG = 0xFF
+
+
+class AnswerType(enum.IntEnum):
+    """Descriptor data-type bytes (§3.1)."""
+
+    DEVINFO = 0x04
+    DEVHEALTH = 0x06
+    SAMPLE_RATE = 0x15
+    LIDAR_CONF = 0x20
+    MEASUREMENT = 0x81
+    CAPSULED = 0x82
+    ULTRA_CAPSULED = 0x84
+    ACC_BOARD_FLAG = 0xFF
+
+
+class ConfType(enum.IntEnum):
+    """GET_LIDAR_CONF sub-types (§3.9)."""
+
+    DESIRED_ROT_FREQ = 0x01
+    SCAN_MODE_COUNT = 0x70
+    SCAN_MODE_US_PER_SAMPLE = 0x71
+    SCAN_MODE_MAX_DISTANCE = 0x74
+    SCAN_MODE_ANS_TYPE = 0x75
+    SCAN_MODE_TYPICAL = 0x7C
+    SCAN_MODE_NAME = 0x7F
+
+
+SEND_MODE_SINGLE = 0
+SEND_MODE_MULTI = 1
+RECORD_LEN = {
+    AnswerType.MEASUREMENT: NODE_LEN,
+    AnswerType.CAPSULED: CAPSULE_LEN,
+    AnswerType.ULTRA_CAPSULED: ULTRA_CAPSULE_LEN,
+}
+SAMPLES_PER_RECORD = {
+    AnswerType.MEASUREMENT: 1,
+    AnswerType.CAPSULED: 32,
+    AnswerType.ULTRA_CAPSULED: 96,
+}
+HEALTH_STATUS = {0: "Good", 1: "Warning", 2: "Error"}
+
+
+# --- values ----------------------------------------------------------------------------------
+@dataclass(frozen=True, slots=True)
+class DeviceInfo:
+    """GET_INFO payload (§3.6). `serial` is the 16 raw bytes; printed byte 4 (first) first."""
+
+    model: int
+    firmware_minor: int
+    firmware_major: int
+    hardware: int
+    serial: bytes
+
+    @property
+    def firmware(self) -> tuple[int, int]:
+        return (self.firmware_major, self.firmware_minor)
+
+    @property
+    def firmware_version(self) -> int:
+        """The SDK's `major << 8 | minor`."""
+        return self.firmware_major << 8 | self.firmware_minor
+
+    @property
+    def serial_hex(self) -> str:
+        return self.serial.hex().upper()
+
+    @property
+    def model_name(self) -> str:
+        return f"A{self.model >> 4}M{self.model & 0xF}"
+
+    def to_bytes(self) -> bytes:
+        if len(self.serial) != 16:
+            raise LocalProtocolError(f"serial must be 16 bytes, got {len(self.serial)}")
+        head = bytes([self.model, self.firmware_minor, self.firmware_major, self.hardware])
+        return head + self.serial
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> DeviceInfo:
+        return cls(data[0], data[1], data[2], data[3], bytes(data[4:20]))
+
+
+@dataclass(frozen=True, slots=True)
+class Health:
+    """GET_HEALTH payload (§3.7): status 0 Good, 1 Warning, 2 Error; code is u16 little-endian."""
+
+    status: int
+    error_code: int = 0
+
+    @property
+    def status_name(self) -> str:
+        return HEALTH_STATUS.get(self.status, f"unknown({self.status})")
+
+    def to_bytes(self) -> bytes:
+        return struct.pack("<BH", self.status, self.error_code)
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> Health:
+        status, code = struct.unpack("<BH", bytes(data[:3]))
+        return cls(status, code)
+
+
+@dataclass(frozen=True, slots=True)
+class SampleRate:
+    """GET_SAMPLERATE payload (§3.8): µs per sample in SCAN and in legacy EXPRESS."""
+
+    t_standard_us: int
+    t_express_us: int
+
+    def to_bytes(self) -> bytes:
+        return struct.pack("<HH", self.t_standard_us, self.t_express_us)
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> SampleRate:
+        return cls(*struct.unpack("<HH", bytes(data[:4])))
+
+
+@dataclass(frozen=True, slots=True)
+class ScanMode:
+    """One scan mode as GET_LIDAR_CONF enumerates it (§3.9, §6.2)."""
+
+    id: int
+    name: str
+    us_per_sample: float
+    max_distance_m: float
+    answer_type: int
+
+    @property
+    def sample_period_s(self) -> float:
+        return self.us_per_sample * 1e-6
+
+
+# --- events ----------------------------------------------------------------------------------
+@dataclass(frozen=True, slots=True)
+class Request:
+    """A request frame as the device decoded it."""
+
+    cmd: int
+    payload: bytes
+    t: float
+
+
+@dataclass(frozen=True, slots=True)
+class Descriptor:
+    """Response descriptor (§2.2)."""
+
+    length: int
+    send_mode: int
+    data_type: int
+    t: float
+
+
+@dataclass(frozen=True, slots=True)
+class Response:
+    """A single-response payload; `value` is the typed reading where the type is known."""
+
+    data_type: int
+    data: bytes
+    t: float
+    value: DeviceInfo | Health | SampleRate | ConfReply | int | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class ConfReply:
+    """GET_LIDAR_CONF reply: echoed type and the value bytes after it."""
+
+    conf_type: int
+    data: bytes
+
+    def as_int(self) -> int:
+        return int.from_bytes(self.data, "little") if self.data else 0
+
+    def as_name(self) -> str:
+        return self.data.split(b"\0", 1)[0].decode("ascii", "replace")
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class Nodes:
+    """A batch of measurement nodes in the HQ convention, with per-node host times.
+
+    `restart` asks the assembler to drop its partial revolution first (an S = 1 capsule, §5.1).
+    `rejected_bytes` is how many bytes the decoder rejected since the previous batch.
+    """
+
+    answer_type: int
+    sync_flag: np.ndarray
+    quality: np.ndarray
+    angle_z_q14: np.ndarray
+    dist_mm_q2: np.ndarray
+    t: np.ndarray
+    restart: bool = False
+    rejected_bytes: int = 0
+
+    def __len__(self) -> int:
+        return len(self.sync_flag)
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class RawRecords:
+    """Records of a multiple-response stream of a type this codec does not decode."""
+
+    data_type: int
+    data: bytes
+    t: float
+
+
+Event = Descriptor | Response | Nodes | RawRecords
+
+
+# --- request framing (§2.1) ------------------------------------------------------------------
+def checksum(data: bytes) -> int:
+    """XOR of all bytes."""
+    return int(np.bitwise_xor.reduce(np.frombuffer(bytes(data), np.uint8))) if data else 0
+
+
+def encode_request(cmd: int, payload: bytes | None = None) -> bytes:
+    """A request frame. Payload (possibly empty) iff bit 7 of `cmd` is set."""
+    cmd = int(cmd)
+    if not 0 <= cmd <= 0xFF:
+        raise LocalProtocolError(f"command byte must be 0..255, got {cmd!r}")
+    if cmd & 0x80:
+        body = bytes(payload or b"")
+        if len(body) > 255:
+            raise LocalProtocolError(f"payload of {len(body)} bytes exceeds 255")
+        frame = bytes([SYNC, cmd, len(body)]) + body
+        return frame + bytes([checksum(frame)])
+    if payload:
+        raise LocalProtocolError(f"command 0x{cmd:02X} carries no payload (bit 7 clear)")
+    return bytes([SYNC, cmd])
+
+
+def encode_express_scan(working_mode: int, working_flags: int = 0, param: int = 0) -> bytes:
+    """EXPRESS_SCAN with its mandatory 5-byte payload (§3.5)."""
+    return encode_request(
+        Command.EXPRESS_SCAN, struct.pack("<BHH", working_mode, working_flags, param)
+    )
+
+
+def encode_lidar_conf(conf_type: int, mode_id: int | None = None) -> bytes:
+    """GET_LIDAR_CONF: u32 type, plus u16 mode id for the per-mode sub-types (§3.9)."""
+    payload = struct.pack("<I", conf_type)
+    if mode_id is not None:
+        payload += struct.pack("<H", mode_id)
+    return encode_request(Command.GET_LIDAR_CONF, payload)
+
+
+def encode_motor_pwm(pwm: int) -> bytes:
+    """SET_MOTOR_PWM, duty 0..1023 (§3.10)."""
+    if not 0 <= int(pwm) <= MAX_MOTOR_PWM:
+        raise LocalProtocolError(f"motor PWM must be 0..{MAX_MOTOR_PWM}, got {pwm!r}")
+    return encode_request(Command.SET_MOTOR_PWM, struct.pack("<H", int(pwm)))
+
+
+def encode_acc_board_flag() -> bytes:
+    """GET_ACC_BOARD_FLAG with its reserved u32 = 0 (§3.10)."""
+    return encode_request(Command.GET_ACC_BOARD_FLAG, b"\0\0\0\0")
+
+
+# Requests that are answered with a descriptor (the host decoder resets before them, §2.2).
+ANSWERED = frozenset(
+    {
+        Command.SCAN,
+        Command.FORCE_SCAN,
+        Command.EXPRESS_SCAN,
+        Command.GET_INFO,
+        Command.GET_HEALTH,
+        Command.GET_SAMPLERATE,
+        Command.GET_LIDAR_CONF,
+        Command.GET_ACC_BOARD_FLAG,
+    }
+)
+
+
+class RequestDecoder:
+    """Device-side request framing: hunts 0xA5, frames by bit 7 of cmd, checks the XOR.
+
+    Bad checksums are dropped silently (the [OPEN] choice of §7.4); a partial request older than
+    `timeout` seconds when more bytes arrive is discarded. Rejected bytes are counted by reason.
+    """
+
+    def __init__(self, timeout: float = REQUEST_TIMEOUT_S) -> None:
+        self.timeout = timeout
+        self._buf = bytearray()
+        self._started = 0.0
+        self.rejected: Counter[str] = Counter()
+
+    def reset(self) -> None:
+        if self._buf:
+            self.rejected["discarded"] += len(self._buf)
+        self._buf.clear()
+
+    def feed(self, data: bytes, t: float) -> list[Request]:
+        if self._buf and t - self._started > self.timeout:
+            self.rejected["request_timeout"] += len(self._buf)
+            self._buf.clear()
+        if not self._buf:
+            self._started = t
+        self._buf += data
+        out: list[Request] = []
+        buf = self._buf
+        while buf:
+            if buf[0] != SYNC:
+                skip = buf.find(SYNC)
+                skip = len(buf) if skip < 0 else skip
+                self.rejected["request_hunt"] += skip
+                del buf[:skip]
+                self._started = t
+                continue
+            if len(buf) < 2:
+                break
+            cmd = buf[1]
+            if not cmd & 0x80:
+                out.append(Request(cmd, b"", t))
+                del buf[:2]
+                self._started = t
+                continue
+            if len(buf) < 3 or len(buf) < 4 + buf[2]:
+                break
+            n = buf[2]
+            frame = bytes(buf[: 4 + n])
+            del buf[: 4 + n]
+            self._started = t
+            if checksum(frame[:-1]) != frame[-1]:
+                self.rejected["request_checksum"] += len(frame)
+                continue
+            out.append(Request(cmd, frame[3:-1], t))
+        return out
+
+
+# --- responses, device role (§2.2, §3) -------------------------------------------------------
+def encode_descriptor(length: int, send_mode: int, data_type: int) -> bytes:
+    if not 0 <= length < 1 << 30 or send_mode not in (0, 1, 2, 3):
+        raise LocalProtocolError(f"bad descriptor length {length!r} / mode {send_mode!r}")
+    word = length | send_mode << 30
+    return bytes([SYNC, SYNC2]) + struct.pack("<I", word) + bytes([int(data_type)])
+
+
+def encode_response(data_type: int, payload: bytes) -> bytes:
+    """A single response: descriptor plus its one data packet."""
+    return encode_descriptor(len(payload), SEND_MODE_SINGLE, data_type) + bytes(payload)
+
+
+def encode_stream_descriptor(answer_type: int) -> bytes:
+    """Descriptor of a scan stream (multiple response) of the given record type."""
+    return encode_descriptor(RECORD_LEN[AnswerType(answer_type)], SEND_MODE_MULTI, answer_type)
+
+
+def encode_conf_reply(conf_type: int, value: bytes) -> bytes:
+    return encode_response(AnswerType.LIDAR_CONF, struct.pack("<I", conf_type) + bytes(value))
+
+
+# --- shared numeric models (§5.3, §5.4) ------------------------------------------------------
+_VBS_SCALED = np.array([3328, 1792, 1280, 512, 0], np.int64)
+_VBS_TARGET = np.array([16384, 4096, 2048, 512, 0], np.int64)
+_VBS_LEVEL = np.array([4, 3, 2, 1, 0], np.int64)
+
+
+def vbs_decode(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Variable-bit-scale major -> (distance mm, level)."""
+    v = np.asarray(v, np.int64)
+    idx = np.argmax(v[..., None] >= _VBS_SCALED, axis=-1)
+    level = _VBS_LEVEL[idx]
+    return _VBS_TARGET[idx] + ((v - _VBS_SCALED[idx]) << level), level
+
+
+def vbs_encode(d_mm: np.ndarray) -> np.ndarray:
+    """Distance mm -> 12-bit VBS value, flooring to the level's resolution ([OPEN] §5.3)."""
+    d = np.asarray(d_mm, np.int64)
+    idx = np.argmax(d[..., None] >= _VBS_TARGET, axis=-1)
+    v = _VBS_SCALED[idx] + ((d - _VBS_TARGET[idx]) >> _VBS_LEVEL[idx])
+    return np.minimum(v, 4095)
+
+
+_OFF_NEAR_Q16 = int(7.5 * 3.1415926535 * 65536 / 180)  # 8578
+_OFF_FAR_Q16 = int(8 * 3.1415926535 * 65536 / 180)  # 9150
+
+
+def angle_offset_q16deg(dist_q2: np.ndarray) -> np.ndarray:
+    """The SDK's optical angle offset (Q16 degrees) for ultra capsules, bit-exact (§5.4)."""
+    q2 = np.asarray(dist_q2, np.int64)
+    k2 = 98361 // np.maximum(q2, 1)
+    off_rad = np.where(q2 < 200, _OFF_NEAR_Q16, _OFF_FAR_Q16 - (k2 << 6) - (k2**3 // 98304))
+    return np.trunc(off_rad * 180 / 3.14159265).astype(np.int64)
+
+
+def angle_offset_deg(dist_mm: np.ndarray) -> np.ndarray:
+    """The optical offset model in degrees (raw encoder angle − true bearing), float."""
+    return angle_offset_q16deg(np.round(np.asarray(dist_mm, float) * 4)) / 65536.0
+
+
+def q6_to_q14(angle_q6: np.ndarray) -> np.ndarray:
+    return (np.asarray(angle_q6, np.int64) << 8) // 90
+
+
+# --- measurement records, device role (§4, §5.6) ---------------------------------------------
+def encode_nodes(
+    start: np.ndarray, quality: np.ndarray, angle_q6: np.ndarray, dist_q2: np.ndarray
+) -> bytes:
+    """Standard 5-byte nodes (§4) for arrays of S flags, quality 0..63, angle Q6, distance Q2."""
+    s = np.asarray(start, np.int64) & 1
+    q = np.asarray(quality, np.int64) & 0x3F
+    a = np.asarray(angle_q6, np.int64) % Q6_FULL
+    d = np.asarray(dist_q2, np.int64) & 0xFFFF
+    out = np.empty((len(s), NODE_LEN), np.uint8)
+    out[:, 0] = s | ((1 - s) << 1) | (q << 2)
+    out[:, 1] = ((a & 0x7F) << 1) | 1
+    out[:, 2] = a >> 7
+    out[:, 3] = d & 0xFF
+    out[:, 4] = d >> 8
+    return out.tobytes()
+
+
+def _capsule_header(body: np.ndarray, start_q6: np.ndarray, start_flag: np.ndarray) -> np.ndarray:
+    word = (np.asarray(start_q6, np.int64) % Q6_FULL) | (np.asarray(start_flag, np.int64) << 15)
+    body[:, 2] = word & 0xFF
+    body[:, 3] = word >> 8
+    chk = np.bitwise_xor.reduce(body[:, 2:], axis=1).astype(np.int64)
+    body[:, 0] = 0xA0 | (chk & 0xF)
+    body[:, 1] = 0x50 | (chk >> 4)
+    return body
+
+
+def encode_capsules(
+    start_q6: np.ndarray, start_flag: np.ndarray, dist_mm: np.ndarray, dtheta_q3: np.ndarray
+) -> bytes:
+    """Legacy express capsules (§5.2): M start angles, S flags, (M, 32) distances and dθ."""
+    d = np.asarray(dist_mm, np.int64) & 0x3FFF
+    dq = np.asarray(dtheta_q3, np.int64) & 0x3F
+    m = d.shape[0]
+    body = np.zeros((m, CAPSULE_LEN), np.uint8)
+    cab = np.zeros((m, 16, 5), np.int64)
+    w1 = (d[:, 0::2] << 2) | (dq[:, 0::2] >> 4)
+    w2 = (d[:, 1::2] << 2) | (dq[:, 1::2] >> 4)
+    cab[:, :, 0], cab[:, :, 1] = w1 & 0xFF, w1 >> 8
+    cab[:, :, 2], cab[:, :, 3] = w2 & 0xFF, w2 >> 8
+    cab[:, :, 4] = (dq[:, 0::2] & 0xF) | ((dq[:, 1::2] & 0xF) << 4)
+    body[:, 4:] = cab.reshape(m, 80)
+    return _capsule_header(body, start_q6, start_flag).tobytes()
+
+
+def _predict(s: np.ndarray, base: np.ndarray, level: np.ndarray) -> np.ndarray:
+    p = np.round((s - base) / (1 << level)).astype(np.int64)
+    ok = (s > 0) & (p >= -511) & (p <= 510)
+    return np.where(ok, p, 0x1FF)
+
+
+def encode_ultra_capsules(
+    start_q6: np.ndarray, start_flag: np.ndarray, dist_mm: np.ndarray, next_major_mm: np.ndarray
+) -> bytes:
+    """Ultra capsules (§5.6): (M, 96) distances; `next_major_mm[i]` is sample 0 of capsule i+1."""
+    d = np.asarray(dist_mm, np.int64)
+    m = d.shape[0]
+    majors = vbs_encode(np.concatenate([d[:, 0::3], np.asarray(next_major_mm)[:, None]], axis=1))
+    b, lvl = vbs_decode(majors)
+    b0, l0, b1, l1 = b[:, :-1], lvl[:, :-1], b[:, 1:], lvl[:, 1:]
+    use_next = (b0 == 0) & (b1 != 0)
+    p1 = _predict(d[:, 1::3], np.where(use_next, b1, b0), np.where(use_next, l1, l0))
+    p2 = _predict(d[:, 2::3], b1, l1)
+    words = (majors[:, :-1] | (p1 & 0x3FF) << 12 | (p2 & 0x3FF) << 22).astype("<u4")
+    body = np.zeros((m, ULTRA_CAPSULE_LEN), np.uint8)
+    body[:, 4:] = words.view(np.uint8).reshape(m, 128)
+    return _capsule_header(body, start_q6, start_flag).tobytes()
+
+
+# --- measurement records, host role (§4, §5.2, §5.3) -----------------------------------------
+def _node_ok(buf: np.ndarray) -> np.ndarray:
+    """Per start position: byte0 has S != !S, byte1 has C = 1, angle < 360°."""
+    n = len(buf) - NODE_LEN + 1
+    if n <= 0:
+        return np.zeros(0, bool)
+    b0, b1, b2 = buf[:n].astype(np.int64), buf[1 : n + 1], buf[2 : n + 2].astype(np.int64)
+    angle = (b1 >> 1).astype(np.int64) | (b2 << 7)
+    return (((b0 >> 1) ^ b0) & 1).astype(bool) & (b1 & 1).astype(bool) & (angle < Q6_FULL)
+
+
+def decode_nodes(records: np.ndarray) -> tuple[np.ndarray, ...]:
+    """(N, 5) standard nodes -> HQ (sync_flag, quality, angle_z_q14, dist_mm_q2) (§4)."""
+    r = records.astype(np.int64)
+    angle_q6 = (r[:, 1] >> 1) | (r[:, 2] << 7)
+    return (r[:, 0] & 1, (r[:, 0] >> 2) << 2, q6_to_q14(angle_q6), r[:, 3] | (r[:, 4] << 8))
+
+
+def _pair_angles(caps: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Q16 raw angle of each sample and the revolution flag, for capsule pairs (i, i+1)."""
+    sq6 = caps[:, 2].astype(np.int64) | ((caps[:, 3].astype(np.int64) & 0x7F) << 8)
+    a0, a1 = sq6[:-1] << 2, sq6[1:] << 2
+    span = a1 - a0 + np.where(a0 > a1, 360 << 8, 0)
+    step = (span << 3) if n == 32 else (span << 3) // 3
+    acc = (a0 << 8)[:, None] + np.arange(n, dtype=np.int64)[None, :] * step[:, None]
+    newrev = ((acc + step[:, None]) % Q16_FULL) < step[:, None]
+    return acc, newrev
+
+
+def _hq(angle_q6: np.ndarray, newrev: np.ndarray, dist_q2: np.ndarray) -> tuple[np.ndarray, ...]:
+    angle_q6 = angle_q6 % Q6_FULL
+    sync = np.where(newrev, 1, 2)
+    quality = np.where(dist_q2 != 0, 188, 0)
+    return sync, quality, q6_to_q14(angle_q6), dist_q2
+
+
+def decode_capsule_pairs(caps: np.ndarray) -> tuple[np.ndarray, ...]:
+    """(M+1, 84) consecutive legacy capsules -> HQ node arrays (M, 32) for capsules 0..M-1."""
+    acc, newrev = _pair_angles(caps, 32)
+    cab = caps[:-1, 4:].reshape(-1, 16, 5).astype(np.int64)
+    w1 = cab[:, :, 0] | (cab[:, :, 1] << 8)
+    w2 = cab[:, :, 2] | (cab[:, :, 3] << 8)
+    m = cab.shape[0]
+    dist = np.empty((m, 32), np.int64)
+    dq3 = np.empty((m, 32), np.int64)
+    dist[:, 0::2], dist[:, 1::2] = w1 & 0xFFFC, w2 & 0xFFFC
+    dq3[:, 0::2] = (cab[:, :, 4] & 0xF) | ((w1 & 3) << 4)
+    dq3[:, 1::2] = (cab[:, :, 4] >> 4) | ((w2 & 3) << 4)
+    return _hq((acc - (dq3 << 13)) >> 10, newrev, dist)
+
+
+def _signed10(v: np.ndarray) -> np.ndarray:
+    return np.where(v & 0x200, v - 0x400, v)
+
+
+def decode_ultra_pairs(caps: np.ndarray) -> tuple[np.ndarray, ...]:
+    """(M+1, 132) consecutive ultra capsules -> HQ node arrays (M, 96) for capsules 0..M-1."""
+    acc, newrev = _pair_angles(caps, 96)
+    words = np.ascontiguousarray(caps[:, 4:]).view("<u4").astype(np.int64)  # (M+1, 32)
+    major = words & 0xFFF
+    p1 = _signed10((words[:-1] >> 12) & 0x3FF)
+    p2 = _signed10((words[:-1] >> 22) & 0x3FF)
+    d0, l0 = vbs_decode(major[:-1])
+    nxt = np.concatenate([major[:-1, 1:], major[1:, :1]], axis=1)
+    d1, l1 = vbs_decode(nxt)
+    use_next = (d0 == 0) & (d1 != 0)
+    base, lb = np.where(use_next, d1, d0), np.where(use_next, l1, l0)
+    bad1 = (p1 == -512) | (p1 == 511)
+    bad2 = (p2 == -512) | (p2 == 511)
+    s1 = np.where(bad1, 0, (((p1 << lb) + base) << 2) & 0xFFFFFFFF)
+    s2 = np.where(bad2, 0, (((p2 << l1) + d1) << 2) & 0xFFFFFFFF)
+    m = major.shape[0] - 1
+    dist = np.empty((m, 96), np.int64)
+    dist[:, 0::3], dist[:, 1::3], dist[:, 2::3] = d0 << 2, s1, s2
+    return _hq((acc - angle_offset_q16deg(dist)) >> 10, newrev, dist)
+
+
+@dataclass(frozen=True, slots=True)
+class HQNode:
+    """One node in the Slamtec HQ convention (§5.5)."""
+
+    sync_flag: int
+    quality: int
+    angle_z_q14: int
+    dist_mm_q2: int
+
+
+def decode_express(prev: bytes, cur: bytes) -> list[HQNode]:
+    """Nodes of capsule `prev` (32 for an 84-byte 0x82 capsule, 96 for a 132-byte 0x84 one).
+
+    `cur` is the capsule that followed it, whose start angle closes the interpolation. No
+    checksum test here: this is the pair decoder; the stream `Decoder` does the validation.
+    """
+    if len(prev) != len(cur) or len(prev) not in (CAPSULE_LEN, ULTRA_CAPSULE_LEN):
+        raise LocalProtocolError(
+            f"need two capsules of 84 or 132 bytes, got {len(prev)} and {len(cur)}"
+        )
+    caps = np.frombuffer(bytes(prev) + bytes(cur), np.uint8).reshape(2, -1)
+    decode = decode_capsule_pairs if len(prev) == CAPSULE_LEN else decode_ultra_pairs
+    cols = [c[0] for c in decode(caps)]
+    return [HQNode(*map(int, row)) for row in zip(*cols, strict=True)]
+
+
+# --- the host stream decoder -----------------------------------------------------------------
+@dataclass(slots=True)
+class _Stream:
+    answer_type: int
+    record_len: int
+    prev: np.ndarray | None = None  # last capsule, waiting for its successor
+    prev_t: float = 0.0
+    resync: bool = False
+
+
+class Decoder:
+    """Host-side response decoder: `feed(data, t)` returns the events completed by `data`.
+
+    `t` is the arrival time of the last byte of `data`; earlier bytes are dated back at
+    `byte_time` seconds per byte (10 bits at the line rate), never before the previous feed.
+    Call `reset()` when a new request is sent (as the SDK's `exitLoopMode` does): what is
+    buffered is counted as "discarded" and the decoder hunts for a descriptor again.
+
+    Rejection reasons: descriptor_hunt, descriptor_mode (reserved send mode), zero_length
+    (descriptor of length 0), oversize (single response too long), node_check (S/!S, C or angle),
+    capsule_sync (sync nibbles), capsule_checksum, discarded. On a capsule checksum failure only
+    the first byte is dropped and the hunt restarts at the next byte (the SDK drops the whole
+    capsule, which can skip past a good capsule start after a lost byte).
+    """
+
+    def __init__(self, byte_time: float = 10 / 115200) -> None:
+        self.byte_time = byte_time
+        self.rejected: Counter[str] = Counter()
+        self.bytes_fed = 0
+        self.bytes_decoded = 0
+        self.capsules_unpaired = 0  # validated capsules whose successor never came (no nodes)
+        self._buf = bytearray()
+        self._stream: _Stream | None = None
+        self._restart = False
+        self._rejected_since = 0
+        self._t_prev = float("-inf")
+
+    @property
+    def buffered(self) -> int:
+        return len(self._buf)
+
+    @property
+    def rejected_total(self) -> int:
+        return sum(self.rejected.values())
+
+    @property
+    def streaming(self) -> int | None:
+        """The answer type of the scan stream being decoded, or None."""
+        return None if self._stream is None else self._stream.answer_type
+
+    def reset(self) -> None:
+        self._reject("discarded", len(self._buf))
+        self._buf.clear()
+        self._stream = None
+        self._restart = False
+
+    def _reject(self, reason: str, n: int) -> None:
+        if n:
+            self.rejected[reason] += n
+            self._rejected_since += n
+
+    def feed(self, data: bytes, t: float) -> list[Event]:
+        self.bytes_fed += len(data)
+        end = len(self._buf) + len(data)
+        self._buf += data
+        t_first = max(t - (len(data) - 1) * self.byte_time, self._t_prev)
+        self._t_prev = t
+
+        def when(pos_end):
+            """Arrival time of the record ending at buffer offset(s) `pos_end` (exclusive)."""
+            return np.maximum(t - (end - np.asarray(pos_end)) * self.byte_time, t_first)
+
+        events: list[Event] = []
+        pos = 0
+        buf = self._buf
+        while pos < len(buf):
+            if self._stream is not None:
+                pos = self._decode_stream(pos, when, events)
+                break
+            j = buf.find(b"\xa5\x5a", pos)
+            if j < 0:
+                keep = 1 if buf[-1] == SYNC else 0
+                self._reject("descriptor_hunt", len(buf) - pos - keep)
+                pos = len(buf) - keep
+                break
+            self._reject("descriptor_hunt", j - pos)
+            pos = j
+            if len(buf) - pos < DESCRIPTOR_LEN:
+                break
+            word, dtype = struct.unpack_from("<IB", buf, pos + 2)
+            length, mode = word & 0x3FFFFFFF, word >> 30
+            if mode > SEND_MODE_MULTI:
+                self._reject("descriptor_mode", 1)
+                pos += 1
+                continue
+            if length == 0:
+                self._reject("zero_length", DESCRIPTOR_LEN)
+                pos += DESCRIPTOR_LEN
+                continue
+            if mode == SEND_MODE_SINGLE and length > MAX_SINGLE_RESPONSE:
+                self._reject("oversize", 1)
+                pos += 1
+                continue
+            if mode == SEND_MODE_SINGLE and len(buf) - pos < DESCRIPTOR_LEN + length:
+                break
+            d_end = pos + DESCRIPTOR_LEN
+            events.append(Descriptor(length, mode, dtype, float(when(d_end))))
+            self.bytes_decoded += DESCRIPTOR_LEN
+            if mode == SEND_MODE_MULTI:
+                self._stream = _Stream(dtype, length)
+                pos = d_end
+                continue
+            payload = bytes(buf[d_end : d_end + length])
+            pos = d_end + length
+            self.bytes_decoded += length
+            events.append(Response(dtype, payload, float(when(pos)), _typed(dtype, payload)))
+        del buf[:pos]
+        return events
+
+    # -- multiple-response streams ----------------------------------------------------------
+    def _decode_stream(self, pos: int, when, events: list[Event]) -> int:
+        st = self._stream
+        assert st is not None
+        arr = np.frombuffer(bytes(self._buf), np.uint8)
+        if st.answer_type == AnswerType.MEASUREMENT and st.record_len == NODE_LEN:
+            return self._decode_nodes_stream(arr, pos, when, events)
+        if st.record_len in (CAPSULE_LEN, ULTRA_CAPSULE_LEN) and st.answer_type in (
+            AnswerType.CAPSULED,
+            AnswerType.ULTRA_CAPSULED,
+        ):
+            return self._decode_capsule_stream(arr, pos, when, events)
+        n = (len(arr) - pos) // st.record_len * st.record_len
+        if n:
+            events.append(
+                RawRecords(st.answer_type, arr[pos : pos + n].tobytes(), float(when(pos + n)))
+            )
+            self.bytes_decoded += n
+        return pos + n
+
+    def _emit(self, events: list[Event], cols: tuple[np.ndarray, ...], t: np.ndarray) -> None:
+        st = self._stream
+        assert st is not None
+        events.append(
+            Nodes(st.answer_type, *cols, t=t, restart=self._restart, rejected_bytes=self._rejected_since)
+        )
+        self._restart = False
+        self._rejected_since = 0
+
+    def _decode_nodes_stream(self, arr: np.ndarray, pos: int, when, events: list[Event]) -> int:
+        st = self._stream
+        assert st is not None
+        ok = _node_ok(arr)
+        chunks: list[np.ndarray] = []
+        ends: list[np.ndarray] = []
+        while pos + NODE_LEN <= len(arr):
+            if st.resync:
+                found = self._node_resync(ok, pos, len(arr))
+                self._reject("node_check", found[0] - pos)
+                pos = found[0]
+                if not found[1]:
+                    break
+                st.resync = False
+            lattice = ok[pos : len(ok) : NODE_LEN]
+            bad = np.flatnonzero(~lattice)
+            good = len(lattice) if len(bad) == 0 else int(bad[0])
+            if good:
+                stop = pos + good * NODE_LEN
+                chunks.append(arr[pos:stop].reshape(good, NODE_LEN))
+                ends.append(pos + NODE_LEN * np.arange(1, good + 1))
+                pos = stop
+            if len(bad):
+                self._reject("node_check", 1)
+                pos += 1
+                st.resync = True
+        if chunks:
+            recs = np.concatenate(chunks)
+            self.bytes_decoded += recs.size
+            self._emit(events, decode_nodes(recs), when(np.concatenate(ends)))
+        return pos
+
+    @staticmethod
+    def _node_resync(ok: np.ndarray, pos: int, n: int) -> tuple[int, bool]:
+        """(position, accepted): the first position whose record and next two records check.
+
+        Not accepted means more data is needed; bytes before the position are rejected.
+        """
+        for p in np.flatnonzero(ok[pos:]) + pos:
+            p = int(p)
+            if p + 3 * NODE_LEN > n:
+                return p, False
+            if ok[p + NODE_LEN] and ok[p + 2 * NODE_LEN]:
+                return p, True
+        return max(pos, n - NODE_LEN + 1), False
+
+    def _decode_capsule_stream(self, arr: np.ndarray, pos: int, when, events: list[Event]) -> int:
+        st = self._stream
+        assert st is not None
+        size = st.record_len
+        caps: list[np.ndarray | None] = []  # validated capsules in order; None marks a gap
+        times: list[float] = []
+        while pos + size <= len(arr):
+            n = (len(arr) - pos) // size
+            block = arr[pos : pos + n * size].reshape(n, size)
+            sync_ok = ((block[:, 0] >> 4) == 0xA) & ((block[:, 1] >> 4) == 0x5)
+            chk = (block[:, 0] & 0xF) | ((block[:, 1] & 0xF) << 4)
+            sum_ok = np.bitwise_xor.reduce(block[:, 2:], axis=1) == chk
+            bad = np.flatnonzero(~(sync_ok & sum_ok))
+            good = n if len(bad) == 0 else int(bad[0])
+            caps.extend(block[:good])
+            times.extend(when(pos + size * np.arange(1, good + 1)).tolist())
+            self.bytes_decoded += good * size
+            pos += good * size
+            if len(bad):
+                self._reject("capsule_sync" if not sync_ok[good] else "capsule_checksum", 1)
+                pos += 1
+                rest = arr[pos:]
+                hit = np.flatnonzero(((rest[:-1] >> 4) == 0xA) & ((rest[1:] >> 4) == 0x5))
+                skip = int(hit[0]) if len(hit) else max(0, len(rest) - 1)
+                self._reject("capsule_sync", skip)
+                pos += skip
+                caps.append(None)
+                times.append(0.0)
+        if caps:
+            self._pair(caps, times, events)
+        return pos
+
+    def _pair(self, caps: list, times: list[float], events: list[Event]) -> None:
+        """Decode runs of consecutive capsules; a gap or an S = 1 capsule breaks the pairing."""
+        st = self._stream
+        assert st is not None
+        n_per = SAMPLES_PER_RECORD[AnswerType(st.answer_type)]
+        decode = decode_capsule_pairs if st.record_len == CAPSULE_LEN else decode_ultra_pairs
+        run: list[np.ndarray] = [] if st.prev is None else [st.prev]
+        run_t: list[float] = [] if st.prev is None else [st.prev_t]
+
+        def flush() -> None:
+            if len(run) < 2:
+                return
+            cols = tuple(c.ravel() for c in decode(np.stack(run)))
+            t0, dt = np.asarray(run_t[:-1]), np.diff(np.asarray(run_t))
+            frac = np.arange(n_per) / n_per - 1.0  # samples of a capsule precede its arrival
+            self._emit(events, cols, (t0[:, None] + frac[None, :] * dt[:, None]).ravel())
+            del run[:-1], run_t[:-1]
+
+        for cap, t in zip(caps, times, strict=True):
+            if cap is not None and not cap[3] & 0x80:
+                run.append(cap)
+                run_t.append(t)
+                continue
+            flush()
+            self.capsules_unpaired += len(run)
+            run.clear()
+            run_t.clear()
+            if cap is not None:  # S = 1: restart decoding from this capsule (§5.1)
+                run.append(cap)
+                run_t.append(t)
+                self._restart = True
+        flush()
+        st.prev, st.prev_t = (run[-1], run_t[-1]) if run else (None, 0.0)
+
+
+def _typed(dtype: int, payload: bytes) -> DeviceInfo | Health | SampleRate | ConfReply | int | None:
+    n = len(payload)
+    if dtype == AnswerType.DEVINFO and n == 20:
+        return DeviceInfo.from_bytes(payload)
+    if dtype == AnswerType.DEVHEALTH and n == 3:
+        return Health.from_bytes(payload)
+    if dtype == AnswerType.SAMPLE_RATE and n == 4:
+        return SampleRate.from_bytes(payload)
+    if dtype == AnswerType.LIDAR_CONF and n >= 4:
+        return ConfReply(struct.unpack_from("<I", payload)[0], payload[4:])
+    if dtype == AnswerType.ACC_BOARD_FLAG and n == 4:
+        return struct.unpack("<I", payload)[0]
+    return None
+
+
+# --- scan assembly ---------------------------------------------------------------------------
+class ScanAssembler:
+    """Cuts a node stream into revolutions with the SDK's sync-flag rule.
+
+    A node with sync bit 0 set opens a revolution; the nodes gathered before it are published as
+    a `Scan` only if they themselves began with a sync node (so the partial first revolution is
+    dropped, as in the SDK's `_cachescandata`). A `Nodes` batch with `restart` set (S = 1
+    capsule) drops the partial revolution. Angles become REP 103 (CCW, radians in [-π, π)),
+    ranges metres (0 = no return); quality stays in the HQ convention (standard nodes: q << 2).
+    """
+
+    def __init__(self, mode: str = "", min_points: int = 5) -> None:
+        self.mode = mode
+        self.min_points = min_points
+        self._parts: list[tuple[np.ndarray, ...]] = []
+        self._open = False  # the buffered partial began with a sync node
+        self._rejected = 0
+        self.scans_dropped = 0
+
+    def clear(self) -> None:
+        self._parts.clear()
+        self._open = False
+        self._rejected = 0
+
+    def push(self, nodes: Nodes) -> list[Scan]:
+        if nodes.restart:
+            self.clear()
+        self._rejected += nodes.rejected_bytes
+        cols = (nodes.sync_flag, nodes.quality, nodes.angle_z_q14, nodes.dist_mm_q2, nodes.t)
+        starts = np.flatnonzero(np.asarray(nodes.sync_flag) & 1)
+        out: list[Scan] = []
+        prev = 0
+        for s in starts:
+            s = int(s)
+            if s > prev:
+                self._parts.append(tuple(c[prev:s] for c in cols))
+            scan = self._finish()
+            if scan is not None:
+                out.append(scan)
+            self._open = True
+            prev = s
+        if prev < len(nodes):
+            self._parts.append(tuple(c[prev:] for c in cols))
+        return out
+
+    def _finish(self) -> Scan | None:
+        parts, was_open, rejected = self._parts, self._open, self._rejected
+        self._parts, self._rejected = [], 0
+        if not parts or not was_open:
+            return None
+        _, quality, angle_q14, dist_q2, t = (np.concatenate(c) for c in zip(*parts, strict=True))
+        if len(t) < self.min_points:
+            self.scans_dropped += 1
+            return None
+        cw = angle_q14 * (math.pi / 2 / 16384.0)
+        angle = (math.pi - cw) % (2 * math.pi) - math.pi
+        return Scan(
+            stamp=float(t[-1]),
+            angle=angle,
+            range=dist_q2 / 4000.0,
+            quality=quality.astype(np.int64),
+            t=t.astype(float),
+            mode=self.mode,
+            rejected_bytes=rejected,
+        )
+
+
+__all__ = [
+    "ANSWERED",
+    "AnswerType",
+    "Command",
+    "ConfReply",
+    "ConfType",
+    "Decoder",
+    "Descriptor",
+    "DeviceInfo",
+    "HQNode",
+    "Health",
+    "Nodes",
+    "RawRecords",
+    "Request",
+    "RequestDecoder",
+    "Response",
+    "SampleRate",
+    "ScanAssembler",
+    "ScanMode",
+    "angle_offset_deg",
+    "angle_offset_q16deg",
+    "decode_capsule_pairs",
+    "decode_express",
+    "decode_nodes",
+    "decode_ultra_pairs",
+    "encode_acc_board_flag",
+    "encode_capsules",
+    "encode_conf_reply",
+    "encode_descriptor",
+    "encode_express_scan",
+    "encode_lidar_conf",
+    "encode_motor_pwm",
+    "encode_nodes",
+    "encode_request",
+    "encode_response",
+    "encode_stream_descriptor",
+    "encode_ultra_capsules",
+    "vbs_decode",
+    "vbs_encode",
+]
