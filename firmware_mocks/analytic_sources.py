@@ -1,0 +1,47 @@
+"""Analytic sources for mocks without PyBullet: what a sensor sees in a closed-form world.
+
+Each class is self-contained and satisfies one protocol of `firmware_mocks.device`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+class RectangularRoom:
+    """A `RangeSource`: a lidar at a fixed pose inside an empty W × H rectangular room.
+
+    The room spans [0, W] × [0, H] metres in the world frame (REP 103: x east, y north, angles
+    CCW); the sensor sits at (x, y) with heading θ. A device angle `angle_cw` (clockwise from the
+    sensor's forward axis) looks along the world bearing θ − angle_cw. `quality` is returned for
+    every hit (device units 0..63; real A-series units report ≈ 15 on walls).
+    """
+
+    def __init__(
+        self,
+        width: float = 6.0,
+        height: float = 4.0,
+        pose: tuple[float, float, float] | None = None,
+        *,
+        quality: int = 15,
+    ) -> None:
+        if width <= 0 or height <= 0:
+            raise ValueError(f"room must be positive, got {width!r} x {height!r} m")
+        x, y, theta = (width / 2, height / 2, 0.0) if pose is None else pose
+        if not (0 < x < width and 0 < y < height):
+            raise ValueError(f"pose ({x!r}, {y!r}) is outside the {width} x {height} m room")
+        self.width, self.height = float(width), float(height)
+        self.x, self.y, self.theta = float(x), float(y), float(theta)
+        self.quality = int(quality)
+
+    def distance(self, bearing_world: np.ndarray) -> np.ndarray:
+        """Exact distance [m] to the first wall along world bearings (CCW radians)."""
+        c, s = np.cos(bearing_world), np.sin(bearing_world)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tx = np.where(c > 0, (self.width - self.x) / c, np.where(c < 0, -self.x / c, np.inf))
+            ty = np.where(s > 0, (self.height - self.y) / s, np.where(s < 0, -self.y / s, np.inf))
+        return np.minimum(tx, ty)
+
+    def ranges(self, t: np.ndarray, angle_cw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        d = self.distance(self.theta - np.asarray(angle_cw, float))
+        return d, np.full(d.shape, self.quality, np.int64)

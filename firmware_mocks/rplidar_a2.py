@@ -1,0 +1,452 @@
+"""RPLIDAR A2M8 firmware mock: the device half of the protocol, driven with explicit times.
+
+A `SerialDevice` (see `firmware_mocks.device`): `receive(data, t)` takes host bytes, `transmit(t)`
+returns what the device has put on its UART by `t`, one chunk per reply or measurement record
+with the time it was ready (the transport adds the line time of every byte). It uses the wire
+definitions of `dcl_hil.drivers.rplidar.protocol` in the device role. Behaviour follows
+`shared/reference/rplidar-a2-protocol.md`; where the reference says [OPEN] the choice is a
+constructor argument, documented below.
+
+States: booting (after RESET: RX ignored, ASCII banner after `boot_time`), idle, scanning in a
+mode, and Protection Stop (health status 2: queries answered, scan requests ignored, only RESET
+leaves it). Any core request during a scan ends the scan first (§2.3); SET_MOTOR_PWM and
+GET_ACC_BOARD_FLAG go to the accessory (USB adapter) board and leave the scan running [INF].
+
+Motor: PWM via 0xF0 (accessory board reported as supported), target rotation
+f = 10 Hz · pwm / 660 (at most 15 Hz), first-order spin-up with time constant `spin_up_tau`; SCAN
+and EXPRESS_SCAN send their descriptor at once and data only while the speed is within
+`stable_tolerance` of the target; FORCE_SCAN sends data regardless. If `dtr_stops_motor` is set
+(default), an asserted DTR stops the motor (A1 / SDK fallback semantics; transports without modem
+lines never call `set_dtr`, and the line starts deasserted), otherwise DTR is ignored as on a
+bare A2.
+
+Samples are taken every µs-per-sample of the mode from the motor phase. Each `transmit`/`receive`
+that completes records makes one batched `RangeSource.ranges(t, angle_cw)` call with the sample
+times and the bearings the host will decode (raw encoder angle minus the optical offset of §5.4,
+clockwise radians). The offset needs the distance, so the bearing uses the distance last seen
+at that raw angle (1° bins; 7° before the first revolution): exact for standard nodes (the device
+sends the compensated angle) and legacy capsules (the dθ sent is the offset used), and within
+off(d) − off(d_previous_revolution) for ultra capsules (host-computed offset).
+
+Faults: `set_health`, `byte_error_rate` / `byte_drop_rate` (random corruption of output bytes),
+`inject(data, t)` (stray bytes), `stall_motor(t)` / `release_motor(t)`.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from dcl_hil.drivers.rplidar.protocol import (
+    AnswerType,
+    Command,
+    ConfType,
+    DeviceInfo,
+    Health,
+    Request,
+    RequestDecoder,
+    SampleRate,
+    ScanMode,
+    angle_offset_deg,
+    encode_capsules,
+    encode_conf_reply,
+    encode_nodes,
+    encode_response,
+    encode_stream_descriptor,
+    encode_ultra_capsules,
+)
+from firmware_mocks.device import RangeSource
+
+STALL_ERROR_CODE = 0x0002  # invented [INF]: A-series health codes are undocumented (§3.7)
+_OFFSET_BINS = 360
+
+
+@dataclass(frozen=True, slots=True)
+class Profile:
+    """What a unit reports: identity, scan modes, banner (§6)."""
+
+    info: DeviceInfo
+    modes: tuple[ScanMode, ...]
+    typical_mode: int
+    sample_rate: SampleRate
+    conf_supported: bool
+    fw_tag: str = "rtm"
+    acc_board_flags: int = 1
+
+    @property
+    def banner(self) -> bytes:
+        i = self.info
+        return (
+            f"RP LIDAR System.\r\nFirmware Ver {i.firmware_major}.{i.firmware_minor:02d} - "
+            f"{self.fw_tag}, HW Ver {i.hardware}\r\nModel: {i.model:x}\r\n"
+        ).encode("ascii")
+
+
+_SERIAL = bytes.fromhex("A7D29BC1E8839EF2C0E69EF736601D05")
+_MODES = (
+    ScanMode(0, "Standard", 508.0, 16.0, AnswerType.MEASUREMENT),
+    ScanMode(1, "Express", 254.0, 16.0, AnswerType.CAPSULED),
+    ScanMode(2, "Boost", 127.0, 16.0, AnswerType.ULTRA_CAPSULED),
+    ScanMode(3, "Sensitivity", 127.0, 16.0, AnswerType.ULTRA_CAPSULED),
+    ScanMode(4, "Stability", 201.0, 16.0, AnswerType.ULTRA_CAPSULED),
+)
+A2M8 = Profile(DeviceInfo(0x28, 28, 1, 7, _SERIAL), _MODES, 3, SampleRate(508, 254), True)
+A2M8_LEGACY = Profile(
+    DeviceInfo(0x28, 20, 1, 2, _SERIAL), _MODES[:2], 1, SampleRate(508, 254), False
+)
+
+
+@dataclass(slots=True)
+class _Scan:
+    mode: ScanMode
+    force: bool
+    t_start: float
+    next_k: int = 0
+    fresh: bool = True  # next capsule carries S = 1
+    carry: tuple[float, float] | None = None  # ultra look-ahead sample (t, distance mm)
+
+
+class RplidarA2:
+    """An RPLIDAR A2M8 on its USB adapter, as a `SerialDevice`.
+
+    Parameters ([OPEN] choices of the reference are marked):
+      source            the `RangeSource` queried for every sample
+      profile           `A2M8` (fw 1.28, conf protocol) or `A2M8_LEGACY` (fw 1.20, no CONF)
+      baudrate          UART rate (115200 for an A2M8)
+      seed              seed of the noise and fault generator (runs are deterministic)
+      range_noise_m, range_noise_rel   range noise σ = abs + rel · d  [OPEN]
+      min_range_m       closer returns are invalid (datasheet 0.15 m)
+      boot_time         RESET → banner [OPEN, A1M8 measured 0.67 s]
+      reply_delay       request → reply processing time [OPEN, 1–3 ms]
+      record_delay      last sample → record handed to the UART
+      spin_up_tau, stable_tolerance    motor model [OPEN]
+      initial_pwm       PWM at power-up [OPEN]
+      dtr_stops_motor   honour DTR (asserted = stop) where the transport carries it
+      desired_rot_freq  (rpm, pwm_ref) reply to CONF 0x01, or None for silence [OPEN; default
+                        silence, as the SDK then falls back to PWM 600 after a 2 s timeout]
+    """
+
+    def __init__(
+        self,
+        source: RangeSource,
+        *,
+        profile: Profile = A2M8,
+        baudrate: int = 115200,
+        seed: int = 0,
+        range_noise_m: float = 0.002,
+        range_noise_rel: float = 0.002,
+        min_range_m: float = 0.15,
+        boot_time: float = 0.67,
+        reply_delay: float = 0.002,
+        record_delay: float = 0.0001,
+        spin_up_tau: float = 0.4,
+        stable_tolerance: float = 0.05,
+        initial_pwm: int = 0,
+        dtr_stops_motor: bool = True,
+        desired_rot_freq: tuple[int, int] | None = None,
+    ) -> None:
+        self.source = source
+        self.profile = profile
+        self.baudrate = baudrate
+        self.range_noise_m = range_noise_m
+        self.range_noise_rel = range_noise_rel
+        self.min_range_m = min_range_m
+        self.boot_time = boot_time
+        self.reply_delay = reply_delay
+        self.record_delay = record_delay
+        self.spin_up_tau = spin_up_tau
+        self.stable_tolerance = stable_tolerance
+        self.dtr_stops_motor = dtr_stops_motor
+        self.desired_rot_freq = desired_rot_freq
+        self.byte_error_rate = 0.0
+        self.byte_drop_rate = 0.0
+        self._rng = np.random.default_rng(seed)
+        self._requests = RequestDecoder()
+        self._out: deque[tuple[float, bytes]] = deque()
+        self._scan: _Scan | None = None
+        self._booting_until = float("-inf")
+        self.health = Health(0, 0)
+        self.pwm = int(initial_pwm)
+        self.dtr = False
+        self.stalled = False
+        # motor segment: phase (revolutions) and speed (Hz) at t0, target speed
+        self._t0, self._phi0, self._w0 = 0.0, 0.0, 0.0
+        self._target = self._target_hz()
+        self._offset_cache = np.full(_OFFSET_BINS, np.nan)
+        self.requests_seen: list[Request] = []
+        self.ignored_bytes = 0
+        self.records_sent = 0
+
+    # -- SerialDevice ---------------------------------------------------------------------
+    def receive(self, data: bytes, t: float) -> None:
+        self._generate(t)
+        if t < self._booting_until:
+            self.ignored_bytes += len(data)
+            return
+        for req in self._requests.feed(data, t):
+            if t < self._booting_until:  # a RESET earlier in this chunk: the rest is lost
+                self.ignored_bytes += 2 + len(req.payload)
+                continue
+            self.requests_seen.append(req)
+            self._handle(req, t)
+
+    def transmit(self, t: float) -> list[tuple[float, bytes]]:
+        self._generate(t)
+        out: list[tuple[float, bytes]] = []
+        while self._out and self._out[0][0] <= t:
+            t_ready, data = self._out.popleft()
+            data = self._corrupt(data)
+            if data:
+                out.append((t_ready, data))
+        return out
+
+    def set_dtr(self, level: bool, t: float) -> None:
+        self._generate(t)
+        self._rebase(t)
+        self.dtr = bool(level)
+        self._target = self._target_hz()
+
+    # -- faults -----------------------------------------------------------------------------
+    def set_health(self, status: int, error_code: int = 0, t: float | None = None) -> None:
+        """Report Warning (1, keeps scanning) or Error (2 = Protection Stop, scan ends)."""
+        self.health = Health(int(status), int(error_code))
+        if status == 2:
+            if t is not None:
+                self._generate(t)
+            self._scan = None
+
+    def inject(self, data: bytes, t: float) -> None:
+        """Put stray bytes on the UART at `t` (after anything already due)."""
+        self._generate(t)
+        self._out.append((max(t, self._out[-1][0] if self._out else t), bytes(data)))
+
+    def stall_motor(self, t: float) -> None:
+        """The rotor jams: speed drops to 0 at once, health Error (Protection Stop)."""
+        self._generate(t)
+        self._rebase(t)
+        self.stalled = True
+        self._w0 = 0.0
+        self._target = 0.0
+        self.set_health(2, STALL_ERROR_CODE)
+
+    def release_motor(self, t: float) -> None:
+        """The jam clears; the motor spins up again (health stays Error until RESET)."""
+        self._generate(t)
+        self._rebase(t)
+        self.stalled = False
+        self._target = self._target_hz()
+
+    # -- motor ------------------------------------------------------------------------------
+    def _target_hz(self) -> float:
+        if self.stalled or (self.dtr_stops_motor and self.dtr) or self.pwm <= 0:
+            return 0.0
+        return min(15.0, 10.0 * self.pwm / 660.0)
+
+    def _rebase(self, t: float) -> None:
+        self._phi0 = float(self.phase(np.array([t]))[0])
+        self._w0 = self.speed(t)
+        self._t0 = t
+
+    def speed(self, t: float) -> float:
+        """Rotation frequency [Hz] at `t`."""
+        decay = math.exp(-max(t - self._t0, 0.0) / self.spin_up_tau)
+        return self._target + (self._w0 - self._target) * decay
+
+    def phase(self, t: np.ndarray) -> np.ndarray:
+        """Unwrapped rotor phase [revolutions] at times `t` (clockwise, raw encoder zero)."""
+        dt = np.maximum(np.asarray(t, float) - self._t0, 0.0)
+        tau, w_t = self.spin_up_tau, self._target
+        return self._phi0 + w_t * dt + (self._w0 - w_t) * tau * (1.0 - np.exp(-dt / tau))
+
+    def _stable_from(self) -> float:
+        target = self._target
+        if target <= 0:
+            return math.inf
+        dev = abs(self._w0 - target)
+        tol = self.stable_tolerance * target
+        return self._t0 if dev <= tol else self._t0 + self.spin_up_tau * math.log(dev / tol)
+
+    # -- requests ---------------------------------------------------------------------------
+    def _reply(self, t: float, data: bytes) -> None:
+        self._out.append((t + self.reply_delay, data))
+
+    def _handle(self, req: Request, t: float) -> None:
+        cmd = req.cmd
+        if cmd == Command.SET_MOTOR_PWM:
+            if len(req.payload) == 2:
+                self._rebase(t)
+                self.pwm = min(struct.unpack("<H", req.payload)[0], 1023)
+                self._target = self._target_hz()
+            return
+        if cmd == Command.GET_ACC_BOARD_FLAG:
+            payload = struct.pack("<I", self.profile.acc_board_flags)
+            self._reply(t, encode_response(AnswerType.ACC_BOARD_FLAG, payload))
+            return
+        self._scan = None  # any core request ends a scan (§2.3)
+        if cmd == Command.RESET:
+            self._out = deque(c for c in self._out if c[0] <= t)
+            self._requests.reset()
+            self.health = Health(0, 0) if not self.stalled else self.health
+            self._booting_until = t + self.boot_time
+            self._out.append((self._booting_until, self.profile.banner))
+        elif cmd == Command.GET_INFO:
+            self._reply(t, encode_response(AnswerType.DEVINFO, self.profile.info.to_bytes()))
+        elif cmd == Command.GET_HEALTH:
+            self._reply(t, encode_response(AnswerType.DEVHEALTH, self.health.to_bytes()))
+        elif cmd == Command.GET_SAMPLERATE:
+            rate = self.profile.sample_rate.to_bytes()
+            self._reply(t, encode_response(AnswerType.SAMPLE_RATE, rate))
+        elif cmd == Command.GET_LIDAR_CONF:
+            self._conf(req.payload, t)
+        elif cmd in (Command.SCAN, Command.FORCE_SCAN):
+            standard = next(m for m in self.profile.modes if m.answer_type == 0x81)
+            self._start(standard, cmd == Command.FORCE_SCAN, t)
+        elif cmd == Command.EXPRESS_SCAN and len(req.payload) == 5:
+            working_mode = req.payload[0]
+            wanted = 1 if working_mode == 0 else working_mode
+            mode = next((m for m in self.profile.modes if m.id == wanted), None)
+            if mode is not None and mode.answer_type != AnswerType.MEASUREMENT:
+                self._start(mode, False, t)
+        # STOP and unknown commands: nothing more (the scan has ended)
+
+    def _start(self, mode: ScanMode, force: bool, t: float) -> None:
+        if self.health.status == 2:
+            return  # Protection Stop ignores scan requests
+        t_start = t + self.reply_delay
+        self._out.append((t_start, encode_stream_descriptor(mode.answer_type)))
+        self._scan = _Scan(mode, force, t_start)
+
+    def _conf(self, payload: bytes, t: float) -> None:
+        if not self.profile.conf_supported or len(payload) < 4:
+            return
+        conf_type = struct.unpack_from("<I", payload)[0]
+        value: bytes | None = None
+        if conf_type == ConfType.SCAN_MODE_COUNT:
+            value = struct.pack("<H", len(self.profile.modes))
+        elif conf_type == ConfType.SCAN_MODE_TYPICAL:
+            value = struct.pack("<H", self.profile.typical_mode)
+        elif conf_type == ConfType.DESIRED_ROT_FREQ and self.desired_rot_freq is not None:
+            value = struct.pack("<HH", *self.desired_rot_freq)
+        elif len(payload) >= 6:
+            mode_id = struct.unpack_from("<H", payload, 4)[0]
+            mode = next((m for m in self.profile.modes if m.id == mode_id), None)
+            if mode is None:
+                return
+            if conf_type == ConfType.SCAN_MODE_US_PER_SAMPLE:
+                value = struct.pack("<I", round(mode.us_per_sample * 256))
+            elif conf_type == ConfType.SCAN_MODE_MAX_DISTANCE:
+                value = struct.pack("<I", round(mode.max_distance_m * 256))
+            elif conf_type == ConfType.SCAN_MODE_ANS_TYPE:
+                value = bytes([mode.answer_type])
+            elif conf_type == ConfType.SCAN_MODE_NAME:
+                value = mode.name.encode("ascii") + b"\0"
+        if value is not None:
+            self._reply(t, encode_conf_reply(conf_type, value))
+
+    # -- measurement ------------------------------------------------------------------------
+    def _generate(self, t: float) -> None:
+        """Queue every record of the running scan that is complete by `t`."""
+        sc = self._scan
+        if sc is None:
+            return
+        period = sc.mode.us_per_sample * 1e-6
+        atype = sc.mode.answer_type
+        per = {AnswerType.MEASUREMENT: 1, AnswerType.CAPSULED: 32}.get(atype, 96)
+        look = 1 if atype == AnswerType.ULTRA_CAPSULED else 0
+        limit = t - self.record_delay
+        if not sc.force:
+            t_ok = self._stable_from()
+            k_ok = math.ceil((t_ok - sc.t_start) / period - 1e-9) if t_ok < math.inf else None
+            if k_ok is None or sc.t_start + k_ok * period > limit:
+                return
+            if k_ok > sc.next_k:  # samples lost while the rotation was unstable
+                sc.next_k, sc.carry, sc.fresh = k_ok, None, True
+        k_last = math.floor((limit - sc.t_start) / period + 1e-9)
+        m = (k_last - sc.next_k + 1 - look) // per
+        if m <= 0:
+            return
+        ks = np.arange(sc.next_k, sc.next_k + m * per + look)
+        t_k = sc.t_start + ks * period
+        phase = self.phase(t_k)
+        raw_deg = (phase % 1.0) * 360.0
+        new_rev = np.floor(phase) > np.floor(self.phase(t_k - period))
+        fresh_first = sc.carry is None
+        query = slice(0, None) if fresh_first else slice(1, None)
+        d_mm, quality, bearing, off = self._measure(t_k[query], raw_deg[query], atype)
+        if not fresh_first:
+            d_mm = np.concatenate([[sc.carry[1]], d_mm])
+        if atype == AnswerType.MEASUREMENT:
+            valid = d_mm > 0
+            ang = np.where(valid, bearing, raw_deg[query])
+            data = encode_nodes(new_rev, quality, np.round(ang * 64), np.round(d_mm * 4))
+            records = [data[i : i + 5] for i in range(0, len(data), 5)]
+            ready = t_k + self.record_delay
+        else:
+            start_q6 = np.round(raw_deg[: m * per : per] * 64)
+            flags = np.zeros(m, np.int64)
+            flags[0] = sc.fresh
+            mm = np.round(d_mm).astype(np.int64)
+            if atype == AnswerType.CAPSULED:
+                dq3 = np.where(mm > 0, np.round(off * 8), 0)
+                data = encode_capsules(start_q6, flags, mm.reshape(m, 32), dq3.reshape(m, 32))
+                ready = t_k[per - 1 :: per] + self.record_delay
+            else:
+                body = mm[: m * per].reshape(m, 96)
+                data = encode_ultra_capsules(start_q6, flags, body, mm[per::per])
+                ready = t_k[per::per] + self.record_delay
+                sc.carry = (float(t_k[-1]), float(d_mm[-1]))
+            size = len(data) // m
+            records = [data[i : i + size] for i in range(0, len(data), size)]
+            sc.fresh = False
+        self._out.extend(zip(ready.tolist(), records, strict=True))
+        self.records_sent += len(records)
+        sc.next_k += m * per
+
+    def _measure(
+        self, t_k: np.ndarray, raw_deg: np.ndarray, atype: int
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(distance mm, quality 0..63, bearing deg CW, offset deg) at raw angles `raw_deg`."""
+        bins = (raw_deg * (_OFFSET_BINS / 360.0)).astype(np.int64) % _OFFSET_BINS
+        last = self._offset_cache[bins]
+        off = np.where(np.isnan(last), 7.0, angle_offset_deg(np.nan_to_num(last)))
+        off = np.clip(off, 0.0, 63 / 8)
+        if atype == AnswerType.CAPSULED:
+            off = np.round(off * 8) / 8  # the dθ actually sent
+        bearing = raw_deg - off
+        d_m, quality = self.source.ranges(t_k, np.deg2rad(bearing))
+        d_m = np.asarray(d_m, float)
+        sigma = self.range_noise_m + self.range_noise_rel * d_m
+        noisy = d_m + self._rng.standard_normal(d_m.shape) * sigma
+        max_m = min(m.max_distance_m for m in self.profile.modes)
+        ok = np.isfinite(noisy) & (d_m > 0) & (noisy >= self.min_range_m) & (noisy <= max_m)
+        d_mm = np.where(ok, noisy * 1000.0, 0.0)
+        self._offset_cache[bins[ok]] = d_mm[ok]
+        q = np.where(ok, np.clip(np.asarray(quality), 0, 63), 0).astype(np.int64)
+        return d_mm, q, bearing % 360.0, off
+
+    def _corrupt(self, data: bytes) -> bytes:
+        if not (self.byte_error_rate or self.byte_drop_rate):
+            return data
+        arr = np.frombuffer(data, np.uint8).copy()
+        flip = self._rng.random(len(arr)) < self.byte_error_rate
+        arr[flip] ^= self._rng.integers(1, 256, int(flip.sum()), dtype=np.uint8)
+        keep = self._rng.random(len(arr)) >= self.byte_drop_rate
+        return arr[keep].tobytes()
+
+    # -- conveniences -----------------------------------------------------------------------
+    def state(self, t: float) -> str:
+        """ "booting", "protection_stop", "scanning" or "idle" at time `t`."""
+        if t < self._booting_until:
+            return "booting"
+        if self.health.status == 2:
+            return "protection_stop"
+        return "idle" if self._scan is None else "scanning"
+
+    @property
+    def scanning(self) -> ScanMode | None:
+        """The mode being scanned, or None."""
+        return None if self._scan is None else self._scan.mode
