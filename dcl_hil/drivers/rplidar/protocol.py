@@ -23,7 +23,7 @@ import enum
 import math
 import struct
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -767,7 +767,13 @@ class Decoder:
         st = self._stream
         assert st is not None
         events.append(
-            Nodes(st.answer_type, *cols, t=t, restart=self._restart, rejected_bytes=self._rejected_since)
+            Nodes(
+                st.answer_type,
+                *cols,
+                t=t,
+                restart=self._restart,
+                rejected_bytes=self._rejected_since,
+            )
         )
         self._restart = False
         self._rejected_since = 0
