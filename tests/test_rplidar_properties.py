@@ -1,0 +1,99 @@
+"""Property tests: any byte stream is decoded or counted, never raises, never hangs."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from dcl_hil.drivers.rplidar import protocol as P
+
+FAST = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+
+
+def _valid_stream(kind: int, n: int, seed: int) -> bytes:
+    rng = np.random.default_rng(seed)
+    if kind == 0x81:
+        body = P.encode_nodes(
+            rng.integers(0, 2, n), rng.integers(0, 64, n), rng.integers(0, 23040, n),
+            rng.integers(0, 65536, n),
+        )
+    elif kind == 0x82:
+        body = P.encode_capsules(
+            rng.integers(0, 23040, n), rng.integers(0, 2, n), rng.integers(0, 16384, (n, 32)),
+            rng.integers(0, 64, (n, 32)),
+        )
+    else:
+        d = rng.integers(0, 16000, (n, 96))
+        body = P.encode_ultra_capsules(rng.integers(0, 23040, n), rng.integers(0, 2, n), d, d[:, 0])
+    return P.encode_stream_descriptor(kind) + body
+
+
+def _feed_all(data: bytes, cuts: list[int]) -> P.Decoder:
+    dec = P.Decoder()
+    bounds = sorted({0, len(data), *(c % (len(data) + 1) for c in cuts)})
+    for i, (a, b) in enumerate(zip(bounds, bounds[1:], strict=False)):
+        events = dec.feed(data[a:b], float(i))
+        for ev in events:
+            assert isinstance(ev, P.Descriptor | P.Response | P.Nodes | P.RawRecords)
+        assert dec.bytes_fed == dec.bytes_decoded + dec.rejected_total + dec.buffered
+    return dec
+
+
+@FAST
+@given(st.binary(max_size=2000), st.lists(st.integers(0, 4000), max_size=8))
+def test_random_bytes_are_decoded_or_counted(data, cuts):
+    dec = _feed_all(data, cuts)
+    assert dec.buffered <= max(P.ULTRA_CAPSULE_LEN, P.MAX_SINGLE_RESPONSE + P.DESCRIPTOR_LEN)
+
+
+@FAST
+@given(
+    st.sampled_from([0x81, 0x82, 0x84]),
+    st.integers(1, 12),
+    st.integers(0, 2**16),
+    st.lists(st.tuples(st.integers(0, 10**6), st.integers(0, 255), st.sampled_from("xdi")),
+             max_size=6),
+    st.lists(st.integers(0, 4000), max_size=6),
+)
+def test_mutated_streams_are_decoded_or_counted(kind, n, seed, mutations, cuts):
+    data = bytearray(_valid_stream(kind, n, seed))
+    for pos, value, op in mutations:
+        p = pos % (len(data) + 1)
+        if op == "x" and p < len(data):
+            data[p] ^= value or 1
+        elif op == "d" and p < len(data):
+            del data[p]
+        else:
+            data.insert(p, value)
+    _feed_all(bytes(data), cuts)
+
+
+@FAST
+@given(st.sampled_from([0x81, 0x82, 0x84]), st.integers(2, 10), st.integers(0, 2**16),
+       st.lists(st.integers(0, 4000), max_size=10))
+def test_chunking_does_not_change_the_nodes(kind, n, seed, cuts):
+    data = _valid_stream(kind, n, seed)
+
+    def nodes(dec_events):
+        batches = [e for e in dec_events if isinstance(e, P.Nodes)]
+        return [np.concatenate([b.angle_z_q14 for b in batches] or [np.zeros(0)]).tolist(),
+                np.concatenate([b.dist_mm_q2 for b in batches] or [np.zeros(0)]).tolist()]
+
+    whole = nodes(P.Decoder().feed(data, 0.0))
+    dec = P.Decoder()
+    events = []
+    bounds = sorted({0, len(data), *(c % (len(data) + 1) for c in cuts)})
+    for a, b in zip(bounds, bounds[1:], strict=False):
+        events += dec.feed(data[a:b], 0.0)
+    assert nodes(events) == whole
+    assert dec.rejected_total == 0
+
+
+@FAST
+@given(st.binary(max_size=600))
+def test_request_decoder_never_raises(data):
+    dec = P.RequestDecoder()
+    reqs = dec.feed(data, 0.0)
+    framed = sum(2 + (len(r.payload) + 2 if r.cmd & 0x80 else 0) for r in reqs)
+    assert framed + sum(dec.rejected.values()) + len(dec._buf) == len(data)
