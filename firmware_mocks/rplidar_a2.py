@@ -13,7 +13,8 @@ leaves it). Any core request during a scan ends the scan first (§2.3); SET_MOTO
 GET_ACC_BOARD_FLAG go to the accessory (USB adapter) board and leave the scan running [INF].
 
 Motor: PWM via 0xF0 (accessory board reported as supported), target rotation
-f = 10 Hz · pwm / 660 (at most 15 Hz), first-order spin-up with time constant `spin_up_tau`; SCAN
+f = 10 Hz · pwm / 660 (at most 15 Hz), first-order spin-up with time constant `spin_up_tau`
+(0.25 s: data ≈ 0.75 s after PWM on, inside the 1 s read timeout of the `rplidar` package); SCAN
 and EXPRESS_SCAN send their descriptor at once and data only while the speed is within
 `stable_tolerance` of the target; FORCE_SCAN sends data regardless. If `dtr_stops_motor` is set
 (default), an asserted DTR stops the motor (A1 / SDK fallback semantics; transports without modem
@@ -143,7 +144,7 @@ class RplidarA2:
         boot_time: float = 0.67,
         reply_delay: float = 0.002,
         record_delay: float = 0.0001,
-        spin_up_tau: float = 0.4,
+        spin_up_tau: float = 0.25,
         stable_tolerance: float = 0.05,
         initial_pwm: int = 0,
         dtr_stops_motor: bool = True,

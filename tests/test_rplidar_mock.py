@@ -48,7 +48,10 @@ def test_mock_is_a_serial_device():
 @pytest.mark.parametrize(
     ("request_hex", "reply_hex"),
     [
-        ("A5 50", "A5 5A 14 00 00 00 04 28 1C 01 07 A7 D2 9B C1 E8 83 9E F2 C0 E6 9E F7 36 60 1D 05"),
+        (
+            "A5 50",
+            "A5 5A 14 00 00 00 04 28 1C 01 07 A7 D2 9B C1 E8 83 9E F2 C0 E6 9E F7 36 60 1D 05",
+        ),
         ("A5 52", "A5 5A 03 00 00 00 06 00 00 00"),
         ("A5 59", "A5 5A 04 00 00 00 15 FC 01 FE 00"),
         ("A5 FF 04 00 00 00 00 5E", "A5 5A 04 00 00 00 FF 01 00 00 00"),
@@ -57,7 +60,10 @@ def test_mock_is_a_serial_device():
         ("A5 84 06 71 00 00 00 03 00 55", "A5 5A 08 00 00 00 20 71 00 00 00 00 7F 00 00"),
         ("A5 84 06 74 00 00 00 03 00 50", "A5 5A 08 00 00 00 20 74 00 00 00 00 10 00 00"),
         ("A5 84 06 75 00 00 00 03 00 51", "A5 5A 05 00 00 00 20 75 00 00 00 84"),
-        ("A5 84 06 7F 00 00 00 03 00 5B", "A5 5A 10 00 00 00 20 7F 00 00 00" + b"Sensitivity\0".hex()),
+        (
+            "A5 84 06 7F 00 00 00 03 00 5B",
+            "A5 5A 10 00 00 00 20 7F 00 00 00" + b"Sensitivity\0".hex(),
+        ),
         ("A5 84 06 71 00 00 00 00 00 56", "A5 5A 08 00 00 00 20 71 00 00 00 00 FC 01 00"),
         ("A5 84 06 71 00 00 00 04 00 52", "A5 5A 08 00 00 00 20 71 00 00 00 00 C9 00 00"),
         ("A5 84 06 7F 00 00 00 00 00 58", "A5 5A 0D 00 00 00 20 7F 00 00 00" + b"Standard\0".hex()),
@@ -200,7 +206,7 @@ def test_reset_boots_with_banner_and_ignores_rx_meanwhile():
     banner = bench.run_to(t0 + 0.8)
     assert banner == b"RP LIDAR System.\r\nFirmware Ver 1.28 - rtm, HW Ver 7\r\nModel: 28\r\n"
     assert len(banner) == 64
-    banner_ready = [r for r, d in bench.chunks if d == banner][0]
+    banner_ready = next(r for r, d in bench.chunks if d == banner)
     assert banner_ready == pytest.approx(t0 + 0.67)
     assert bench.ask(P.encode_request(P.Command.GET_INFO))[:7] == bytes.fromhex(
         "A5 5A 14 00 00 00 04"

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -15,12 +17,16 @@ def _valid_stream(kind: int, n: int, seed: int) -> bytes:
     rng = np.random.default_rng(seed)
     if kind == 0x81:
         body = P.encode_nodes(
-            rng.integers(0, 2, n), rng.integers(0, 64, n), rng.integers(0, 23040, n),
+            rng.integers(0, 2, n),
+            rng.integers(0, 64, n),
+            rng.integers(0, 23040, n),
             rng.integers(0, 65536, n),
         )
     elif kind == 0x82:
         body = P.encode_capsules(
-            rng.integers(0, 23040, n), rng.integers(0, 2, n), rng.integers(0, 16384, (n, 32)),
+            rng.integers(0, 23040, n),
+            rng.integers(0, 2, n),
+            rng.integers(0, 16384, (n, 32)),
             rng.integers(0, 64, (n, 32)),
         )
     else:
@@ -32,7 +38,7 @@ def _valid_stream(kind: int, n: int, seed: int) -> bytes:
 def _feed_all(data: bytes, cuts: list[int]) -> P.Decoder:
     dec = P.Decoder()
     bounds = sorted({0, len(data), *(c % (len(data) + 1) for c in cuts)})
-    for i, (a, b) in enumerate(zip(bounds, bounds[1:], strict=False)):
+    for i, (a, b) in enumerate(itertools.pairwise(bounds)):
         events = dec.feed(data[a:b], float(i))
         for ev in events:
             assert isinstance(ev, P.Descriptor | P.Response | P.Nodes | P.RawRecords)
@@ -52,8 +58,9 @@ def test_random_bytes_are_decoded_or_counted(data, cuts):
     st.sampled_from([0x81, 0x82, 0x84]),
     st.integers(1, 12),
     st.integers(0, 2**16),
-    st.lists(st.tuples(st.integers(0, 10**6), st.integers(0, 255), st.sampled_from("xdi")),
-             max_size=6),
+    st.lists(
+        st.tuples(st.integers(0, 10**6), st.integers(0, 255), st.sampled_from("xdi")), max_size=6
+    ),
     st.lists(st.integers(0, 4000), max_size=6),
 )
 def test_mutated_streams_are_decoded_or_counted(kind, n, seed, mutations, cuts):
@@ -70,21 +77,27 @@ def test_mutated_streams_are_decoded_or_counted(kind, n, seed, mutations, cuts):
 
 
 @FAST
-@given(st.sampled_from([0x81, 0x82, 0x84]), st.integers(2, 10), st.integers(0, 2**16),
-       st.lists(st.integers(0, 4000), max_size=10))
+@given(
+    st.sampled_from([0x81, 0x82, 0x84]),
+    st.integers(2, 10),
+    st.integers(0, 2**16),
+    st.lists(st.integers(0, 4000), max_size=10),
+)
 def test_chunking_does_not_change_the_nodes(kind, n, seed, cuts):
     data = _valid_stream(kind, n, seed)
 
     def nodes(dec_events):
         batches = [e for e in dec_events if isinstance(e, P.Nodes)]
-        return [np.concatenate([b.angle_z_q14 for b in batches] or [np.zeros(0)]).tolist(),
-                np.concatenate([b.dist_mm_q2 for b in batches] or [np.zeros(0)]).tolist()]
+        return [
+            np.concatenate([b.angle_z_q14 for b in batches] or [np.zeros(0)]).tolist(),
+            np.concatenate([b.dist_mm_q2 for b in batches] or [np.zeros(0)]).tolist(),
+        ]
 
     whole = nodes(P.Decoder().feed(data, 0.0))
     dec = P.Decoder()
     events = []
     bounds = sorted({0, len(data), *(c % (len(data) + 1) for c in cuts)})
-    for a, b in zip(bounds, bounds[1:], strict=False):
+    for a, b in itertools.pairwise(bounds):
         events += dec.feed(data[a:b], 0.0)
     assert nodes(events) == whole
     assert dec.rejected_total == 0

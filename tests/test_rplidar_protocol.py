@@ -1,4 +1,4 @@
-"""RPLIDAR protocol core: byte-exact frames, the captured capsules, resync and peer-bug regressions."""
+"""RPLIDAR protocol core: byte-exact frames, captured capsules, resync, peer-bug regressions."""
 
 from __future__ import annotations
 
@@ -217,7 +217,9 @@ def test_decode_express_reproduces_every_captured_node(vectors, key):
 @pytest.mark.parametrize(("key", "atype"), [("legacy_0x82", 0x82), ("ultra_0x84", 0x84)])
 def test_stream_decoder_reproduces_captured_nodes(vectors, key, atype):
     dec = P.Decoder()
-    got = stream_nodes(dec.feed(P.encode_stream_descriptor(atype) + b"".join(caps_of(vectors, key)), 1.0))
+    got = stream_nodes(
+        dec.feed(P.encode_stream_descriptor(atype) + b"".join(caps_of(vectors, key)), 1.0)
+    )
     expected = [as_tuple(n) for pair in vectors[key]["expected_nodes_for_pairs"] for n in pair]
     assert got == expected
     assert dec.rejected_total == 0 and accounted(dec)
@@ -271,7 +273,7 @@ def test_capsule_stream_resyncs_after_stray_and_truncation(ultra):
 
 
 def test_s_flag_capsule_restarts_the_revolution():
-    body, size = synthetic_stream(n_caps=8, s_at=(0, 4))
+    body, _size = synthetic_stream(n_caps=8, s_at=(0, 4))
     events = P.Decoder().feed(P.encode_stream_descriptor(0x82) + body, 0.0)
     batches = [e for e in events if isinstance(e, P.Nodes)]
     assert [b.restart for b in batches] == [True, True]
@@ -321,7 +323,9 @@ def test_assembler_drops_the_first_partial_and_cuts_at_sync():
     assert scan.mode == "Boost" and scan.stamp == pytest.approx(1.009)
     assert np.allclose(scan.range, 1.0)
     cw = np.arange(10) * 10 * (np.pi / 2 / 16384)
-    assert np.allclose(np.cos(scan.angle), np.cos(-cw)) and np.allclose(np.sin(scan.angle), np.sin(-cw))
+    assert np.allclose(np.cos(scan.angle), np.cos(-cw)) and np.allclose(
+        np.sin(scan.angle), np.sin(-cw)
+    )
     assert np.all((scan.angle >= -np.pi) & (scan.angle < np.pi))
     # restart drops the 5 buffered nodes of the open revolution
     assert asm.push(nodes_batch([2] * 3 + [1], restart=True)) == []

@@ -631,6 +631,7 @@ class _Stream:
     record_len: int
     prev: np.ndarray | None = None  # last capsule, waiting for its successor
     prev_t: float = 0.0
+    before_t: float | None = None  # arrival of the capsule before `prev`, if contiguous
     resync: bool = False
 
 
@@ -864,14 +865,22 @@ class Decoder:
         decode = decode_capsule_pairs if st.record_len == CAPSULE_LEN else decode_ultra_pairs
         run: list[np.ndarray] = [] if st.prev is None else [st.prev]
         run_t: list[float] = [] if st.prev is None else [st.prev_t]
+        before = st.before_t if st.prev is not None else None
 
         def flush() -> None:
+            # Samples of capsule i were measured while capsule i-1 was on its way: spread them
+            # over [arrival(i-1), arrival(i)), which keeps point times monotonic.
+            nonlocal before
             if len(run) < 2:
                 return
             cols = tuple(c.ravel() for c in decode(np.stack(run)))
-            t0, dt = np.asarray(run_t[:-1]), np.diff(np.asarray(run_t))
-            frac = np.arange(n_per) / n_per - 1.0  # samples of a capsule precede its arrival
-            self._emit(events, cols, (t0[:, None] + frac[None, :] * dt[:, None]).ravel())
+            arr_t = np.asarray(run_t)
+            first = 2 * arr_t[0] - arr_t[1] if before is None else before
+            edges = np.concatenate([[first], arr_t[:-2]])
+            span = arr_t[:-1] - edges
+            frac = np.arange(n_per) / n_per
+            self._emit(events, cols, (edges[:, None] + frac[None, :] * span[:, None]).ravel())
+            before = run_t[-2]
             del run[:-1], run_t[:-1]
 
         for cap, t in zip(caps, times, strict=True):
@@ -883,12 +892,14 @@ class Decoder:
             self.capsules_unpaired += len(run)
             run.clear()
             run_t.clear()
+            before = None
             if cap is not None:  # S = 1: restart decoding from this capsule (§5.1)
                 run.append(cap)
                 run_t.append(t)
                 self._restart = True
         flush()
         st.prev, st.prev_t = (run[-1], run_t[-1]) if run else (None, 0.0)
+        st.before_t = before
 
 
 def _typed(dtype: int, payload: bytes) -> DeviceInfo | Health | SampleRate | ConfReply | int | None:
