@@ -20,6 +20,7 @@ decoded, still buffered, or counted in `Decoder.rejected` by reason.
 from __future__ import annotations
 
 import enum
+import itertools
 import math
 import struct
 from collections import Counter
@@ -233,7 +234,7 @@ class ConfReply:
         return self.data.split(b"\0", 1)[0].decode("ascii", "replace")
 
 
-@dataclass(frozen=True, slots=True, eq=False)
+@dataclass(slots=True, eq=False)  # not frozen: built on the hot path; treat as read-only
 class Nodes:
     """A batch of measurement nodes in the HQ convention, with per-node host times.
 
@@ -414,12 +415,19 @@ _VBS_TARGET = np.array([16384, 4096, 2048, 512, 0], np.int64)
 _VBS_LEVEL = np.array([4, 3, 2, 1, 0], np.int64)
 
 
-def vbs_decode(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Variable-bit-scale major -> (distance mm, level)."""
-    v = np.asarray(v, np.int64)
+def _vbs_decode_formula(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     idx = np.argmax(v[..., None] >= _VBS_SCALED, axis=-1)
     level = _VBS_LEVEL[idx]
     return _VBS_TARGET[idx] + ((v - _VBS_SCALED[idx]) << level), level
+
+
+_VBS_DIST, _VBS_LVL = _vbs_decode_formula(np.arange(4096, dtype=np.int64))
+
+
+def vbs_decode(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Variable-bit-scale major (12 bits) -> (distance mm, level), by table."""
+    v = np.asarray(v, np.int64) & 0xFFF
+    return _VBS_DIST[v], _VBS_LVL[v]
 
 
 def vbs_encode(d_mm: np.ndarray) -> np.ndarray:
@@ -434,12 +442,20 @@ _OFF_NEAR_Q16 = int(7.5 * 3.1415926535 * 65536 / 180)  # 8578
 _OFF_FAR_Q16 = int(8 * 3.1415926535 * 65536 / 180)  # 9150
 
 
-def angle_offset_q16deg(dist_q2: np.ndarray) -> np.ndarray:
-    """The SDK's optical angle offset (Q16 degrees) for ultra capsules, bit-exact (§5.4)."""
-    q2 = np.asarray(dist_q2, np.int64)
+def _angle_offset_formula(q2: np.ndarray) -> np.ndarray:
     k2 = 98361 // np.maximum(q2, 1)
     off_rad = np.where(q2 < 200, _OFF_NEAR_Q16, _OFF_FAR_Q16 - (k2 << 6) - (k2**3 // 98304))
     return np.trunc(off_rad * 180 / 3.14159265).astype(np.int64)
+
+
+# k2 = 98361 // q2 is 0 for every q2 above 98361, so a table up to 98362 covers all distances
+_OFF_TABLE = _angle_offset_formula(np.arange(98363, dtype=np.int64))
+_OFF_TABLE32 = _OFF_TABLE.astype(np.int32)
+
+
+def angle_offset_q16deg(dist_q2: np.ndarray) -> np.ndarray:
+    """The SDK's optical angle offset (Q16 degrees) for ultra capsules, bit-exact (§5.4)."""
+    return _OFF_TABLE[np.clip(np.asarray(dist_q2, np.int64), 0, len(_OFF_TABLE) - 1)]
 
 
 def angle_offset_deg(dist_mm: np.ndarray) -> np.ndarray:
@@ -447,8 +463,12 @@ def angle_offset_deg(dist_mm: np.ndarray) -> np.ndarray:
     return angle_offset_q16deg(np.round(np.asarray(dist_mm, float) * 4)) / 65536.0
 
 
+_Q14_OF_Q6 = (np.arange(Q6_FULL, dtype=np.int64) << 8) // 90
+
+
 def q6_to_q14(angle_q6: np.ndarray) -> np.ndarray:
-    return (np.asarray(angle_q6, np.int64) << 8) // 90
+    """The SDK's `(angle_q6 << 8) / 90` for angles in [0, 360°), by table."""
+    return _Q14_OF_Q6[np.asarray(angle_q6, np.int64) % Q6_FULL]
 
 
 # --- measurement records, device role (§4, §5.6) ---------------------------------------------
@@ -522,39 +542,68 @@ def encode_ultra_capsules(
 
 
 # --- measurement records, host role (§4, §5.2, §5.3) -----------------------------------------
+def _node_check(b0: np.ndarray, b1: np.ndarray, b2: np.ndarray) -> np.ndarray:
+    """byte0 has S != !S, byte1 has C = 1, angle_q6 = b2·128 + b1>>1 < 23040 (b2 < 180)."""
+    return ((b0 ^ (b0 >> 1)) & b1 & 1).astype(bool) & (b2 < 180)
+
+
 def _node_ok(buf: np.ndarray) -> np.ndarray:
-    """Per start position: byte0 has S != !S, byte1 has C = 1, angle < 360°."""
+    """`_node_check` for a record starting at every position of `buf`."""
     n = len(buf) - NODE_LEN + 1
     if n <= 0:
         return np.zeros(0, bool)
-    b0, b1, b2 = buf[:n].astype(np.int64), buf[1 : n + 1], buf[2 : n + 2].astype(np.int64)
-    angle = (b1 >> 1).astype(np.int64) | (b2 << 7)
-    return (((b0 >> 1) ^ b0) & 1).astype(bool) & (b1 & 1).astype(bool) & (angle < Q6_FULL)
+    return _node_check(buf[:n], buf[1 : n + 1], buf[2 : n + 2])
+
+
+# a standard node seen as fields: b0 = S, !S, quality; w = C | angle_q6 << 1; d = distance_q2
+NODE_DTYPE = np.dtype([("b0", "u1"), ("w", "<u2"), ("d", "<u2")])
+# per-field lookup tables (the hot path is a few table takes instead of bit arithmetic)
+_B = np.arange(256)
+_W = np.arange(1 << 16)
+_B0_OK = ((_B ^ (_B >> 1)) & 1).astype(bool)  # S != !S
+_W_OK = ((_W & 1) == 1) & ((_W >> 1) < Q6_FULL)  # C = 1 and angle < 360°
+# sync flag, or 255 where S == !S; HQ angle, or -1 where C = 0 or angle >= 360°
+_SYNC_OF_B0 = np.where(_B0_OK, _B & 1, 255).astype(np.uint8)
+_Q_OF_B0 = (_B & 0xFC).astype(np.uint8)  # quality << 2, the SDK's HQ quality
+_Q14_OF_W = np.where(_W_OK, _Q14_OF_Q6[(_W >> 1) % Q6_FULL], -1).astype(np.int32)
+_RAMP = np.arange(1, 1 << 16, dtype=np.float64)
 
 
 def decode_nodes(records: np.ndarray) -> tuple[np.ndarray, ...]:
-    """(N, 5) standard nodes -> HQ (sync_flag, quality, angle_z_q14, dist_mm_q2) (§4)."""
-    r = records.astype(np.int64)
-    angle_q6 = (r[:, 1] >> 1) | (r[:, 2] << 7)
-    return (r[:, 0] & 1, (r[:, 0] >> 2) << 2, q6_to_q14(angle_q6), r[:, 3] | (r[:, 4] << 8))
+    """Standard nodes (`NODE_DTYPE` array) -> HQ (sync_flag, quality, angle_z_q14, dist_mm_q2).
+
+    Invalid records show as sync_flag 255 or angle_z_q14 -1 (the stream decoder checks them).
+    """
+    b0 = records["b0"]
+    return (_SYNC_OF_B0[b0], _Q_OF_B0[b0], _Q14_OF_W[records["w"]], records["d"])
+
+
+_K32 = np.arange(32, dtype=np.int32)
+_K96 = np.arange(96, dtype=np.int32)
+# HQ angle of a Q6 angle that may lie one turn below or above [0, 360°) (the SDK wraps once)
+_Q14_WRAP = np.concatenate([_Q14_OF_Q6] * 3).astype(np.int32)
 
 
 def _pair_angles(caps: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Q16 raw angle of each sample and the revolution flag, for capsule pairs (i, i+1)."""
-    sq6 = caps[:, 2].astype(np.int64) | ((caps[:, 3].astype(np.int64) & 0x7F) << 8)
-    a0, a1 = sq6[:-1] << 2, sq6[1:] << 2
-    span = a1 - a0 + np.where(a0 > a1, 360 << 8, 0)
+    """Q16 raw angle of each sample and the revolution flag, for capsule pairs (i, i+1).
+
+    int32 is enough: acc < 2 · 360·2^16. The SDK's `((acc + step) mod 360°) < step` is the
+    same as "acc + step reaches 360° while acc does not", because acc + step < 720°.
+    """
+    sq6 = caps[:, 2].astype(np.int32) | ((caps[:, 3] & 0x7F).astype(np.int32) << 8)
+    a0 = sq6[:-1] << 2
+    span = (sq6[1:] << 2) - a0
+    span += (span < 0) * (360 << 8)
     step = (span << 3) if n == 32 else (span << 3) // 3
-    acc = (a0 << 8)[:, None] + np.arange(n, dtype=np.int64)[None, :] * step[:, None]
-    newrev = ((acc + step[:, None]) % Q16_FULL) < step[:, None]
+    acc = (a0 << 8)[:, None] + (_K32 if n == 32 else _K96)[None, :] * step[:, None]
+    newrev = (acc + step[:, None] >= Q16_FULL) & (acc < Q16_FULL)
     return acc, newrev
 
 
 def _hq(angle_q6: np.ndarray, newrev: np.ndarray, dist_q2: np.ndarray) -> tuple[np.ndarray, ...]:
-    angle_q6 = angle_q6 % Q6_FULL
-    sync = np.where(newrev, 1, 2)
-    quality = np.where(dist_q2 != 0, 188, 0)
-    return sync, quality, q6_to_q14(angle_q6), dist_q2
+    sync = 2 - newrev.view(np.uint8)  # 1 on a new revolution, else 2
+    quality = (dist_q2 != 0) * np.uint8(188)
+    return sync, quality, _Q14_WRAP[angle_q6 + Q6_FULL], dist_q2
 
 
 def decode_capsule_pairs(caps: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -573,7 +622,7 @@ def decode_capsule_pairs(caps: np.ndarray) -> tuple[np.ndarray, ...]:
 
 
 def _signed10(v: np.ndarray) -> np.ndarray:
-    return np.where(v & 0x200, v - 0x400, v)
+    return (v ^ 0x200) - 0x200
 
 
 def decode_ultra_pairs(caps: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -595,7 +644,7 @@ def decode_ultra_pairs(caps: np.ndarray) -> tuple[np.ndarray, ...]:
     m = major.shape[0] - 1
     dist = np.empty((m, 96), np.int64)
     dist[:, 0::3], dist[:, 1::3], dist[:, 2::3] = d0 << 2, s1, s2
-    return _hq((acc - angle_offset_q16deg(dist)) >> 10, newrev, dist)
+    return _hq((acc - _OFF_TABLE32[np.minimum(dist, len(_OFF_TABLE) - 1)]) >> 10, newrev, dist)
 
 
 @dataclass(frozen=True, slots=True)
@@ -629,6 +678,7 @@ def decode_express(prev: bytes, cur: bytes) -> list[HQNode]:
 class _Stream:
     answer_type: int
     record_len: int
+    kind: str = "raw"  # "nodes", "capsules" or "raw" (undecoded records)
     prev: np.ndarray | None = None  # last capsule, waiting for its successor
     prev_t: float = 0.0
     before_t: float | None = None  # arrival of the capsule before `prev`, if contiguous
@@ -661,6 +711,7 @@ class Decoder:
         self._restart = False
         self._rejected_since = 0
         self._t_prev = float("-inf")
+        self._timing = (0.0, 0, 0.0)  # (t, buffer end, t_first) of the current feed
 
     @property
     def buffered(self) -> int:
@@ -692,11 +743,8 @@ class Decoder:
         self._buf += data
         t_first = max(t - (len(data) - 1) * self.byte_time, self._t_prev)
         self._t_prev = t
-
-        def when(pos_end):
-            """Arrival time of the record ending at buffer offset(s) `pos_end` (exclusive)."""
-            return np.maximum(t - (end - np.asarray(pos_end)) * self.byte_time, t_first)
-
+        self._timing = (t, end, t_first)
+        when = self._when
         events: list[Event] = []
         pos = 0
         buf = self._buf
@@ -734,7 +782,7 @@ class Decoder:
             events.append(Descriptor(length, mode, dtype, float(when(d_end))))
             self.bytes_decoded += DESCRIPTOR_LEN
             if mode == SEND_MODE_MULTI:
-                self._stream = _Stream(dtype, length)
+                self._stream = _Stream(dtype, length, _stream_kind(dtype, length))
                 pos = d_end
                 continue
             payload = bytes(buf[d_end : d_end + length])
@@ -744,17 +792,19 @@ class Decoder:
         del buf[:pos]
         return events
 
+    def _when(self, pos_end):
+        """Arrival time of the record ending at buffer offset(s) `pos_end` (exclusive)."""
+        t, end, t_first = self._timing
+        return np.maximum(t - (end - np.asarray(pos_end)) * self.byte_time, t_first)
+
     # -- multiple-response streams ----------------------------------------------------------
     def _decode_stream(self, pos: int, when, events: list[Event]) -> int:
         st = self._stream
         assert st is not None
         arr = np.frombuffer(bytes(self._buf), np.uint8)
-        if st.answer_type == AnswerType.MEASUREMENT and st.record_len == NODE_LEN:
-            return self._decode_nodes_stream(arr, pos, when, events)
-        if st.record_len in (CAPSULE_LEN, ULTRA_CAPSULE_LEN) and st.answer_type in (
-            AnswerType.CAPSULED,
-            AnswerType.ULTRA_CAPSULED,
-        ):
+        if st.kind == "nodes":
+            return self._decode_nodes_stream(arr, pos, events)
+        if st.kind == "capsules":
             return self._decode_capsule_stream(arr, pos, when, events)
         n = (len(arr) - pos) // st.record_len * st.record_len
         if n:
@@ -779,37 +829,56 @@ class Decoder:
         self._restart = False
         self._rejected_since = 0
 
-    def _decode_nodes_stream(self, arr: np.ndarray, pos: int, when, events: list[Event]) -> int:
+    def _decode_nodes_stream(self, arr: np.ndarray, pos: int, events: list[Event]) -> int:
         st = self._stream
         assert st is not None
-        ok = _node_ok(arr)
-        chunks: list[np.ndarray] = []
-        ends: list[np.ndarray] = []
+        ok: np.ndarray | None = None  # every-position check, only needed to resync
+        chunks: list[tuple[np.ndarray, ...]] = []
+        ends: list[np.ndarray] = []  # per-record arrival times
         while pos + NODE_LEN <= len(arr):
             if st.resync:
+                ok = _node_ok(arr) if ok is None else ok
                 found = self._node_resync(ok, pos, len(arr))
                 self._reject("node_check", found[0] - pos)
                 pos = found[0]
                 if not found[1]:
                     break
                 st.resync = False
-            lattice = ok[pos : len(ok) : NODE_LEN]
-            bad = np.flatnonzero(~lattice)
-            good = len(lattice) if len(bad) == 0 else int(bad[0])
+            n = (len(arr) - pos) // NODE_LEN
+            rec = arr[pos : pos + n * NODE_LEN].view(NODE_DTYPE)
+            cols = decode_nodes(rec)
+            if cols[0].max() < 2 and cols[2].min() >= 0:
+                good = n
+            else:
+                good = int(np.argmin((cols[0] < 2) & (cols[2] >= 0)))
             if good:
-                stop = pos + good * NODE_LEN
-                chunks.append(arr[pos:stop].reshape(good, NODE_LEN))
-                ends.append(pos + NODE_LEN * np.arange(1, good + 1))
-                pos = stop
-            if len(bad):
+                chunks.append(tuple(c[:good] for c in cols) if good < n else cols)
+                ends.append(self._record_times(pos, good))
+                pos += good * NODE_LEN
+            if good < n:
                 self._reject("node_check", 1)
                 pos += 1
                 st.resync = True
         if chunks:
-            recs = np.concatenate(chunks)
-            self.bytes_decoded += recs.size
-            self._emit(events, decode_nodes(recs), when(np.concatenate(ends)))
+            if len(chunks) == 1:
+                cols, times = chunks[0], ends[0]
+            else:
+                cols = tuple(np.concatenate(c) for c in zip(*chunks, strict=True))
+                times = np.concatenate(ends)
+            self.bytes_decoded += len(times) * NODE_LEN
+            self._emit(events, cols, times)
         return pos
+
+    def _record_times(self, pos: int, count: int) -> np.ndarray:
+        """Arrival times of `count` back-to-back nodes starting at buffer offset `pos`."""
+        t, end, t_first = self._timing
+        per = NODE_LEN * self.byte_time
+        base = t - (end - pos) * self.byte_time
+        ramp = _RAMP[:count] if count <= len(_RAMP) else np.arange(1.0, count + 1)
+        times = base + per * ramp
+        if base + per < t_first:
+            np.maximum(times, t_first, out=times)
+        return times
 
     @staticmethod
     def _node_resync(ok: np.ndarray, pos: int, n: int) -> tuple[int, bool]:
@@ -829,8 +898,7 @@ class Decoder:
         st = self._stream
         assert st is not None
         size = st.record_len
-        caps: list[np.ndarray | None] = []  # validated capsules in order; None marks a gap
-        times: list[float] = []
+        items: list[tuple[np.ndarray, np.ndarray] | None] = []  # valid blocks; None = a gap
         while pos + size <= len(arr):
             n = (len(arr) - pos) // size
             block = arr[pos : pos + n * size].reshape(n, size)
@@ -839,8 +907,8 @@ class Decoder:
             sum_ok = np.bitwise_xor.reduce(block[:, 2:], axis=1) == chk
             bad = np.flatnonzero(~(sync_ok & sum_ok))
             good = n if len(bad) == 0 else int(bad[0])
-            caps.extend(block[:good])
-            times.extend(when(pos + size * np.arange(1, good + 1)).tolist())
+            if good:
+                items.append((block[:good], when(pos + size * np.arange(1, good + 1))))
             self.bytes_decoded += good * size
             pos += good * size
             if len(bad):
@@ -851,55 +919,79 @@ class Decoder:
                 skip = int(hit[0]) if len(hit) else max(0, len(rest) - 1)
                 self._reject("capsule_sync", skip)
                 pos += skip
-                caps.append(None)
-                times.append(0.0)
-        if caps:
-            self._pair(caps, times, events)
+                items.append(None)
+        if items:
+            self._pair(items, events)
         return pos
 
-    def _pair(self, caps: list, times: list[float], events: list[Event]) -> None:
+    def _pair(self, items: list, events: list[Event]) -> None:
         """Decode runs of consecutive capsules; a gap or an S = 1 capsule breaks the pairing."""
         st = self._stream
         assert st is not None
         n_per = SAMPLES_PER_RECORD[AnswerType(st.answer_type)]
         decode = decode_capsule_pairs if st.record_len == CAPSULE_LEN else decode_ultra_pairs
-        run: list[np.ndarray] = [] if st.prev is None else [st.prev]
-        run_t: list[float] = [] if st.prev is None else [st.prev_t]
+        frac = np.arange(n_per) / n_per
+        run: list[np.ndarray] = [] if st.prev is None else [st.prev[None, :]]
+        run_t: list[np.ndarray] = [] if st.prev is None else [np.array([st.prev_t])]
         before = st.before_t if st.prev is not None else None
+
+        def joined() -> tuple[np.ndarray, np.ndarray]:
+            if len(run) == 1:
+                return run[0], run_t[0]
+            return np.concatenate(run), np.concatenate(run_t)
 
         def flush() -> None:
             # Samples of capsule i were measured while capsule i-1 was on its way: spread them
             # over [arrival(i-1), arrival(i)), which keeps point times monotonic.
             nonlocal before
-            if len(run) < 2:
+            if not run:
                 return
-            cols = tuple(c.ravel() for c in decode(np.stack(run)))
-            arr_t = np.asarray(run_t)
-            first = 2 * arr_t[0] - arr_t[1] if before is None else before
-            edges = np.concatenate([[first], arr_t[:-2]])
-            span = arr_t[:-1] - edges
-            frac = np.arange(n_per) / n_per
-            self._emit(events, cols, (edges[:, None] + frac[None, :] * span[:, None]).ravel())
-            before = run_t[-2]
-            del run[:-1], run_t[:-1]
+            caps, tt = joined()
+            if len(caps) >= 2:
+                cols = tuple(c.ravel() for c in decode(caps))
+                first = 2 * tt[0] - tt[1] if before is None else before
+                edges = np.concatenate([[first], tt[:-2]])
+                span = tt[:-1] - edges
+                self._emit(events, cols, (edges[:, None] + frac[None, :] * span[:, None]).ravel())
+                before = float(tt[-2])
+            run[:], run_t[:] = [caps[-1:]], [tt[-1:]]
 
-        for cap, t in zip(caps, times, strict=True):
-            if cap is not None and not cap[3] & 0x80:
-                run.append(cap)
-                run_t.append(t)
-                continue
+        def drop() -> None:
+            nonlocal before
             flush()
             self.capsules_unpaired += len(run)
             run.clear()
             run_t.clear()
             before = None
-            if cap is not None:  # S = 1: restart decoding from this capsule (§5.1)
-                run.append(cap)
-                run_t.append(t)
-                self._restart = True
+
+        for item in items:
+            if item is None:
+                drop()
+                continue
+            block, tb = item
+            starts = np.flatnonzero(block[:, 3] & 0x80).tolist()
+            for a, b in itertools.pairwise([0, *starts, len(block)]):
+                if a == b:
+                    continue
+                if block[a, 3] & 0x80:  # S = 1: restart decoding from this capsule (§5.1)
+                    drop()
+                    self._restart = True
+                run.append(block[a:b])
+                run_t.append(tb[a:b])
         flush()
-        st.prev, st.prev_t = (run[-1], run_t[-1]) if run else (None, 0.0)
+        st.prev, st.prev_t = (run[0][-1], float(run_t[0][-1])) if run else (None, 0.0)
         st.before_t = before
+
+
+def _stream_kind(dtype: int, length: int) -> str:
+    if dtype == AnswerType.MEASUREMENT and length == NODE_LEN:
+        return "nodes"
+    if (dtype, length) in (
+        (AnswerType.CAPSULED, CAPSULE_LEN),
+        (AnswerType.ULTRA_CAPSULED, ULTRA_CAPSULE_LEN),
+    ):
+        return "capsules"
+    return "raw"
 
 
 def _typed(dtype: int, payload: bytes) -> DeviceInfo | Health | SampleRate | ConfReply | int | None:
