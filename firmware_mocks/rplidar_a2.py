@@ -64,6 +64,7 @@ from firmware_mocks.device import RangeSource
 
 STALL_ERROR_CODE = 0x0002  # invented [INF]: A-series health codes are undocumented (§3.7)
 _OFFSET_BINS = 360
+_OFF_DEG_BY_MM = angle_offset_deg(np.arange(20000))  # optical offset per whole mm (< 16 m)
 
 
 @dataclass(frozen=True, slots=True)
@@ -106,9 +107,13 @@ class _Scan:
     mode: ScanMode
     force: bool
     t_start: float
-    next_k: int = 0
+    next_k: int = 0  # index of the next sample to measure (time t_start + k · period)
     fresh: bool = True  # next capsule carries S = 1
-    carry: tuple[float, float] | None = None  # ultra look-ahead sample (t, distance mm)
+    pending: np.ndarray | None = None  # measured samples not yet sent (capsule modes)
+
+
+# columns of _Scan.pending (capsule modes)
+_T, _RAW, _DIST, _OFF = range(4)
 
 
 class RplidarA2:
@@ -167,7 +172,7 @@ class RplidarA2:
         self.byte_drop_rate = 0.0
         self._rng = np.random.default_rng(seed)
         self._requests = RequestDecoder()
-        self._out: deque[tuple[float, bytes]] = deque()
+        self._out: deque[tuple[float, bytes, bool]] = deque()  # (ready, bytes, is_record)
         self._scan: _Scan | None = None
         self._booting_until = float("-inf")
         self.health = Health(0, 0)
@@ -177,7 +182,9 @@ class RplidarA2:
         # motor segment: phase (revolutions) and speed (Hz) at t0, target speed
         self._t0, self._phi0, self._w0 = 0.0, 0.0, 0.0
         self._target = self._target_hz()
-        self._offset_cache = np.full(_OFFSET_BINS, np.nan)
+        # optical offset [deg] last seen per raw-angle bin (7° before the first return)
+        self._offset_cache = np.full(_OFFSET_BINS + 1, 7.0)
+        self._max_range_m = min(m.max_distance_m for m in profile.modes)
         self.requests_seen: list[Request] = []
         self.ignored_bytes = 0
         self.records_sent = 0
@@ -197,9 +204,13 @@ class RplidarA2:
 
     def transmit(self, t: float) -> list[tuple[float, bytes]]:
         self._generate(t)
+        # replies of the accessory board can be queued between records: hand out in time order
+        due = sorted((c for c in self._out if c[0] <= t), key=lambda c: c[0])
+        if not due:
+            return []
+        self._out = deque(c for c in self._out if c[0] > t)
         out: list[tuple[float, bytes]] = []
-        while self._out and self._out[0][0] <= t:
-            t_ready, data = self._out.popleft()
+        for t_ready, data, _ in due:
             data = self._corrupt(data)
             if data:
                 out.append((t_ready, data))
@@ -218,12 +229,12 @@ class RplidarA2:
         if status == 2:
             if t is not None:
                 self._generate(t)
-            self._scan = None
+            self._end_scan(t)
 
     def inject(self, data: bytes, t: float) -> None:
         """Put stray bytes on the UART at `t` (after anything already due)."""
         self._generate(t)
-        self._out.append((max(t, self._out[-1][0] if self._out else t), bytes(data)))
+        self._out.append((max(t, self._out[-1][0] if self._out else t), bytes(data), False))
 
     def stall_motor(self, t: float) -> None:
         """The rotor jams: speed drops to 0 at once, health Error (Protection Stop)."""
@@ -259,9 +270,13 @@ class RplidarA2:
 
     def phase(self, t: np.ndarray) -> np.ndarray:
         """Unwrapped rotor phase [revolutions] at times `t` (clockwise, raw encoder zero)."""
-        dt = np.maximum(np.asarray(t, float) - self._t0, 0.0)
+        t = np.asarray(t, float)
         tau, w_t = self.spin_up_tau, self._target
-        return self._phi0 + w_t * dt + (self._w0 - w_t) * tau * (1.0 - np.exp(-dt / tau))
+        lag = (self._w0 - w_t) * tau  # phase the spin-up lags (or leads) the steady motor by
+        if t.size and t.min() - self._t0 > 40 * tau:  # settled: exp(-40) is below 1e-17
+            return (self._phi0 + lag) + w_t * (t - self._t0)
+        dt = np.maximum(t - self._t0, 0.0)
+        return self._phi0 + w_t * dt + lag * (1.0 - np.exp(-dt / tau))
 
     def _stable_from(self) -> float:
         target = self._target
@@ -273,7 +288,7 @@ class RplidarA2:
 
     # -- requests ---------------------------------------------------------------------------
     def _reply(self, t: float, data: bytes) -> None:
-        self._out.append((t + self.reply_delay, data))
+        self._out.append((t + self.reply_delay, data, False))
 
     def _handle(self, req: Request, t: float) -> None:
         cmd = req.cmd
@@ -287,13 +302,13 @@ class RplidarA2:
             payload = struct.pack("<I", self.profile.acc_board_flags)
             self._reply(t, encode_response(AnswerType.ACC_BOARD_FLAG, payload))
             return
-        self._scan = None  # any core request ends a scan (§2.3)
+        self._end_scan(t)  # any core request ends a scan (§2.3)
         if cmd == Command.RESET:
             self._out = deque(c for c in self._out if c[0] <= t)
             self._requests.reset()
             self.health = Health(0, 0) if not self.stalled else self.health
             self._booting_until = t + self.boot_time
-            self._out.append((self._booting_until, self.profile.banner))
+            self._out.append((self._booting_until, self.profile.banner, False))
         elif cmd == Command.GET_INFO:
             self._reply(t, encode_response(AnswerType.DEVINFO, self.profile.info.to_bytes()))
         elif cmd == Command.GET_HEALTH:
@@ -318,8 +333,14 @@ class RplidarA2:
         if self.health.status == 2:
             return  # Protection Stop ignores scan requests
         t_start = t + self.reply_delay
-        self._out.append((t_start, encode_stream_descriptor(mode.answer_type)))
+        self._out.append((t_start, encode_stream_descriptor(mode.answer_type), False))
         self._scan = _Scan(mode, force, t_start)
+
+    def _end_scan(self, t: float | None) -> None:
+        """Stop measuring; records measured but not yet handed to the UART by `t` are dropped."""
+        self._scan = None
+        if t is not None:
+            self._out = deque(c for c in self._out if not (c[2] and c[0] > t))
 
     def _conf(self, payload: bytes, t: float) -> None:
         if not self.profile.conf_supported or len(payload) < 4:
@@ -350,84 +371,95 @@ class RplidarA2:
 
     # -- measurement ------------------------------------------------------------------------
     def _generate(self, t: float) -> None:
-        """Queue every record of the running scan that is complete by `t`."""
+        """Measure every sample due by `t` (one source call), then queue complete records."""
         sc = self._scan
         if sc is None:
             return
+        self._sample(sc, t)
+        self._assemble(sc)
+
+    def _sample(self, sc: _Scan, t: float) -> None:
         period = sc.mode.us_per_sample * 1e-6
-        atype = sc.mode.answer_type
-        per = {AnswerType.MEASUREMENT: 1, AnswerType.CAPSULED: 32}.get(atype, 96)
-        look = 1 if atype == AnswerType.ULTRA_CAPSULED else 0
-        limit = t - self.record_delay
+        k_last = math.floor((t - sc.t_start) / period + 1e-9)
+        if k_last < sc.next_k:
+            return
         if not sc.force:
             t_ok = self._stable_from()
-            k_ok = math.ceil((t_ok - sc.t_start) / period - 1e-9) if t_ok < math.inf else None
-            if k_ok is None or sc.t_start + k_ok * period > limit:
-                return
-            if k_ok > sc.next_k:  # samples lost while the rotation was unstable
-                sc.next_k, sc.carry, sc.fresh = k_ok, None, True
-        k_last = math.floor((limit - sc.t_start) / period + 1e-9)
-        m = (k_last - sc.next_k + 1 - look) // per
+            k_ok = k_last + 1
+            if t_ok < math.inf:
+                k_ok = min(k_ok, math.ceil((t_ok - sc.t_start) / period - 1e-9))
+            if k_ok > sc.next_k:  # samples due while the rotation was unstable are lost
+                sc.next_k, sc.pending, sc.fresh = k_ok, None, True
+                if k_ok > k_last:
+                    return
+        standard = sc.mode.answer_type == AnswerType.MEASUREMENT
+        first = sc.next_k - 1 if standard else sc.next_k  # standard: one more for the S flag
+        t_all = sc.t_start + period * np.arange(first, k_last + 1)
+        ph = self.phase(t_all)
+        sc.next_k = k_last + 1
+        if standard:
+            turns = np.floor(ph)
+            t_k, raw_deg = t_all[1:], (ph[1:] % 1.0) * 360.0
+            d_mm, quality, bearing, _ = self._measure(t_k, raw_deg, AnswerType.MEASUREMENT)
+            ang = np.where(d_mm > 0, bearing % 360.0, raw_deg)  # device compensates valid only
+            data = encode_nodes(turns[1:] > turns[:-1], quality, ang * 64 + 0.5, d_mm * 4 + 0.5)
+            ready = (t_k + self.record_delay).tolist()
+            self._out.extend((r, data[5 * i : 5 * i + 5], True) for i, r in enumerate(ready))
+            self.records_sent += len(ready)
+            return
+        raw_deg = (ph % 1.0) * 360.0
+        d_mm, _, _, off = self._measure(t_all, raw_deg, sc.mode.answer_type)
+        rows = np.stack([t_all, raw_deg, d_mm, off], axis=1)
+        sc.pending = rows if sc.pending is None else np.concatenate([sc.pending, rows])
+
+    def _assemble(self, sc: _Scan) -> None:
+        """Turn complete capsules of the pending samples into records."""
+        p = sc.pending
+        atype = sc.mode.answer_type
+        per = 32 if atype == AnswerType.CAPSULED else 96
+        look = 1 if atype == AnswerType.ULTRA_CAPSULED else 0  # ultra: next capsule's major
+        m = 0 if p is None else (len(p) - look) // per
         if m <= 0:
             return
-        ks = np.arange(sc.next_k, sc.next_k + m * per + look)
-        t_k = sc.t_start + ks * period
-        phase = self.phase(t_k)
-        raw_deg = (phase % 1.0) * 360.0
-        new_rev = np.floor(phase) > np.floor(self.phase(t_k - period))
-        fresh_first = sc.carry is None
-        query = slice(0, None) if fresh_first else slice(1, None)
-        d_mm, quality, bearing, off = self._measure(t_k[query], raw_deg[query], atype)
-        if not fresh_first:
-            d_mm = np.concatenate([[sc.carry[1]], d_mm])
-        if atype == AnswerType.MEASUREMENT:
-            valid = d_mm > 0
-            ang = np.where(valid, bearing, raw_deg[query])
-            data = encode_nodes(new_rev, quality, np.round(ang * 64), np.round(d_mm * 4))
-            records = [data[i : i + 5] for i in range(0, len(data), 5)]
-            ready = t_k + self.record_delay
+        body = p[: m * per]
+        start_q6 = np.round(body[::per, _RAW] * 64)
+        flags = np.zeros(m, np.int64)
+        flags[0] = sc.fresh
+        sc.fresh = False
+        mm = np.round(body[:, _DIST]).astype(np.int64).reshape(m, per)
+        if atype == AnswerType.CAPSULED:
+            dq3 = np.where(mm > 0, np.round(body[:, _OFF] * 8).reshape(m, per), 0)
+            data = encode_capsules(start_q6, flags, mm, dq3)
+            ready = body[per - 1 :: per, _T]
         else:
-            start_q6 = np.round(raw_deg[: m * per : per] * 64)
-            flags = np.zeros(m, np.int64)
-            flags[0] = sc.fresh
-            mm = np.round(d_mm).astype(np.int64)
-            if atype == AnswerType.CAPSULED:
-                dq3 = np.where(mm > 0, np.round(off * 8), 0)
-                data = encode_capsules(start_q6, flags, mm.reshape(m, 32), dq3.reshape(m, 32))
-                ready = t_k[per - 1 :: per] + self.record_delay
-            else:
-                body = mm[: m * per].reshape(m, 96)
-                data = encode_ultra_capsules(start_q6, flags, body, mm[per::per])
-                ready = t_k[per::per] + self.record_delay
-                sc.carry = (float(t_k[-1]), float(d_mm[-1]))
-            size = len(data) // m
-            records = [data[i : i + size] for i in range(0, len(data), size)]
-            sc.fresh = False
-        self._out.extend(zip(ready.tolist(), records, strict=True))
-        self.records_sent += len(records)
-        sc.next_k += m * per
+            nxt = np.round(p[per : m * per + 1 : per, _DIST]).astype(np.int64)
+            data = encode_ultra_capsules(start_q6, flags, mm, nxt)
+            ready = p[per : m * per + 1 : per, _T]
+        size = len(data) // m
+        ready = (ready + self.record_delay).tolist()
+        self._out.extend((ready[i], data[i * size : (i + 1) * size], True) for i in range(m))
+        self.records_sent += m
+        sc.pending = p[m * per :] if len(p) > m * per else None
 
     def _measure(
         self, t_k: np.ndarray, raw_deg: np.ndarray, atype: int
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(distance mm, quality 0..63, bearing deg CW, offset deg) at raw angles `raw_deg`."""
-        bins = (raw_deg * (_OFFSET_BINS / 360.0)).astype(np.int64) % _OFFSET_BINS
-        last = self._offset_cache[bins]
-        off = np.where(np.isnan(last), 7.0, angle_offset_deg(np.nan_to_num(last)))
-        off = np.clip(off, 0.0, 63 / 8)
+        bins = raw_deg.astype(np.int64)  # 1° bins
+        off = self._offset_cache[bins]
         if atype == AnswerType.CAPSULED:
-            off = np.round(off * 8) / 8  # the dθ actually sent
+            off = np.round(np.clip(off, 0.0, 63 / 8) * 8) / 8  # the dθ actually sent
         bearing = raw_deg - off
         d_m, quality = self.source.ranges(t_k, np.deg2rad(bearing))
         d_m = np.asarray(d_m, float)
-        sigma = self.range_noise_m + self.range_noise_rel * d_m
-        noisy = d_m + self._rng.standard_normal(d_m.shape) * sigma
-        max_m = min(m.max_distance_m for m in self.profile.modes)
-        ok = np.isfinite(noisy) & (d_m > 0) & (noisy >= self.min_range_m) & (noisy <= max_m)
+        noise = self._rng.standard_normal(d_m.shape)
+        noisy = d_m + noise * (self.range_noise_m + self.range_noise_rel * d_m)
+        ok = (d_m > 0) & (noisy >= self.min_range_m) & (noisy <= self._max_range_m)  # NaN: False
         d_mm = np.where(ok, noisy * 1000.0, 0.0)
-        self._offset_cache[bins[ok]] = d_mm[ok]
-        q = np.where(ok, np.clip(np.asarray(quality), 0, 63), 0).astype(np.int64)
-        return d_mm, q, bearing % 360.0, off
+        self._offset_cache[bins[ok]] = _OFF_DEG_BY_MM[d_mm[ok].astype(np.int64)]
+        if atype == AnswerType.MEASUREMENT:
+            quality = np.where(ok, quality, 0)
+        return d_mm, quality, bearing, off
 
     def _corrupt(self, data: bytes) -> bytes:
         if not (self.byte_error_rate or self.byte_drop_rate):
