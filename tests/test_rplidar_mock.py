@@ -128,8 +128,11 @@ def test_every_mode_streams_at_its_sample_period_and_within_the_line_rate(frame,
     assert bench.wire.bytes_sent / (ends[-1] - bench.chunks[0][0]) <= 11520 * 1.0001
     ready = np.array([r for r, _ in bench.chunks[1:]])
     assert np.all(np.diff(ready) > 0)
-    period = (96 if atype == 0x84 else 32 if atype == 0x82 else 1) * us * 1e-6
-    assert np.median(np.diff(ready)) == pytest.approx(period, rel=1e-3)
+    per = 96 if atype == 0x84 else 32 if atype == 0x82 else 1
+    assert np.median(np.diff(ready)) == pytest.approx(per * us * 1e-6, rel=1e-3)
+    # a record leaves only after its last sample (ultra: and the next capsule's first one)
+    last_sample = (per if atype == 0x84 else per - 1) * us * 1e-6
+    assert ready[0] >= bench.chunks[0][0] + last_sample
 
 
 def test_standard_nodes_compensate_valid_angles_only_and_flag_revolutions():
@@ -282,18 +285,22 @@ class CountingRoom:
         self.calls = []
 
     def ranges(self, t, angle_cw):
-        self.calls.append(len(t))
+        self.calls.append((len(t), float(np.min(t)), float(np.max(t))))
         return ROOM.ranges(t, angle_cw)
 
 
-def test_source_is_queried_once_per_transmit_in_batches():
+def test_source_is_queried_once_per_transmit_in_batches_never_ahead_of_time():
     room = CountingRoom()
     dev = RplidarA2(room, initial_pwm=660)
     dev.transmit(2.0)
     dev.receive(P.encode_express_scan(3), 2.0)
-    dev.transmit(2.1)
-    dev.transmit(2.2)
-    assert len(room.calls) == 2 and all(n >= 96 * 7 for n in room.calls)
+    for t in (2.1, 2.2, 2.2 + 1 / 240):
+        dev.transmit(t)
+        assert room.calls[-1][2] <= t  # samples are measured when they are due, not before
+    assert len(room.calls) == 3
+    expected = [(2.1 - 2.002) / 127e-6, 0.1 / 127e-6, 1 / 240 / 127e-6]  # one per 127 µs
+    assert [n for n, _, _ in room.calls] == pytest.approx(expected, abs=1.01)
+    assert room.calls[1][1] > room.calls[0][2]  # each sample is measured once
 
 
 def test_sdk2_start_scan_conversation_reaches_streaming():
