@@ -10,9 +10,11 @@ from rplidar_support import ROOM, lockstep
 
 from dcl_hil.drivers.rplidar import (
     DeviceHealthError,
+    DeviceProtocolError,
     DeviceTimeout,
     LocalProtocolError,
     RPLidar,
+    RplidarError,
 )
 from dcl_hil.drivers.rplidar import protocol as P
 from firmware_mocks.rplidar_a2 import A2M8_LEGACY, RplidarA2
@@ -211,5 +213,27 @@ def test_loop_url_is_accepted_and_times_out():
 
 
 def test_bad_url_is_a_typed_error():
-    with pytest.raises(DeviceTimeout, match="nosuch"):
+    with pytest.raises(RplidarError, match="nosuch"):
         RPLidar("nosuch://x")
+
+
+def test_non_blocking_start_for_a_lockstep_node():
+    _dev, port, lidar = make()
+    mode = lidar.scan_modes()[3]
+    now = port.clock.now
+    lidar.start_scan(mode, check_health=False, wait=False)
+    assert port.clock.now == now
+    scans = []
+    while len(scans) < 3:
+        port.clock.advance(1 / 240)
+        scans += lidar.poll()
+    assert scans[-1].mode == "Sensitivity" and len(scans[-1].t) > 750
+
+
+def test_wrong_descriptor_type_is_a_protocol_error():
+    _dev, _port, lidar = make()
+    boost = lidar.scan_modes()[2]
+    bogus = P.ScanMode(2, "Boost", 127.0, 16.0, P.AnswerType.CAPSULED)  # device sends 0x84
+    with pytest.raises(DeviceProtocolError, match="0x84"):
+        lidar.start_scan(bogus)
+    assert lidar.start_scan(boost).name == "Boost"

@@ -31,6 +31,7 @@ from dcl_hil.drivers.rplidar.errors import (
     DeviceProtocolError,
     DeviceTimeout,
     LocalProtocolError,
+    RplidarError,
 )
 from dcl_hil.samples import Scan
 
@@ -66,8 +67,9 @@ class RPLidar:
             try:
                 port = serial.serial_for_url(port, baudrate=baudrate, timeout=_POLL_S)
             except (serial.SerialException, ValueError) as exc:
-                raise DeviceTimeout(
-                    f"cannot open {port!r}: {exc}; check the device path or URL"
+                raise RplidarError(
+                    f"cannot open {port!r}: {exc}; check the device path or URL "
+                    "(e.g. /dev/ttyUSB0, rfc2217://127.0.0.1:PORT, socket://HOST:PORT)"
                 ) from exc
         self.port = port
         if getattr(port, "timeout", None) != _POLL_S:
@@ -86,6 +88,7 @@ class RPLidar:
         self._info: P.DeviceInfo | None = None
         self._modes: list[P.ScanMode] | None = None
         self.scan_mode: P.ScanMode | None = None
+        self._descriptor_pending = False
         self.motor_running = False
         self._set_dtr(False)  # A1 adapters and the SDK fallback: DTR cleared lets the motor spin
 
@@ -234,13 +237,21 @@ class RPLidar:
 
     # -- scanning ---------------------------------------------------------------------------
     def start_scan(
-        self, mode: str | int | None = None, *, force: bool = False, check_health: bool = True
+        self,
+        mode: str | int | P.ScanMode | None = None,
+        *,
+        force: bool = False,
+        check_health: bool = True,
+        wait: bool = True,
     ) -> P.ScanMode:
-        """Start scanning in a mode (name, id, or None = the typical mode); return the mode.
+        """Start scanning in a mode (name, id, `ScanMode`, or None = typical); return the mode.
 
         Checks health first: Protection Stop raises `DeviceHealthError` (call `reset()`).
+        `wait=False` only writes the request (the descriptor is checked by `poll`); with a
+        `ScanMode` and `check_health=False` nothing blocks, as a lockstep node needs once
+        `info()` is known.
         """
-        chosen = self._resolve(mode)
+        chosen = mode if isinstance(mode, P.ScanMode) else self._resolve(mode)
         if check_health:
             h = self.health()
             if h.status == 2:
@@ -257,31 +268,38 @@ class RPLidar:
         else:
             frame = P.encode_express_scan(chosen.id if self.conf_supported else 0)
         self._send(frame)
+        self.scan_mode = chosen
+        self._assembler = P.ScanAssembler(chosen.name)
+        self._descriptor_pending = True
+        if not wait:
+            return chosen
         deadline = self._now() + self.timeout
-        while True:
-            for ev in self._read(block=True):
-                if isinstance(ev, P.Descriptor):
-                    if ev.data_type != chosen.answer_type or ev.send_mode != P.SEND_MODE_MULTI:
-                        raise DeviceProtocolError(
-                            f"{chosen.name} scan answered with type 0x{ev.data_type:02X} "
-                            f"mode {ev.send_mode}, expected 0x{chosen.answer_type:02X} stream"
-                        )
-                    self.scan_mode = chosen
-                    self._assembler = P.ScanAssembler(chosen.name)
-                    return chosen
-            if self._now() >= deadline:
+        while self._descriptor_pending:
+            self._scans(self._read(block=True))
+            if self._descriptor_pending and self._now() >= deadline:
+                self._assembler = None
+                self.scan_mode = None
                 raise DeviceTimeout(
                     f"no descriptor for the {chosen.name} scan within {self.timeout} s on "
                     f"{self._name}: check health (Protection Stop ignores scans) and "
                     + _CHECK.format(baud=self.baudrate)
                 )
+        return chosen
 
     def _scans(self, events: list[P.Event]) -> list[Scan]:
         out: list[Scan] = []
-        assert self._assembler is not None
+        assert self._assembler is not None and self.scan_mode is not None
         for ev in events:
             if isinstance(ev, P.Nodes):
                 out.extend(self._assembler.push(ev))
+            elif isinstance(ev, P.Descriptor) and self._descriptor_pending:
+                want = self.scan_mode.answer_type
+                if ev.data_type != want or ev.send_mode != P.SEND_MODE_MULTI:
+                    raise DeviceProtocolError(
+                        f"{self.scan_mode.name} scan answered with type 0x{ev.data_type:02X} "
+                        f"mode {ev.send_mode}, expected a 0x{want:02X} stream"
+                    )
+                self._descriptor_pending = False
         return out
 
     def poll(self) -> list[Scan]:
