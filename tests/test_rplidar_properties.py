@@ -110,3 +110,23 @@ def test_request_decoder_never_raises(data):
     reqs = dec.feed(data, 0.0)
     framed = sum(2 + (len(r.payload) + 2 if r.cmd & 0x80 else 0) for r in reqs)
     assert framed + sum(dec.rejected.values()) + len(dec._buf) == len(data)
+
+
+def _pyrplidar_nodes(prev: bytes, cur: bytes):
+    import pyrplidar_protocol as pp
+
+    kind = pp.PyRPlidarScanCapsule if len(prev) == 84 else pp.PyRPlidarScanUltraCapsule
+    nodes = kind._parse_capsule(kind(prev), kind(cur))
+    return [(n.start_flag, n.quality, n.angle_z_q14, n.dist_mm_q2) for n in nodes]
+
+
+@FAST
+@given(st.sampled_from([84, 132]), st.binary(min_size=132 * 2, max_size=132 * 2))
+def test_pair_decoder_matches_an_independent_scalar_implementation(size, raw):
+    """Differential test against pyrplidar's scalar port of the SDK algorithm, on arbitrary
+    capsule contents (any start angles, spans, distances, predictions and offsets)."""
+    prev, cur = raw[:size], raw[size : 2 * size]
+    ours = [
+        (n.sync_flag, n.quality, n.angle_z_q14, n.dist_mm_q2) for n in P.decode_express(prev, cur)
+    ]
+    assert ours == _pyrplidar_nodes(prev, cur)

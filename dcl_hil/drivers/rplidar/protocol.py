@@ -542,19 +542,6 @@ def encode_ultra_capsules(
 
 
 # --- measurement records, host role (§4, §5.2, §5.3) -----------------------------------------
-def _node_check(b0: np.ndarray, b1: np.ndarray, b2: np.ndarray) -> np.ndarray:
-    """byte0 has S != !S, byte1 has C = 1, angle_q6 = b2·128 + b1>>1 < 23040 (b2 < 180)."""
-    return ((b0 ^ (b0 >> 1)) & b1 & 1).astype(bool) & (b2 < 180)
-
-
-def _node_ok(buf: np.ndarray) -> np.ndarray:
-    """`_node_check` for a record starting at every position of `buf`."""
-    n = len(buf) - NODE_LEN + 1
-    if n <= 0:
-        return np.zeros(0, bool)
-    return _node_check(buf[:n], buf[1 : n + 1], buf[2 : n + 2])
-
-
 # a standard node seen as fields: b0 = S, !S, quality; w = C | angle_q6 << 1; d = distance_q2
 NODE_DTYPE = np.dtype([("b0", "u1"), ("w", "<u2"), ("d", "<u2")])
 # per-field lookup tables (the hot path is a few table takes instead of bit arithmetic)
@@ -569,6 +556,15 @@ _Q14_OF_W = np.where(_W_OK, _Q14_OF_Q6[(_W >> 1) % Q6_FULL], -1).astype(np.int32
 _RAMP = np.arange(1, 1 << 16, dtype=np.float64)
 
 
+def _node_ok(buf: np.ndarray) -> np.ndarray:
+    """Node check bits (S != !S, C = 1, angle < 360°) for a record starting at every position."""
+    n = len(buf) - NODE_LEN + 1
+    if n <= 0:
+        return np.zeros(0, bool)
+    w = buf[1 : n + 1].astype(np.uint16) | (buf[2 : n + 2].astype(np.uint16) << 8)
+    return _B0_OK[buf[:n]] & _W_OK[w]
+
+
 def decode_nodes(records: np.ndarray) -> tuple[np.ndarray, ...]:
     """Standard nodes (`NODE_DTYPE` array) -> HQ (sync_flag, quality, angle_z_q14, dist_mm_q2).
 
@@ -580,23 +576,25 @@ def decode_nodes(records: np.ndarray) -> tuple[np.ndarray, ...]:
 
 _K32 = np.arange(32, dtype=np.int32)
 _K96 = np.arange(96, dtype=np.int32)
-# HQ angle of a Q6 angle that may lie one turn below or above [0, 360°) (the SDK wraps once)
-_Q14_WRAP = np.concatenate([_Q14_OF_Q6] * 3).astype(np.int32)
+# HQ angle of a raw Q6 angle in [-360°, 1080°) after the SDK's single wrap (+360° if negative,
+# -360° if >= 360°; only corrupt capsule spans get past 720°), indexed by angle_q6 + 23040
+_A = np.arange(-Q6_FULL, 3 * Q6_FULL, dtype=np.int64)
+_A = np.where(_A < 0, _A + Q6_FULL, np.where(_A >= Q6_FULL, _A - Q6_FULL, _A))
+_Q14_WRAP = ((_A << 8) // 90).astype(np.int32)
 
 
 def _pair_angles(caps: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
     """Q16 raw angle of each sample and the revolution flag, for capsule pairs (i, i+1).
 
-    int32 is enough: acc < 2 · 360·2^16. The SDK's `((acc + step) mod 360°) < step` is the
-    same as "acc + step reaches 360° while acc does not", because acc + step < 720°.
+    int32 is enough: the 15-bit start angles (up to 512°) keep acc within ±2^27.
     """
     sq6 = caps[:, 2].astype(np.int32) | ((caps[:, 3] & 0x7F).astype(np.int32) << 8)
     a0 = sq6[:-1] << 2
     span = (sq6[1:] << 2) - a0
     span += (span < 0) * (360 << 8)
-    step = (span << 3) if n == 32 else (span << 3) // 3
-    acc = (a0 << 8)[:, None] + (_K32 if n == 32 else _K96)[None, :] * step[:, None]
-    newrev = (acc + step[:, None] >= Q16_FULL) & (acc < Q16_FULL)
+    step = ((span << 3) if n == 32 else (span << 3) // 3)[:, None]
+    acc = (a0 << 8)[:, None] + (_K32 if n == 32 else _K96)[None, :] * step
+    newrev = ((acc + step) % Q16_FULL) < step  # the SDK test, evaluated before advancing
     return acc, newrev
 
 
