@@ -130,3 +130,31 @@ def test_pair_decoder_matches_an_independent_scalar_implementation(size, raw):
         (n.sync_flag, n.quality, n.angle_z_q14, n.dist_mm_q2) for n in P.decode_express(prev, cur)
     ]
     assert ours == _pyrplidar_nodes(prev, cur)
+
+
+@FAST
+@given(st.lists(st.binary(min_size=5, max_size=5), min_size=1, max_size=40))
+def test_node_decoder_matches_the_rplidar_package_on_valid_nodes(records):
+    """Differential test against `rplidar._process_scan` for every record it accepts."""
+    import rplidar
+
+    accepted = []
+    for rec in records:
+        try:
+            new_scan, quality, angle, dist = rplidar._process_scan(rec)
+        except rplidar.RPLidarException:
+            continue
+        if angle < 360.0:  # rplidar does not range-check; a real device never sends more
+            accepted.append(
+                (rec, (int(new_scan), quality << 2, (int(angle * 64) << 8) // 90, dist))
+            )
+    dec = P.Decoder()
+    body = b"".join(rec for rec, _ in accepted)
+    events = dec.feed(P.encode_stream_descriptor(0x81) + body, 0.0)
+    nodes = [e for e in events if isinstance(e, P.Nodes)]
+    got = [
+        (int(s), int(q), int(a), int(d) / 4.0)
+        for n in nodes
+        for s, q, a, d in zip(n.sync_flag, n.quality, n.angle_z_q14, n.dist_mm_q2, strict=True)
+    ]
+    assert got == [want for _, want in accepted]
