@@ -1,0 +1,122 @@
+"""Near-wall failures: detect them, never fuse them (paper §II-C, reference §6.1).
+
+Two cases. (1) The cylinder is its own ABD segment but a foreign surface lies within
+`near_wall_m` of its centre: the fit is ambiguous, so the detection is flagged. (2) The cylinder
+sits closer to the wall than D_max and ABD merged it into the wall segment: such a merged
+cylinder shows as a run of points bulging toward the sensor from the chord that spans it, and a
+known-radius fit on that run locates it. Both come out as NEAR_WALL detections.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dcl_hil.estimator.frontend.abd import Segmentation
+
+
+def clearance(seg: Segmentation, centres: np.ndarray, surface: np.ndarray) -> np.ndarray:
+    """Distance from each centre (laser frame) to the nearest point off its own surface.
+
+    Points within `surface` (R + 3σ_r) of a centre belong to that cylinder, wherever ABD put them.
+    """
+    if len(centres) == 0 or len(seg.x) == 0:
+        return np.full(len(centres), np.inf)
+    d = np.hypot(seg.x[None, :] - centres[:, :1], seg.y[None, :] - centres[:, 1:])
+    return np.where(d <= surface[:, None], np.inf, d).min(axis=1)
+
+
+def bulge_runs(
+    seg: Segmentation,
+    skip: np.ndarray,
+    radius: float,
+    sigma_r: float,
+    min_sigma: float,
+    n_min: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Runs [start, stop) of points bulging toward the sensor inside segments not in `skip`."""
+    n = len(seg.x)
+    if n == 0 or seg.step <= 0.0:
+        empty = np.zeros(0, dtype=int)
+        return empty, empty
+    labels = seg.labels
+    i = np.arange(n)
+    half = np.arcsin(np.minimum(1.0, (radius + 3.0 * sigma_r) / seg.range))
+    k = np.ceil(half / seg.step).astype(int) + 1
+    lo = np.maximum(i - k, seg.start[labels])
+    hi = np.minimum(i + k, seg.stop[labels] - 1)
+    inside = (lo < i) & (hi > i) & ~skip[labels]
+    ax, ay = seg.x[lo], seg.y[lo]
+    ux, uy = seg.x[hi] - ax, seg.y[hi] - ay
+    norm = np.hypot(ux, uy)
+    norm = np.where(norm > 0.0, norm, 1.0)
+    nx, ny = -uy / norm, ux / norm
+    flip = np.where(nx * -ax + ny * -ay >= 0.0, 1.0, -1.0)  # normal toward the sensor
+    dev = flip * (nx * (seg.x - ax) + ny * (seg.y - ay))
+    flagged = inside & (dev > min_sigma * sigma_r)
+    edges = np.diff(np.concatenate(([0], flagged.astype(np.int8), [0])))
+    starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+    # runs never cross segments: a flagged point has a neighbour on both sides in its segment
+    keep = (stops - starts) >= n_min
+    return starts[keep], stops[keep]
+
+
+def end_arcs(
+    seg: Segmentation, skip: np.ndarray, radius: float, n_min: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Tails [start, stop) where a cylinder merged with the wall on one side only.
+
+    At a segment end that is an ABD break toward a farther neighbour, the last points may be a
+    cylinder whose other side touches the wall: take as many points as a cylinder of `radius` at
+    that range spans.
+    """
+    n = len(seg.x)
+    if n == 0 or seg.step <= 0.0:
+        empty = np.zeros(0, dtype=int)
+        return empty, empty
+    first, last = seg.start, seg.stop - 1
+    near_start = seg.split_before & (seg.range[first] < seg.range[(first - 1) % n])
+    near_end = seg.split_after & (seg.range[last] < seg.range[seg.stop % n])
+    # points a cylinder spans when its near surface is at range r: 2·asin(R/(r + R)) / step
+    span = 2.0 * np.arcsin(np.minimum(1.0, radius / (seg.range + radius))) / seg.step
+    k_start, k_end = np.floor(span[first]).astype(int), np.floor(span[last]).astype(int)
+    long_enough = seg.length > np.maximum(k_start, k_end) + n_min
+    ok_s = near_start & ~skip & long_enough & (k_start >= n_min)
+    ok_e = near_end & ~skip & long_enough & (k_end >= n_min)
+    starts = np.concatenate((first[ok_s], seg.stop[ok_e] - k_end[ok_e]))
+    stops = np.concatenate((first[ok_s] + k_start[ok_s], seg.stop[ok_e]))
+    return starts, stops
+
+
+def on_straight_wall(
+    seg: Segmentation,
+    start: np.ndarray,
+    stop: np.ndarray,
+    flank: int,
+    sigma_r: float,
+    min_sigma: float,
+) -> np.ndarray:
+    """Keep runs whose flanking points (up to `flank` each side, same segment) lie on one line
+    (RMS ≤ 2σ_r) with the run standing out toward the sensor by > min_sigma·σ_r (median).
+
+    A convex corner or a box face end also bulges, but its flanks are two lines or the run lies
+    on the flank line; a cylinder against a straight wall has one line through both flanks.
+    """
+    keep = np.zeros(len(start), dtype=bool)
+    labels = seg.labels
+    for j, (a, b) in enumerate(zip(start, stop, strict=True)):
+        s = labels[a]
+        lo, hi = max(seg.start[s], a - flank), min(seg.stop[s], b + flank)
+        fx = np.concatenate((seg.x[lo:a], seg.x[b:hi]))
+        fy = np.concatenate((seg.y[lo:a], seg.y[b:hi]))
+        if len(fx) < 3:
+            continue
+        mx, my = fx.mean(), fy.mean()
+        evals, evecs = np.linalg.eigh(np.cov(np.stack([fx - mx, fy - my]), bias=True))
+        normal = evecs[:, 0]
+        if normal @ np.array([-mx, -my]) < 0.0:
+            normal = -normal  # toward the sensor
+        dev = (seg.x[a:b] - mx) * normal[0] + (seg.y[a:b] - my) * normal[1]
+        keep[j] = np.sqrt(max(evals[0], 0.0)) <= 2.0 * sigma_r and np.median(dev) > (
+            min_sigma * sigma_r
+        )
+    return keep
