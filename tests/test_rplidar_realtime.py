@@ -210,7 +210,7 @@ def test_cli_serve_and_query(tmp_path):
             time.sleep(0.05)
         endpoints = json.loads(ports.read_text())["lidar"]
         assert endpoints["rfc2217"].startswith("rfc2217://127.0.0.1:")
-        info = _cli("lidar", "info", "--port", endpoints["rfc2217"], "--json")
+        info = _cli("lidar", "info", "--ports-file", str(ports), "--json")
         assert info.returncode == 0, info.stderr
         assert json.loads(info.stdout)["model"] == "0x28"
         scan = _cli("lidar", "scan", "--port", endpoints["pty"], "--scans", "2", "--json")
@@ -222,6 +222,11 @@ def test_cli_serve_and_query(tmp_path):
         server.terminate()
         server.wait(5)
     assert server.returncode == 0
+
+
+def test_cli_missing_ports_file_is_a_config_error(tmp_path):
+    result = _cli("lidar", "info", "--ports-file", str(tmp_path / "none.json"), "--wait", "0.1")
+    assert result.returncode == 2 and "--ports-file" in result.stderr
 
 
 def test_cli_bad_config_is_one_line_exit_2():

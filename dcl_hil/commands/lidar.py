@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import pathlib
+import time
 
 import numpy as np
 
@@ -17,7 +19,13 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     sub = parser.add_subparsers(dest="lidar_command", metavar="ACTION", required=True)
     for name, helptext in (("info", "device info, health, scan modes"), ("scan", "grab scans")):
         p = sub.add_parser(name, help=helptext)
-        p.add_argument("--port", required=True, help="device path or URL (rfc2217://, socket://)")
+        where = p.add_mutually_exclusive_group(required=True)
+        where.add_argument("--port", help="device path or URL (rfc2217://, socket://)")
+        where.add_argument(
+            "--ports-file",
+            help="endpoints JSON written by `dcl-hil serve lidar` (waits --wait s for it)",
+        )
+        p.add_argument("--wait", type=float, default=10.0, help="seconds to wait for the file")
         p.add_argument("--baud", type=int, default=115200, help="line rate (A2M8: 115200)")
         p.add_argument("--json", action="store_true", help="print JSON instead of text")
         if name == "scan":
@@ -68,8 +76,24 @@ def summarize(scan: Scan) -> dict:
     }
 
 
+def resolve_port(args: argparse.Namespace) -> str:
+    """`--port`, or the lidar's RFC 2217 URL from `--ports-file` once the server wrote it."""
+    if args.port:
+        return args.port
+    path = pathlib.Path(args.ports_file)
+    deadline = time.monotonic() + args.wait
+    while not path.exists() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    try:
+        return json.loads(path.read_text())["lidar"]["rfc2217"]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ConfigError(
+            "--ports-file", f"{str(path)!r} has no lidar.rfc2217 endpoint ({exc})"
+        ) from None
+
+
 def _info(args: argparse.Namespace) -> int:
-    with RPLidar(args.port, args.baud) as lidar:
+    with RPLidar(resolve_port(args), args.baud) as lidar:
         d = describe(lidar)
     if args.json:
         print(json.dumps(d, indent=2))
@@ -93,7 +117,7 @@ def _scan(args: argparse.Namespace) -> int:
     mode: str | int | None = args.mode
     if mode is not None and mode.isdigit():
         mode = int(mode)
-    with RPLidar(args.port, args.baud) as lidar:
+    with RPLidar(resolve_port(args), args.baud) as lidar:
         names = [m.name for m in lidar.scan_modes()]
         ids = [m.id for m in lidar.scan_modes()]
         if mode is not None and mode not in ids and str(mode).lower() not in map(str.lower, names):
