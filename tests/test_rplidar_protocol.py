@@ -167,8 +167,9 @@ def test_node_example_from_reference():
     assert P.encode_nodes([1], [15], [90 * 64], [4000]) == bytes.fromhex("3D 01 2D A0 0F")
     assert P.encode_nodes([0], [15], [90 * 64], [4000]) == bytes.fromhex("3E 01 2D A0 0F")
     dec = P.Decoder()
-    nodes = stream_nodes(dec.feed(bytes.fromhex("A5 5A 05 00 00 40 81 3D 01 2D A0 0F"), 0.0))
-    assert nodes == [(1, 60, (5760 << 8) // 90, 4000)]
+    events = dec.feed(bytes.fromhex("A5 5A 05 00 00 40 81 3D 01 2D A0 0F"), 0.0)
+    assert stream_nodes(events) == [(1, 60, (5760 << 8) // 90, 4000)]
+    assert events[1].records.tobytes() == bytes.fromhex("3D 01 2D A0 0F")
 
 
 def synthetic_nodes(n=60, seed=1):
@@ -217,9 +218,10 @@ def test_decode_express_reproduces_every_captured_node(vectors, key):
 @pytest.mark.parametrize(("key", "atype"), [("legacy_0x82", 0x82), ("ultra_0x84", 0x84)])
 def test_stream_decoder_reproduces_captured_nodes(vectors, key, atype):
     dec = P.Decoder()
-    got = stream_nodes(
-        dec.feed(P.encode_stream_descriptor(atype) + b"".join(caps_of(vectors, key)), 1.0)
-    )
+    events = dec.feed(P.encode_stream_descriptor(atype) + b"".join(caps_of(vectors, key)), 1.0)
+    got = stream_nodes(events)
+    batch = next(e for e in events if isinstance(e, P.Nodes))
+    assert batch.records.tobytes() == b"".join(caps_of(vectors, key)[:4])  # the decoded capsules
     expected = [as_tuple(n) for pair in vectors[key]["expected_nodes_for_pairs"] for n in pair]
     assert got == expected
     assert dec.rejected_total == 0 and accounted(dec)

@@ -13,6 +13,15 @@ node calls after each simulation step.
 Timestamps: `clock()` is called after every read and stamps its last byte (earlier bytes are
 dated back at the line rate). Default: `port.last_arrival_time` if the port has it (lockstep),
 else `time.monotonic`.
+
+Lockstep use (one thread, simulated time)::
+
+    port = WirePort(rx, tx, clock, on_dtr=mock.set_dtr)
+    lidar = RPLidar(port)                  # stamps bytes with port.last_arrival_time()
+    mode = lidar.scan_modes()[3]           # blocking queries advance the SimClock a few ms
+    lidar.start_scan(mode, check_health=False, wait=False)   # only writes the request
+    while running:                         # after each simulation step:
+        for scan in lidar.poll(): ...      # never waits, never advances the clock
 """
 
 from __future__ import annotations

@@ -240,6 +240,9 @@ class Nodes:
 
     `restart` asks the assembler to drop its partial revolution first (an S = 1 capsule, §5.1).
     `rejected_bytes` is how many bytes the decoder rejected since the previous batch.
+    `records` are the validated wire records these nodes come from: a `NODE_DTYPE` array for
+    standard nodes (0x81), or an (M, 84 | 132) uint8 array of the legacy (0x82) or ultra (0x84)
+    capsules whose nodes these are (each decoded with the capsule that followed it).
     """
 
     answer_type: int
@@ -250,6 +253,7 @@ class Nodes:
     t: np.ndarray
     restart: bool = False
     rejected_bytes: int = 0
+    records: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.sync_flag)
@@ -812,7 +816,9 @@ class Decoder:
             self.bytes_decoded += n
         return pos + n
 
-    def _emit(self, events: list[Event], cols: tuple[np.ndarray, ...], t: np.ndarray) -> None:
+    def _emit(
+        self, events: list[Event], cols: tuple[np.ndarray, ...], t: np.ndarray, records: np.ndarray
+    ) -> None:
         st = self._stream
         assert st is not None
         events.append(
@@ -822,6 +828,7 @@ class Decoder:
                 t=t,
                 restart=self._restart,
                 rejected_bytes=self._rejected_since,
+                records=records,
             )
         )
         self._restart = False
@@ -833,6 +840,7 @@ class Decoder:
         ok: np.ndarray | None = None  # every-position check, only needed to resync
         chunks: list[tuple[np.ndarray, ...]] = []
         ends: list[np.ndarray] = []  # per-record arrival times
+        recs: list[np.ndarray] = []
         while pos + NODE_LEN <= len(arr):
             if st.resync:
                 ok = _node_ok(arr) if ok is None else ok
@@ -851,6 +859,7 @@ class Decoder:
                 good = int(np.argmin((cols[0] < 2) & (cols[2] >= 0)))
             if good:
                 chunks.append(tuple(c[:good] for c in cols) if good < n else cols)
+                recs.append(rec[:good])
                 ends.append(self._record_times(pos, good))
                 pos += good * NODE_LEN
             if good < n:
@@ -859,12 +868,12 @@ class Decoder:
                 st.resync = True
         if chunks:
             if len(chunks) == 1:
-                cols, times = chunks[0], ends[0]
+                cols, times, records = chunks[0], ends[0], recs[0]
             else:
                 cols = tuple(np.concatenate(c) for c in zip(*chunks, strict=True))
-                times = np.concatenate(ends)
+                times, records = np.concatenate(ends), np.concatenate(recs)
             self.bytes_decoded += len(times) * NODE_LEN
-            self._emit(events, cols, times)
+            self._emit(events, cols, times, records)
         return pos
 
     def _record_times(self, pos: int, count: int) -> np.ndarray:
@@ -950,7 +959,8 @@ class Decoder:
                 first = 2 * tt[0] - tt[1] if before is None else before
                 edges = np.concatenate([[first], tt[:-2]])
                 span = tt[:-1] - edges
-                self._emit(events, cols, (edges[:, None] + frac[None, :] * span[:, None]).ravel())
+                times = (edges[:, None] + frac[None, :] * span[:, None]).ravel()
+                self._emit(events, cols, times, caps[:-1])
                 before = float(tt[-2])
             run[:], run_t[:] = [caps[-1:]], [tt[-1:]]
 
