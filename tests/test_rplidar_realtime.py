@@ -85,10 +85,15 @@ def test_our_driver_in_real_time(served, endpoint):
         assert dev.dtr is True  # stop_motor asserted DTR through RFC 2217
 
 
-def test_wrong_baud_is_garbage(served):
+@pytest.mark.parametrize("endpoint", ["pty", "rfc2217"])
+def test_wrong_baud_is_garbage(served, endpoint):
     _, endpoints = served
-    with pytest.raises(DeviceTimeout):
-        RPLidar(endpoints["pty"], baudrate=57600, timeout=0.5).info()
+    lidar = RPLidar(endpoints[endpoint], baudrate=57600, timeout=0.5)
+    try:
+        with pytest.raises(DeviceTimeout, match="57600"):
+            lidar.info()
+    finally:
+        lidar.port.close()
 
 
 def test_rplidar_package(served, url_serial):
