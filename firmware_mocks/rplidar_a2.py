@@ -31,6 +31,10 @@ off(d) − off(d_previous_revolution) for ultra capsules (host-computed offset).
 
 Faults: `set_health`, `byte_error_rate` / `byte_drop_rate` (random corruption of output bytes),
 `inject(data, t)` (stray bytes), `stall_motor(t)` / `release_motor(t)`.
+
+Requests are never dropped as "busy": processing takes no time in the model and the reply is
+ready `reply_delay` later, which is what a compliant client sees of the ≤ 1 ms window of §7.4.
+Bad checksums and unknown commands are dropped silently (a core request still ends a scan).
 """
 
 from __future__ import annotations
