@@ -34,7 +34,8 @@ Faults: `set_health`, `byte_error_rate` / `byte_drop_rate` (random corruption of
 
 Requests are never dropped as "busy": processing takes no time in the model and the reply is
 ready `reply_delay` later, which is what a compliant client sees of the ≤ 1 ms window of §7.4.
-Bad checksums and unknown commands are dropped silently (a core request still ends a scan).
+Frames with a bad checksum are dropped without effect; unknown commands get no answer but,
+like any core request, end a scan.
 """
 
 from __future__ import annotations
