@@ -330,3 +330,14 @@ def test_sdk2_start_scan_conversation_reaches_streaming():
     dec, events = decode(raw)
     assert dec.rejected_total == 0
     assert sum(len(e) for e in events if isinstance(e, P.Nodes)) > 5000
+
+
+def test_unknown_command_ends_a_scan_but_a_bad_checksum_frame_does_not():
+    bench = Bench(initial_pwm=660)
+    bench.run_to(2.0)
+    bench.ask(P.encode_express_scan(3), wait=0.1)
+    bad = P.encode_motor_pwm(0)[:-1] + b"\x00"  # wrong checksum: no effect at all
+    bench.ask(bad, wait=0.1)
+    assert bench.dev.scanning is not None and bench.dev.pwm == 660
+    bench.ask(bytes.fromhex("A5 33"), wait=0.1)  # unknown: no answer
+    assert bench.dev.scanning is None
