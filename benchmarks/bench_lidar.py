@@ -63,6 +63,34 @@ def ours(kind: int, body: bytes):
     return run
 
 
+def lockstep_cpu(seconds: float = 5.0) -> float:
+    """CPU seconds for `seconds` of simulated Sensitivity scanning through the whole protocol
+    path in lockstep: mock `transmit` at 240 Hz, timed wire, `RPLidar.poll` on a `WirePort`."""
+    from dcl_hil.drivers.rplidar import RPLidar
+    from dcl_hil.transport import SimClock, WirePort, wire_pair
+
+    dev = RplidarA2(RectangularRoom(6.0, 4.0, (2.5, 1.5, 0.3)), initial_pwm=660)
+    clock = SimClock(step=1.0 / 240.0)
+    to_dev, to_host = wire_pair(115200, 115200)
+
+    def tick(now: float) -> None:
+        data = to_dev.receive(now)
+        if data:
+            dev.receive(data, to_dev.last_arrival)
+        for t_ready, chunk in dev.transmit(now):
+            to_host.send(chunk, t_ready)
+
+    clock.add_ticker(tick)
+    lidar = RPLidar(WirePort(to_host, to_dev, clock, on_dtr=dev.set_dtr))
+    lidar.start_scan("Sensitivity")
+    next(lidar.iter_scans(1))
+    started, end = time.perf_counter(), clock.now + seconds
+    while clock.now < end:
+        clock.advance()
+        lidar.poll()
+    return time.perf_counter() - started
+
+
 def run() -> dict[str, float]:
     std, _ = record(P.encode_request(P.Command.SCAN), 10.0)
     ultra, mock_cpu = record(P.encode_express_scan(3), 10.0)
@@ -88,4 +116,5 @@ def run() -> dict[str, float]:
         "lidar_ultra_decode_speedup_vs_pyrplidar": t_pyrplidar / t_ultra,
         "lidar_decode_bytes_per_s_over_line_rate": rate / LINE_RATE,
         "lidar_mock_sensitivity_sim_s_per_cpu_s": 10.0 / mock_cpu,
+        "lidar_lockstep_sim_s_per_cpu_s": 5.0 / lockstep_cpu(5.0),
     }
