@@ -24,10 +24,13 @@ bare A2.
 Samples are taken every µs-per-sample of the mode from the motor phase. Each `transmit`/`receive`
 that completes records makes one batched `RangeSource.ranges(t, angle_cw)` call with the sample
 times and the bearings the host will decode (raw encoder angle minus the optical offset of §5.4,
-clockwise radians). The offset needs the distance, so the bearing uses the distance last seen
-at that raw angle (1° bins; 7° before the first revolution): exact for standard nodes (the device
-sends the compensated angle) and legacy capsules (the dθ sent is the offset used), and within
-off(d) − off(d_previous_revolution) for ultra capsules (host-computed offset).
+clockwise radians). The offset needs the distance, so the bearing uses the offset seen at that
+raw angle two revolutions earlier (1° bins; 7° before that). This is exact for standard nodes,
+where the device sends the compensated angle, and for legacy capsules, where the dθ sent is the
+offset used. For ultra capsules, where the host computes the offset, it is within
+off(d) − off(d two revolutions ago): nil in a static scene. Because of the two-revolution lag,
+the output (bytes and times) does not depend on how often `transmit` is called, provided it is
+called at least once per revolution.
 
 Faults: `set_health`, `byte_error_rate` / `byte_drop_rate` (random corruption of output bytes),
 `inject(data, t)` (stray bytes), `stall_motor(t)` / `release_motor(t)`.
@@ -187,8 +190,11 @@ class RplidarA2:
         # motor segment: phase (revolutions) and speed (Hz) at t0, target speed
         self._t0, self._phi0, self._w0 = 0.0, 0.0, 0.0
         self._target = self._target_hz()
-        # optical offset [deg] last seen per raw-angle bin (7° before the first return)
-        self._offset_cache = np.full(_OFFSET_BINS + 1, 7.0)
+        # optical offset [deg] last seen per 1° raw-angle bin (7° before the first return), and
+        # its state at the start of recent revolutions (see `_offset_guess`)
+        self._offset_live = np.full(_OFFSET_BINS + 1, 7.0)
+        self._offset_turn = -(1 << 62)  # revolution of the newest sample in _offset_live
+        self._offset_snaps: dict[int, np.ndarray] = {}
         self._max_range_m = min(m.max_distance_m for m in profile.modes)
         self.requests_seen: list[Request] = []
         self.ignored_bytes = 0
@@ -405,7 +411,9 @@ class RplidarA2:
         if standard:
             turns = np.floor(ph)
             t_k, raw_deg = t_all[1:], (ph[1:] % 1.0) * 360.0
-            d_mm, quality, bearing, _ = self._measure(t_k, raw_deg, AnswerType.MEASUREMENT)
+            d_mm, quality, bearing, _ = self._measure(
+                t_k, raw_deg, turns[1:], AnswerType.MEASUREMENT
+            )
             ang = np.where(d_mm > 0, bearing % 360.0, raw_deg)  # device compensates valid only
             data = encode_nodes(turns[1:] > turns[:-1], quality, ang * 64 + 0.5, d_mm * 4 + 0.5)
             ready = (t_k + self.record_delay).tolist()
@@ -413,7 +421,7 @@ class RplidarA2:
             self.records_sent += len(ready)
             return
         raw_deg = (ph % 1.0) * 360.0
-        d_mm, _, _, off = self._measure(t_all, raw_deg, sc.mode.answer_type)
+        d_mm, _, _, off = self._measure(t_all, raw_deg, np.floor(ph), sc.mode.answer_type)
         rows = np.stack([t_all, raw_deg, d_mm, off], axis=1)
         sc.pending = rows if sc.pending is None else np.concatenate([sc.pending, rows])
 
@@ -447,11 +455,11 @@ class RplidarA2:
         sc.pending = p[m * per :] if len(p) > m * per else None
 
     def _measure(
-        self, t_k: np.ndarray, raw_deg: np.ndarray, atype: int
+        self, t_k: np.ndarray, raw_deg: np.ndarray, turns: np.ndarray, atype: int
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(distance mm, quality 0..63, bearing deg CW, offset deg) at raw angles `raw_deg`."""
         bins = raw_deg.astype(np.int64)  # 1° bins
-        off = self._offset_cache[bins]
+        off = self._offset_guess(bins, turns)
         if atype == AnswerType.CAPSULED:
             off = np.round(np.clip(off, 0.0, 63 / 8) * 8) / 8  # the dθ actually sent
         bearing = raw_deg - off
@@ -461,10 +469,40 @@ class RplidarA2:
         noisy = d_m + noise * (self.range_noise_m + self.range_noise_rel * d_m)
         ok = (d_m > 0) & (noisy >= self.min_range_m) & (noisy <= self._max_range_m)  # NaN: False
         d_mm = np.where(ok, noisy * 1000.0, 0.0)
-        self._offset_cache[bins[ok]] = _OFF_DEG_BY_MM[d_mm[ok].astype(np.int64)]
+        self._offset_learn(bins, turns, ok, d_mm)
         if atype == AnswerType.MEASUREMENT:
             quality = np.where(ok, quality, 0)
         return d_mm, quality, bearing, off
+
+    def _offset_guess(self, bins: np.ndarray, turns: np.ndarray) -> np.ndarray:
+        """Offset to cast each ray with: what its bin saw up to two revolutions earlier.
+
+        Samples of revolution r use the state after revolutions <= r-2 were measured, which is
+        known before this batch whenever `transmit` runs at least once per revolution: the
+        output then does not depend on how often `transmit` is called.
+        """
+        out = np.empty(len(bins))
+        for r in np.unique(turns):
+            r = int(r)
+            seg = turns == r
+            snap = self._offset_snaps.get(r - 1)  # the state after revolutions <= r-2
+            if snap is None:  # no sample of r-1 was learnt
+                snap = self._offset_snaps[r] if self._offset_turn >= r else self._offset_live
+            out[seg] = snap[bins[seg]]
+        return out
+
+    def _offset_learn(
+        self, bins: np.ndarray, turns: np.ndarray, ok: np.ndarray, d_mm: np.ndarray
+    ) -> None:
+        for r in np.unique(turns):
+            r = int(r)
+            if r > self._offset_turn:  # entering revolution r: keep the state after <= r-1
+                self._offset_snaps[r] = self._offset_live.copy()
+                self._offset_turn = r
+                for old in [k for k in self._offset_snaps if k < r - 2]:
+                    del self._offset_snaps[old]
+            seg = (turns == r) & ok
+            self._offset_live[bins[seg]] = _OFF_DEG_BY_MM[d_mm[seg].astype(np.int64)]
 
     def _corrupt(self, data: bytes) -> bytes:
         if not (self.byte_error_rate or self.byte_drop_rate):

@@ -156,7 +156,7 @@ def test_corrupted_stream_keeps_scanning_and_reports_rejections():
     scans = list(lidar.iter_scans(20))
     assert sum(s.rejected_bytes for s in scans) > 0
     assert sum(lidar.rejected.values()) > 0
-    good = [s for s in scans if s.rejected_bytes == 0]
+    good = [s for s in scans[3:] if s.rejected_bytes == 0]  # the offset model has settled
     assert good and all(np.percentile(np.abs(room_error(s)), 99) < 0.04 for s in good)
 
 

@@ -341,3 +341,19 @@ def test_unknown_command_ends_a_scan_but_a_bad_checksum_frame_does_not():
     assert bench.dev.scanning is not None and bench.dev.pwm == 660
     bench.ask(bytes.fromhex("A5 33"), wait=0.1)  # unknown: no answer
     assert bench.dev.scanning is None
+
+
+@pytest.mark.parametrize("frame", [P.encode_request(P.Command.SCAN), P.encode_express_scan(3)])
+def test_output_does_not_depend_on_how_often_transmit_is_called(frame):
+    def run(rate: float):
+        dev = RplidarA2(ROOM, initial_pwm=660, seed=3)
+        dev.transmit(1.0)
+        dev.receive(frame, 1.0)
+        chunks = []
+        for i in range(1, int(rate) + 1):
+            chunks += dev.transmit(1.0 + i / rate)
+        return chunks
+
+    fast, slow = run(240.0), run(60.0)
+    assert [r for r, _ in fast] == pytest.approx([r for r, _ in slow], abs=1e-12)
+    assert b"".join(d for _, d in fast) == b"".join(d for _, d in slow)
