@@ -481,27 +481,33 @@ class RplidarA2:
         known before this batch whenever `transmit` runs at least once per revolution: the
         output then does not depend on how often `transmit` is called.
         """
+        first, last = int(turns[0]), int(turns[-1])
+        if first == last:  # the usual batch: within one revolution
+            return self._offset_state(first)[bins]
         out = np.empty(len(bins))
-        for r in np.unique(turns):
-            r = int(r)
+        for r in range(first, last + 1):
             seg = turns == r
-            snap = self._offset_snaps.get(r - 1)  # the state after revolutions <= r-2
-            if snap is None:  # no sample of r-1 was learnt
-                snap = self._offset_snaps[r] if self._offset_turn >= r else self._offset_live
-            out[seg] = snap[bins[seg]]
+            out[seg] = self._offset_state(r)[bins[seg]]
         return out
+
+    def _offset_state(self, r: int) -> np.ndarray:
+        """The offset table after revolutions <= r-2 were learnt."""
+        snap = self._offset_snaps.get(r - 1)
+        if snap is None:  # no sample of r-1 was learnt
+            snap = self._offset_snaps[r] if self._offset_turn >= r else self._offset_live
+        return snap
 
     def _offset_learn(
         self, bins: np.ndarray, turns: np.ndarray, ok: np.ndarray, d_mm: np.ndarray
     ) -> None:
-        for r in np.unique(turns):
-            r = int(r)
+        first, last = int(turns[0]), int(turns[-1])
+        for r in range(first, last + 1):
             if r > self._offset_turn:  # entering revolution r: keep the state after <= r-1
                 self._offset_snaps[r] = self._offset_live.copy()
                 self._offset_turn = r
                 for old in [k for k in self._offset_snaps if k < r - 2]:
                     del self._offset_snaps[old]
-            seg = (turns == r) & ok
+            seg = ok if first == last else (turns == r) & ok
             self._offset_live[bins[seg]] = _OFF_DEG_BY_MM[d_mm[seg].astype(np.int64)]
 
     def _corrupt(self, data: bytes) -> bytes:
