@@ -1086,6 +1086,7 @@ class ScanAssembler:
 
 __all__ = [
     "ANSWERED",
+    "NODE_DTYPE",
     "AnswerType",
     "Command",
     "ConfReply",
@@ -1121,6 +1122,7 @@ __all__ = [
     "encode_response",
     "encode_stream_descriptor",
     "encode_ultra_capsules",
+    "q6_to_q14",
     "vbs_decode",
     "vbs_encode",
 ]
