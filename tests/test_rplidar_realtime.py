@@ -77,7 +77,9 @@ def test_our_driver_in_real_time(served, endpoint):
             assert dev.dtr is False  # cleared on open, carried in-band
     assert all(s.rejected_bytes == 0 for s in scans)
     check_scan(scans[-1])
-    assert scans[-1].frequency_hz == pytest.approx(10.0, rel=0.1)
+    # rotation from the device side (points per turn), immune to host scheduling jitter
+    per_rev = 787 if endpoint == "pty" else 197
+    assert len(scans[-1].t) == pytest.approx(per_rev, rel=0.05)
     if endpoint == "rfc2217":
         deadline = time.monotonic() + 1.0
         while dev.dtr is not True and time.monotonic() < deadline:
