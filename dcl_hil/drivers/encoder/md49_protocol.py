@@ -15,6 +15,7 @@ else. Counters are int32 big-endian and wrap modulo 2**32.
 from __future__ import annotations
 
 import enum
+import math
 import struct
 from dataclasses import dataclass
 
@@ -104,6 +105,18 @@ def speed_byte(value: int, mode: int) -> int:
     if not low <= value <= high:
         raise ValueError(f"speed {value!r} outside {low}..{high} for mode {mode}")
     return value & 0xFF
+
+
+# With the regulator on, full command (±127 from stop) asks the EMG49's rated 122 rpm at the
+# output shaft [DOC]; the host's inverse of that scale turns wheel speeds into speed commands.
+RATED_RPM = 122.0
+FULL_COMMAND = 127
+RAD_S_PER_UNIT = RATED_RPM * 2.0 * math.pi / 60.0 / FULL_COMMAND
+
+
+def speed_units(wheel_rad_s: float) -> int:
+    """Signed speed command (mode 1 value, stop = 0) for an output-shaft speed, saturated."""
+    return max(-128, min(FULL_COMMAND, round(wheel_rad_s / RAD_S_PER_UNIT)))
 
 
 def speed_value(byte: int, mode: int) -> int:

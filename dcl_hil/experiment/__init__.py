@@ -1,0 +1,1 @@
+"""The paper's experiment end to end: record trials through the byte path, replay every method."""

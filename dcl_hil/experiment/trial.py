@@ -1,0 +1,220 @@
+"""One trial through the whole byte path: world → firmware mocks → wires → drivers → events.
+
+`record_trial` runs the lockstep `Bench` with one `RobotNode` per robot attached to the bench's
+ports exactly as it would be to real devices. Everything the estimators later consume is derived
+from the bytes the drivers decoded: odometry from MD49/CAN counts, detections from RPLIDAR
+scans. All methods of a trial then replay the same `TrialRecord`, so they are compared on
+identical data.
+
+Association needs a pose belief at the detection time. The observing node keeps its own
+landmark-only filter (SL), fed its odometry up to each scan's detection time before the scan's
+detections are gated — what robot 1 knows on its own, without any message. Initial poses are
+known, as in the paper (motion capture at t = 0); see `initial_beliefs`.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from dcl_hil.drivers.encoder.can import CanWheelEncoder
+from dcl_hil.drivers.encoder.emg49 import Emg49Geometry
+from dcl_hil.drivers.encoder.md49 import MD49
+from dcl_hil.drivers.rplidar.driver import RPLidar
+from dcl_hil.emulator.bench import Bench
+from dcl_hil.estimator import create
+from dcl_hil.estimator.events import Event, FilterConfig, OdometryInput
+from dcl_hil.estimator.frontend import CylinderClass, CylinderDetector, FrontEndConfig
+from dcl_hil.node import NodeOutput, Observer, RobotNode, odometry_event
+from dcl_hil.samples import Scan
+from dcl_hil.scenario import Scenario
+
+ROBOT_CLASS = "robot"
+LANDMARK_CLASS = "landmark"
+
+
+def robot_ids(scenario: Scenario) -> dict[str, int]:
+    """Scenario robot names → the integer ids the estimators use (1, 2, … in file order)."""
+    return {robot.name: k + 1 for k, robot in enumerate(scenario.robots)}
+
+
+def landmark_map(scenario: Scenario) -> dict[int, tuple[float, float]]:
+    return {lm.id: (lm.x, lm.y) for lm in scenario.landmarks}
+
+
+def filter_config(scenario: Scenario) -> FilterConfig:
+    """The estimator settings every method of a run shares: encoder odometry, the map."""
+    return FilterConfig(input_mode="interval", landmarks=landmark_map(scenario))
+
+
+def initial_beliefs(
+    scenario: Scenario, trial: int, sigma_xy: float = 0.01, sigma_theta: float = 0.01
+) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """Known initial poses (the paper's motion capture), with a small prior covariance."""
+    ids = robot_ids(scenario)
+    P0 = np.diag([sigma_xy**2, sigma_xy**2, sigma_theta**2])
+    out = {}
+    for name, pose in scenario.trials[trial].initial.items():
+        out[ids[name]] = (np.array([pose.x, pose.y, pose.theta]), P0.copy())
+    return out
+
+
+def front_end(scenario: Scenario, mount) -> FrontEndConfig:
+    """Cylinder classes from the scenario: robot 2's target and the landmark cylinders."""
+    classes = []
+    for robot in scenario.robots:
+        if robot.target is not None:
+            classes.append(CylinderClass(ROBOT_CLASS, robot.target.diameter / 2))
+            break
+    radii = sorted({lm.diameter / 2 for lm in scenario.landmarks})
+    classes += [
+        CylinderClass(LANDMARK_CLASS if i == 0 else f"{LANDMARK_CLASS}{i}", r)
+        for i, r in enumerate(radii)
+    ]
+    return FrontEndConfig(
+        cylinders=tuple(classes),
+        range_min=scenario.lidar.min_range,
+        range_max=scenario.lidar.max_range,
+        sigma_r=scenario.lidar.range_sigma,
+        mount=(mount.x, mount.y, mount.yaw),
+    )
+
+
+@dataclass
+class TrialRecord:
+    """Everything one trial produced on the host side, plus the ground truth."""
+
+    scenario: Scenario
+    trial: int
+    seed: int
+    events: list[Event]
+    truth: dict[int, np.ndarray]  # robot → (K, 4) rows of t, x, y, θ at 10 Hz
+    scans: dict[int, list[Scan]] = field(default_factory=dict)
+    odometry: dict[int, list] = field(default_factory=dict)
+    counts: Counter = field(default_factory=Counter)
+    wire_bytes: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def t0(self) -> float:
+        return 0.0
+
+    @property
+    def duration(self) -> float:
+        return self.scenario.protocol.duration
+
+
+class _Team:
+    """The host side of every robot, hooked to the bench."""
+
+    def __init__(self, bench: Bench, scenario: Scenario, trial: int) -> None:
+        self.ids = robot_ids(scenario)
+        self.nodes: dict[int, RobotNode] = {}
+        self.observers: dict[int, Observer] = {}
+        self.local: dict[int, object] = {}
+        config = filter_config(scenario)
+        initial = initial_beliefs(scenario, trial)
+        target_robot = next(
+            (self.ids[r.name] for r in scenario.robots if r.target is not None), None
+        )
+        for robot in scenario.robots:
+            rid = self.ids[robot.name]
+            ports = bench.ports[robot.name]
+            geometry = Emg49Geometry(
+                track_width=robot.wheels.track,
+                counts_per_rev=robot.encoders.counts_per_rev,
+                wheel_diameter=robot.wheels.diameter,
+            )
+            md49 = MD49(ports["md49"], baudrate=robot.encoders.md49_baudrate)
+            can = CanWheelEncoder(bench.can[robot.name]) if robot.name in bench.can else None
+            lidar = detector = None
+            if robot.lidar is not None and "lidar" in ports:
+                lidar = RPLidar(ports["lidar"], baudrate=robot.lidar.baudrate)
+                detector = CylinderDetector(front_end(scenario, robot.lidar))
+                if target_robot is not None and target_robot != rid:
+                    self.observers[rid] = Observer(rid, target_robot, config.landmarks)
+                    self.local[rid] = create("SL", {rid: initial[rid]}, 0.0, config)
+            self.nodes[rid] = RobotNode(
+                rid,
+                geometry,
+                md49=md49,
+                can=can if robot.encoders.transport == "can" else None,
+                lidar=lidar,
+                detector=detector,
+                command=lambda t, name=robot.name: scenario.trials[trial].command(name, t),
+                lidar_mode=scenario.lidar.mode,
+                poll_period=1.0 / robot.encoders.rate_hz,
+            )
+        self.events: list[Event] = []
+        self.scans: dict[int, list[Scan]] = {rid: [] for rid in self.nodes}
+        self.odometry: dict[int, list] = {rid: [] for rid in self.nodes}
+        self._pending: dict[int, list[OdometryInput]] = {rid: [] for rid in self.nodes}
+
+    def start(self, t: float) -> None:
+        for node in self.nodes.values():
+            node.start(t)
+
+    def hook(self, t: float) -> None:
+        for rid, node in self.nodes.items():
+            self._consume(rid, node.step(t))
+
+    def _consume(self, rid: int, out: NodeOutput) -> None:
+        for odo in out.odometry:
+            event = odometry_event(rid, odo)
+            self.events.append(event)
+            self.odometry[rid].append(odo)
+            if rid in self.local:
+                self._pending[rid].append(event)
+        self.scans[rid].extend(out.scans)
+        for found in out.detections:
+            if rid not in self.observers:
+                continue
+            local = self.local[rid]
+            t_det = min((d.t for d in found.detections), default=found.stamp)
+            self._feed_local(rid, t_det)
+            x, P = local.estimate(rid, t_det)
+            observations = sorted(self.observers[rid].events(found, x, P), key=lambda e: e.t)
+            for event in observations:
+                self.events.append(event)
+                local.process(event)
+
+    def _feed_local(self, rid: int, until: float) -> None:
+        pending = sorted(self._pending[rid], key=lambda e: e.t)
+        keep = []
+        for event in pending:
+            if event.t <= until:
+                self.local[rid].process(event)
+            else:
+                keep.append(event)
+        self._pending[rid] = keep
+
+
+def record_trial(scenario: Scenario, trial: int, seed: int | None = None) -> TrialRecord:
+    """Run trial `trial` of `scenario` in lockstep and return what the hosts decoded."""
+    with Bench(scenario, trial=trial, seed=seed) as bench:
+        team = _Team(bench, scenario, trial)
+        team.start(bench.now)
+        bench.add_host(team.hook)
+        bench.run()
+        truth = {}
+        for robot in scenario.robots:
+            track = bench.ground_truth.downsampled(robot.name, 10.0)
+            truth[team.ids[robot.name]] = np.column_stack([track.t, track.x, track.y, track.theta])
+        counts: Counter = Counter()
+        for rid, node in team.nodes.items():
+            counts.update({f"robot{rid}_{k}": v for k, v in node.counts.items()})
+        for rid, observer in team.observers.items():
+            counts.update({f"robot{rid}_{k}": v for k, v in observer.counts.items()})
+        wire = {
+            f"{name}/{kind}": link.rx.bytes_sent
+            for name, links in bench.links.items()
+            for kind, link in links.items()
+        }
+        for node in team.nodes.values():
+            node.close()
+        events = sorted(team.events, key=lambda e: e.t)
+        return TrialRecord(
+            scenario, bench.trial, bench.seed, events, truth, team.scans, team.odometry,
+            counts, wire,
+        )
