@@ -126,7 +126,9 @@ class _Team:
                 counts_per_rev=robot.encoders.counts_per_rev,
                 wheel_diameter=robot.wheels.diameter,
             )
-            md49 = MD49(ports["md49"], baudrate=robot.encoders.md49_baudrate)
+            md49 = MD49(
+                ports["md49"], baudrate=robot.encoders.md49_baudrate, clock=lambda: bench.now
+            )
             can = CanWheelEncoder(bench.can[robot.name]) if robot.name in bench.can else None
             lidar = detector = None
             if robot.lidar is not None and "lidar" in ports:
@@ -215,6 +217,13 @@ def record_trial(scenario: Scenario, trial: int, seed: int | None = None) -> Tri
             node.close()
         events = sorted(team.events, key=lambda e: e.t)
         return TrialRecord(
-            scenario, bench.trial, bench.seed, events, truth, team.scans, team.odometry,
-            counts, wire,
+            scenario,
+            bench.trial,
+            bench.seed,
+            events,
+            truth,
+            team.scans,
+            team.odometry,
+            counts,
+            wire,
         )

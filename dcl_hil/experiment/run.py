@@ -1,0 +1,219 @@
+"""`dcl-hil run`: every trial through the byte path, every method on the same data, all outputs.
+
+For each trial: `record_trial` (bench + nodes in lockstep) → `evaluate` (all methods replay the
+same events). Metrics pool the evaluation epochs of all trials per robot (the paper's Table I
+is over its 10 trials); `trials` keeps each trial's own figures. Consistency across trials is the
+ANEES per epoch against the two-sided χ² bounds for the number of trials (Bar-Shalom §5.4).
+Outputs of the first trial (plots, bag, TUM files) show one run in full.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections import Counter
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from dcl_hil.estimator import METHODS
+from dcl_hil.estimator.messages import StateBroadcast
+from dcl_hil.eval import plots
+from dcl_hil.eval.bags import RobotRecord, write_run_bag
+from dcl_hil.eval.metrics import anees_bounds, errors, method_metrics, nees
+from dcl_hil.eval.report import comm_section, report_text, write_table_md
+from dcl_hil.eval.trajectory import Trajectory
+from dcl_hil.eval.tum import write_tum_set
+from dcl_hil.experiment.evaluate import TrialResult, evaluate
+from dcl_hil.experiment.trial import record_trial
+from dcl_hil.link import LinkConfig
+from dcl_hil.scenario import Scenario
+
+DEFAULT_METHODS: tuple[str, ...] = tuple(METHODS)
+
+
+def pooled_metrics(results: Sequence[TrialResult], method: str) -> dict:
+    """Table I figures over the epochs of all trials, per robot and team."""
+    robots = sorted(results[0].runs[method].estimates)
+    estimates, truth = {}, {}
+    for r in robots:
+        xs = np.concatenate([res.runs[method].estimates[r][0] for res in results])
+        Ps = np.concatenate([res.runs[method].estimates[r][1] for res in results])
+        poses = np.concatenate([res.truth()[r] for res in results])
+        estimates[r] = (xs, Ps)
+        truth[r] = (poses, np.ones(len(poses), bool))
+    return method_metrics(estimates, truth)
+
+
+def anees_consistency(results: Sequence[TrialResult], method: str) -> dict:
+    """ANEES per epoch over trials vs the 95 % two-sided bounds for that many runs."""
+    n = min(len(res.eval_times) for res in results)
+    out = {}
+    lo, hi = anees_bounds(3, len(results))
+    for r in sorted(results[0].runs[method].estimates):
+        eps = []
+        for res in results:
+            x, P = res.runs[method].estimates[r]
+            eps.append(nees(errors(x[:n], res.truth()[r][:n]), P[:n]))
+        anees = np.mean(eps, axis=0)
+        out[f"robot{r}"] = {
+            "anees": float(np.mean(anees)),
+            "anees_in_bounds": float(np.mean((anees >= lo) & (anees <= hi))),
+            "bounds": [lo, hi],
+        }
+    return out
+
+
+def _link_totals(results: Sequence[TrialResult], method: str) -> dict:
+    totals: Counter = Counter()
+    for res in results:
+        run = res.runs[method]
+        for key, value in run.comm.items():
+            if isinstance(value, (int, float)):
+                totals[key] += value
+    return dict(totals)
+
+
+def build_metrics(
+    scenario: Scenario, results: Sequence[TrialResult], link: LinkConfig, link_name: str
+) -> dict:
+    methods = list(results[0].runs)
+    duration = sum(res.record.duration for res in results)
+    metrics: dict = {
+        "scenario": scenario.name,
+        "trials": len(results),
+        "link": link_name,
+        "methods": {m: pooled_metrics(results, m) for m in methods},
+        "consistency": {m: anees_consistency(results, m) for m in methods},
+        "accounting": {m: _sum_accounting(results, m) for m in methods},
+    }
+    link_stats = {m: _link_totals(results, m) for m in methods if results[0].runs[m].comm}
+    metrics["comm"] = comm_section(
+        link_stats,
+        duration,
+        broadcast_robots=len(scenario.robots),
+        broadcast_rate_hz=scenario.robots[0].encoders.rate_hz,
+        broadcast_message_bytes=StateBroadcast.size(),
+    )
+    metrics["per_trial"] = [
+        {
+            "trial": res.record.trial,
+            "seed": res.record.seed,
+            "counts": dict(res.record.counts),
+            "wire_bytes": res.record.wire_bytes,
+            "methods": {
+                m: {
+                    "rmse_pos": _rmse_pos(res, m),
+                    "comm": res.runs[m].comm,
+                    "link": res.runs[m].link,
+                }
+                for m in methods
+            },
+        }
+        for res in results
+    ]
+    return metrics
+
+
+def _rmse_pos(res: TrialResult, method: str) -> dict[str, float]:
+    out = {}
+    for r, (x, _) in res.runs[method].estimates.items():
+        e = errors(x, res.truth()[r])
+        out[f"robot{r}"] = float(np.sqrt(np.mean(e[:, 0] ** 2 + e[:, 1] ** 2)))
+    return out
+
+
+def _sum_accounting(results: Sequence[TrialResult], method: str) -> dict:
+    total: dict = {}
+    for res in results:
+        for kind, counts in res.runs[method].accounting.items():
+            if isinstance(counts, dict):
+                bucket = total.setdefault(kind, Counter())
+                bucket.update({k: v for k, v in counts.items() if isinstance(v, (int, float))})
+    return {k: dict(v) for k, v in total.items()}
+
+
+def write_outputs(out: Path, scenario: Scenario, results: Sequence[TrialResult], metrics: dict):
+    """metrics.json, table.md, plots, run.mcap bag and TUM files (first trial) in `out`."""
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
+    write_table_md(out / "table.md", metrics)
+    first = results[0]
+    truth, estimates = first.trajectories()
+    room = scenario.room
+    plots.save_all(
+        out,
+        truth,
+        estimates,
+        room=(0.0, 0.0, room.width, room.length),
+        obstacles=[(b.x, b.y, b.size_x, b.size_y) for b in room.obstacles],
+        landmarks=[(lm.x, lm.y) for lm in scenario.landmarks],
+    )
+    records = []
+    for k, robot in enumerate(scenario.robots):
+        rid = k + 1
+        odo = first.record.odometry.get(rid, [])
+        odom = None
+        if odo:
+            odom = Trajectory(
+                np.array([o.t for o in odo]),
+                np.array([[o.x, o.y, o.theta] for o in odo]),
+                twist=np.array([[o.v, o.w] for o in odo]),
+            )
+        mount = robot.lidar
+        records.append(
+            RobotRecord(
+                rid,
+                scans=first.record.scans.get(rid, []),
+                odom=odom,
+                ground_truth=truth[rid],
+                estimates={m: e[rid] for m, e in estimates.items()},
+                laser_mount=(mount.x, mount.y, mount.yaw) if mount else (0.0, 0.0, 0.0),
+            )
+        )
+    tf_method = "DCL" if "DCL" in estimates else next(iter(estimates))
+    write_run_bag(
+        out / "run",
+        records,
+        tf_method=tf_method,
+        range_min=scenario.lidar.min_range,
+        range_max=scenario.lidar.max_range,
+    )
+    tum = {(r, "gt"): (tr.t, tr.pose) for r, tr in truth.items()}
+    for m, per_robot in estimates.items():
+        for r, tr in per_robot.items():
+            tum[(r, m)] = (tr.t, tr.pose)
+    write_tum_set(out / "tum", tum)
+
+
+def run_experiment(
+    scenario: Scenario,
+    *,
+    trials: int | None = None,
+    seed: int | None = None,
+    methods: Sequence[str] = DEFAULT_METHODS,
+    link: LinkConfig,
+    link_name: str = "scenario",
+    out: Path | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> dict:
+    """Run the first `trials` trials (default: the scenario's protocol) and return the metrics."""
+    count = scenario.protocol.trials if trials is None else trials
+    results = []
+    started = time.process_time()
+    for k in range(count):
+        trial_seed = None if seed is None else seed + k
+        record = record_trial(scenario, k % len(scenario.trials), trial_seed)
+        results.append(evaluate(record, methods, link, link_seed=record.seed))
+        if progress is not None:
+            progress(k + 1)
+    metrics = build_metrics(scenario, results, link, link_name)
+    metrics["cpu_s"] = time.process_time() - started
+    if out is not None:
+        write_outputs(out, scenario, results, metrics)
+    return metrics
+
+
+def summary(metrics: dict) -> str:
+    return report_text(metrics)
