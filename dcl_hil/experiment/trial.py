@@ -218,7 +218,7 @@ def record_trial(scenario: Scenario, trial: int, seed: int | None = None) -> Tri
         events = sorted(team.events, key=lambda e: e.t)
         return TrialRecord(
             scenario,
-            bench.trial,
+            trial,
             bench.seed,
             events,
             truth,
