@@ -350,7 +350,7 @@ class DCL(TeamMethod):
     def _expire(self, now: float) -> None:
         if not self._open:
             return
-        self._open = [a for a in self._open if a.pending is not None]
+        self._open = list({id(a): a for a in self._open if a.pending is not None}.values())
         for agent in self._open:
             p = agent.pending
             if now - p.t <= self.reply_timeout:
