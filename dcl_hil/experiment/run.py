@@ -65,14 +65,21 @@ def anees_consistency(results: Sequence[TrialResult], method: str) -> dict:
     return out
 
 
+def _add(total: dict, part: dict) -> None:
+    """Add numeric leaves of `part` into `total` (nested dicts alike; None counts as absent)."""
+    for key, value in part.items():
+        if isinstance(value, dict):
+            _add(total.setdefault(key, {}), value)
+        elif isinstance(value, (int, float)) and not key.endswith("_delay_s"):
+            total[key] = total.get(key, 0) + value
+
+
 def _link_totals(results: Sequence[TrialResult], method: str) -> dict:
-    totals: Counter = Counter()
+    """The method's link counters summed over trials (delays are per trial: see per_trial)."""
+    totals: dict = {}
     for res in results:
-        run = res.runs[method]
-        for key, value in run.comm.items():
-            if isinstance(value, (int, float)):
-                totals[key] += value
-    return dict(totals)
+        _add(totals, res.runs[method].link)
+    return totals
 
 
 def build_metrics(
@@ -88,7 +95,7 @@ def build_metrics(
         "consistency": {m: anees_consistency(results, m) for m in methods},
         "accounting": {m: _sum_accounting(results, m) for m in methods},
     }
-    link_stats = {m: _link_totals(results, m) for m in methods if results[0].runs[m].comm}
+    link_stats = {m: _link_totals(results, m) for m in methods if results[0].runs[m].link}
     metrics["comm"] = comm_section(
         link_stats,
         duration,
