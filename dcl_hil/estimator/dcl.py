@@ -213,15 +213,21 @@ class Agent:
 
 
 def ci_weight(Pii, Pjj, H1, H2, R) -> float:
-    """CI weight ω minimizing trace Σ_ii⁺ under the bound blkdiag(Σ_ii/ω, Σ_jj/(1−ω))."""
+    """CI weight ω minimizing the trace of the joint posterior under blkdiag(Σ_ii/ω, Σ_jj/(1−ω)).
+
+    Both robots take the update, so both posteriors count: minimizing Σ_ii⁺ alone drives ω → 1,
+    inflates Σ_jj without bound and lets any outlier through the gate onto robot j.
+    """
+    H = np.hstack([H1, H2])
 
     def cost(w: float) -> float:
-        A, B = Pii / w, Pjj / (1.0 - w)
-        S = H1 @ A @ H1.T + H2 @ B @ H2.T + R
-        K1 = A @ H1.T @ np.linalg.inv(S)
-        return float(np.trace(A - K1 @ S @ K1.T))
+        prior = np.zeros((6, 6))
+        prior[:3, :3], prior[3:, 3:] = Pii / w, Pjj / (1.0 - w)
+        PHt = prior @ H.T
+        S = H @ PHt + R
+        return float(np.trace(prior) - np.trace(PHt @ np.linalg.solve(S, PHt.T)))
 
-    return float(minimize_scalar(cost, bounds=(1e-3, 1 - 1e-3), method="bounded").x)
+    return float(minimize_scalar(cost, bounds=(0.05, 0.95), method="bounded").x)
 
 
 class DCL(TeamMethod):
