@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import pathlib
 import subprocess
 import sys
 from collections import Counter
@@ -13,7 +14,6 @@ import pytest
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
-from conftest import REPO
 from dcl_hil.estimator import METHODS
 from dcl_hil.estimator.events import RobotObservation
 from dcl_hil.experiment.evaluate import evaluate
@@ -21,6 +21,7 @@ from dcl_hil.experiment.trial import record_trial
 from dcl_hil.link import PRESETS, LinkConfig
 from dcl_hil.scenario import load_scenario
 
+REPO = pathlib.Path(__file__).resolve().parents[1]
 TABLE_KEYS = {"rmse_x", "rmse_y", "var_x", "var_y", "max_err_x", "max_err_y", "rmse_pos",
               "rmse_theta", "mean_nees", "nees_in_bounds"}  # fmt: skip
 
@@ -92,8 +93,8 @@ def test_plots_and_tum_files_exist(run_dir):
         assert (out / name).stat().st_size > 10_000, name
     tum = sorted(p.name for p in (out / "tum").iterdir())
     assert "robot1_gt.tum" in tum and "robot2_dcl.tum" in tum
-    first = (out / "tum" / "robot1_gt.tum").read_text().splitlines()[1]
-    assert len(first.split()) == 8
+    rows = [ln for ln in (out / "tum" / "robot1_gt.tum").read_text().splitlines() if ln[0] != "#"]
+    assert len(rows) >= 200 and all(len(row.split()) == 8 for row in rows)
 
 
 def test_existing_output_directory_is_a_config_error(run_dir):
