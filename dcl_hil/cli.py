@@ -18,6 +18,7 @@ from dcl_hil.errors import ConfigError, DclHilError
 # Top-level command modules, in --help order. Each registers one sub-command.
 COMMAND_MODULES: tuple[str, ...] = (
     "dcl_hil.commands.run",
+    "dcl_hil.commands.sweep",
     "dcl_hil.commands.lidar",
     "dcl_hil.commands.encoders",
     "dcl_hil.commands.mrclam",

@@ -1,0 +1,61 @@
+"""`dcl-hil sweep [SCENARIO] --latency … --loss …`: CCL vs DCL over a grid of link impairments."""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import sys
+from pathlib import Path
+
+from tqdm import tqdm
+
+from dcl_hil.commands.run import parse_methods, resolve_link
+from dcl_hil.errors import ConfigError
+from dcl_hil.experiment import sweep
+from dcl_hil.scenario import load_scenario
+
+
+def _floats(field: str, text: str, lo: float, hi: float) -> list[float]:
+    try:
+        values = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise ConfigError(field, f"{text!r} is not a comma list of numbers") from None
+    bad = [v for v in values if not lo <= v <= hi]
+    if not values or bad:
+        raise ConfigError(field, f"values must lie in [{lo:g}, {hi:g}], got {text!r}")
+    return values
+
+
+def add_parser(commands: argparse._SubParsersAction) -> None:
+    p = commands.add_parser("sweep", help="CCL and DCL over a grid of link latency and loss")
+    p.add_argument("scenario", nargs="?", default="paper-experiment")
+    p.add_argument("--latency", default="0,0.05,0.2,0.5", help="seconds, comma list")
+    p.add_argument("--loss", default="0,0.1,0.3", help="probabilities, comma list")
+    p.add_argument("--trials", type=int, default=2)
+    p.add_argument("--seed", type=int)
+    p.add_argument("--methods", default="CCL,DCL", help="comma list (default CCL,DCL)")
+    p.add_argument("--link", help="base link preset (default: the scenario's link)")
+    p.add_argument("--out", type=Path, help="output dir (default ./results/sweep-<time>)")
+    p.set_defaults(func=main)
+
+
+def main(args: argparse.Namespace) -> int:
+    latencies = _floats("--latency", args.latency, 0.0, 10.0)
+    losses = _floats("--loss", args.loss, 0.0, 1.0)
+    if args.trials < 1:
+        raise ConfigError("--trials", f"{args.trials!r} must be ≥ 1")
+    scenario = load_scenario(args.scenario)
+    methods = parse_methods(args.methods)
+    base, _ = resolve_link(args.link, scenario)
+    stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+    out = args.out or Path("results") / f"sweep-{scenario.name}-{stamp}"
+    total = args.trials + len(latencies) * len(losses)
+    with tqdm(total=total, unit="step", file=sys.stderr) as bar:
+        result = sweep.sweep(
+            scenario, latencies, losses, base=base, methods=methods, trials=args.trials,
+            seed=args.seed, progress=lambda: bar.update(1),
+        )  # fmt: skip
+    sweep.write(result, out)
+    print(sweep.table(result, markdown=False))
+    print(f"\nwrote {out}/ (sweep.json, sweep.md, sweep.png)")
+    return 0

@@ -1,0 +1,139 @@
+"""`dcl-hil sweep`: CCL and DCL over a grid of link latency and loss, on the same recorded trials.
+
+Each trial is recorded once through the byte path; every grid cell replays the methods on those
+same events with a link of that latency and independent loss (the rest of the scenario's link
+model is kept). With latency 0 and loss 0 the link is perfect and, for two robots with relative
+measurements only, DCL and CCL agree exactly — the sweep shows where and by how much they part.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+
+from dcl_hil.experiment.evaluate import TrialResult, evaluate
+from dcl_hil.experiment.run import pooled_metrics
+from dcl_hil.experiment.trial import TrialRecord, record_trial
+from dcl_hil.link import LinkConfig
+from dcl_hil.scenario import Scenario
+
+
+def cell_link(base: LinkConfig, latency: float, loss: float) -> LinkConfig:
+    """The base link with this cell's latency and loss (jitter and bursts off at the origin)."""
+    if latency == 0 and loss == 0:
+        return LinkConfig()
+    return dataclasses.replace(base, latency_s=latency, loss=loss)
+
+
+def sweep(
+    scenario: Scenario,
+    latencies: Sequence[float],
+    losses: Sequence[float],
+    *,
+    base: LinkConfig,
+    methods: Sequence[str] = ("CCL", "DCL"),
+    trials: int = 2,
+    seed: int | None = None,
+    progress: Callable[[], None] | None = None,
+) -> dict:
+    """{"cells": [{latency, loss, methods: {M: {team rmse_pos, mean_nees, ...}}}], ...}."""
+    records: list[TrialRecord] = []
+    for k in range(trials):
+        records.append(
+            record_trial(scenario, k % len(scenario.trials), None if seed is None else seed + k)
+        )
+        if progress:
+            progress()
+    cells = []
+    for latency in latencies:
+        for loss in losses:
+            link = cell_link(base, latency, loss)
+            results: list[TrialResult] = [
+                evaluate(r, methods, link, link_seed=r.seed) for r in records
+            ]
+            per_method = {}
+            for m in methods:
+                pooled = pooled_metrics(results, m)
+                per_method[m] = {
+                    "rmse_pos": pooled["team"]["rmse_pos"],
+                    "mean_nees": pooled["team"]["mean_nees"],
+                    "robot2_rmse_pos": pooled["robot2"]["rmse_pos"],
+                    "fused_robot": sum(
+                        res.runs[m].accounting.get("robot", {}).get("fused", 0) for res in results
+                    ),
+                }
+            cells.append({"latency_s": latency, "loss": loss, "methods": per_method})
+            if progress:
+                progress()
+    return {"scenario": scenario.name, "trials": trials, "methods": list(methods), "cells": cells}
+
+
+def table(result: dict, markdown: bool = True) -> str:
+    methods = result["methods"]
+    head = (
+        ["latency [s]", "loss"]
+        + [f"{m} RMSE [m]" for m in methods]
+        + [f"{m} NEES" for m in methods]
+    )
+    rows = []
+    for c in result["cells"]:
+        rows.append(
+            [f"{c['latency_s']:g}", f"{c['loss']:g}"]
+            + [f"{c['methods'][m]['rmse_pos']:.3f}" for m in methods]
+            + [f"{c['methods'][m]['mean_nees']:.2f}" for m in methods]
+        )
+    if not markdown:
+        widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(head)]
+        fmt = "  ".join(f"{{:>{w}}}" for w in widths)
+        return "\n".join([fmt.format(*head)] + [fmt.format(*r) for r in rows])
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def plot(result: dict, path: Path) -> Path:
+    """RMSE and NEES per cell: one line per (method, loss) over latency."""
+    fig, (ax_rmse, ax_nees) = plt.subplots(1, 2, figsize=(11, 4.2), constrained_layout=True)
+    latencies = sorted({c["latency_s"] for c in result["cells"]})
+    for m in result["methods"]:
+        for loss in sorted({c["loss"] for c in result["cells"]}):
+            cells = sorted(
+                (c for c in result["cells"] if c["loss"] == loss), key=lambda c: c["latency_s"]
+            )
+            label = f"{m}, loss {loss:g}"
+            style = "-" if m.startswith("DCL") else "--"
+            ax_rmse.plot(
+                latencies,
+                [c["methods"][m]["rmse_pos"] for c in cells],
+                style,
+                marker="o",
+                label=label,
+            )
+            ax_nees.plot(
+                latencies,
+                [c["methods"][m]["mean_nees"] for c in cells],
+                style,
+                marker="o",
+                label=label,
+            )
+    ax_rmse.set(xlabel="link latency [s]", ylabel="team position RMSE [m]", title="Accuracy")
+    ax_nees.axhline(3.0, color="k", lw=0.8, ls=":", label="expected NEES (3)")
+    ax_nees.set(xlabel="link latency [s]", ylabel="mean pose NEES", title="Consistency")
+    ax_nees.legend(fontsize=7)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def write(result: dict, out: Path) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "sweep.json").write_text(json.dumps(result, indent=2, sort_keys=True) + "\n")
+    (out / "sweep.md").write_text(table(result) + "\n")
+    plot(result, out / "sweep.png")
