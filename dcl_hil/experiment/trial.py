@@ -32,6 +32,7 @@ from dcl_hil.samples import Scan
 from dcl_hil.scenario import Scenario
 
 ROBOT_CLASS = "robot"
+HOST_RATE_HZ = 100.0  # how often each node's loop services its ports (a driver spin rate)
 LANDMARK_CLASS = "landmark"
 
 
@@ -152,12 +153,17 @@ class _Team:
         self.scans: dict[int, list[Scan]] = {rid: [] for rid in self.nodes}
         self.odometry: dict[int, list] = {rid: [] for rid in self.nodes}
         self._pending: dict[int, list[OdometryInput]] = {rid: [] for rid in self.nodes}
+        self._next_host = 0.0
 
     def start(self, t: float) -> None:
         for node in self.nodes.values():
             node.start(t)
 
     def hook(self, t: float) -> None:
+        """Every bench step; the hosts run their loop at `HOST_RATE_HZ`, as a robot's would."""
+        if t + 1e-9 < self._next_host:
+            return
+        self._next_host += 1.0 / HOST_RATE_HZ
         for rid, node in self.nodes.items():
             self._consume(rid, node.step(t))
 
