@@ -11,8 +11,9 @@ bench and a robot.
 `Observer` turns detections into estimator events. Detections are classified against the known
 static landmarks first (Mahalanobis gate on the predicted landmark position from the node's own
 pose estimate), and a detection of the robot-cylinder class that matches no landmark is robot 2
-— the paper's convention (one dynamic landmark). More than one such candidate in a scan is
-ambiguous and dropped (counted).
+— the paper's convention (one dynamic landmark) — unless it lies within `landmark_exclusion` of a
+mapped landmark (a mis-fitted partial view of that landmark). More than one candidate in a scan
+is ambiguous and dropped (counted).
 """
 
 from __future__ import annotations
@@ -151,11 +152,24 @@ class Observer:
         *,
         robot_class: str = "robot",
         gate: float = 9.21,
+        landmark_exclusion: float = 0.4,
     ) -> None:
         self.observer, self.observed = observer, observed
         self.landmarks = {k: np.asarray(v, dtype=float) for k, v in landmarks.items()}
         self.robot_class, self.gate = robot_class, gate
+        self.landmark_exclusion = landmark_exclusion
         self.counts: Counter[str] = Counter()
+
+    def _near_landmark(self, d, x: np.ndarray) -> bool:
+        """A robot-sized cylinder this close to a mapped landmark is that landmark, mis-fitted
+        (partial views at short range fit the smaller radius); never robot 2."""
+        if not self.landmarks:
+            return False
+        a = x[2] + d.bearing
+        p = x[:2] + d.range * np.array([np.cos(a), np.sin(a)])
+        near = min(np.hypot(*(p - q)) for q in self.landmarks.values()) < self.landmark_exclusion
+        self.counts["robot_near_landmark"] += int(near)
+        return near
 
     def events(
         self, found: ScanDetections, x: np.ndarray, P: np.ndarray
@@ -178,7 +192,11 @@ class Observer:
             if d.target is not None
         ]
         self.counts["landmark"] += len(out)
-        robots = [d for d in result.detections if d.target is None and d.cls == self.robot_class]
+        robots = [
+            d
+            for d in result.detections
+            if d.target is None and d.cls == self.robot_class and not self._near_landmark(d, x)
+        ]
         if len(robots) == 1:
             d = robots[0]
             out.append(RobotObservation(self.observer, self.observed, d.t, d.range, d.bearing, d.R))
