@@ -7,8 +7,9 @@ scans. All methods of a trial then replay the same `TrialRecord`, so they are co
 identical data.
 
 Association needs a pose belief at the detection time. The observing node keeps its own
-landmark-only filter (SL), fed its odometry up to each scan's detection time before the scan's
-detections are gated — what robot 1 knows on its own, without any message. Initial poses are
+landmark-only filter (SL) — what robot 1 knows on its own, without any message — fed its
+odometry and landmark fixes in stamp order through a reorder buffer (`REORDER_DELAY`), and
+predicted to each scan's detection time before the scan's detections are gated. Initial poses are
 known, as in the paper (motion capture at t = 0); see `initial_beliefs`.
 """
 
@@ -33,6 +34,9 @@ from dcl_hil.scenario import Scenario
 
 ROBOT_CLASS = "robot"
 HOST_RATE_HZ = 100.0  # how often each node's loop services its ports (a driver spin rate)
+# The node's own filter takes its samples in stamp order once every source has passed them: an
+# encoder sample latched inside a scan arrives after that scan's detections.
+REORDER_DELAY = 0.3
 LANDMARK_CLASS = "landmark"
 
 
@@ -165,9 +169,9 @@ class _Team:
             return
         self._next_host += 1.0 / HOST_RATE_HZ
         for rid, node in self.nodes.items():
-            self._consume(rid, node.step(t))
+            self._consume(rid, node.step(t), t)
 
-    def _consume(self, rid: int, out: NodeOutput) -> None:
+    def _consume(self, rid: int, out: NodeOutput, now: float) -> None:
         for odo in out.odometry:
             event = odometry_event(rid, odo)
             self.events.append(event)
@@ -175,27 +179,24 @@ class _Team:
             if rid in self.local:
                 self._pending[rid].append(event)
         self.scans[rid].extend(out.scans)
+        if rid not in self.observers:
+            return
+        local = self.local[rid]
         for found in out.detections:
-            if rid not in self.observers:
-                continue
-            local = self.local[rid]
             t_det = min((d.t for d in found.detections), default=found.stamp)
-            self._feed_local(rid, t_det)
             x, P = local.estimate(rid, t_det)
-            observations = sorted(self.observers[rid].events(found, x, P), key=lambda e: e.t)
-            for event in observations:
-                self.events.append(event)
-                local.process(event)
+            observations = self.observers[rid].events(found, x, P)
+            self.events.extend(observations)
+            self._pending[rid].extend(observations)
+        self._release(rid, now - REORDER_DELAY)
 
-    def _feed_local(self, rid: int, until: float) -> None:
+    def _release(self, rid: int, until: float) -> None:
+        """Feed the node's own filter, in stamp order, what is older than `until`."""
         pending = sorted(self._pending[rid], key=lambda e: e.t)
-        keep = []
-        for event in pending:
-            if event.t <= until:
-                self.local[rid].process(event)
-            else:
-                keep.append(event)
-        self._pending[rid] = keep
+        ready = [e for e in pending if e.t <= until]
+        self._pending[rid] = pending[len(ready) :]
+        for event in ready:
+            self.local[rid].process(event)
 
 
 def record_trial(scenario: Scenario, trial: int, seed: int | None = None) -> TrialRecord:
