@@ -141,6 +141,9 @@ class Observer:
     """Associates one robot's cylinder detections with landmarks and with the other robot.
 
     `landmarks` maps landmark ids to (x, y); `observed` is the robot carrying the cylinder.
+    `landmark_classes` (id → front-end cylinder class) keeps a landmark from being matched by a
+    fit of another radius: a partial view at short range fitted with the robot's radius has a
+    centre several cm off, and its tiny covariance would pull the pose.
     `estimate(t) -> (x, P)` gives the observer's own pose belief used for the landmark gate.
     """
 
@@ -153,11 +156,13 @@ class Observer:
         robot_class: str = "robot",
         gate: float = 9.21,
         landmark_exclusion: float = 0.4,
+        landmark_classes: Mapping[int, str] | None = None,
     ) -> None:
         self.observer, self.observed = observer, observed
         self.landmarks = {k: np.asarray(v, dtype=float) for k, v in landmarks.items()}
         self.robot_class, self.gate = robot_class, gate
         self.landmark_exclusion = landmark_exclusion
+        self.landmark_classes = dict(landmark_classes or {})
         self.counts: Counter[str] = Counter()
 
     def _near_landmark(self, d, x: np.ndarray) -> bool:
@@ -183,7 +188,8 @@ class Observer:
             model = landmark_model(x, position)
             if model is not None:
                 z_hat, H = model
-                targets.append(Target(f"L{k}", np.asarray(z_hat), H @ P @ H.T))
+                cls = self.landmark_classes.get(k)
+                targets.append(Target(f"L{k}", np.asarray(z_hat), H @ P @ H.T, cls))
         result = associate(fusable, targets, gate=self.gate)
         self.counts.update({f"landmark_{k}": v for k, v in result.counts.items()})
         out: list[LandmarkObservation | RobotObservation] = [

@@ -66,6 +66,13 @@ def initial_beliefs(
     return out
 
 
+def landmark_classes(scenario: Scenario) -> dict[int, str]:
+    """Landmark id → the front-end class of its radius (see `front_end`)."""
+    radii = sorted({lm.diameter / 2 for lm in scenario.landmarks})
+    name = {r: LANDMARK_CLASS if i == 0 else f"{LANDMARK_CLASS}{i}" for i, r in enumerate(radii)}
+    return {lm.id: name[lm.diameter / 2] for lm in scenario.landmarks}
+
+
 def front_end(scenario: Scenario, mount) -> FrontEndConfig:
     """Cylinder classes from the scenario: robot 2's target and the landmark cylinders."""
     classes = []
@@ -73,11 +80,11 @@ def front_end(scenario: Scenario, mount) -> FrontEndConfig:
         if robot.target is not None:
             classes.append(CylinderClass(ROBOT_CLASS, robot.target.diameter / 2))
             break
-    radii = sorted({lm.diameter / 2 for lm in scenario.landmarks})
-    classes += [
-        CylinderClass(LANDMARK_CLASS if i == 0 else f"{LANDMARK_CLASS}{i}", r)
-        for i, r in enumerate(radii)
-    ]
+    by_radius = {
+        lm.diameter / 2: cls
+        for lm, cls in zip(scenario.landmarks, landmark_classes(scenario).values())
+    }
+    classes += [CylinderClass(cls, r) for r, cls in sorted(by_radius.items())]
     return FrontEndConfig(
         cylinders=tuple(classes),
         range_min=scenario.lidar.min_range,
@@ -140,7 +147,10 @@ class _Team:
                 lidar = RPLidar(ports["lidar"], baudrate=robot.lidar.baudrate)
                 detector = CylinderDetector(front_end(scenario, robot.lidar))
                 if target_robot is not None and target_robot != rid:
-                    self.observers[rid] = Observer(rid, target_robot, config.landmarks)
+                    self.observers[rid] = Observer(
+                        rid, target_robot, config.landmarks,
+                        landmark_classes=landmark_classes(scenario),
+                    )  # fmt: skip
                     self.local[rid] = create("SL", {rid: initial[rid]}, 0.0, config)
             self.nodes[rid] = RobotNode(
                 rid,
