@@ -82,7 +82,7 @@ def front_end(scenario: Scenario, mount) -> FrontEndConfig:
             break
     by_radius = {
         lm.diameter / 2: cls
-        for lm, cls in zip(scenario.landmarks, landmark_classes(scenario).values())
+        for lm, cls in zip(scenario.landmarks, landmark_classes(scenario).values(), strict=True)
     }
     classes += [CylinderClass(cls, r) for r, cls in sorted(by_radius.items())]
     return FrontEndConfig(
