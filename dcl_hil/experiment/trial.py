@@ -7,8 +7,9 @@ scans. All methods of a trial then replay the same `TrialRecord`, so they are co
 identical data.
 
 Association needs a pose belief at the detection time. The observing node keeps its own
-landmark-only filter (SL), fed its odometry up to each scan's detection time before the scan's
-detections are gated — what robot 1 knows on its own, without any message. Initial poses are
+landmark-only filter (SL) — what robot 1 knows on its own, without any message — fed its
+odometry and landmark fixes in stamp order through a reorder buffer (`REORDER_DELAY`), and
+predicted to each scan's detection time before the scan's detections are gated. Initial poses are
 known, as in the paper (motion capture at t = 0); see `initial_beliefs`.
 """
 
@@ -32,6 +33,10 @@ from dcl_hil.samples import Scan
 from dcl_hil.scenario import Scenario
 
 ROBOT_CLASS = "robot"
+HOST_RATE_HZ = 100.0  # how often each node's loop services its ports (a driver spin rate)
+# The node's own filter takes its samples in stamp order once every source has passed them: an
+# encoder sample latched inside a scan arrives after that scan's detections.
+REORDER_DELAY = 0.3
 LANDMARK_CLASS = "landmark"
 
 
@@ -61,6 +66,13 @@ def initial_beliefs(
     return out
 
 
+def landmark_classes(scenario: Scenario) -> dict[int, str]:
+    """Landmark id → the front-end class of its radius (see `front_end`)."""
+    radii = sorted({lm.diameter / 2 for lm in scenario.landmarks})
+    name = {r: LANDMARK_CLASS if i == 0 else f"{LANDMARK_CLASS}{i}" for i, r in enumerate(radii)}
+    return {lm.id: name[lm.diameter / 2] for lm in scenario.landmarks}
+
+
 def front_end(scenario: Scenario, mount) -> FrontEndConfig:
     """Cylinder classes from the scenario: robot 2's target and the landmark cylinders."""
     classes = []
@@ -68,11 +80,11 @@ def front_end(scenario: Scenario, mount) -> FrontEndConfig:
         if robot.target is not None:
             classes.append(CylinderClass(ROBOT_CLASS, robot.target.diameter / 2))
             break
-    radii = sorted({lm.diameter / 2 for lm in scenario.landmarks})
-    classes += [
-        CylinderClass(LANDMARK_CLASS if i == 0 else f"{LANDMARK_CLASS}{i}", r)
-        for i, r in enumerate(radii)
-    ]
+    by_radius = {
+        lm.diameter / 2: cls
+        for lm, cls in zip(scenario.landmarks, landmark_classes(scenario).values(), strict=True)
+    }
+    classes += [CylinderClass(cls, r) for r, cls in sorted(by_radius.items())]
     return FrontEndConfig(
         cylinders=tuple(classes),
         range_min=scenario.lidar.min_range,
@@ -135,7 +147,10 @@ class _Team:
                 lidar = RPLidar(ports["lidar"], baudrate=robot.lidar.baudrate)
                 detector = CylinderDetector(front_end(scenario, robot.lidar))
                 if target_robot is not None and target_robot != rid:
-                    self.observers[rid] = Observer(rid, target_robot, config.landmarks)
+                    self.observers[rid] = Observer(
+                        rid, target_robot, config.landmarks,
+                        landmark_classes=landmark_classes(scenario),
+                    )  # fmt: skip
                     self.local[rid] = create("SL", {rid: initial[rid]}, 0.0, config)
             self.nodes[rid] = RobotNode(
                 rid,
@@ -152,16 +167,21 @@ class _Team:
         self.scans: dict[int, list[Scan]] = {rid: [] for rid in self.nodes}
         self.odometry: dict[int, list] = {rid: [] for rid in self.nodes}
         self._pending: dict[int, list[OdometryInput]] = {rid: [] for rid in self.nodes}
+        self._next_host = 0.0
 
     def start(self, t: float) -> None:
         for node in self.nodes.values():
             node.start(t)
 
     def hook(self, t: float) -> None:
+        """Every bench step; the hosts run their loop at `HOST_RATE_HZ`, as a robot's would."""
+        if t + 1e-9 < self._next_host:
+            return
+        self._next_host += 1.0 / HOST_RATE_HZ
         for rid, node in self.nodes.items():
-            self._consume(rid, node.step(t))
+            self._consume(rid, node.step(t), t)
 
-    def _consume(self, rid: int, out: NodeOutput) -> None:
+    def _consume(self, rid: int, out: NodeOutput, now: float) -> None:
         for odo in out.odometry:
             event = odometry_event(rid, odo)
             self.events.append(event)
@@ -169,27 +189,24 @@ class _Team:
             if rid in self.local:
                 self._pending[rid].append(event)
         self.scans[rid].extend(out.scans)
+        if rid not in self.observers:
+            return
+        local = self.local[rid]
         for found in out.detections:
-            if rid not in self.observers:
-                continue
-            local = self.local[rid]
             t_det = min((d.t for d in found.detections), default=found.stamp)
-            self._feed_local(rid, t_det)
             x, P = local.estimate(rid, t_det)
-            observations = sorted(self.observers[rid].events(found, x, P), key=lambda e: e.t)
-            for event in observations:
-                self.events.append(event)
-                local.process(event)
+            observations = self.observers[rid].events(found, x, P)
+            self.events.extend(observations)
+            self._pending[rid].extend(observations)
+        self._release(rid, now - REORDER_DELAY)
 
-    def _feed_local(self, rid: int, until: float) -> None:
+    def _release(self, rid: int, until: float) -> None:
+        """Feed the node's own filter, in stamp order, what is older than `until`."""
         pending = sorted(self._pending[rid], key=lambda e: e.t)
-        keep = []
-        for event in pending:
-            if event.t <= until:
-                self.local[rid].process(event)
-            else:
-                keep.append(event)
-        self._pending[rid] = keep
+        ready = [e for e in pending if e.t <= until]
+        self._pending[rid] = pending[len(ready) :]
+        for event in ready:
+            self.local[rid].process(event)
 
 
 def record_trial(scenario: Scenario, trial: int, seed: int | None = None) -> TrialRecord:
