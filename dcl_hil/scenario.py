@@ -1,9 +1,9 @@
 """The scenario file: room, landmarks, robots, sensors, motion, trial protocol and link model.
 
 A scenario is YAML read with `yaml.safe_load` and turned into frozen dataclasses. Every field is
-checked once, here: an unknown key or a bad value raises `ConfigError(field, message)` whose field is
-the dotted path (`robots[1].wheels.diameter`) and whose message quotes the value and says what is
-allowed, so the CLI prints one line and exits 2.
+checked once, here: an unknown key or a bad value raises `ConfigError(field, message)` whose
+field is the dotted path (`robots[1].wheels.diameter`) and whose message quotes the value and
+says what is allowed, so the CLI prints one line and exits 2.
 
 Frames and units: the room frame has its origin at the south-west inner corner, x along the 6 m
 width, y along the 7 m length, z up; headings are radians counter-clockwise (REP 103). Lengths are
@@ -175,7 +175,7 @@ class LidarSensor:
 
     `range_sigma` [m] and `angle_sigma_deg` are the paper's σ_d and σ_φ: each ray is cast along its
     reported bearing plus N(0, σ_φ) and its range gets N(0, σ_d). Returns closer than `min_range` or
-    farther than `max_range` read 0 (no return); `dropout` is the probability a valid return is lost.
+    farther than `max_range` read 0 (no return); `dropout` is the chance a valid return is lost.
     """
 
     mode: str

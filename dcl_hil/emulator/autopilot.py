@@ -1,0 +1,115 @@
+"""The bench playing the host on an MD49 board until a real host takes over.
+
+So that a robot follows the scenario's velocity profile even when no node drives it (an external
+lidar client should see motion), the bench writes MD49 SET SPEED 1 / SET SPEED 2 frames computed
+from the profile into the board, 20 times a second. The motion therefore goes through the board's
+own control path: its speed quantization, acceleration ramp and serial timeout.
+
+The autopilot uses the board's power-on settings (mode 0: 128 = stop; motor 1 = left, motor 2 =
+right) and never changes mode, acceleration or timeout, so a host that takes over finds the board as
+it would after power-up, apart from the speeds. The first complete SET SPEED 1 or 2 frame a host
+sends hands control to the host for good. Autopilot frames are injected only while the host's byte
+stream is between frames, so they can never split one of the host's commands.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+from firmware_mocks.device import SerialDevice
+
+SET_SPEED_1, SET_SPEED_2 = 0x31, 0x32
+_WITH_DATA = range(0x31, 0x35)  # SET SPEED 1/2, SET ACCELERATION, SET MODE carry one data byte
+STOP_MODE0 = 128
+FULL_UNITS = 127
+FULL_SPEED_RPM = 122.0  # EMG49 rated output speed; the board's regulator target at full command
+RAD_S_PER_UNIT = FULL_SPEED_RPM * 2.0 * math.pi / 60.0 / FULL_UNITS
+PERIOD = 0.05  # s between autopilot commands
+
+
+def speed_byte(wheel_rad_s: float) -> int:
+    """Mode-0 speed byte commanding an output-shaft speed (rounded, saturated at full speed)."""
+    units = max(-128, min(FULL_UNITS, round(wheel_rad_s / RAD_S_PER_UNIT)))
+    return STOP_MODE0 + units
+
+
+def set_speed_frames(left_rad_s: float, right_rad_s: float) -> bytes:
+    """SET SPEED 1 (left motor) and SET SPEED 2 (right motor) frames, mode 0."""
+    return bytes(
+        [0x00, SET_SPEED_1, speed_byte(left_rad_s), 0x00, SET_SPEED_2, speed_byte(right_rad_s)]
+    )
+
+
+class _HostFraming:
+    """Where the host's byte stream is in the MD49 framing (sync, command, optional data byte)."""
+
+    def __init__(self) -> None:
+        self.state = "sync"  # "sync" (between frames) | "cmd" | "data"
+        self.cmd = 0
+        self.speed_frames = 0
+
+    def feed(self, data: bytes) -> None:
+        for b in data:
+            if self.state == "sync":
+                self.state = "cmd" if b == 0x00 else "sync"
+            elif self.state == "cmd":
+                if b == 0x00:
+                    continue  # repeated sync
+                self.cmd = b
+                self.state = "data" if b in _WITH_DATA else "sync"
+            else:  # any byte, 0x00 included, is the data byte
+                if self.cmd in (SET_SPEED_1, SET_SPEED_2):
+                    self.speed_frames += 1
+                self.state = "sync"
+
+
+class Autopilot:
+    """A `SerialDevice` wrapper around an MD49 mock that drives it from a velocity profile.
+
+    `command(t) -> (v, ω)` is the body velocity wanted at t; `radius`/`track` the nominal wheel
+    radius and track the host would use to turn it into wheel speeds.
+    """
+
+    def __init__(
+        self,
+        md49: SerialDevice,
+        command: Callable[[float], tuple[float, float]],
+        radius: float,
+        track: float,
+    ) -> None:
+        self.md49, self.command, self.radius, self.track = md49, command, radius, track
+        self._host = _HostFraming()
+        self._next = 0.0
+        self.frames_sent = 0
+
+    @property
+    def host_in_control(self) -> bool:
+        return self._host.speed_frames > 0
+
+    @property
+    def baudrate(self) -> int:
+        return self.md49.baudrate
+
+    def receive(self, data: bytes, t: float) -> None:
+        self._host.feed(data)
+        self.md49.receive(data, t)
+
+    def transmit(self, t: float) -> list[tuple[float, bytes]]:
+        return self.md49.transmit(t)
+
+    def set_dtr(self, level: bool, t: float) -> None:
+        self.md49.set_dtr(level, t)
+
+    def wheel_speed_targets(self, t: float) -> tuple[float, float]:
+        return self.md49.wheel_speed_targets(t)  # type: ignore[attr-defined]
+
+    def drive(self, t: float) -> None:
+        """Send the profile's speeds if one autopilot period has passed and the host lets us."""
+        if self.host_in_control or t < self._next or self._host.state != "sync":
+            return
+        self._next = t + PERIOD
+        v, w = self.command(t)
+        half = 0.5 * w * self.track
+        self.md49.receive(set_speed_frames((v - half) / self.radius, (v + half) / self.radius), t)
+        self.frames_sent += 2

@@ -1,0 +1,164 @@
+"""The lockstep bench: world, firmware mocks and host-side ports on one simulated clock.
+
+    bench = Bench(load_scenario("paper-experiment"), trial=0, seed=1)
+    lidar = RPLidar(bench.ports["robot1"]["lidar"])     # any driver taking a pyserial-like port
+    bench.add_host(lambda t: ...)                       # called after every bench step
+    for t in bench:                                     # physics steps until the trial ends
+        ...
+    track = bench.ground_truth.downsampled("robot1", 10.0)
+
+One `SimClock` carries time. The bench is a ticker on it: whenever the clock advances — by
+`Bench.step()` or by a driver's blocking `WirePort.read` waiting for bytes — the world takes every
+physics step that is due (steps stay on the k·dt grid), the MD49 boards' speed targets go to the
+wheel motors, the autopilots send the profile's speeds where no host drives the board, and every
+device exchanges the bytes due by then over its timed wires (arrival times from the baud rate).
+
+Host hooks run once per `step()`, never from inside a blocking read, so a hook may itself block on
+a port. Everything is deterministic for a scenario, trial and seed: the same bytes on every wire.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+
+import numpy as np
+
+from dcl_hil.emulator.autopilot import Autopilot
+from dcl_hil.emulator.devices import DeviceContext, DeviceFactory, RobotDevices, mock_devices
+from dcl_hil.emulator.sources import LidarSource, WheelSource
+from dcl_hil.emulator.world import GroundTruth, World
+from dcl_hil.scenario import Scenario
+from dcl_hil.transport.wire import SimClock, WirePort, wire_pair
+from firmware_mocks.device import SerialDevice
+
+_EPS = 1e-9
+
+
+class SerialLink:
+    """A device on two timed wires, with the host's end as a `WirePort`."""
+
+    def __init__(
+        self, device: SerialDevice, clock: SimClock, name: str, host_baudrate: int | None = None
+    ) -> None:
+        self.device = device
+        self.tx, self.rx = wire_pair(host_baudrate or device.baudrate, device.baudrate)
+        self.port = WirePort(self.rx, self.tx, clock, on_dtr=device.set_dtr, name=name)
+
+    def service(self, now: float) -> None:
+        data = self.tx.receive(now)
+        if data:
+            self.device.receive(data, self.tx.last_arrival)
+        for t_ready, chunk in self.device.transmit(now):
+            self.rx.send(chunk, t_ready)
+
+
+class Bench:
+    """The scenario's world and devices in lockstep; see the module docstring."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        trial: int = 0,
+        seed: int | None = None,
+        *,
+        devices: DeviceFactory = mock_devices,
+    ) -> None:
+        self.scenario = scenario
+        self.trial_index = trial
+        self.trial = scenario.trial(trial)
+        self.seed = self.trial.seed if seed is None else seed
+        self.duration = scenario.protocol.duration
+        self.world = World(scenario, self.trial)
+        self.dt = self.world.dt
+        self.clock = SimClock(step=self.dt)
+        streams = np.random.SeedSequence(self.seed).spawn(2 * len(scenario.robots))
+        self.lidar_sources: dict[str, LidarSource] = {}
+        self.wheel_sources: dict[str, WheelSource] = {}
+        self.devices: dict[str, RobotDevices] = {}
+        self.autopilots: dict[str, Autopilot] = {}
+        self.links: dict[str, dict[str, SerialLink]] = {}
+        self.ports: dict[str, dict[str, WirePort]] = {}
+        for i, robot in enumerate(scenario.robots):
+            name = robot.name
+            lidar_src = None
+            if robot.lidar is not None:
+                lidar_src = LidarSource(
+                    self.world, name, scenario.lidar, np.random.default_rng(streams[2 * i])
+                )
+                self.lidar_sources[name] = lidar_src
+            wheel_src = WheelSource(self.world, name, np.random.default_rng(streams[2 * i + 1]))
+            self.wheel_sources[name] = wheel_src
+            devs = devices(DeviceContext(scenario, robot, lidar_src, wheel_src, self.seed + i))
+            self.devices[name] = devs
+            pilot = Autopilot(
+                devs.md49, self._profile(name), robot.wheels.diameter / 2, robot.wheels.track
+            )
+            self.autopilots[name] = pilot
+            links = {"md49": SerialLink(pilot, self.clock, f"{name}/md49")}
+            if devs.lidar is not None:
+                links["lidar"] = SerialLink(devs.lidar, self.clock, f"{name}/lidar")
+            self.links[name] = links
+            self.ports[name] = {k: link.port for k, link in links.items()}
+        self._hosts: list[Callable[[float], None]] = []
+        self._apply_wheel_targets()
+        self.clock.add_ticker(self._tick)
+
+    def _profile(self, robot: str) -> Callable[[float], tuple[float, float]]:
+        return lambda t: self.trial.command(robot, t)
+
+    # -- stepping ---------------------------------------------------------------------------
+    @property
+    def now(self) -> float:
+        return self.clock.now
+
+    @property
+    def ground_truth(self) -> GroundTruth:
+        return self.world.ground_truth
+
+    def add_host(self, hook: Callable[[float], None]) -> None:
+        """`hook(t)` after every `step()`, once the bytes due by t are on the wires."""
+        self._hosts.append(hook)
+
+    def step(self) -> float:
+        """Advance to the next physics step; return the new time."""
+        target = (self.world.steps + 1) * self.dt
+        self.clock.advance(max(target - self.clock.now, 0.0))
+        for hook in self._hosts:
+            hook(self.clock.now)
+        return self.clock.now
+
+    def run(self, duration: float | None = None) -> float:
+        """Step until `duration` seconds of simulated time (default: the trial's) have passed."""
+        end = self.duration if duration is None else duration
+        while self.clock.now < end - _EPS:
+            self.step()
+        return self.clock.now
+
+    def __iter__(self) -> Iterator[float]:
+        while self.clock.now < self.duration - _EPS:
+            yield self.step()
+
+    def _tick(self, now: float) -> None:
+        while (self.world.steps + 1) * self.dt <= now + _EPS:
+            self.world.step()
+            self._apply_wheel_targets()
+        t = self.world.now if abs(self.world.now - now) < _EPS else now
+        for name, links in self.links.items():
+            self.autopilots[name].drive(t)
+            for link in links.values():
+                link.service(now)
+
+    def _apply_wheel_targets(self) -> None:
+        t = self.world.now
+        for name, pilot in self.autopilots.items():
+            left, right = pilot.wheel_speed_targets(t)
+            self.world.robots[name].set_wheel_speeds(left, right)
+
+    def close(self) -> None:
+        self.world.close()
+
+    def __enter__(self) -> Bench:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

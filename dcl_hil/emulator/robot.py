@@ -1,0 +1,134 @@
+"""A differential-drive robot as one PyBullet multibody.
+
+base_link sits at the midpoint of the wheel axle (x forward, y left, z up), so the ground-truth pose
+is the axle centre, as the odometry model assumes. Links: 0 left wheel (+y), 1 right wheel, 2/3
+front/rear frictionless casters, and 4 the carried cylinder if the robot has one. Wheels are
+cylinders rotated Rx(−90°) with joint axis local z, so a positive joint velocity drives the robot
+forward (pybullet-notes §7.1). They are built at their *true* radii and track; the estimator uses
+the nominal ones.
+
+Every link of robot i is in collision group `group` (a bit of its own), so its lidar can cast with
+mask ~group and never see its own body (pybullet-notes §8); masks stay 0xFFFF, so everything still
+collides with everything in PyBullet's default OR filter mode.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pybullet as p
+
+from dcl_hil.scenario import Pose2D, Robot
+
+LEFT, RIGHT, CASTER_FRONT, CASTER_REAR, TARGET = 0, 1, 2, 3, 4
+GROUND_CLEARANCE = 0.03  # chassis bottom above the floor [m]
+CASTER_RADIUS = 0.02
+CASTER_GAP = 0.002  # casters hover this much so the wheels carry the weight and keep traction
+WHEEL_MASS = 0.3
+
+
+class RobotBody:
+    """The multibody of one robot and its wheel motors."""
+
+    def __init__(self, client: int, robot: Robot, pose: Pose2D, group: int) -> None:
+        self.client, self.config, self.group = client, robot, group
+        w, ch = robot.wheels, robot.chassis
+        r_l, r_r = w.true_radius("left"), w.true_radius("right")
+        self.axle_height = 0.5 * (r_l + r_r)
+        z_chassis = GROUND_CLEARANCE + ch.height / 2 - self.axle_height
+        shape = dict(physicsClientId=client)
+        base = p.createCollisionShape(
+            p.GEOM_BOX,
+            halfExtents=[ch.length / 2, ch.width / 2, ch.height / 2],
+            collisionFramePosition=[0, 0, z_chassis],
+            **shape,
+        )
+        wheel_l = p.createCollisionShape(p.GEOM_CYLINDER, radius=r_l, height=w.width, **shape)
+        wheel_r = p.createCollisionShape(p.GEOM_CYLINDER, radius=r_r, height=w.width, **shape)
+        caster = p.createCollisionShape(p.GEOM_SPHERE, radius=CASTER_RADIUS, **shape)
+        wheel_rot = p.getQuaternionFromEuler([-math.pi / 2, 0, 0])
+        caster_z = CASTER_RADIUS + CASTER_GAP - self.axle_height
+        caster_x = ch.length / 2 - CASTER_RADIUS - 0.01
+        half_track = w.true_track / 2
+        links = [  # (mass, shape, position, orientation, joint type)
+            (WHEEL_MASS, wheel_l, [0, half_track, 0], wheel_rot, p.JOINT_REVOLUTE),
+            (WHEEL_MASS, wheel_r, [0, -half_track, 0], wheel_rot, p.JOINT_REVOLUTE),
+            (0.05, caster, [caster_x, 0, caster_z], [0, 0, 0, 1], p.JOINT_FIXED),
+            (0.05, caster, [-caster_x, 0, caster_z], [0, 0, 0, 1], p.JOINT_FIXED),
+        ]
+        if robot.target is not None:
+            tg = robot.target
+            cyl = p.createCollisionShape(
+                p.GEOM_CYLINDER, radius=tg.diameter / 2, height=tg.height, **shape
+            )
+            z = GROUND_CLEARANCE + ch.height + tg.height / 2 - self.axle_height
+            links.append((0.2, cyl, [tg.x, tg.y, z], [0, 0, 0, 1], p.JOINT_FIXED))
+        c, s = math.cos(pose.theta / 2), math.sin(pose.theta / 2)
+        self.body = p.createMultiBody(
+            baseMass=ch.mass,
+            baseCollisionShapeIndex=base,
+            basePosition=[pose.x, pose.y, self.axle_height],
+            baseOrientation=[0, 0, s, c],
+            linkMasses=[m for m, *_ in links],
+            linkCollisionShapeIndices=[sh for _, sh, *_ in links],
+            linkVisualShapeIndices=[-1] * len(links),
+            linkPositions=[pos for _, _, pos, _, _ in links],
+            linkOrientations=[q for *_, q, _ in links],
+            linkInertialFramePositions=[[0, 0, 0]] * len(links),
+            linkInertialFrameOrientations=[[0, 0, 0, 1]] * len(links),
+            linkParentIndices=[0] * len(links),
+            linkJointTypes=[jt for *_, jt in links],
+            linkJointAxis=[[0, 0, 1]] * len(links),
+            **shape,
+        )
+        tr = robot.traction
+        for link in (LEFT, RIGHT):
+            p.changeDynamics(
+                self.body,
+                link,
+                lateralFriction=tr.lateral_friction,
+                rollingFriction=tr.rolling_friction,
+                spinningFriction=tr.spinning_friction,
+                **shape,
+            )
+        for link in (CASTER_FRONT, CASTER_REAR):
+            p.changeDynamics(
+                self.body,
+                link,
+                lateralFriction=0.0,
+                rollingFriction=0.0,
+                spinningFriction=0.0,
+                **shape,
+            )
+        # A sleeping body ignores new motor targets; a bench robot must always answer its MD49.
+        p.changeDynamics(
+            self.body, -1, activationState=p.ACTIVATION_STATE_DISABLE_SLEEPING, **shape
+        )
+        for link in range(-1, len(links)):
+            p.setCollisionFilterGroupMask(self.body, link, group, 0xFFFF, **shape)
+        self._targets: tuple[float, float] | None = None
+        self.set_wheel_speeds(0.0, 0.0)
+
+    def set_wheel_speeds(self, left: float, right: float) -> None:
+        """Output-shaft velocity targets [rad/s]; the motors use at most `traction.max_torque`."""
+        if self._targets == (left, right):
+            return
+        self._targets = (left, right)
+        torque = self.config.traction.max_torque
+        p.setJointMotorControlArray(
+            self.body,
+            [LEFT, RIGHT],
+            p.VELOCITY_CONTROL,
+            targetVelocities=[left, right],
+            forces=[torque, torque],
+            physicsClientId=self.client,
+        )
+
+    def wheel_angles(self) -> tuple[float, float]:
+        """Unwrapped joint angles (left, right) [rad]."""
+        (ql, *_), (qr, *_) = p.getJointStates(self.body, [LEFT, RIGHT], physicsClientId=self.client)
+        return ql, qr
+
+    def base_pose(self) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
+        """World position of base_link and its orientation quaternion (x, y, z, w)."""
+        return p.getBasePositionAndOrientation(self.body, physicsClientId=self.client)

@@ -1,0 +1,113 @@
+"""The world seen through the firmware mocks' source interfaces (`firmware_mocks.device`).
+
+`LidarSource` is a `RangeSource`: each sample's ray leaves the lidar's optical centre as it was at
+the physics step nearest to that sample's time (so a scan taken while driving carries the real
+motion distortion of a spinning lidar), points along its reported bearing plus N(0, σ_φ), ignores
+the robot's own body, and reads the hit distance plus N(0, σ_d). Returns outside
+[min_range, max_range] and random dropouts read 0 (no return). Rays of samples from earlier steps
+are cast against the current positions of the other robots: they moved at most a few millimetres
+(≤ 0.3 m/s over the few steps a capsule spans), well inside σ_d.
+
+`WheelSource` is a `WheelSource`: the unwrapped joint angles of the true wheels, linearly
+interpolated between physics steps, plus the scenario's random slip (wheel rotation that did not
+move the body, `Traction.slip_sigma`, drawn per encoder period). Diameter and track errors need no
+code here: the world's wheels are built at their true sizes.
+
+Noise comes from numpy Generators seeded from the trial seed, separate from physics, so changing a
+noise setting never changes the physics sequence.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from dcl_hil.emulator.world import World, rotation_matrices
+from dcl_hil.scenario import LidarSensor
+
+QUALITY_HIT = 47  # reported quality (0..63) of a valid return; 0 marks no return
+CAST_MARGIN = 0.5  # rays run this far past max_range so a return just beyond it reads as such [m]
+
+
+class LidarSource:
+    """Ranges along lidar rays from robot `robot`'s RPLIDAR mount."""
+
+    def __init__(
+        self, world: World, robot: str, sensor: LidarSensor, rng: np.random.Generator
+    ) -> None:
+        config = world.scenario.robot(robot)
+        if config.lidar is None:
+            raise ValueError(f"robot {robot!r} has no lidar in the scenario")
+        self.world, self.robot, self.sensor, self.rng = world, robot, sensor, rng
+        m = config.lidar
+        # Mount position relative to base_link (base_link is at axle height above the floor).
+        self._mount = np.array([m.x, m.y, m.z - world.robots[robot].axle_height])
+        self._mount_yaw = m.yaw
+        self._group = world.robots[robot].group
+        self._angle_sigma = math.radians(sensor.angle_sigma_deg)
+        self.rays_cast = 0
+
+    def ranges(self, t: np.ndarray, angle_cw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        t = np.asarray(t, float)
+        angle_cw = np.asarray(angle_cw, float)
+        n = len(t)
+        if n == 0:
+            return np.zeros(0), np.zeros(0, np.int64)
+        steps = self.world.steps_at(t)
+        pos, quat = self.world.base_poses(self.robot, steps)
+        rot = rotation_matrices(quat)  # (n, 3, 3) base → world
+        origin = pos + np.einsum("nij,j->ni", rot, self._mount)
+        bearing = self._mount_yaw - angle_cw  # device angles are clockwise (Slamtec)
+        if self._angle_sigma > 0:
+            bearing = bearing + self.rng.normal(0.0, self._angle_sigma, n)
+        local = np.column_stack([np.cos(bearing), np.sin(bearing), np.zeros(n)])
+        direction = np.einsum("nij,nj->ni", rot, local)
+        length = self.sensor.max_range + CAST_MARGIN
+        fraction = self.world.cast(origin, origin + direction * length, self._group)
+        self.rays_cast += n
+        hit = fraction < 1.0
+        dist = fraction * length
+        if self.sensor.range_sigma > 0:
+            dist = dist + self.rng.normal(0.0, self.sensor.range_sigma, n)
+        valid = hit & (dist >= self.sensor.min_range) & (dist <= self.sensor.max_range)
+        if self.sensor.dropout > 0:
+            valid &= self.rng.random(n) >= self.sensor.dropout
+        dist = np.where(valid, dist, 0.0)
+        return dist, np.where(valid, QUALITY_HIT, 0)
+
+
+class WheelSource:
+    """Counted wheel angles of robot `robot`: true joint angles plus random slip."""
+
+    def __init__(self, world: World, robot: str, rng: np.random.Generator) -> None:
+        config = world.scenario.robot(robot)
+        self.world, self.robot, self.rng = world, robot, rng
+        self._sigma = config.traction.slip_sigma
+        self._period = max(1, round(world.scenario.physics.rate_hz / config.encoders.rate_hz))
+        n = world.history_steps
+        self._counted = np.zeros((n, 2))
+        self._last = np.asarray(world.robots[robot].wheel_angles(), float)
+        self._counted[world.steps % n] = self._last
+        self._gain = np.ones(2)
+        world.add_listener(self._on_step)
+
+    def _on_step(self, step: int) -> None:
+        n = len(self._counted)
+        if self._sigma > 0 and step % self._period == 1 % self._period:
+            self._gain = 1.0 + self.rng.normal(0.0, self._sigma, 2)
+        q = self.world.wheel_history(self.robot, np.array([step]))[0]
+        self._counted[step % n] = self._counted[(step - 1) % n] + (q - self._last) * self._gain
+        self._last = q
+
+    def wheel_angles(self, t: float) -> tuple[float, float]:
+        dt = self.world.dt
+        k = t / dt
+        k0, k1 = (
+            int(s) for s in self.world.clamp_steps(np.array([math.floor(k), math.floor(k) + 1]))
+        )
+        n = len(self._counted)
+        a, b = self._counted[k0 % n], self._counted[k1 % n]
+        f = min(max(k - k0, 0.0), 1.0) if k1 > k0 else 0.0
+        left, right = a + (b - a) * f
+        return float(left), float(right)

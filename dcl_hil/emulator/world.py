@@ -1,0 +1,211 @@
+"""The PyBullet world: the paper's room, its landmarks and the robots, stepped by the bench's clock.
+
+DIRECT mode only (a GUI without X kills the process), a `GEOM_PLANE` floor (driving physics is twice
+as fast as with plane.urdf), and the whole static scene as one triangle mesh (fast ray casts).
+Physics steps at `scenario.physics.rate_hz` (240 Hz by default: 6 Hz encoders fall every 40th step,
+10 Hz scans every 24th). Time is the step count times dt, never the wall clock.
+
+The world keeps a short history of every robot's base pose and wheel angles, one entry per physics
+step, so a source asked about a time a few steps back (a lidar capsule assembled after its samples
+were measured, an encoder latched between steps) answers from the state at that step. Ground truth
+is recorded at `physics.ground_truth_hz` (120 Hz, the paper's motion capture) for the whole run.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as p
+
+from dcl_hil.emulator.geometry import static_mesh
+from dcl_hil.emulator.robot import RobotBody
+from dcl_hil.scenario import Scenario, Trial
+
+HISTORY_S = 2.0  # how far back sources may ask [s]
+MAX_RAYS = 16383  # rayTestBatch returns nothing at 16384 and raises above (pybullet-notes §3)
+
+
+def _yaw(q: np.ndarray) -> np.ndarray:
+    """Heading of quaternions (…, 4) in (x, y, z, w) order."""
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def rotation_matrices(q: np.ndarray) -> np.ndarray:
+    """Rotation matrices (…, 3, 3) of quaternions (…, 4) in (x, y, z, w) order."""
+    x, y, z, w = (q[..., i] for i in range(4))
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        -2,
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class Track:
+    """A sampled planar trajectory: times and poses (x, y, theta), equal-length arrays."""
+
+    t: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    theta: np.ndarray
+
+    def every(self, n: int) -> Track:
+        """Every n-th sample, starting at the first (120 Hz → 10 Hz is n = 12)."""
+        return Track(self.t[::n], self.x[::n], self.y[::n], self.theta[::n])
+
+    def at(self, t: float) -> tuple[float, float, float]:
+        """The pose of the sample nearest to `t`."""
+        k = int(np.clip(np.searchsorted(self.t, t), 0, len(self.t) - 1))
+        if k > 0 and abs(self.t[k - 1] - t) <= abs(self.t[k] - t):
+            k -= 1
+        return float(self.x[k]), float(self.y[k]), float(self.theta[k])
+
+
+class GroundTruth:
+    """Every robot's base_link pose at the ground-truth rate (120 Hz), plus a down-sampled view."""
+
+    def __init__(self, names: list[str], rate_hz: float) -> None:
+        self.rate_hz = rate_hz
+        self._t: list[float] = []
+        self._rows: dict[str, list[tuple[float, float, float]]] = {n: [] for n in names}
+
+    def record(self, t: float, poses: dict[str, tuple[float, float, float]]) -> None:
+        self._t.append(t)
+        for name, pose in poses.items():
+            self._rows[name].append(pose)
+
+    def track(self, robot: str) -> Track:
+        rows = np.array(self._rows[robot], float).reshape(-1, 3)
+        return Track(np.array(self._t), rows[:, 0], rows[:, 1], rows[:, 2])
+
+    def downsampled(self, robot: str, rate_hz: float = 10.0) -> Track:
+        """The track at `rate_hz` (dividing the recording rate), as the paper's evaluation uses."""
+        n = self.rate_hz / rate_hz
+        if abs(n - round(n)) > 1e-9 or n < 1:
+            raise ValueError(
+                f"rate_hz {rate_hz!r} must divide the ground-truth rate {self.rate_hz:g}"
+            )
+        return self.track(robot).every(round(n))
+
+
+class World:
+    """The room and robots in one DIRECT client, stepped in fixed steps of `dt`."""
+
+    def __init__(self, scenario: Scenario, trial: Trial) -> None:
+        self.scenario = scenario
+        self.dt = scenario.physics.dt
+        self.steps = 0
+        self.client = p.connect(p.DIRECT)
+        c = dict(physicsClientId=self.client)
+        p.setGravity(0, 0, -9.81, **c)
+        p.setPhysicsEngineParameter(
+            fixedTimeStep=self.dt,
+            numSolverIterations=scenario.physics.solver_iterations,
+            deterministicOverlappingPairs=1,
+            **c,
+        )
+        floor = p.createCollisionShape(p.GEOM_PLANE, **c)
+        self.floor = p.createMultiBody(0, floor, **c)
+        vertices, indices = static_mesh(scenario)
+        room = p.createCollisionShape(
+            p.GEOM_MESH, vertices=vertices.tolist(), indices=indices.tolist(), **c
+        )
+        self.room = p.createMultiBody(0, room, **c)
+        self.robots: dict[str, RobotBody] = {}
+        for i, robot in enumerate(scenario.robots):
+            self.robots[robot.name] = RobotBody(
+                self.client, robot, trial.initial[robot.name], 4 << i
+            )
+        n_hist = max(8, round(HISTORY_S / self.dt))
+        names = list(self.robots)
+        self.history_steps = n_hist
+        self._pos = {n: np.zeros((n_hist, 3)) for n in names}
+        self._quat = {n: np.zeros((n_hist, 4)) for n in names}
+        self._wheels = {n: np.zeros((n_hist, 2)) for n in names}
+        self.ground_truth = GroundTruth(names, scenario.physics.ground_truth_hz)
+        self._gt_every = round(scenario.physics.rate_hz / scenario.physics.ground_truth_hz)
+        self._listeners: list[Callable[[int], None]] = []
+        self._record()
+
+    # -- time -------------------------------------------------------------------------------
+    @property
+    def now(self) -> float:
+        return self.steps * self.dt
+
+    def time_of(self, step: int) -> float:
+        return step * self.dt
+
+    def add_listener(self, fn: Callable[[int], None]) -> None:
+        """`fn(step)` after every physics step (sources keep their own state this way)."""
+        self._listeners.append(fn)
+
+    def step(self) -> float:
+        p.stepSimulation(physicsClientId=self.client)
+        self.steps += 1
+        self._record()
+        for fn in self._listeners:
+            fn(self.steps)
+        return self.now
+
+    def _record(self) -> None:
+        k = self.steps % self.history_steps
+        poses = {}
+        for name, body in self.robots.items():
+            pos, quat = body.base_pose()
+            self._pos[name][k] = pos
+            self._quat[name][k] = quat
+            self._wheels[name][k] = body.wheel_angles()
+            poses[name] = (pos[0], pos[1], float(_yaw(np.asarray(quat))))
+        if self.steps % self._gt_every == 0:
+            self.ground_truth.record(self.now, poses)
+
+    # -- state at a past step ---------------------------------------------------------------
+    def steps_at(self, t: np.ndarray) -> np.ndarray:
+        """The physics step nearest to each time, clamped to the history that is still kept."""
+        return self.clamp_steps(np.rint(np.asarray(t, float) / self.dt).astype(np.int64))
+
+    def clamp_steps(self, steps: np.ndarray) -> np.ndarray:
+        """Step numbers limited to the kept history (the oldest kept step .. the current one)."""
+        return np.clip(steps, max(0, self.steps - self.history_steps + 1), self.steps)
+
+    def base_poses(self, robot: str, steps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(positions (n, 3), quaternions (n, 4)) of base_link at the given steps."""
+        idx = steps % self.history_steps
+        return self._pos[robot][idx], self._quat[robot][idx]
+
+    def wheel_history(self, robot: str, steps: np.ndarray) -> np.ndarray:
+        """Joint angles (n, 2) [rad] at the given steps."""
+        return self._wheels[robot][steps % self.history_steps]
+
+    def pose(self, robot: str) -> tuple[float, float, float]:
+        """Current (x, y, theta) of the robot's base_link."""
+        k = self.steps % self.history_steps
+        pos, quat = self._pos[robot][k], self._quat[robot][k]
+        return float(pos[0]), float(pos[1]), float(_yaw(quat))
+
+    # -- sensing ----------------------------------------------------------------------------
+    def cast(self, origins: np.ndarray, ends: np.ndarray, exclude_group: int) -> np.ndarray:
+        """Hit fraction along each ray (1.0 for a miss), ignoring bodies in `exclude_group`."""
+        out = np.ones(len(origins))
+        for a in range(0, len(origins), MAX_RAYS):
+            b = min(a + MAX_RAYS, len(origins))
+            hits = p.rayTestBatch(
+                origins[a:b],
+                ends[a:b],
+                numThreads=1,
+                collisionFilterMask=0xFFFF & ~exclude_group,
+                physicsClientId=self.client,
+            )
+            out[a:b] = [h[2] if h[0] >= 0 else 1.0 for h in hits]
+        return out
+
+    def close(self) -> None:
+        if self.client >= 0:
+            p.disconnect(physicsClientId=self.client)
+            self.client = -1
