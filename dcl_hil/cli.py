@@ -16,7 +16,7 @@ from dcl_hil import __version__
 from dcl_hil.errors import ConfigError, DclHilError
 
 # Top-level command modules, in --help order. Each registers one sub-command.
-COMMAND_MODULES: tuple[str, ...] = ()
+COMMAND_MODULES: tuple[str, ...] = ("dcl_hil.commands.emulate",)
 
 # `dcl-hil serve TARGET`: modules that register one serve target each.
 SERVE_MODULES: tuple[str, ...] = ()

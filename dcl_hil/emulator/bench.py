@@ -21,17 +21,12 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterator
 
-import numpy as np
-
-from dcl_hil.emulator.autopilot import Autopilot
-from dcl_hil.emulator.devices import DeviceContext, DeviceFactory, RobotDevices, mock_devices
-from dcl_hil.emulator.sources import LidarSource, WheelSource
-from dcl_hil.emulator.world import GroundTruth, World
+from dcl_hil.emulator.devices import DeviceFactory, mock_devices
+from dcl_hil.emulator.rig import EPS, Rig
+from dcl_hil.emulator.world import GroundTruth
 from dcl_hil.scenario import Scenario
 from dcl_hil.transport.wire import SimClock, WirePort, wire_pair
 from firmware_mocks.device import SerialDevice
-
-_EPS = 1e-9
 
 
 class SerialLink:
@@ -63,48 +58,23 @@ class Bench:
         *,
         devices: DeviceFactory = mock_devices,
     ) -> None:
-        self.scenario = scenario
-        self.trial_index = trial
-        self.trial = scenario.trial(trial)
-        self.seed = self.trial.seed if seed is None else seed
+        self.rig = Rig(scenario, trial, seed, devices=devices)
+        self.scenario, self.trial, self.seed = scenario, self.rig.trial, self.rig.seed
+        self.world, self.dt = self.rig.world, self.rig.dt
         self.duration = scenario.protocol.duration
-        self.world = World(scenario, self.trial)
-        self.dt = self.world.dt
         self.clock = SimClock(step=self.dt)
-        streams = np.random.SeedSequence(self.seed).spawn(2 * len(scenario.robots))
-        self.lidar_sources: dict[str, LidarSource] = {}
-        self.wheel_sources: dict[str, WheelSource] = {}
-        self.devices: dict[str, RobotDevices] = {}
-        self.autopilots: dict[str, Autopilot] = {}
+        self.devices, self.autopilots = self.rig.devices, self.rig.autopilots
+        self.lidar_sources, self.wheel_sources = self.rig.lidar_sources, self.rig.wheel_sources
         self.links: dict[str, dict[str, SerialLink]] = {}
         self.ports: dict[str, dict[str, WirePort]] = {}
-        for i, robot in enumerate(scenario.robots):
-            name = robot.name
-            lidar_src = None
-            if robot.lidar is not None:
-                lidar_src = LidarSource(
-                    self.world, name, scenario.lidar, np.random.default_rng(streams[2 * i])
-                )
-                self.lidar_sources[name] = lidar_src
-            wheel_src = WheelSource(self.world, name, np.random.default_rng(streams[2 * i + 1]))
-            self.wheel_sources[name] = wheel_src
-            devs = devices(DeviceContext(scenario, robot, lidar_src, wheel_src, self.seed + i))
-            self.devices[name] = devs
-            pilot = Autopilot(
-                devs.md49, self._profile(name), robot.wheels.diameter / 2, robot.wheels.track
-            )
-            self.autopilots[name] = pilot
-            links = {"md49": SerialLink(pilot, self.clock, f"{name}/md49")}
+        for name, devs in self.devices.items():
+            links = {"md49": SerialLink(self.autopilots[name], self.clock, f"{name}/md49")}
             if devs.lidar is not None:
                 links["lidar"] = SerialLink(devs.lidar, self.clock, f"{name}/lidar")
             self.links[name] = links
             self.ports[name] = {k: link.port for k, link in links.items()}
         self._hosts: list[Callable[[float], None]] = []
-        self._apply_wheel_targets()
         self.clock.add_ticker(self._tick)
-
-    def _profile(self, robot: str) -> Callable[[float], tuple[float, float]]:
-        return lambda t: self.trial.command(robot, t)
 
     # -- stepping ---------------------------------------------------------------------------
     @property
@@ -130,32 +100,23 @@ class Bench:
     def run(self, duration: float | None = None) -> float:
         """Step until `duration` seconds of simulated time (default: the trial's) have passed."""
         end = self.duration if duration is None else duration
-        while self.clock.now < end - _EPS:
+        while self.clock.now < end - EPS:
             self.step()
         return self.clock.now
 
     def __iter__(self) -> Iterator[float]:
-        while self.clock.now < self.duration - _EPS:
+        while self.clock.now < self.duration - EPS:
             yield self.step()
 
     def _tick(self, now: float) -> None:
-        while (self.world.steps + 1) * self.dt <= now + _EPS:
-            self.world.step()
-            self._apply_wheel_targets()
-        t = self.world.now if abs(self.world.now - now) < _EPS else now
-        for name, links in self.links.items():
-            self.autopilots[name].drive(t)
+        self.rig.advance(now)
+        self.rig.drive(now)
+        for links in self.links.values():
             for link in links.values():
                 link.service(now)
 
-    def _apply_wheel_targets(self) -> None:
-        t = self.world.now
-        for name, pilot in self.autopilots.items():
-            left, right = pilot.wheel_speed_targets(t)
-            self.world.robots[name].set_wheel_speeds(left, right)
-
     def close(self) -> None:
-        self.world.close()
+        self.rig.close()
 
     def __enter__(self) -> Bench:
         return self

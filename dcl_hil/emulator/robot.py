@@ -23,7 +23,7 @@ from dcl_hil.scenario import Pose2D, Robot
 LEFT, RIGHT, CASTER_FRONT, CASTER_REAR, TARGET = 0, 1, 2, 3, 4
 GROUND_CLEARANCE = 0.03  # chassis bottom above the floor [m]
 CASTER_RADIUS = 0.02
-CASTER_GAP = 0.002  # casters hover this much so the wheels carry the weight and keep traction
+CASTER_GAP = 0.0005  # casters hover so the wheels carry the weight; the chassis rocks ≤ 0.2°
 WHEEL_MASS = 0.3
 
 

@@ -1,0 +1,48 @@
+"""`dcl-hil emulate [SCENARIO] [--trial K] [--duration S] [--ports-file F]`: real-time bench."""
+
+from __future__ import annotations
+
+import argparse
+
+from dcl_hil.errors import ConfigError
+from dcl_hil.scenario import DEFAULT_SCENARIO, load_scenario
+
+
+def add_parser(subparsers: argparse._SubParsersAction) -> None:
+    p = subparsers.add_parser(
+        "emulate",
+        help="run the PyBullet world in real time and serve every robot's devices on OS ports",
+        description="Pace the scenario's world to the wall clock and serve each robot's RPLIDAR "
+        "and MD49 on a pty and RFC 2217 (127.0.0.1). Robots follow the scenario's velocity "
+        "profile until a host sends MD49 speed commands.",
+    )
+    p.add_argument(
+        "scenario",
+        nargs="?",
+        default=DEFAULT_SCENARIO,
+        help=f"packaged name or YAML path (default {DEFAULT_SCENARIO})",
+    )
+    p.add_argument("--trial", type=int, default=0, help="trial index (default 0)")
+    p.add_argument("--seed", type=int, default=None, help="noise seed (default: the trial's)")
+    p.add_argument(
+        "--duration", type=float, default=None, help="seconds to run (default: until Ctrl-C)"
+    )
+    p.add_argument("--ports-file", metavar="F", help="write the endpoints here as JSON")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from dcl_hil.emulator.realtime import emulate
+
+    if args.duration is not None and args.duration <= 0:
+        raise ConfigError("--duration", f"{args.duration!r} must be > 0 s")
+    scenario = load_scenario(args.scenario)
+    scenario.trial(args.trial)  # a bad index is a one-line ConfigError before any port opens
+    emulate(
+        scenario,
+        trial=args.trial,
+        seed=args.seed,
+        duration=args.duration,
+        ports_file=args.ports_file,
+    )
+    return 0

@@ -1,0 +1,117 @@
+"""The bench in real time: the same rig paced to the wall clock, every device on OS endpoints.
+
+Each robot's lidar and MD49 are served by a `SerialEndpoint` (a pty for C clients such as the
+Slamtec SDK, RFC 2217 on 127.0.0.1 for pyserial clients with DTR and baud rate). One
+`RealtimeLoop` tick takes the physics steps due by the wall-clock time since start, lets the
+autopilots drive boards no host has taken over, and services every endpoint. The endpoint map is
+written as JSON: `{"robot1": {"lidar": {"pty": ..., "rfc2217": ...}, "md49": {...}}, ...}`.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+from typing import TextIO
+
+from dcl_hil.emulator.devices import DeviceFactory, mock_devices
+from dcl_hil.emulator.rig import Rig
+from dcl_hil.emulator.serial_endpoint import RealtimeLoop, SerialEndpoint, write_ports_file
+from dcl_hil.scenario import Scenario
+
+LOOP_PERIOD = 0.001  # s between services: the line pacing resolution
+STATUS_PERIOD = 0.5  # s between status-line refreshes
+
+
+class RealtimeBench:
+    """A rig whose devices are served on OS endpoints, serviced by a `RealtimeLoop`."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        trial: int = 0,
+        seed: int | None = None,
+        *,
+        devices: DeviceFactory = mock_devices,
+        rfc2217: bool = True,
+    ) -> None:
+        self.rig = Rig(scenario, trial, seed, devices=devices)
+        self.endpoints: dict[str, dict[str, SerialEndpoint]] = {}
+        port = 0 if rfc2217 else None
+        for name, devs in self.rig.devices.items():
+            eps = {"md49": SerialEndpoint(self.rig.autopilots[name], rfc2217_port=port)}
+            if devs.lidar is not None:
+                eps["lidar"] = SerialEndpoint(devs.lidar, rfc2217_port=port)
+            self.endpoints[name] = eps
+        self.physics_behind = 0  # service calls that had to take more than one physics step
+
+    def ports(self) -> dict[str, dict[str, dict[str, str]]]:
+        return {
+            r: {d: dict(ep.endpoints) for d, ep in eps.items()} for r, eps in self.endpoints.items()
+        }
+
+    def service(self, now: float) -> None:
+        if self.rig.advance(now) > 1:
+            self.physics_behind += 1
+        self.rig.drive(now)
+        for eps in self.endpoints.values():
+            for ep in eps.values():
+                ep.service(now)
+
+    def status(self) -> str:
+        w = self.rig.world
+        parts = [f"t={w.now:7.2f} s"]
+        for name, eps in self.endpoints.items():
+            x, y, th = w.pose(name)
+            who = "host" if self.rig.autopilots[name].host_in_control else "auto"
+            sent = " ".join(f"{d}:{ep.bytes_to_host}B" for d, ep in eps.items())
+            parts.append(f"{name} ({x:5.2f},{y:5.2f},{th:+5.2f}) {who} {sent}")
+        return " | ".join(parts)
+
+    def close(self) -> None:
+        for eps in self.endpoints.values():
+            for ep in eps.values():
+                ep.close()
+        self.rig.close()
+
+
+def emulate(
+    scenario: Scenario,
+    *,
+    trial: int = 0,
+    seed: int | None = None,
+    duration: float | None = None,
+    ports_file: str | None = None,
+    devices: DeviceFactory = mock_devices,
+    out: TextIO = sys.stderr,
+    on_ready: Callable[[RealtimeBench], None] | None = None,
+) -> RealtimeBench:
+    """Serve the scenario's devices in real time until `duration` (None: until Ctrl-C)."""
+    bench = RealtimeBench(scenario, trial, seed, devices=devices)
+    try:
+        ports = bench.ports()
+        if ports_file:
+            write_ports_file(ports_file, ports)
+        for robot, eps in ports.items():
+            for dev, urls in eps.items():
+                print(f"{robot}/{dev}: " + "  ".join(f"{k} {v}" for k, v in urls.items()), file=out)
+        out.flush()
+        if on_ready is not None:
+            on_ready(bench)
+        loop = RealtimeLoop(LOOP_PERIOD)
+        loop.add(bench.service)
+        tty = out.isatty()
+        next_status = [0.0]
+
+        def status(now: float) -> None:
+            if now >= next_status[0]:
+                next_status[0] = now + (STATUS_PERIOD if tty else 5.0)
+                print(("\r" if tty else "") + bench.status(), end="" if tty else "\n", file=out)
+                out.flush()
+
+        loop.add(status)
+        loop.run(duration)
+        if tty:
+            print(file=out)
+    finally:
+        bench.close()
+    return bench

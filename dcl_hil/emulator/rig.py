@@ -1,0 +1,86 @@
+"""The world, its sources, every robot's devices and autopilots: what lockstep and real time share.
+
+`Rig.advance(now)` takes every physics step due by `now` (steps stay on the k·dt grid) and hands
+each MD49 board's wheel-speed targets to the motors after each step; `Rig.drive(t)` lets the
+autopilots send the profile's speeds to boards no host drives. The transports (timed wires in
+lockstep, OS endpoints in real time) are the caller's.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from dcl_hil.emulator.autopilot import Autopilot
+from dcl_hil.emulator.devices import DeviceContext, DeviceFactory, RobotDevices, mock_devices
+from dcl_hil.emulator.sources import LidarSource, WheelSource
+from dcl_hil.emulator.world import World
+from dcl_hil.scenario import Scenario
+
+EPS = 1e-9
+
+
+class Rig:
+    """One trial's world with its devices; deterministic for (scenario, trial, seed)."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        trial: int = 0,
+        seed: int | None = None,
+        *,
+        devices: DeviceFactory = mock_devices,
+    ) -> None:
+        self.scenario = scenario
+        self.trial_index = trial
+        self.trial = scenario.trial(trial)
+        self.seed = self.trial.seed if seed is None else seed
+        self.world = World(scenario, self.trial)
+        self.dt = self.world.dt
+        # Two noise streams per robot (lidar, wheels), independent of physics and of each other.
+        streams = np.random.SeedSequence(self.seed).spawn(2 * len(scenario.robots))
+        self.lidar_sources: dict[str, LidarSource] = {}
+        self.wheel_sources: dict[str, WheelSource] = {}
+        self.devices: dict[str, RobotDevices] = {}
+        self.autopilots: dict[str, Autopilot] = {}
+        for i, robot in enumerate(scenario.robots):
+            name = robot.name
+            lidar_src = None
+            if robot.lidar is not None:
+                lidar_src = LidarSource(
+                    self.world, name, scenario.lidar, np.random.default_rng(streams[2 * i])
+                )
+                self.lidar_sources[name] = lidar_src
+            wheel_src = WheelSource(self.world, name, np.random.default_rng(streams[2 * i + 1]))
+            self.wheel_sources[name] = wheel_src
+            devs = devices(DeviceContext(scenario, robot, lidar_src, wheel_src, self.seed + i))
+            self.devices[name] = devs
+            self.autopilots[name] = Autopilot(
+                devs.md49, self._profile(name), robot.wheels.diameter / 2, robot.wheels.track
+            )
+        self._apply_wheel_targets()
+
+    def _profile(self, robot: str) -> Callable[[float], tuple[float, float]]:
+        return lambda t: self.trial.command(robot, t)
+
+    def advance(self, now: float) -> int:
+        """Take every physics step due by `now`; return how many were taken."""
+        taken = 0
+        while (self.world.steps + 1) * self.dt <= now + EPS:
+            self.world.step()
+            self._apply_wheel_targets()
+            taken += 1
+        return taken
+
+    def drive(self, t: float) -> None:
+        for pilot in self.autopilots.values():
+            pilot.drive(t)
+
+    def _apply_wheel_targets(self) -> None:
+        t = self.world.now
+        for name, pilot in self.autopilots.items():
+            self.world.robots[name].set_wheel_speeds(*pilot.wheel_speed_targets(t))
+
+    def close(self) -> None:
+        self.world.close()

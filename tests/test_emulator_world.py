@@ -1,0 +1,167 @@
+"""The PyBullet world and its sources, checked against geometry computed independently here."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from dcl_hil.emulator.autopilot import RAD_S_PER_UNIT, set_speed_frames, speed_byte
+from dcl_hil.emulator.bench import Bench
+from dcl_hil.emulator.geometry import POST_SIDES
+from dcl_hil.scenario import Scenario, load_scenario
+from tests.emulator_fakes import decode_fake_lidar, fake_devices
+
+
+def quiet_lidar(s: Scenario, **changes) -> Scenario:
+    sensor = dataclasses.replace(s.lidar, range_sigma=0.0, angle_sigma_deg=0.0, dropout=0.0)
+    return dataclasses.replace(s, lidar=dataclasses.replace(sensor, **changes))
+
+
+def analytic_range(s: Scenario, origin, bearing: np.ndarray, cylinders) -> np.ndarray:
+    """2-D ray cast at the lidar's height: walls, box obstacles, landmark posts, robot cylinders."""
+    ox, oy = origin
+    dx, dy = np.cos(bearing), np.sin(bearing)
+    best = np.full(len(bearing), np.inf)
+
+    def segment(ax, ay, bx, by):
+        ex, ey = bx - ax, by - ay
+        den = dx * ey - dy * ex
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = ((ax - ox) * ey - (ay - oy) * ex) / den
+            u = ((ax - ox) * dy - (ay - oy) * dx) / den
+        ok = (np.abs(den) > 1e-12) & (t > 0) & (u >= 0) & (u <= 1)
+        np.minimum(best, np.where(ok, t, np.inf), out=best)
+
+    w, ln = s.room.width, s.room.length
+    for a, b in [((0, 0), (w, 0)), ((w, 0), (w, ln)), ((w, ln), (0, ln)), ((0, ln), (0, 0))]:
+        segment(*a, *b)
+    for box in s.room.obstacles:
+        c, si = math.cos(box.yaw), math.sin(box.yaw)
+        corners = [
+            (box.x + c * u - si * v, box.y + si * u + c * v)
+            for u, v in [(-1, -1), (1, -1), (1, 1), (-1, 1)]
+            for u, v in [(u * box.size_x / 2, v * box.size_y / 2)]
+        ]
+        for i in range(4):
+            segment(*corners[i], *corners[(i + 1) % 4])
+    for cx, cy, r in cylinders:
+        fx, fy = ox - cx, oy - cy
+        bq = fx * dx + fy * dy
+        disc = bq * bq - (fx * fx + fy * fy - r * r)
+        with np.errstate(invalid="ignore"):
+            t = -bq - np.sqrt(disc)
+        np.minimum(best, np.where((disc >= 0) & (t > 0), t, np.inf), out=best)
+    return best
+
+
+def posts(s: Scenario):
+    return [(lm.x, lm.y, lm.diameter / 2) for lm in s.landmarks]
+
+
+def test_rays_see_walls_posts_and_robot2_at_their_geometric_distances() -> None:
+    s = quiet_lidar(load_scenario("bench-static"))
+    with Bench(s, devices=fake_devices) as bench:
+        src = bench.lidar_sources["robot1"]
+        angle_cw = np.linspace(0, 2 * math.pi, 720, endpoint=False)
+        dist, quality = src.ranges(np.zeros(720), angle_cw)
+        x, y, th = bench.world.pose("robot1")
+        mount = s.robot("robot1").lidar
+        origin = (x + mount.x * math.cos(th), y + mount.x * math.sin(th))
+        r2 = bench.world.pose("robot2")
+        cyl = [*posts(s), (r2[0], r2[1], s.robot("robot2").target.diameter / 2)]
+        expect = analytic_range(s, origin, th - angle_cw, cyl)
+    assert np.all(quality[dist > 0] > 0) and np.all(dist > 0)
+    # polygon posts err by at most ±0.24 % of r; everything else is exact up to float and pose noise
+    tol = 1e-3 + 0.1 * (1 - math.cos(math.pi / POST_SIDES))
+    assert np.max(np.abs(dist - expect)) < tol
+
+
+def test_lidar_bytes_through_the_wire_show_robot2_where_ground_truth_puts_it() -> None:
+    s = quiet_lidar(load_scenario("bench-static"))
+    with Bench(s, devices=fake_devices) as bench:
+        port = bench.ports["robot1"]["lidar"]
+        port.timeout = 0
+        data = bytearray()
+        for _ in bench:
+            data += port.read(1 << 16)
+        gt1, gt2 = (bench.ground_truth.track(n) for n in ("robot1", "robot2"))
+    angle_cw, dist = decode_fake_lidar(bytes(data))
+    assert len(dist) > 5000  # 6 s at the standard rate, paced by the 115200-baud wire
+    x, y, th = gt1.x[-1], gt1.y[-1], gt1.theta[-1]
+    ox, oy = x + 0.08 * math.cos(th), y + 0.08 * math.sin(th)
+    px, py = ox + dist * np.cos(th - angle_cw), oy + dist * np.sin(th - angle_cw)
+    near = np.hypot(px - gt2.x[-1], py - gt2.y[-1])
+    # the points on robot 2's 12 cm cylinder lie on its surface, around its ground-truth centre
+    on = near < 0.15
+    assert on.sum() > 20
+    assert np.allclose(near[on], 0.06, atol=0.002)
+
+
+def test_noise_model_statistics() -> None:
+    s = quiet_lidar(load_scenario("bench-static"), range_sigma=0.02, dropout=0.1)
+    clean = quiet_lidar(load_scenario("bench-static"))
+    angles = np.tile(np.linspace(0, 2 * math.pi, 400, endpoint=False), 20)
+    with Bench(s, devices=fake_devices) as noisy, Bench(clean, devices=fake_devices) as ref:
+        d, _ = noisy.lidar_sources["robot1"].ranges(np.zeros(len(angles)), angles)
+        d0, _ = ref.lidar_sources["robot1"].ranges(np.zeros(len(angles)), angles)
+    kept = d > 0
+    assert abs((~kept).mean() - 0.1) < 0.02
+    err = (d - d0)[kept]
+    assert abs(err.mean()) < 0.002 and abs(err.std() - 0.02) < 0.002
+
+
+def test_angle_noise_perturbs_the_ray_direction_not_the_reported_angle() -> None:
+    s = quiet_lidar(load_scenario("bench-static"), angle_sigma_deg=2.0)
+    with Bench(s, devices=fake_devices) as bench:
+        # robot 1 faces +x; at cw angle pi/2 the ray points at the y=0 wall 2 m away, normal to it
+        d, _ = bench.lidar_sources["robot1"].ranges(np.zeros(4000), np.full(4000, math.pi / 2))
+    # range to a plane at normal incidence under bearing noise φ: 2/cos(φ) ≥ 2, mean ≈ 2(1 + σ²/2)
+    sigma = math.radians(2.0)
+    assert d.min() >= 2.0 - 1e-6
+    assert np.mean(d) == pytest.approx(2.0 * (1 + sigma**2 / 2), abs=3e-4)
+
+
+def test_each_sample_is_cast_from_the_pose_at_its_own_step() -> None:
+    s = quiet_lidar(load_scenario("bench-static"))
+    with Bench(s, devices=fake_devices) as bench:
+        bench.ports["robot1"]["md49"].write(set_speed_frames(6.0, 9.0))  # a host drives an arc
+        bench.run(2.0)
+        gt = bench.ground_truth.track("robot1")
+        r2 = bench.world.pose("robot2")
+        t = np.arange(1.0, 2.0, 1 / 120)[:100]  # on the ground-truth grid, one sample per step
+        angle_cw = np.linspace(0, 2 * math.pi, len(t), endpoint=False)
+        got, _ = bench.lidar_sources["robot1"].ranges(t, angle_cw)
+        now, _ = bench.lidar_sources["robot1"].ranges(np.full(len(t), 2.0), angle_cw)
+    cyl = [*posts(s), (r2[0], r2[1], 0.06)]
+    expect = np.empty(len(t))
+    for i, ti in enumerate(t):
+        x, y, th = gt.at(ti)
+        origin = (x + 0.08 * math.cos(th), y + 0.08 * math.sin(th))
+        expect[i] = analytic_range(s, origin, np.array([th - angle_cw[i]]), cyl)[0]
+    assert gt.at(2.0)[0] - gt.at(1.0)[0] > 0.1 or abs(gt.at(2.0)[2] - gt.at(1.0)[2]) > 0.1
+    assert (
+        np.max(np.abs(got - expect)) < 2e-3
+    )  # the chassis rocks on its casters: ≤ 1 mm at the lidar
+    assert np.max(np.abs(now - got)) > 0.05  # the pose of the step matters
+
+
+def test_ground_truth_rates() -> None:
+    with Bench(load_scenario("bench-static"), devices=fake_devices) as bench:
+        bench.run(1.0)
+        gt = bench.ground_truth.track("robot2")
+        ten = bench.ground_truth.downsampled("robot2", 10.0)
+    assert np.allclose(np.diff(gt.t), 1 / 120)
+    assert np.allclose(np.diff(ten.t), 0.1) and len(ten.t) == 11
+    assert gt.at(0.5) == pytest.approx((4.0, 2.0, gt.theta[60]), abs=1e-3)
+    with pytest.raises(ValueError, match="divide"):
+        bench.ground_truth.downsampled("robot2", 7.0)
+
+
+def test_speed_bytes() -> None:
+    assert speed_byte(0.0) == 128
+    assert speed_byte(10 * RAD_S_PER_UNIT) == 138 and speed_byte(-10 * RAD_S_PER_UNIT) == 118
+    assert speed_byte(1e3) == 255 and speed_byte(-1e3) == 0
+    assert set_speed_frames(0, 0) == bytes.fromhex("003180003280")
