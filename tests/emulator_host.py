@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 import struct
 
@@ -31,7 +32,7 @@ def integrate(rows: np.ndarray, pose0, r_left: float, r_right: float, track: flo
     """Exact-arc dead reckoning from cumulative counts; returns the pose after each sample."""
     x, y, th = pose0
     out = [(x, y, th)]
-    for (_, l0, r0), (_, l1, r1) in zip(rows[:-1], rows[1:], strict=True):
+    for (_, l0, r0), (_, l1, r1) in itertools.pairwise(rows):
         dl = (l1 - l0) * 2 * math.pi / cpr * r_left
         dr = (r1 - r0) * 2 * math.pi / cpr * r_right
         ds, dth = (dl + dr) / 2, (dr - dl) / track
