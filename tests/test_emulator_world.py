@@ -165,3 +165,30 @@ def test_speed_bytes() -> None:
     assert speed_byte(10 * RAD_S_PER_UNIT) == 138 and speed_byte(-10 * RAD_S_PER_UNIT) == 118
     assert speed_byte(1e3) == 255 and speed_byte(-1e3) == 0
     assert set_speed_frames(0, 0) == bytes.fromhex("003180003280")
+
+
+def test_a_robot_never_sees_itself_but_others_see_it() -> None:
+    with Bench(load_scenario("bench-static"), devices=fake_devices) as bench:
+        world = bench.world
+        body = world.robots["robot1"]
+        x, y, _ = world.pose("robot1")
+        # a ray along the axle from the chassis centre: it would hit robot 1's left wheel
+        origin = np.array([[x, y, body.axle_height]])
+        end = origin + np.array([0.0, 1.0, 0.0])
+        own = world.cast(origin, end, exclude_group=body.group)
+        other = world.cast(origin, end, exclude_group=world.robots["robot2"].group)
+    assert own[0] == 1.0  # nothing of robot 1 in the way, nothing else within 1 m
+    wheels = load_scenario("bench-static").robot("robot1").wheels
+    # the inner face of the left wheel: half the true track less half the wheel width
+    assert other[0] == pytest.approx(wheels.true_track / 2 - wheels.width / 2, abs=1e-3)
+
+
+def test_range_limits_read_as_no_return() -> None:
+    s = quiet_lidar(load_scenario("bench-static"), max_range=2.0)
+    far = quiet_lidar(load_scenario("bench-static"))
+    angles = np.linspace(0, 2 * math.pi, 360, endpoint=False)
+    with Bench(s, devices=fake_devices) as a, Bench(far, devices=fake_devices) as b:
+        d, q = a.lidar_sources["robot1"].ranges(np.zeros(360), angles)
+        d0, _ = b.lidar_sources["robot1"].ranges(np.zeros(360), angles)
+    assert np.all((d == 0) == (d0 > 2.0)) and np.allclose(d[d > 0], d0[d > 0], atol=1e-6)
+    assert np.all((q == 0) == (d == 0)) and (d == 0).sum() > 100

@@ -32,12 +32,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dcl_hil.emulator.realtime import emulate
-
     if args.duration is not None and args.duration <= 0:
         raise ConfigError("--duration", f"{args.duration!r} must be > 0 s")
     scenario = load_scenario(args.scenario)
     scenario.trial(args.trial)  # a bad index is a one-line ConfigError before any port opens
+    from dcl_hil.emulator.realtime import emulate  # pybullet loads only once the input is valid
+
     emulate(
         scenario,
         trial=args.trial,

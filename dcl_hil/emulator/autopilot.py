@@ -17,13 +17,13 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
-from firmware_mocks.device import SerialDevice
+from dcl_hil.drivers.encoder import md49_protocol as md49
+from dcl_hil.emulator.devices import MotorBoard
 
-SET_SPEED_1, SET_SPEED_2 = 0x31, 0x32
-_WITH_DATA = range(0x31, 0x35)  # SET SPEED 1/2, SET ACCELERATION, SET MODE carry one data byte
-STOP_MODE0 = 128
+SET_SPEED = (md49.Command.SET_SPEED_1, md49.Command.SET_SPEED_2_TURN)
+STOP_MODE0 = md49.stop_byte(0)
 FULL_UNITS = 127
-FULL_SPEED_RPM = 122.0  # EMG49 rated output speed; the board's regulator target at full command
+FULL_SPEED_RPM = 122.0  # EMG49 rated speed = the MD49 regulator's target at full command
 RAD_S_PER_UNIT = FULL_SPEED_RPM * 2.0 * math.pi / 60.0 / FULL_UNITS
 PERIOD = 0.05  # s between autopilot commands
 
@@ -31,13 +31,13 @@ PERIOD = 0.05  # s between autopilot commands
 def speed_byte(wheel_rad_s: float) -> int:
     """Mode-0 speed byte commanding an output-shaft speed (rounded, saturated at full speed)."""
     units = max(-128, min(FULL_UNITS, round(wheel_rad_s / RAD_S_PER_UNIT)))
-    return STOP_MODE0 + units
+    return md49.speed_byte(STOP_MODE0 + units, 0)
 
 
 def set_speed_frames(left_rad_s: float, right_rad_s: float) -> bytes:
     """SET SPEED 1 (left motor) and SET SPEED 2 (right motor) frames, mode 0."""
-    return bytes(
-        [0x00, SET_SPEED_1, speed_byte(left_rad_s), 0x00, SET_SPEED_2, speed_byte(right_rad_s)]
+    return md49.encode(SET_SPEED[0], speed_byte(left_rad_s)) + md49.encode(
+        SET_SPEED[1], speed_byte(right_rad_s)
     )
 
 
@@ -52,14 +52,14 @@ class _HostFraming:
     def feed(self, data: bytes) -> None:
         for b in data:
             if self.state == "sync":
-                self.state = "cmd" if b == 0x00 else "sync"
+                self.state = "cmd" if b == md49.SYNC else "sync"
             elif self.state == "cmd":
-                if b == 0x00:
+                if b == md49.SYNC:
                     continue  # repeated sync
                 self.cmd = b
-                self.state = "data" if b in _WITH_DATA else "sync"
+                self.state = "data" if b in md49.WITH_DATA else "sync"
             else:  # any byte, 0x00 included, is the data byte
-                if self.cmd in (SET_SPEED_1, SET_SPEED_2):
+                if self.cmd in SET_SPEED:
                     self.speed_frames += 1
                 self.state = "sync"
 
@@ -73,7 +73,7 @@ class Autopilot:
 
     def __init__(
         self,
-        md49: SerialDevice,
+        md49: MotorBoard,
         command: Callable[[float], tuple[float, float]],
         radius: float,
         track: float,
@@ -102,7 +102,7 @@ class Autopilot:
         self.md49.set_dtr(level, t)
 
     def wheel_speed_targets(self, t: float) -> tuple[float, float]:
-        return self.md49.wheel_speed_targets(t)  # type: ignore[attr-defined]
+        return self.md49.wheel_speed_targets(t)
 
     def drive(self, t: float) -> None:
         """Send the profile's speeds if one autopilot period has passed and the host lets us."""

@@ -2,6 +2,7 @@
 
     bench = Bench(load_scenario("paper-experiment"), trial=0, seed=1)
     lidar = RPLidar(bench.ports["robot1"]["lidar"])     # any driver taking a pyserial-like port
+    bench.can["robot1"]                                 # host CAN bus when encoders ride on CAN
     bench.add_host(lambda t: ...)                       # called after every bench step
     for t in bench:                                     # physics steps until the trial ends
         ...
@@ -19,18 +20,28 @@ a port. Everything is deterministic for a scenario, trial and seed: the same byt
 
 from __future__ import annotations
 
+import zlib
 from collections.abc import Callable, Iterator
 
-from dcl_hil.emulator.devices import DeviceFactory, mock_devices
+import can
+
+from dcl_hil.emulator.devices import DeviceFactory, TickNode, mock_devices
 from dcl_hil.emulator.rig import EPS, Rig
 from dcl_hil.emulator.world import GroundTruth
 from dcl_hil.scenario import Scenario
 from dcl_hil.transport.wire import SimClock, WirePort, wire_pair
 from firmware_mocks.device import SerialDevice
+from firmware_mocks.sim_can_bus import SimCanNetwork
+
+CAN_FRAME_BITS = 125  # an 8-byte standard frame with typical bit stuffing
 
 
 class SerialLink:
-    """A device on two timed wires, with the host's end as a `WirePort`."""
+    """A device on two timed wires, with the host's end as a `WirePort`.
+
+    `crc` is a running CRC-32 of every byte the device put on its wire: a cheap fingerprint for
+    comparing runs byte for byte.
+    """
 
     def __init__(
         self, device: SerialDevice, clock: SimClock, name: str, host_baudrate: int | None = None
@@ -38,6 +49,7 @@ class SerialLink:
         self.device = device
         self.tx, self.rx = wire_pair(host_baudrate or device.baudrate, device.baudrate)
         self.port = WirePort(self.rx, self.tx, clock, on_dtr=device.set_dtr, name=name)
+        self.crc = 0
 
     def service(self, now: float) -> None:
         data = self.tx.receive(now)
@@ -45,6 +57,7 @@ class SerialLink:
             self.device.receive(data, self.tx.last_arrival)
         for t_ready, chunk in self.device.transmit(now):
             self.rx.send(chunk, t_ready)
+            self.crc = zlib.crc32(chunk, self.crc)
 
 
 class Bench:
@@ -73,6 +86,18 @@ class Bench:
                 links["lidar"] = SerialLink(devs.lidar, self.clock, f"{name}/lidar")
             self.links[name] = links
             self.ports[name] = {k: link.port for k, link in links.items()}
+        # CAN: one segment per robot, the tick node on one bus, the host's bus in `self.can`.
+        self.can: dict[str, can.BusABC] = {}
+        self._can_nodes: list[tuple[TickNode, can.BusABC]] = []
+        for robot in scenario.robots:
+            node = self.devices[robot.name].can_node
+            if node is None:
+                continue
+            net = SimCanNetwork(
+                lambda: self.clock.now, frame_time=CAN_FRAME_BITS / robot.encoders.can_bitrate
+            )
+            self._can_nodes.append((node, net.bus(f"{robot.name}/can-node")))
+            self.can[robot.name] = net.bus(f"{robot.name}/can")
         self._hosts: list[Callable[[float], None]] = []
         self.clock.add_ticker(self._tick)
 
@@ -114,8 +139,15 @@ class Bench:
         for links in self.links.values():
             for link in links.values():
                 link.service(now)
+        for node, bus in self._can_nodes:
+            for msg in node.transmit(now):
+                bus.send(msg)
 
     def close(self) -> None:
+        for _, bus in self._can_nodes:
+            bus.shutdown()
+        for bus in self.can.values():
+            bus.shutdown()
         self.rig.close()
 
     def __enter__(self) -> Bench:

@@ -11,10 +11,19 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Protocol
+
+import can
 
 from dcl_hil.scenario import Robot, Scenario
 from firmware_mocks.device import RangeSource, SerialDevice, WheelSource
+
+
+class TickNode(Protocol):
+    """A CAN node that queues its frames on its own schedule (`CanEncoderNode`)."""
+
+    def transmit(self, t: float) -> list[can.Message]:
+        """Frames queued up to `t`, timestamped with their queue time."""
 
 
 class MotorBoard(SerialDevice, Protocol):
@@ -37,20 +46,43 @@ class DeviceContext:
 class RobotDevices:
     md49: MotorBoard
     lidar: SerialDevice | None = None
-    can_node: Any = None  # the CAN tick node (when encoders.transport is can)
+    can_node: TickNode | None = None  # when encoders.transport is can
 
 
 DeviceFactory = Callable[[DeviceContext], RobotDevices]
 
 
 def mock_devices(ctx: DeviceContext) -> RobotDevices:
-    """The project's firmware mocks for one robot."""
-    from firmware_mocks.md49 import MD49
+    """The project's firmware mocks for one robot.
 
-    md49 = MD49(ctx.wheel_source)
+    The RPLIDAR mock gets no noise of its own (`range_noise_* = 0`): the scenario's noise model is
+    applied once, by the world's `LidarSource`, and its `min_range` is the mock's as well.
+    """
+    from firmware_mocks.md49 import MD49Board
+    from firmware_mocks.rplidar_a2 import RplidarA2
+
+    enc = ctx.robot.encoders
+    md49 = MD49Board(
+        ctx.wheel_source, baudrate=enc.md49_baudrate, counts_per_rev=enc.counts_per_rev
+    )
     lidar = None
     if ctx.robot.lidar is not None and ctx.lidar_source is not None:
-        from firmware_mocks.rplidar_a2 import RPLidarA2
+        lidar = RplidarA2(
+            ctx.lidar_source,
+            baudrate=ctx.robot.lidar.baudrate,
+            seed=ctx.seed,
+            range_noise_m=0.0,
+            range_noise_rel=0.0,
+            min_range_m=ctx.scenario.lidar.min_range,
+        )
+    can_node = None
+    if enc.transport == "can":
+        from firmware_mocks.can_encoder_node import CanEncoderNode
 
-        lidar = RPLidarA2(ctx.lidar_source)
-    return RobotDevices(md49=md49, lidar=lidar)
+        can_node = CanEncoderNode(
+            ctx.wheel_source,
+            counts_per_rev=enc.counts_per_rev,
+            ticks_period=1.0 / enc.rate_hz,
+            seed=ctx.seed,
+        )
+    return RobotDevices(md49=md49, lidar=lidar, can_node=can_node)

@@ -1,10 +1,12 @@
 """The bench in real time: the same rig paced to the wall clock, every device on OS endpoints.
 
 Each robot's lidar and MD49 are served by a `SerialEndpoint` (a pty for C clients such as the
-Slamtec SDK, RFC 2217 on 127.0.0.1 for pyserial clients with DTR and baud rate). One
+Slamtec SDK, RFC 2217 on 127.0.0.1 for pyserial clients with DTR and baud rate); a CAN tick node
+behind an SLCAN adapter pty (python-can `slcan` clients, `sleep_after_open=0`). One
 `RealtimeLoop` tick takes the physics steps due by the wall-clock time since start, lets the
 autopilots drive boards no host has taken over, and services every endpoint. The endpoint map is
-written as JSON: `{"robot1": {"lidar": {"pty": ..., "rfc2217": ...}, "md49": {...}}, ...}`.
+written as JSON: `{"robot1": {"lidar": {"pty": ..., "rfc2217": ...}, "md49": {...},
+"can": {"slcan": ...}}, "robot2": {...}}` (`can` only where encoders.transport is can).
 """
 
 from __future__ import annotations
@@ -13,10 +15,11 @@ import sys
 from collections.abc import Callable
 from typing import TextIO
 
-from dcl_hil.emulator.devices import DeviceFactory, mock_devices
+from dcl_hil.emulator.devices import DeviceFactory, TickNode, mock_devices
 from dcl_hil.emulator.rig import Rig
 from dcl_hil.emulator.serial_endpoint import RealtimeLoop, SerialEndpoint, write_ports_file
 from dcl_hil.scenario import Scenario
+from firmware_mocks.slcan_adapter import SlcanAdapter
 
 LOOP_PERIOD = 0.001  # s between services: the line pacing resolution
 STATUS_PERIOD = 0.5  # s between status-line refreshes
@@ -36,18 +39,24 @@ class RealtimeBench:
     ) -> None:
         self.rig = Rig(scenario, trial, seed, devices=devices)
         self.endpoints: dict[str, dict[str, SerialEndpoint]] = {}
+        self.slcan: dict[str, tuple[TickNode, SlcanAdapter]] = {}
         port = 0 if rfc2217 else None
         for name, devs in self.rig.devices.items():
             eps = {"md49": SerialEndpoint(self.rig.autopilots[name], rfc2217_port=port)}
             if devs.lidar is not None:
                 eps["lidar"] = SerialEndpoint(devs.lidar, rfc2217_port=port)
             self.endpoints[name] = eps
+            if devs.can_node is not None:
+                bitrate = scenario.robot(name).encoders.can_bitrate
+                self.slcan[name] = (devs.can_node, SlcanAdapter(bus_bitrate=bitrate))
         self.physics_behind = 0  # service calls that had to take more than one physics step
 
     def ports(self) -> dict[str, dict[str, dict[str, str]]]:
-        return {
-            r: {d: dict(ep.endpoints) for d, ep in eps.items()} for r, eps in self.endpoints.items()
-        }
+        """`{robot: {device: {transport: endpoint}}}`, as written to the ports file."""
+        out = {r: {d: dict(ep.endpoints) for d, ep in e.items()} for r, e in self.endpoints.items()}
+        for name, (_, adapter) in self.slcan.items():
+            out[name]["can"] = {"slcan": adapter.path}
+        return out
 
     def service(self, now: float) -> None:
         if self.rig.advance(now) > 1:
@@ -56,6 +65,10 @@ class RealtimeBench:
         for eps in self.endpoints.values():
             for ep in eps.values():
                 ep.service(now)
+        for node, adapter in self.slcan.values():
+            adapter.service(now)  # answers the client; frames it sends have no listener here
+            for msg in node.transmit(now):
+                adapter.deliver(msg)
 
     def status(self) -> str:
         w = self.rig.world
@@ -64,10 +77,14 @@ class RealtimeBench:
             x, y, th = w.pose(name)
             who = "host" if self.rig.autopilots[name].host_in_control else "auto"
             sent = " ".join(f"{d}:{ep.bytes_to_host}B" for d, ep in eps.items())
+            if name in self.slcan:
+                sent += f" can:{self.slcan[name][1].delivered}fr"
             parts.append(f"{name} ({x:5.2f},{y:5.2f},{th:+5.2f}) {who} {sent}")
         return " | ".join(parts)
 
     def close(self) -> None:
+        for _, adapter in self.slcan.values():
+            adapter.close()
         for eps in self.endpoints.values():
             for ep in eps.values():
                 ep.close()
@@ -110,8 +127,7 @@ def emulate(
 
         loop.add(status)
         loop.run(duration)
-        if tty:
-            print(file=out)
+        print(("\r" if tty else "") + bench.status(), file=out)
     finally:
         bench.close()
     return bench

@@ -87,18 +87,22 @@ class WheelSource:
         self._period = max(1, round(world.scenario.physics.rate_hz / config.encoders.rate_hz))
         n = world.history_steps
         self._counted = np.zeros((n, 2))
-        self._last = np.asarray(world.robots[robot].wheel_angles(), float)
+        self._last = world.robots[robot].wheel_angles()
+        self._sum = self._last
         self._counted[world.steps % n] = self._last
-        self._gain = np.ones(2)
+        self._gain = (1.0, 1.0)
         world.add_listener(self._on_step)
 
     def _on_step(self, step: int) -> None:
-        n = len(self._counted)
         if self._sigma > 0 and step % self._period == 1 % self._period:
-            self._gain = 1.0 + self.rng.normal(0.0, self._sigma, 2)
-        q = self.world.wheel_history(self.robot, np.array([step]))[0]
-        self._counted[step % n] = self._counted[(step - 1) % n] + (q - self._last) * self._gain
-        self._last = q
+            self._gain = tuple(1.0 + self.rng.normal(0.0, self._sigma, 2))
+        (ql, qr), (gl, gr) = self.world.wheels_now[self.robot], self._gain
+        self._sum = (
+            self._sum[0] + (ql - self._last[0]) * gl,
+            self._sum[1] + (qr - self._last[1]) * gr,
+        )
+        self._counted[step % len(self._counted)] = self._sum
+        self._last = (ql, qr)
 
     def wheel_angles(self, t: float) -> tuple[float, float]:
         dt = self.world.dt

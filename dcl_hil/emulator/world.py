@@ -13,6 +13,7 @@ is recorded at `physics.ground_truth_hz` (120 Hz, the paper's motion capture) fo
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -128,6 +129,7 @@ class World:
         self._pos = {n: np.zeros((n_hist, 3)) for n in names}
         self._quat = {n: np.zeros((n_hist, 4)) for n in names}
         self._wheels = {n: np.zeros((n_hist, 2)) for n in names}
+        self.wheels_now: dict[str, tuple[float, float]] = {}
         self.ground_truth = GroundTruth(names, scenario.physics.ground_truth_hz)
         self._gt_every = round(scenario.physics.rate_hz / scenario.physics.ground_truth_hz)
         self._listeners: list[Callable[[int], None]] = []
@@ -155,14 +157,22 @@ class World:
 
     def _record(self) -> None:
         k = self.steps % self.history_steps
+        record_gt = self.steps % self._gt_every == 0
         poses = {}
         for name, body in self.robots.items():
             pos, quat = body.base_pose()
             self._pos[name][k] = pos
             self._quat[name][k] = quat
-            self._wheels[name][k] = body.wheel_angles()
-            poses[name] = (pos[0], pos[1], float(_yaw(np.asarray(quat))))
-        if self.steps % self._gt_every == 0:
+            self.wheels_now[name] = wheels = body.wheel_angles()
+            self._wheels[name][k] = wheels
+            if record_gt:
+                x, y, z, w = quat
+                poses[name] = (
+                    pos[0],
+                    pos[1],
+                    math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)),
+                )
+        if record_gt:
             self.ground_truth.record(self.now, poses)
 
     # -- state at a past step ---------------------------------------------------------------
