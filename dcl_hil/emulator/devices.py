@@ -59,7 +59,6 @@ def mock_devices(ctx: DeviceContext) -> RobotDevices:
     applied once, by the world's `LidarSource`, and its `min_range` is the mock's as well.
     """
     from firmware_mocks.md49 import MD49Board
-    from firmware_mocks.rplidar_a2 import RplidarA2
 
     enc = ctx.robot.encoders
     md49 = MD49Board(
@@ -67,6 +66,8 @@ def mock_devices(ctx: DeviceContext) -> RobotDevices:
     )
     lidar = None
     if ctx.robot.lidar is not None and ctx.lidar_source is not None:
+        from firmware_mocks.rplidar_a2 import RplidarA2
+
         lidar = RplidarA2(
             ctx.lidar_source,
             baudrate=ctx.robot.lidar.baudrate,
