@@ -1,6 +1,7 @@
 """Lockstep real-time factor of the emulator: physics and rays only vs the whole bench.
 
-Both sides run the default scenario (`paper-experiment`, trial 0) for the same simulated time:
+Both sides run the default scenario (`paper-experiment`, trial 0) and are timed over the same
+simulated seconds after a 2 s warm-up (lidar spin-up), so they cast the same rays:
 
 - `bench_rtf_physics_only`: the PyBullet world stepping at 240 Hz with both robots driven at the
   profile's wheel speeds and robot 1's lidar rays cast per step at the Sensitivity mode's sample
@@ -28,6 +29,7 @@ from dcl_hil.emulator.world import World
 from dcl_hil.scenario import load_scenario
 
 SIM_SECONDS = 6.0
+WARMUP = 2.0  # simulated seconds before timing: the lidar motor spins up, the scan starts
 REPEATS = 5
 SAMPLE_RATE = 1e6 / 127.0  # Sensitivity: 127 µs per sample
 SCAN_HZ = 10.0
@@ -39,20 +41,22 @@ def physics_only(seconds: float) -> float:
     trial = s.trial(0)
     world = World(s, trial)
     lidar = LidarSource(world, "robot1", s.lidar, np.random.default_rng(0))
-    k_sample = 0
-    started = time.perf_counter()
-    while world.now < seconds - 1e-9:
+    k_sample = int(WARMUP * SAMPLE_RATE)
+    started = 0.0
+    while world.now < WARMUP + seconds - 1e-9:
+        if not started and world.now >= WARMUP - 1e-9:
+            started = time.perf_counter()
         for r in s.robots:
             v, w = trial.command(r.name, world.now)
             half = 0.5 * w * r.wheels.track
             radius = r.wheels.diameter / 2
             world.robots[r.name].set_wheel_speeds((v - half) / radius, (v + half) / radius)
         world.step()
-        k_end = int(world.now * SAMPLE_RATE)  # the samples due in this step
-        idx = np.arange(k_sample, k_end)
-        k_sample = k_end
-        t = idx / SAMPLE_RATE
-        lidar.ranges(t, (2 * math.pi * SCAN_HZ * t) % (2 * math.pi))
+        if world.now > WARMUP:
+            k_end = int(world.now * SAMPLE_RATE)  # the samples due in this step
+            t = np.arange(k_sample, k_end) / SAMPLE_RATE
+            k_sample = k_end
+            lidar.ranges(t, (2 * math.pi * SCAN_HZ * t) % (2 * math.pi))
     elapsed = time.perf_counter() - started
     world.close()
     return seconds / elapsed
@@ -60,14 +64,15 @@ def physics_only(seconds: float) -> float:
 
 def full(seconds: float) -> float:
     with Bench(load_scenario(), 0) as bench:
-        started = time.perf_counter()
         RPLidar(bench.ports["robot1"]["lidar"], clock=lambda: bench.now).start_scan("Sensitivity")
         lidar = bench.ports["robot1"]["lidar"]
         boards = [bench.ports[n]["md49"] for n in ("robot1", "robot2")]
         for port in (lidar, *boards):
             port.timeout = 0
-        next_poll, received = 0.0, 0
-        while bench.now < seconds - 1e-9:
+        next_poll, received, started = 0.0, 0, 0.0
+        while bench.now < WARMUP + seconds - 1e-9:
+            if not started and bench.now >= WARMUP - 1e-9:
+                started, received = time.perf_counter(), 0
             bench.step()
             if bench.now >= next_poll:
                 for port in boards:
@@ -76,10 +81,10 @@ def full(seconds: float) -> float:
             for port in (lidar, *boards):
                 received += len(port.read(1 << 16))
         elapsed = time.perf_counter() - started
-        expected = 132 * SAMPLE_RATE / 96 * (seconds - 2.0)  # ultra capsules after spin-up
+        expected = 0.95 * 132 * SAMPLE_RATE / 96 * seconds  # ultra capsules at full rate
         if received < expected:
             raise RuntimeError(f"full bench delivered {received} bytes, expected > {expected:.0f}")
-        return bench.now / elapsed
+        return seconds / elapsed
 
 
 def run() -> dict[str, float]:

@@ -192,3 +192,14 @@ def test_range_limits_read_as_no_return() -> None:
         d0, _ = b.lidar_sources["robot1"].ranges(np.zeros(360), angles)
     assert np.all((d == 0) == (d0 > 2.0)) and np.allclose(d[d > 0], d0[d > 0], atol=1e-6)
     assert np.all((q == 0) == (d == 0)) and (d == 0).sum() > 100
+
+
+def test_rotation_matrices_match_pybullet() -> None:
+    import pybullet as p
+
+    from dcl_hil.emulator.world import rotation_matrices
+
+    rng = np.random.default_rng(3)
+    q = np.array([p.getQuaternionFromEuler(list(e)) for e in rng.uniform(-3, 3, (20, 3))])
+    ref = np.array([np.reshape(p.getMatrixFromQuaternion(list(x)), (3, 3)) for x in q])
+    assert np.allclose(rotation_matrices(q), ref, atol=1e-12)

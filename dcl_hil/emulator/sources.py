@@ -54,15 +54,17 @@ class LidarSource:
         n = len(t)
         if n == 0:
             return np.zeros(0), np.zeros(0, np.int64)
-        steps = self.world.steps_at(t)
+        # One pose per physics step the samples fall in (a call spans one to a few steps).
+        steps, which = np.unique(self.world.steps_at(t), return_inverse=True)
         pos, quat = self.world.base_poses(self.robot, steps)
-        rot = rotation_matrices(quat)  # (n, 3, 3) base → world
-        origin = pos + np.einsum("nij,j->ni", rot, self._mount)
+        rot = rotation_matrices(quat)  # (k, 3, 3) base → world
+        origin = (pos + rot @ self._mount)[which]
         bearing = self._mount_yaw - angle_cw  # device angles are clockwise (Slamtec)
         if self._angle_sigma > 0:
             bearing = bearing + self.rng.normal(0.0, self._angle_sigma, n)
-        local = np.column_stack([np.cos(bearing), np.sin(bearing), np.zeros(n)])
-        direction = np.einsum("nij,nj->ni", rot, local)
+        c, s = np.cos(bearing), np.sin(bearing)  # direction in base_link: (c, s, 0)
+        r = rot[which]
+        direction = r[:, :, 0] * c[:, None] + r[:, :, 1] * s[:, None]
         length = self.sensor.max_range + CAST_MARGIN
         fraction = self.world.cast(origin, origin + direction * length, self._group)
         self.rays_cast += n
