@@ -1,0 +1,157 @@
+"""The lockstep bench: world, firmware mocks and host-side ports on one simulated clock.
+
+    bench = Bench(load_scenario("paper-experiment"), trial=0, seed=1)
+    lidar = RPLidar(bench.ports["robot1"]["lidar"])     # any driver taking a pyserial-like port
+    bench.can["robot1"]                                 # host CAN bus when encoders ride on CAN
+    bench.add_host(lambda t: ...)                       # called after every bench step
+    for t in bench:                                     # physics steps until the trial ends
+        ...
+    track = bench.ground_truth.downsampled("robot1", 10.0)
+
+One `SimClock` carries time. The bench is a ticker on it: whenever the clock advances — by
+`Bench.step()` or by a driver's blocking `WirePort.read` waiting for bytes — the world takes every
+physics step that is due (steps stay on the k·dt grid), the MD49 boards' speed targets go to the
+wheel motors, the autopilots send the profile's speeds where no host drives the board, and every
+device exchanges the bytes due by then over its timed wires (arrival times from the baud rate).
+
+Host hooks run once per `step()`, never from inside a blocking read, so a hook may itself block on
+a port. Everything is deterministic for a scenario, trial and seed: the same bytes on every wire.
+"""
+
+from __future__ import annotations
+
+import zlib
+from collections.abc import Callable, Iterator
+
+import can
+
+from dcl_hil.emulator.devices import DeviceFactory, TickNode, mock_devices
+from dcl_hil.emulator.rig import EPS, Rig
+from dcl_hil.emulator.world import GroundTruth
+from dcl_hil.scenario import Scenario
+from dcl_hil.transport.wire import SimClock, WirePort, wire_pair
+from firmware_mocks.device import SerialDevice
+from firmware_mocks.sim_can_bus import SimCanNetwork
+
+CAN_FRAME_BITS = 125  # an 8-byte standard frame with typical bit stuffing
+
+
+class SerialLink:
+    """A device on two timed wires, with the host's end as a `WirePort`.
+
+    `crc` is a running CRC-32 of every byte the device put on its wire: a cheap fingerprint for
+    comparing runs byte for byte.
+    """
+
+    def __init__(
+        self, device: SerialDevice, clock: SimClock, name: str, host_baudrate: int | None = None
+    ) -> None:
+        self.device = device
+        self.tx, self.rx = wire_pair(host_baudrate or device.baudrate, device.baudrate)
+        self.port = WirePort(self.rx, self.tx, clock, on_dtr=device.set_dtr, name=name)
+        self.crc = 0
+
+    def service(self, now: float) -> None:
+        data = self.tx.receive(now)
+        if data:
+            self.device.receive(data, self.tx.last_arrival)
+        for t_ready, chunk in self.device.transmit(now):
+            self.rx.send(chunk, t_ready)
+            self.crc = zlib.crc32(chunk, self.crc)
+
+
+class Bench:
+    """The scenario's world and devices in lockstep; see the module docstring."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        trial: int = 0,
+        seed: int | None = None,
+        *,
+        devices: DeviceFactory = mock_devices,
+    ) -> None:
+        self.rig = Rig(scenario, trial, seed, devices=devices)
+        self.scenario, self.trial, self.seed = scenario, self.rig.trial, self.rig.seed
+        self.world, self.dt = self.rig.world, self.rig.dt
+        self.duration = scenario.protocol.duration
+        self.clock = SimClock(step=self.dt)
+        self.devices, self.autopilots = self.rig.devices, self.rig.autopilots
+        self.lidar_sources, self.wheel_sources = self.rig.lidar_sources, self.rig.wheel_sources
+        self.links: dict[str, dict[str, SerialLink]] = {}
+        self.ports: dict[str, dict[str, WirePort]] = {}
+        for name, devs in self.devices.items():
+            links = {"md49": SerialLink(self.autopilots[name], self.clock, f"{name}/md49")}
+            if devs.lidar is not None:
+                links["lidar"] = SerialLink(devs.lidar, self.clock, f"{name}/lidar")
+            self.links[name] = links
+            self.ports[name] = {k: link.port for k, link in links.items()}
+        # CAN: one segment per robot, the tick node on one bus, the host's bus in `self.can`.
+        self.can: dict[str, can.BusABC] = {}
+        self._can_nodes: list[tuple[TickNode, can.BusABC]] = []
+        for robot in scenario.robots:
+            node = self.devices[robot.name].can_node
+            if node is None:
+                continue
+            net = SimCanNetwork(
+                lambda: self.clock.now, frame_time=CAN_FRAME_BITS / robot.encoders.can_bitrate
+            )
+            self._can_nodes.append((node, net.bus(f"{robot.name}/can-node")))
+            self.can[robot.name] = net.bus(f"{robot.name}/can")
+        self._hosts: list[Callable[[float], None]] = []
+        self.clock.add_ticker(self._tick)
+
+    # -- stepping ---------------------------------------------------------------------------
+    @property
+    def now(self) -> float:
+        return self.clock.now
+
+    @property
+    def ground_truth(self) -> GroundTruth:
+        return self.world.ground_truth
+
+    def add_host(self, hook: Callable[[float], None]) -> None:
+        """`hook(t)` after every `step()`, once the bytes due by t are on the wires."""
+        self._hosts.append(hook)
+
+    def step(self) -> float:
+        """Advance to the next physics step; return the new time."""
+        target = (self.world.steps + 1) * self.dt
+        self.clock.advance(max(target - self.clock.now, 0.0))
+        for hook in self._hosts:
+            hook(self.clock.now)
+        return self.clock.now
+
+    def run(self, duration: float | None = None) -> float:
+        """Step until `duration` seconds of simulated time (default: the trial's) have passed."""
+        end = self.duration if duration is None else duration
+        while self.clock.now < end - EPS:
+            self.step()
+        return self.clock.now
+
+    def __iter__(self) -> Iterator[float]:
+        while self.clock.now < self.duration - EPS:
+            yield self.step()
+
+    def _tick(self, now: float) -> None:
+        self.rig.advance(now)
+        self.rig.drive(now)
+        for links in self.links.values():
+            for link in links.values():
+                link.service(now)
+        for node, bus in self._can_nodes:
+            for msg in node.transmit(now):
+                bus.send(msg)
+
+    def close(self) -> None:
+        for _, bus in self._can_nodes:
+            bus.shutdown()
+        for bus in self.can.values():
+            bus.shutdown()
+        self.rig.close()
+
+    def __enter__(self) -> Bench:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
