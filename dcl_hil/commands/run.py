@@ -12,7 +12,6 @@ from tqdm import tqdm
 
 from dcl_hil.errors import ConfigError
 from dcl_hil.estimator import METHODS
-from dcl_hil.experiment.run import run_experiment, summary
 from dcl_hil.link import PRESETS, LinkConfig
 from dcl_hil.scenario import load_scenario
 
@@ -48,6 +47,8 @@ def resolve_link(preset: str | None, scenario) -> tuple[LinkConfig, str]:
 
 
 def main(args: argparse.Namespace) -> int:
+    from dcl_hil.experiment.run import run_experiment, summary  # PyBullet: only when running
+
     if args.trials is not None and args.trials < 1:
         raise ConfigError("--trials", f"{args.trials!r} must be ≥ 1")
     scenario = load_scenario(args.scenario)

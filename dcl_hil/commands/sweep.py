@@ -11,7 +11,6 @@ from tqdm import tqdm
 
 from dcl_hil.commands.run import parse_methods, resolve_link
 from dcl_hil.errors import ConfigError
-from dcl_hil.experiment import sweep
 from dcl_hil.scenario import load_scenario
 
 
@@ -40,6 +39,8 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    from dcl_hil.experiment import sweep  # PyBullet: only when running
+
     latencies = _floats("--latency", args.latency, 0.0, 10.0)
     losses = _floats("--loss", args.loss, 0.0, 1.0)
     if args.trials < 1:
