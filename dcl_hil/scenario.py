@@ -173,8 +173,12 @@ class Robot:
 class LidarSensor:
     """Lidar behaviour shared by every lidar in the scenario.
 
-    `range_sigma` [m] and `angle_sigma_deg` are the paper's σ_d and σ_φ: each ray is cast along its
-    reported bearing plus N(0, σ_φ) and its range gets N(0, σ_d). Returns closer than `min_range` or
+    Each ray is cast along its reported bearing plus N(0, `angle_sigma_deg`) and its range gets
+    N(0, `range_sigma`). The paper's hardware figures σ_d = 0.02 m, σ_φ = 2° describe a
+    *measurement* (range and bearing of a fitted cylinder), which is what the estimators assume
+    (front end `r_extra`); per ray, 2° would smear a 12 cm cylinder at 2 m over ±7 cm and no fit
+    would survive, so the per-ray jitter defaults to 0.1° (about a quarter of the Sensitivity
+    mode's 0.46° beam spacing) [choice; configurable]. Returns closer than `min_range` or
     farther than `max_range` read 0 (no return); `dropout` is the chance a valid return is lost.
     """
 
@@ -542,7 +546,7 @@ def _lidar(n: _Node) -> LidarSensor:
         mode=n.text("mode", "Sensitivity", choices=LIDAR_MODES),
         scan_hz=n.num("scan_hz", 10.0, lo=5.0, hi=15.0),
         range_sigma=n.num("range_sigma", 0.02, lo=0.0),
-        angle_sigma_deg=n.num("angle_sigma_deg", 2.0, lo=0.0, hi=10.0),
+        angle_sigma_deg=n.num("angle_sigma_deg", 0.1, lo=0.0, hi=10.0),
         min_range=n.num("min_range", 0.15, lo=0.0),
         max_range=n.num("max_range", 12.0, lo=0.0, lo_open=True, hi=16.0),
         dropout=n.num("dropout", 0.0, lo=0.0, hi=1.0),

@@ -33,7 +33,7 @@ def test_paper_experiment_matches_the_paper() -> None:
     assert (s.room.width, s.room.length) == (6.0, 7.0)
     assert (s.protocol.trials, s.protocol.steps, s.protocol.step) == (10, 130, 0.166)
     assert s.protocol.duration == pytest.approx(21.58)
-    assert (s.lidar.range_sigma, s.lidar.angle_sigma_deg, s.lidar.scan_hz) == (0.02, 2.0, 10.0)
+    assert (s.lidar.range_sigma, s.lidar.angle_sigma_deg, s.lidar.scan_hz) == (0.02, 0.1, 10.0)
     r1, r2 = s.robots
     assert r1.lidar is not None and r1.target is None
     assert r2.lidar is None and r2.target is not None and r2.target.diameter == 0.12

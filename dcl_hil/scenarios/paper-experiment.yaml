@@ -22,8 +22,8 @@ landmarks:                                                       # known static 
 lidar:
   mode: Sensitivity          # what the host should request; the A2M8's typical mode
   scan_hz: 10.0
-  range_sigma: 0.02          # σ_d [m]
-  angle_sigma_deg: 2.0       # σ_φ
+  range_sigma: 0.02          # per-ray σ_d [m] (the paper's hardware figure)
+  angle_sigma_deg: 0.1       # per-ray bearing jitter; the paper's σ_φ = 2° is per measurement
   min_range: 0.15
   max_range: 12.0
   dropout: 0.01
