@@ -173,15 +173,18 @@ class Robot:
 class LidarSensor:
     """Lidar behaviour shared by every lidar in the scenario.
 
-    `range_sigma` [m] and `angle_sigma_deg` are the paper's σ_d and σ_φ: each ray is cast along its
-    reported bearing plus N(0, σ_φ) and its range gets N(0, σ_d). Returns closer than `min_range` or
-    farther than `max_range` read 0 (no return); `dropout` is the chance a valid return is lost.
+    `range_sigma` [m] and `angle_sigma_deg` are the paper's σ_d and σ_φ. Each range gets N(0, σ_d);
+    each revolution is cast rotated by one N(0, σ_φ) draw (the bearing error of what is extracted
+    from that scan), and each ray additionally by N(0, `beam_angle_sigma_deg`) of its own. Returns
+    closer than `min_range` or farther than `max_range` read 0 (no return); `dropout` is the chance
+    a valid return is lost.
     """
 
     mode: str
     scan_hz: float
     range_sigma: float
     angle_sigma_deg: float
+    beam_angle_sigma_deg: float
     min_range: float
     max_range: float
     dropout: float
@@ -543,6 +546,7 @@ def _lidar(n: _Node) -> LidarSensor:
         scan_hz=n.num("scan_hz", 10.0, lo=5.0, hi=15.0),
         range_sigma=n.num("range_sigma", 0.02, lo=0.0),
         angle_sigma_deg=n.num("angle_sigma_deg", 2.0, lo=0.0, hi=10.0),
+        beam_angle_sigma_deg=n.num("beam_angle_sigma_deg", 0.0, lo=0.0, hi=10.0),
         min_range=n.num("min_range", 0.15, lo=0.0),
         max_range=n.num("max_range", 12.0, lo=0.0, lo_open=True, hi=16.0),
         dropout=n.num("dropout", 0.0, lo=0.0, hi=1.0),

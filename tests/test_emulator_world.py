@@ -113,8 +113,8 @@ def test_noise_model_statistics() -> None:
     assert abs(err.mean()) < 0.002 and abs(err.std() - 0.02) < 0.002
 
 
-def test_angle_noise_perturbs_the_ray_direction_not_the_reported_angle() -> None:
-    s = quiet_lidar(load_scenario("bench-static"), angle_sigma_deg=2.0)
+def test_beam_angle_noise_perturbs_the_ray_direction_not_the_reported_angle() -> None:
+    s = quiet_lidar(load_scenario("bench-static"), beam_angle_sigma_deg=2.0)
     with Bench(s, devices=fake_devices) as bench:
         # robot 1 faces +x; at cw angle pi/2 the ray points at the y=0 wall 2 m away, normal to it
         d, _ = bench.lidar_sources["robot1"].ranges(np.zeros(4000), np.full(4000, math.pi / 2))
@@ -122,6 +122,31 @@ def test_angle_noise_perturbs_the_ray_direction_not_the_reported_angle() -> None
     sigma = math.radians(2.0)
     assert d.min() >= 2.0 - 1e-6
     assert np.mean(d) == pytest.approx(2.0 * (1 + sigma**2 / 2), abs=3e-4)
+
+
+def test_scan_angle_noise_rotates_each_revolution_as_a_whole() -> None:
+    s = quiet_lidar(load_scenario("bench-static"), angle_sigma_deg=2.0)
+    angles = np.linspace(0, 2 * math.pi, 720, endpoint=False)
+    with Bench(s, devices=fake_devices) as bench:
+        src = bench.lidar_sources["robot1"]
+        x, y, th = bench.world.pose("robot1")
+        r2 = bench.world.pose("robot2")
+        revolutions = []
+        for _ in range(25):  # each call is one revolution: two half-turn calls, one wrap between
+            d1, _ = src.ranges(np.zeros(360), angles[:360])
+            d2, _ = src.ranges(np.zeros(360), angles[360:])
+            revolutions.append(np.concatenate([d1, d2]))
+    origin = (x + 0.08 * math.cos(th), y + 0.08 * math.sin(th))
+    cyl = [*posts(s), (r2[0], r2[1], 0.06)]
+    grid = np.radians(np.arange(-8, 8.001, 0.05))
+    offsets = []
+    for d in revolutions:  # the one rotation that explains the whole revolution
+        err = [np.median(np.abs(d - analytic_range(s, origin, th - angles + g, cyl))) for g in grid]
+        best = int(np.argmin(err))
+        assert err[best] < 3e-3
+        offsets.append(grid[best])
+    offsets = np.degrees(offsets)
+    assert abs(np.mean(offsets)) < 1.0 and np.std(offsets) == pytest.approx(2.0, rel=0.3)
 
 
 def test_each_sample_is_cast_from_the_pose_at_its_own_step() -> None:

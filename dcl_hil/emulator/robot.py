@@ -16,8 +16,7 @@ from __future__ import annotations
 
 import math
 
-import pybullet as p
-
+from dcl_hil.emulator.bullet import pybullet as p
 from dcl_hil.scenario import Pose2D, Robot
 
 LEFT, RIGHT, CASTER_FRONT, CASTER_REAR, TARGET = 0, 1, 2, 3, 4

@@ -2,8 +2,11 @@
 
 `LidarSource` is a `RangeSource`: each sample's ray leaves the lidar's optical centre as it was at
 the physics step nearest to that sample's time (so a scan taken while driving carries the real
-motion distortion of a spinning lidar), points along its reported bearing plus N(0, σ_φ), ignores
-the robot's own body, and reads the hit distance plus N(0, σ_d). Returns outside
+motion distortion of a spinning lidar), ignores the robot's own body, and reads the hit distance
+plus N(0, σ_d). Its direction is the reported bearing plus the revolution's bearing error
+(N(0, σ_φ), drawn once per revolution — detected at each wrap of the device angle — so a feature
+extracted from one scan errs in bearing by σ_φ as the paper's hardware figure says, while the scan
+itself keeps its shape) plus an optional independent per-beam jitter. Returns outside
 [min_range, max_range] and random dropouts read 0 (no return). Rays of samples from earlier steps
 are cast against the current positions of the other robots: they moved at most a few millimetres
 (≤ 0.3 m/s over the few steps a capsule spans), well inside σ_d.
@@ -45,7 +48,10 @@ class LidarSource:
         self._mount = np.array([m.x, m.y, m.z - world.robots[robot].axle_height])
         self._mount_yaw = m.yaw
         self._group = world.robots[robot].group
-        self._angle_sigma = math.radians(sensor.angle_sigma_deg)
+        self._scan_sigma = math.radians(sensor.angle_sigma_deg)
+        self._beam_sigma = math.radians(sensor.beam_angle_sigma_deg)
+        self._rev_offset = rng.normal(0.0, self._scan_sigma) if self._scan_sigma > 0 else 0.0
+        self._last_angle: float | None = None
         self.rays_cast = 0
 
     def ranges(self, t: np.ndarray, angle_cw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -60,8 +66,10 @@ class LidarSource:
         rot = rotation_matrices(quat)  # (k, 3, 3) base → world
         origin = (pos + rot @ self._mount)[which]
         bearing = self._mount_yaw - angle_cw  # device angles are clockwise (Slamtec)
-        if self._angle_sigma > 0:
-            bearing = bearing + self.rng.normal(0.0, self._angle_sigma, n)
+        if self._scan_sigma > 0:
+            bearing = bearing + self._revolution_offsets(angle_cw)
+        if self._beam_sigma > 0:
+            bearing = bearing + self.rng.normal(0.0, self._beam_sigma, n)
         c, s = np.cos(bearing), np.sin(bearing)  # direction in base_link: (c, s, 0)
         r = rot[which]
         direction = r[:, :, 0] * c[:, None] + r[:, :, 1] * s[:, None]
@@ -77,6 +85,18 @@ class LidarSource:
             valid &= self.rng.random(n) >= self.sensor.dropout
         dist = np.where(valid, dist, 0.0)
         return dist, np.where(valid, QUALITY_HIT, 0)
+
+    def _revolution_offsets(self, angle_cw: np.ndarray) -> np.ndarray:
+        """The bearing error of each sample's revolution; a new one is drawn at every wrap."""
+        prev = angle_cw[0] if self._last_angle is None else self._last_angle
+        wraps = np.cumsum(np.diff(angle_cw, prepend=prev) < -math.pi)
+        self._last_angle = float(angle_cw[-1])
+        if wraps[-1] == 0:
+            return np.full(len(angle_cw), self._rev_offset)
+        fresh = self.rng.normal(0.0, self._scan_sigma, int(wraps[-1]))
+        offsets = np.concatenate([[self._rev_offset], fresh])
+        self._rev_offset = float(offsets[-1])
+        return offsets[wraps]
 
 
 class WheelSource:

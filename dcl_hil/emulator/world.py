@@ -18,8 +18,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-import pybullet as p
 
+from dcl_hil.emulator.bullet import pybullet as p
 from dcl_hil.emulator.geometry import static_mesh
 from dcl_hil.emulator.robot import RobotBody
 from dcl_hil.scenario import Scenario, Trial

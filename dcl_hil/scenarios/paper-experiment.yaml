@@ -23,7 +23,8 @@ lidar:
   mode: Sensitivity          # what the host should request; the A2M8's typical mode
   scan_hz: 10.0
   range_sigma: 0.02          # σ_d [m]
-  angle_sigma_deg: 2.0       # σ_φ
+  angle_sigma_deg: 2.0       # σ_φ: one bearing error per revolution
+  beam_angle_sigma_deg: 0.0  # independent per-beam bearing jitter
   min_range: 0.15
   max_range: 12.0
   dropout: 0.01
