@@ -12,6 +12,7 @@ from tqdm import tqdm
 
 from dcl_hil.errors import ConfigError
 from dcl_hil.estimator import METHODS
+from dcl_hil.estimator.deployed_ccl import LATE_POLICIES
 from dcl_hil.link import PRESETS, LinkConfig
 from dcl_hil.scenario import load_scenario
 
@@ -25,6 +26,12 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     p.add_argument("--methods", help=f"comma list of {','.join(METHODS)} (default: all)")
     p.add_argument("--link", help=f"link preset {sorted(PRESETS)} (default: the scenario's link)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON, no table")
+    p.add_argument(
+        "--ccl-late",
+        choices=LATE_POLICIES,
+        default="drop",
+        help="deployed CCL centre: drop late uploads, or re-process from their time",
+    )
     p.set_defaults(func=main)
 
 
@@ -69,6 +76,7 @@ def main(args: argparse.Namespace) -> int:
             link_name=link_name,
             out=out,
             progress=lambda k: bar.update(1),
+            ccl_late=args.ccl_late,
         )
     if args.json:
         print(json.dumps(metrics, sort_keys=True))

@@ -11,6 +11,7 @@ from tqdm import tqdm
 
 from dcl_hil.commands.run import parse_methods, resolve_link
 from dcl_hil.errors import ConfigError
+from dcl_hil.estimator.deployed_ccl import LATE_POLICIES
 from dcl_hil.scenario import load_scenario
 
 
@@ -35,6 +36,12 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     p.add_argument("--methods", default="CCL,DCL", help="comma list (default CCL,DCL)")
     p.add_argument("--link", help="base link preset (default: the scenario's link)")
     p.add_argument("--out", type=Path, help="output dir (default ./results/sweep-<time>)")
+    p.add_argument(
+        "--ccl-late",
+        choices=LATE_POLICIES,
+        default="drop",
+        help="deployed CCL centre: drop late uploads, or re-process from their time",
+    )
     p.set_defaults(func=main)
 
 
@@ -54,7 +61,7 @@ def main(args: argparse.Namespace) -> int:
     with tqdm(total=total, unit="step", file=sys.stderr) as bar:
         result = sweep.sweep(
             scenario, latencies, losses, base=base, methods=methods, trials=args.trials,
-            seed=args.seed, progress=lambda: bar.update(1),
+            seed=args.seed, progress=lambda: bar.update(1), ccl_late=args.ccl_late,
         )  # fmt: skip
     sweep.write(result, out)
     print(sweep.table(result, markdown=False))

@@ -1,8 +1,15 @@
 """Replay every method on one recorded trial and score it against the ground truth.
 
 Every method gets the same `TrialRecord.events` (decoded from the same bytes) and the same
-initial beliefs. Methods that talk over the inter-robot link (DCL, DCL-LM) get their own
-`InMemoryLink` built from one `LinkConfig` and one seed, so each sees the same impairment draws.
+initial beliefs. Methods that talk over the inter-robot link get their own `InMemoryLink` built
+from one `LinkConfig` and one seed, so each sees the same impairment draws:
+
+- DCL, DCL-LM exchange their event-triggered messages over it;
+- CCL, CCL-LM run as deployed (`estimator.deployed_ccl`): every robot streams its odometry and
+  detections over the link to a central estimator, which suffers the same latency and loss.
+  `ccl_late` says what the centre does with an upload older than its filter time: "drop" it
+  (counted `late`; data merely out of order are fused against a stale prior) or "reprocess"
+  (buffered re-processing from that time). With a perfect link both equal the ideal CCL exactly.
 """
 
 from __future__ import annotations
@@ -19,6 +26,7 @@ from dcl_hil.experiment.trial import TrialRecord, filter_config, initial_beliefs
 from dcl_hil.link import InMemoryLink, LinkConfig
 
 LINKED_METHODS = frozenset({"DCL", "DCL-LM"})
+DEPLOYED = {"CCL": "CCL-DEPLOYED", "CCL-LM": "CCL-LM-DEPLOYED"}
 
 
 @dataclass
@@ -53,7 +61,11 @@ class TrialResult:
 
 
 def evaluate(
-    record: TrialRecord, methods: Sequence[str], link: LinkConfig, link_seed: int = 0
+    record: TrialRecord,
+    methods: Sequence[str],
+    link: LinkConfig,
+    link_seed: int = 0,
+    ccl_late: str = "drop",
 ) -> TrialResult:
     """Replay `methods` on `record`; estimates are sampled on the 10 Hz ground-truth grid."""
     scenario = record.scenario
@@ -62,12 +74,16 @@ def evaluate(
     eval_times = next(iter(record.truth.values()))[:, 0]
     runs: dict[str, MethodRun] = {}
     for name in methods:
-        options = {}
+        options: dict = {}
         channel = None
-        if name in LINKED_METHODS:
+        registered = name
+        if name in LINKED_METHODS or name in DEPLOYED:
             channel = InMemoryLink(link, seed=link_seed)
             options["link"] = channel
-        method = create(name, initial, 0.0, config, **options)
+        if name in DEPLOYED:
+            registered = DEPLOYED[name]
+            options["late"] = ccl_late
+        method = create(registered, initial, 0.0, config, **options)
         estimates = replay(method, record.events, eval_times)
         if hasattr(method, "flush"):
             method.flush(float(eval_times[-1]) + 10.0)

@@ -204,6 +204,7 @@ def run_experiment(
     link_name: str = "scenario",
     out: Path | None = None,
     progress: Callable[[int], None] | None = None,
+    ccl_late: str = "drop",
 ) -> dict:
     """Run the first `trials` trials (default: the scenario's protocol) and return the metrics."""
     count = scenario.protocol.trials if trials is None else trials
@@ -212,10 +213,11 @@ def run_experiment(
     for k in range(count):
         trial_seed = None if seed is None else seed + k
         record = record_trial(scenario, k % len(scenario.trials), trial_seed)
-        results.append(evaluate(record, methods, link, link_seed=record.seed))
+        results.append(evaluate(record, methods, link, link_seed=record.seed, ccl_late=ccl_late))
         if progress is not None:
             progress(k + 1)
     metrics = build_metrics(scenario, results, link, link_name)
+    metrics["ccl_late"] = ccl_late
     metrics["cpu_s"] = time.process_time() - started
     if out is not None:
         write_outputs(out, scenario, results, metrics)

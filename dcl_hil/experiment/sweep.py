@@ -42,6 +42,7 @@ def sweep(
     trials: int = 2,
     seed: int | None = None,
     progress: Callable[[], None] | None = None,
+    ccl_late: str = "drop",
 ) -> dict:
     """{"cells": [{latency, loss, methods: {M: {team rmse_pos, mean_nees, ...}}}], ...}."""
     records: list[TrialRecord] = []
@@ -56,7 +57,7 @@ def sweep(
         for loss in losses:
             link = cell_link(base, latency, loss)
             results: list[TrialResult] = [
-                evaluate(r, methods, link, link_seed=r.seed) for r in records
+                evaluate(r, methods, link, link_seed=r.seed, ccl_late=ccl_late) for r in records
             ]
             per_method = {}
             for m in methods:
@@ -72,7 +73,13 @@ def sweep(
             cells.append({"latency_s": latency, "loss": loss, "methods": per_method})
             if progress:
                 progress()
-    return {"scenario": scenario.name, "trials": trials, "methods": list(methods), "cells": cells}
+    return {
+        "scenario": scenario.name,
+        "trials": trials,
+        "methods": list(methods),
+        "ccl_late": ccl_late,
+        "cells": cells,
+    }
 
 
 def table(result: dict, markdown: bool = True) -> str:
