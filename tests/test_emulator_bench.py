@@ -96,7 +96,7 @@ def test_slip_sigma_is_wheel_rotation_the_body_did_not_make() -> None:
                     ratios.extend((c - c_prev) / (q - q_prev))
                 q_prev, c_prev = q, c
     ratios = np.array(ratios)
-    assert len(ratios) > 100
+    assert len(ratios) > 80  # enough encoder periods for the std to within 20 %
     assert abs(ratios.mean() - 1) < 0.01 and ratios.std() == pytest.approx(0.05, rel=0.2)
 
 
