@@ -67,21 +67,12 @@ def lockstep_cpu(seconds: float = 5.0) -> float:
     """CPU seconds for `seconds` of simulated Sensitivity scanning through the whole protocol
     path in lockstep: mock `transmit` at 240 Hz, timed wire, `RPLidar.poll` on a `WirePort`."""
     from dcl_hil.drivers.rplidar import RPLidar
-    from dcl_hil.transport import SimClock, WirePort, wire_pair
+    from dcl_hil.transport.lockstep import lockstep_port
 
     dev = RplidarA2(RectangularRoom(6.0, 4.0, (2.5, 1.5, 0.3)), initial_pwm=660)
-    clock = SimClock(step=1.0 / 240.0)
-    to_dev, to_host = wire_pair(115200, 115200)
-
-    def tick(now: float) -> None:
-        data = to_dev.receive(now)
-        if data:
-            dev.receive(data, to_dev.last_arrival)
-        for t_ready, chunk in dev.transmit(now):
-            to_host.send(chunk, t_ready)
-
-    clock.add_ticker(tick)
-    lidar = RPLidar(WirePort(to_host, to_dev, clock, on_dtr=dev.set_dtr))
+    port = lockstep_port(dev, step=1.0 / 240.0)
+    clock = port.clock
+    lidar = RPLidar(port)
     lidar.start_scan("Sensitivity")
     next(lidar.iter_scans(1))
     started, end = time.perf_counter(), clock.now + seconds

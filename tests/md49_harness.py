@@ -2,24 +2,15 @@
 
 from __future__ import annotations
 
-from dcl_hil.transport import SimClock, WirePort, wire_pair
+from dcl_hil.transport.lockstep import lockstep_port
 
 
 def lockstep(device, *, host_baud: int = 38400, step: float = 1e-4, timeout: float = 0.05):
     """(clock, port): every clock advance moves host bytes into `device` and its replies back."""
-    clock = SimClock(step)
-    to_device, to_host = wire_pair(host_baud, device.baudrate)
-    port = WirePort(to_host, to_device, clock, timeout=timeout, name="md49-wire")
-
-    def tick(now: float) -> None:
-        data = to_device.receive(now)
-        if data:
-            device.receive(data, to_device.last_arrival)
-        for t_ready, chunk in device.transmit(now):
-            to_host.send(chunk, t_ready)
-
-    clock.add_ticker(tick)
-    return clock, port
+    port = lockstep_port(
+        device, host_baudrate=host_baud, step=step, timeout=timeout, name="md49-wire"
+    )
+    return port.clock, port
 
 
 class StaticWheels:

@@ -20,7 +20,6 @@ a port. Everything is deterministic for a scenario, trial and seed: the same byt
 
 from __future__ import annotations
 
-import zlib
 from collections.abc import Callable, Iterator
 
 import can
@@ -29,35 +28,11 @@ from dcl_hil.emulator.devices import DeviceFactory, TickNode, mock_devices
 from dcl_hil.emulator.rig import EPS, Rig
 from dcl_hil.emulator.world import GroundTruth
 from dcl_hil.scenario import Scenario
-from dcl_hil.transport.wire import SimClock, WirePort, wire_pair
-from firmware_mocks.device import SerialDevice
+from dcl_hil.transport.lockstep import SerialLink
+from dcl_hil.transport.wire import SimClock, WirePort
 from firmware_mocks.sim_can_bus import SimCanNetwork
 
 CAN_FRAME_BITS = 125  # an 8-byte standard frame with typical bit stuffing
-
-
-class SerialLink:
-    """A device on two timed wires, with the host's end as a `WirePort`.
-
-    `crc` is a running CRC-32 of every byte the device put on its wire: a cheap fingerprint for
-    comparing runs byte for byte.
-    """
-
-    def __init__(
-        self, device: SerialDevice, clock: SimClock, name: str, host_baudrate: int | None = None
-    ) -> None:
-        self.device = device
-        self.tx, self.rx = wire_pair(host_baudrate or device.baudrate, device.baudrate)
-        self.port = WirePort(self.rx, self.tx, clock, on_dtr=device.set_dtr, name=name)
-        self.crc = 0
-
-    def service(self, now: float) -> None:
-        data = self.tx.receive(now)
-        if data:
-            self.device.receive(data, self.tx.last_arrival)
-        for t_ready, chunk in self.device.transmit(now):
-            self.rx.send(chunk, t_ready)
-            self.crc = zlib.crc32(chunk, self.crc)
 
 
 class Bench:

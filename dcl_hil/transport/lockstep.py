@@ -1,0 +1,59 @@
+"""A serial device on timed wires, seen by the host as a `WirePort` on a simulated clock.
+
+`SerialLink.service(now)` is the one place where lockstep bytes move: host bytes that have arrived
+go to the device, and what the device put on its UART goes onto the host-bound wire. The bench,
+the tests and the benchmarks all wire their mocks through it.
+"""
+
+from __future__ import annotations
+
+import zlib
+
+from dcl_hil.transport.wire import SimClock, WirePort, wire_pair
+
+
+class SerialLink:
+    """A device (`firmware_mocks.device.SerialDevice`) on two timed wires; `port` is the host end.
+
+    `crc` is a running CRC-32 of every byte the device put on its wire: a cheap fingerprint for
+    comparing runs byte for byte.
+    """
+
+    def __init__(
+        self,
+        device,
+        clock: SimClock,
+        name: str,
+        host_baudrate: int | None = None,
+        *,
+        timeout: float | None = 1.0,
+    ) -> None:
+        self.device = device
+        self.tx, self.rx = wire_pair(host_baudrate or device.baudrate, device.baudrate)
+        self.port = WirePort(
+            self.rx, self.tx, clock, timeout=timeout, on_dtr=device.set_dtr, name=name
+        )
+        self.crc = 0
+
+    def service(self, now: float) -> None:
+        data = self.tx.receive(now)
+        if data:
+            self.device.receive(data, self.tx.last_arrival)
+        for t_ready, chunk in self.device.transmit(now):
+            self.rx.send(chunk, t_ready)
+            self.crc = zlib.crc32(chunk, self.crc)
+
+
+def lockstep_port(
+    device,
+    *,
+    host_baudrate: int | None = None,
+    step: float = 1e-3,
+    timeout: float | None = 1.0,
+    name: str = "lockstep",
+) -> WirePort:
+    """A `WirePort` to `device` on its own `SimClock` (`port.clock`), serviced at every advance."""
+    clock = SimClock(step=step)
+    link = SerialLink(device, clock, name, host_baudrate, timeout=timeout)
+    clock.add_ticker(link.service)
+    return link.port
