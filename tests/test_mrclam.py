@@ -74,9 +74,11 @@ def test_dataset6_targets(report):
     assert report["comm"]["DCL-LM"]["bytes"] > 0
 
 
-def test_dataset6_calibrated_noise_meets_the_consistency_targets(d6):
-    """R calibrated against ground truth (reported separately: tuned on the same data)."""
-    rep = run_mrclam(d6, methods=["SL", "CCL-LM", "DCL-LM"], noise="calibrated")
+def test_dataset6_held_out_calibration_meets_the_targets(d6):
+    """R calibrated on the first half of the span, scored on the second half only."""
+    rep = run_mrclam(d6, methods=["SL", "CCL-LM", "DCL-LM"], noise="holdout")
+    t0, span = rep["dataset"]["t0"], rep["dataset"]["span_s"]
+    assert rep["dataset"]["scored_from_t"] == pytest.approx(t0 + 0.5 * span)
     team = {name: m["team"] for name, m in rep["methods"].items()}
     cal = rep["dataset"]["calibration"]["landmark"]
     assert 0.9 < cal["rho_range"] < 1.0 and 0.5 < cal["rho_bearing"] < 0.8

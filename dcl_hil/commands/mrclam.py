@@ -17,8 +17,9 @@ def add_parser(subparsers) -> None:
     p.add_argument("--methods", nargs="+", metavar="NAME", help="default: all seven")
     p.add_argument("--out", metavar="OUTDIR", help="write metrics.json and plots/ here")
     p.add_argument("--json", metavar="FILE", help="write the metrics JSON to FILE")
-    p.add_argument("--noise", choices=["reference", "calibrated"], default="reference",
-                   help="reference protocol, or R calibrated against ground truth")  # fmt: skip
+    p.add_argument("--noise", choices=["reference", "calibrated", "holdout"], default="reference",
+                   help="reference protocol; R calibrated against ground truth on all the data; "
+                        "or calibrated on the first half and scored on the second")  # fmt: skip
     p.add_argument("--eval-dt", type=float, default=0.1, help="evaluation grid step [s]")
     p.set_defaults(func=run)
 

@@ -84,8 +84,11 @@ def _lag1(res: np.ndarray, col: int, scale: np.ndarray) -> float:
     return float(np.corrcoef(z[:-1][same], z[1:][same])[0, 1])
 
 
-def calibrate(data: MrclamDataset, kind: str) -> KindNoise:
+def calibrate(data: MrclamDataset, kind: str, until: float | None = None) -> KindNoise:
+    """R model for `kind` from the residuals of measurements stamped before `until` (or all)."""
     res = residuals(data, kind)
+    if until is not None:
+        res = res[res[:, 2] < until]
     rho, e_r, e_b = res[:, 3], res[:, 4], res[:, 5]
     centres, rms = [], []
     for lo, hi in itertools.pairwise(BINS):

@@ -11,7 +11,9 @@ longer than 0.5 s masked. `regime="blind"`: only robots 1 and 2 use landmarks.
 `noise="calibrated"` (reported separately, it is tuned on the same data): R per measurement kind
 from `mrclam_calibration` — range σ growing linearly with range and the RMS bearing residual,
 measured against ground truth, with each variance inflated for the measured lag-1 correlation of
-successive residuals. Everything else stays as in the reference protocol.
+successive residuals. Everything else stays as in the reference protocol. `noise="holdout"` is
+the honest version: R is calibrated on the first half of the span only, and the metrics score
+only the second half (the filters still run over the whole span).
 
 Method names follow the paper: CCL/DCL fuse robot–robot measurements only, the -LM variants
 add the static landmarks; NAIVE uses both. In MRCLAM every robot carries the camera, so every
@@ -40,7 +42,7 @@ from dcl_hil.eval.replay import replay
 from dcl_hil.eval.trajectory import Trajectory
 
 REGIMES = {"full": None, "blind": frozenset({1, 2})}
-NOISE_MODELS = ("reference", "calibrated")
+NOISE_MODELS = ("reference", "calibrated", "holdout")
 
 
 @dataclass(frozen=True)
@@ -88,8 +90,9 @@ def run_mrclam(
     if window is not None:
         t0, t1 = t0 + window[0], min(t1, t0 + window[1])
     calibration = {}
-    if noise == "calibrated":
-        calibration = {k: calibrate(data, k).inflated() for k in ("landmark", "robot")}
+    split = t0 + 0.5 * (t1 - t0) if noise == "holdout" else None
+    if noise in ("calibrated", "holdout"):
+        calibration = {k: calibrate(data, k, until=split).inflated() for k in ("landmark", "robot")}
         R_landmark, R_robot = calibration["landmark"].R, calibration["robot"].R
     else:
 
@@ -108,6 +111,9 @@ def run_mrclam(
     )
     grid = np.arange(t0, t1, proto.eval_dt)
     truth = {n: mrclam.groundtruth_at(rd, grid) for n, rd in data.robots.items()}
+    scored = truth
+    if split is not None:  # score only the half the calibration never saw
+        scored = {n: (pose, mask & (grid >= split)) for n, (pose, mask) in truth.items()}
     initial = {n: (truth[n][0][0].copy(), proto.p0_std**2 * np.eye(3)) for n in data.robots}
     initial = {
         n: (np.array([x[0], x[1], np.angle(np.exp(1j * x[2]))]), P) for n, (x, P) in initial.items()
@@ -121,7 +127,7 @@ def run_mrclam(
         estimates = replay(method, events, grid)
         key = method.name
         report["cpu_s"][key] = time.process_time() - started
-        report["methods"][key] = method_metrics(estimates, truth)
+        report["methods"][key] = method_metrics(estimates, scored)
         report["nis"][key] = {k: nis_summary(v) for k, v in method.accounting.nis.items()}
         report["counts"][key] = method.accounting.as_dict()
         comm = dict(method.comm_stats())
@@ -149,6 +155,7 @@ def run_mrclam(
         "loader_counts": data.counts,
         "protocol": proto.__dict__,
         "noise": noise,
+        "scored_from_t": split,
         "nees_bounds_95_single_run": list(anees_bounds(3, 1)),
         "nees_in_bounds_threshold": float(chi2.ppf(0.95, 3)),
         "landmark_robots": sorted(REGIMES[regime] or data.robots),
