@@ -23,6 +23,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "dcl_hil.commands.encoders",
     "dcl_hil.commands.mrclam",
     "dcl_hil.commands.emulate",
+    "dcl_hil.commands.node",
 )
 
 # `dcl-hil serve TARGET`: modules that register one serve target each.

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from collections import Counter
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -24,13 +25,15 @@ from dcl_hil.drivers.encoder.can import CanWheelEncoder
 from dcl_hil.drivers.encoder.emg49 import Emg49Geometry
 from dcl_hil.drivers.encoder.md49 import MD49
 from dcl_hil.drivers.rplidar.driver import RPLidar
-from dcl_hil.emulator.bench import Bench
 from dcl_hil.estimator import create
 from dcl_hil.estimator.events import Event, FilterConfig, OdometryInput
 from dcl_hil.estimator.frontend import CylinderClass, CylinderDetector, FrontEndConfig
 from dcl_hil.node import NodeOutput, Observer, RobotNode, odometry_event
 from dcl_hil.samples import Scan
 from dcl_hil.scenario import Scenario
+
+if TYPE_CHECKING:  # the bench (PyBullet) loads only to record a trial; a robot's node never does
+    from dcl_hil.emulator.bench import Bench
 
 ROBOT_CLASS = "robot"
 HOST_RATE_HZ = 100.0  # how often each node's loop services its ports (a driver spin rate)
@@ -211,6 +214,8 @@ class _Team:
 
 def record_trial(scenario: Scenario, trial: int, seed: int | None = None) -> TrialRecord:
     """Run trial `trial` of `scenario` in lockstep and return what the hosts decoded."""
+    from dcl_hil.emulator.bench import Bench
+
     with Bench(scenario, trial=trial, seed=seed) as bench:
         team = _Team(bench, scenario, trial)
         team.start(bench.now)

@@ -1,0 +1,395 @@
+"""One robot's node in real time on real ports: what `dcl-hil node` runs, on the bench or a robot.
+
+`NodeRuntime` wires the pieces the lockstep runner also uses (`dcl_hil.experiment.trial`): the
+drivers opened by URL inside a `RobotNode`, the front end, the `Observer` (on the robot carrying
+the lidar) and this robot's own DCL(-LM) agent (`DCL(initial={id: …}, local={id}, link=…)`),
+which reaches the other robots only through a `ZenohLink`. Its loop runs at `HOST_RATE_HZ`: it
+services the ports, feeds the agent this robot's events in stamp order once they are
+`REORDER_DELAY` old (an encoder sample latched inside a scan arrives after that scan's
+detections), and polls the link.
+
+Clock. Every time in the node — driver stamps, events, the DCL agent, the link's arrival times —
+is `NodeClock`: `time.monotonic()` minus an epoch (default: the node's start). DCL messages carry
+the observation time, which the partner reads on its own clock, so the nodes of a team must share
+the epoch: on one host pass the same CLOCK_MONOTONIC value to every node (`--epoch`; monotonic is
+system-wide on Linux); across machines use synchronized clocks. CAN frames are stamped by
+python-can with `time.time()`; they are moved onto the node clock by the offset measured at start.
+
+Initial pose [OPEN, chosen]: known, as in the paper and the runner — the scenario trial's initial
+pose at t = 0 of the node clock, with `initial_beliefs`' small covariance. On the bench the
+emulator's autopilot already drives the profile from its own start; a node whose epoch is the
+emulator's start (`epoch_from_ports_file`) takes over the same profile at the same time, but the
+motion before its first encoder reading (a baseline) is not in its odometry: start nodes promptly.
+
+Motors: the node commands the trial's velocity profile through the MD49 (`--md49`), as a robot's
+controller would, and stops them on exit. With `--can` the encoders are read over CAN and nothing
+is commanded (there is no motor board on that bus).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import signal
+import sys
+import time
+from collections.abc import Callable, Sequence
+from contextlib import ExitStack, contextmanager
+from typing import Any, TextIO
+
+import numpy as np
+
+from dcl_hil.drivers.encoder import md49_protocol
+from dcl_hil.drivers.encoder.emg49 import Emg49Geometry
+from dcl_hil.drivers.encoder.errors import EncoderDisconnected, EncoderTimeout
+from dcl_hil.drivers.encoder.md49 import MD49
+from dcl_hil.drivers.encoder.reader import parse_can_spec
+from dcl_hil.drivers.rplidar.driver import RPLidar
+from dcl_hil.drivers.rplidar.errors import DeviceTimeout
+from dcl_hil.errors import ConfigError, DclHilError
+from dcl_hil.estimator import create
+from dcl_hil.estimator.events import Event, OdometryInput, RobotObservation
+from dcl_hil.estimator.frontend import CylinderDetector
+from dcl_hil.experiment.trial import (
+    HOST_RATE_HZ,
+    REORDER_DELAY,
+    filter_config,
+    front_end,
+    initial_beliefs,
+    landmark_classes,
+    robot_ids,
+)
+from dcl_hil.link import link_config
+from dcl_hil.link.zenoh_link import DEFAULT_BASE_PORT, ZenohLink, loopback_endpoints
+from dcl_hil.node import NodeOutput, Observer, RobotNode, odometry_event
+from dcl_hil.scenario import Scenario
+
+METHODS = ("DCL", "DCL-LM")
+LIDAR_SILENCE_S = 3.0  # no lidar byte for this long after start: the device is dead
+ENCODER_SILENCE_S = 2.0  # no encoder sample for this long: the board or bus is dead
+
+
+class NodeClock:
+    """Seconds since `epoch` on CLOCK_MONOTONIC (default epoch: now)."""
+
+    def __init__(self, epoch: float | None = None) -> None:
+        self.epoch = time.monotonic() if epoch is None else float(epoch)
+
+    def __call__(self) -> float:
+        return time.monotonic() - self.epoch
+
+
+def epoch_from_ports_file(path: str | os.PathLike[str]) -> float:
+    """The CLOCK_MONOTONIC time at which `dcl-hil emulate` wrote its ports file (≈ its t = 0),
+    from the file's modification time: lets bench nodes share the emulator's time origin."""
+    age = time.time() - os.stat(path).st_mtime
+    return time.monotonic() - age
+
+
+class _CanOnNodeClock:
+    """A `CanWheelEncoder` whose samples are re-stamped from python-can's wall clock."""
+
+    def __init__(self, encoder: Any, clock: NodeClock) -> None:
+        self.encoder = encoder
+        self.offset = time.time() - clock()
+
+    def poll(self) -> list:
+        out = []
+        for ticks in self.encoder.poll():
+            device = None if ticks.device_time is None else ticks.device_time - self.offset
+            out.append(
+                dataclasses.replace(ticks, stamp=ticks.stamp - self.offset, device_time=device)
+            )
+        return out
+
+
+@dataclasses.dataclass(frozen=True)
+class NodeSpec:
+    """What `dcl-hil node` was asked to run (validated by `NodeRuntime` before anything opens)."""
+
+    scenario: Scenario
+    robot: int
+    trial: int = 0
+    lidar: str | None = None
+    md49: str | None = None
+    can: str | None = None
+    listen: Sequence[str] | None = None  # None: `loopback_endpoints`
+    connect: Sequence[str] | None = None
+    base_port: int = DEFAULT_BASE_PORT
+    impairment: str | None = None  # a link preset layered on the received messages
+    method: str = "DCL-LM"
+    epoch: float | None = None
+    seed: int = 0
+
+
+class NodeRuntime:
+    """One robot's node: devices, front end, observer, DCL agent and link (a context manager)."""
+
+    def __init__(self, spec: NodeSpec) -> None:
+        self.spec = spec
+        scenario = spec.scenario
+        scenario.trial(spec.trial)
+        ids = robot_ids(scenario)
+        names = {rid: name for name, rid in ids.items()}
+        if spec.robot not in names:
+            raise ConfigError(
+                "--robot", f"{spec.robot!r} is not in {scenario.name} ({sorted(names)})"
+            )
+        if (spec.md49 is None) == (spec.can is None):
+            raise ConfigError("--md49/--can", "give exactly one encoder source")
+        if spec.method not in METHODS:
+            raise ConfigError("--method", f"{spec.method!r}; choose from {list(METHODS)}")
+        robot = scenario.robot(names[spec.robot])
+        if spec.lidar is not None and robot.lidar is None:
+            raise ConfigError("--lidar", f"{robot.name} carries no lidar in {scenario.name}")
+        if spec.impairment is not None:
+            link_config(spec.impairment)
+        can_spec = parse_can_spec(spec.can) if spec.can is not None else None
+        self.rid, self.robot = spec.robot, robot
+        self.clock = NodeClock(spec.epoch)
+        listen, connect = loopback_endpoints(spec.robot, sorted(names), spec.base_port)
+        listen = list(spec.listen) if spec.listen is not None else listen
+        connect = list(spec.connect) if spec.connect is not None else connect
+        self.endpoints = {"listen": listen, "connect": connect}
+        self._stack = ExitStack()
+        try:
+            self._open(scenario, ids, can_spec)
+        except BaseException:
+            self._stack.close()
+            raise
+        self.pending: list[Event] = []
+        self.counts = {"odometry": 0, "scans": 0, "robot_observations": 0}
+
+    def _open(self, scenario: Scenario, ids: dict[str, int], can_spec) -> None:
+        spec, robot = self.spec, self.robot
+        try:
+            self.link = ZenohLink(
+                [spec.robot],
+                listen=self.endpoints["listen"],
+                connect=self.endpoints["connect"],
+                impairment=spec.impairment,
+                seed=spec.seed,
+                clock=self.clock,
+            )
+        except ConfigError:
+            raise
+        except Exception as exc:  # zenoh.ZError: a port in use, a bad locator
+            raise DclHilError(
+                f"cannot open the Zenoh link (listen {self.endpoints['listen']}, connect "
+                f"{self.endpoints['connect']}): {exc}; check that the listen ports are free"
+            ) from exc
+        self._stack.callback(self.link.close)
+        config = filter_config(scenario)
+        initial = initial_beliefs(scenario, spec.trial)
+        self.dcl = create(
+            spec.method, {self.rid: initial[self.rid]}, 0.0, config, link=self.link,
+            local={self.rid},
+        )  # fmt: skip
+        md49 = can = lidar = detector = None
+        if spec.md49 is not None:
+            md49 = MD49(spec.md49, baudrate=robot.encoders.md49_baudrate, clock=self.clock)
+            self._stack.callback(md49.close)
+        else:
+            can = self._open_can(*can_spec)
+        self.observer = None
+        if spec.lidar is not None:
+            lidar = RPLidar(spec.lidar, baudrate=robot.lidar.baudrate, clock=self.clock)
+            self._stack.callback(lidar.close)
+            detector = CylinderDetector(front_end(scenario, robot.lidar))
+            target = next((ids[r.name] for r in scenario.robots if r.target is not None), None)
+            if target is not None and target != self.rid:
+                self.observer = Observer(
+                    self.rid, target, config.landmarks, landmark_classes=landmark_classes(scenario)
+                )
+        trial = scenario.trials[spec.trial]
+        self.node = RobotNode(
+            self.rid,
+            Emg49Geometry(
+                track_width=robot.wheels.track,
+                counts_per_rev=robot.encoders.counts_per_rev,
+                wheel_diameter=robot.wheels.diameter,
+            ),
+            md49=md49,
+            can=can,
+            lidar=lidar,
+            detector=detector,
+            command=(lambda t: trial.command(robot.name, t)) if md49 is not None else None,
+            lidar_mode=scenario.lidar.mode,
+            poll_period=1.0 / robot.encoders.rate_hz,
+        )
+
+    def _open_can(self, interface: str, channel: str) -> _CanOnNodeClock:
+        import can as python_can
+
+        from dcl_hil.drivers.encoder.can import CanWheelEncoder
+
+        kwargs: dict[str, Any] = {"interface": interface, "channel": channel}
+        if interface == "slcan":
+            kwargs |= {"bitrate": self.robot.encoders.can_bitrate, "sleep_after_open": 0}
+        try:
+            bus = python_can.Bus(**kwargs)
+        except (python_can.CanError, OSError, ValueError, ImportError) as exc:
+            raise EncoderDisconnected(
+                f"CAN {interface}:{channel}: cannot open the bus: {exc}"
+            ) from exc
+        self._stack.callback(bus.shutdown)
+        return _CanOnNodeClock(CanWheelEncoder(bus), self.clock)
+
+    # -- the loop ----------------------------------------------------------------------------
+    def start(self) -> None:
+        self.node.start(self.clock())
+        self._started = self.clock()
+        self._last_odometry = self._started
+
+    def step(self, now: float) -> list[dict]:
+        """One host-loop iteration at `now`; returns the estimates produced (one per odometry)."""
+        self._consume(self.node.step(now))
+        estimates = self._release(now - REORDER_DELAY)
+        while self.dcl.poll(now):
+            pass
+        self._watchdog(now)
+        return estimates
+
+    def _consume(self, out: NodeOutput) -> None:
+        for odo in out.odometry:
+            self.pending.append(odometry_event(self.rid, odo))
+            self.counts["odometry"] += 1
+            self._last_odometry = self.clock()
+        self.counts["scans"] += len(out.scans)
+        if self.observer is None:
+            return
+        for found in out.detections:
+            t_det = min((d.t for d in found.detections), default=found.stamp)
+            x, P = self.dcl.estimate(self.rid, t_det)
+            events = self.observer.events(found, x, P)
+            self.counts["robot_observations"] += sum(
+                isinstance(e, RobotObservation) for e in events
+            )
+            self.pending.extend(events)
+
+    def _release(self, until: float) -> list[dict]:
+        """Feed the agent, in stamp order, the events older than `until`."""
+        pending = sorted(self.pending, key=lambda e: e.t)
+        ready = [e for e in pending if e.t <= until]
+        self.pending = pending[len(ready) :]
+        out = []
+        for event in ready:
+            self.dcl.process(event)
+            if isinstance(event, OdometryInput):
+                out.append(self.estimate(event.t))
+        return out
+
+    def _watchdog(self, now: float) -> None:
+        lidar = self.node.lidar
+        silent = lidar is not None and lidar.decoder.bytes_fed == 0
+        if silent and now - self._started > LIDAR_SILENCE_S:
+            raise DeviceTimeout(
+                f"RPLIDAR on {self.spec.lidar}: no scan data {LIDAR_SILENCE_S} s after the "
+                f"scan request; check the URL, the baud rate ({self.robot.lidar.baudrate}), "
+                "power and that the motor spins"
+            )
+        if now - self._last_odometry > ENCODER_SILENCE_S:
+            source = f"MD49 on {self.spec.md49}" if self.spec.md49 else f"CAN {self.spec.can}"
+            raise EncoderTimeout(
+                f"{source}: no encoder sample for {ENCODER_SILENCE_S} s; check the URL, the baud "
+                "rate or bit rate, the supply and the wiring"
+            )
+
+    def estimate(self, t: float) -> dict:
+        """The agent's live belief as a JSON-ready record (t, pose, covariance diagonal, link)."""
+        x, P = self.dcl.estimate(self.rid)
+        comm = self.dcl.comm_stats()
+        fused = self.dcl.accounting.as_dict()
+        return {
+            "robot": self.rid,
+            "t": round(t, 4),
+            "x": float(x[0]),
+            "y": float(x[1]),
+            "theta": float(x[2]),
+            "cov": [float(v) for v in np.diag(P)],
+            "sent": int(comm["messages"]),
+            "received": self.link.stats.total().delivered_msgs,
+            "exchanges": int(comm["exchanges"]),
+            "timeouts": int(comm["timeouts"]),
+            "fused": {k: v.get("fused", 0) for k, v in fused.items()},
+            "robot_observations": self.counts["robot_observations"],
+        }
+
+    def stop_motors(self) -> None:
+        md49 = self.node.md49
+        if md49 is not None:
+            md49.set_speeds(md49_protocol.speed_units(0.0), md49_protocol.speed_units(0.0))
+
+    def close(self) -> None:
+        try:
+            self.stop_motors()
+        except (OSError, DclHilError):
+            pass  # the port is already gone; nothing more to stop
+        finally:
+            self._stack.close()
+
+    def __enter__(self) -> NodeRuntime:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def status_line(est: dict) -> str:
+    sd = [math.sqrt(max(v, 0.0)) for v in est["cov"]]
+    return (
+        f"robot{est['robot']} t={est['t']:7.2f} s  x={est['x']:6.3f} y={est['y']:6.3f} "
+        f"θ={est['theta']:+6.3f}  σ=({sd[0]:.3f},{sd[1]:.3f},{sd[2]:.3f})  "
+        f"msgs tx {est['sent']} rx {est['received']}  exchanges {est['exchanges']}  "
+        f"fused {est['fused']}"
+    )
+
+
+@contextmanager
+def _stop_on_signals(stop: Callable[[], None]):
+    """SIGINT/SIGTERM end the loop cleanly (previous handlers restored afterwards)."""
+    old = {s: signal.signal(s, lambda *_: stop()) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
+
+
+def run_node(
+    spec: NodeSpec,
+    *,
+    duration: float | None = None,
+    json_lines: bool = False,
+    out: TextIO = sys.stdout,
+) -> dict:
+    """Run the node until `duration` s of node time, SIGINT or SIGTERM; return the last estimate.
+
+    Prints one status line per second, or one JSON object per estimate with `json_lines`.
+    """
+    if duration is not None and not duration > 0:
+        raise ConfigError("--duration", f"{duration!r} must be > 0 s")
+    stopped = [False]
+    last: dict = {}
+    with NodeRuntime(spec) as rt, _stop_on_signals(lambda: stopped.__setitem__(0, True)):
+        period = 1.0 / HOST_RATE_HZ
+        t_end = None if duration is None else rt.clock() + duration
+        rt.start()
+        next_status = rt.clock() + 1.0
+        while not stopped[0]:
+            now = rt.clock()
+            if t_end is not None and now >= t_end:
+                break
+            for est in rt.step(now):
+                last = est
+                if json_lines:
+                    print(json.dumps(est), file=out, flush=True)
+            if not json_lines and last and now >= next_status:
+                next_status += 1.0
+                print(status_line(last), file=out, flush=True)
+            delay = period - (rt.clock() - now)
+            if delay > 0:
+                time.sleep(delay)
+    return last
