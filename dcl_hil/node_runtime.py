@@ -16,10 +16,14 @@ system-wide on Linux); across machines use synchronized clocks. CAN frames are s
 python-can with `time.time()`; they are moved onto the node clock by the offset measured at start.
 
 Initial pose [OPEN, chosen]: known, as in the paper and the runner — the scenario trial's initial
-pose at t = 0 of the node clock, with `initial_beliefs`' small covariance. On the bench the
-emulator's autopilot already drives the profile from its own start; a node whose epoch is the
-emulator's start (`epoch_from_ports_file`) takes over the same profile at the same time, but the
-motion before its first encoder reading (a baseline) is not in its odometry: start nodes promptly.
+pose at t = 0 of the node clock, with `initial_beliefs`' small covariance. The profile is taken to
+run from t = 0: on the bench the emulator's autopilot drives it from the emulator's start, and a
+node whose epoch is that start (`epoch_from_ports_file`) takes it over where it is. The motion
+before the node's first encoder reading (a baseline, no odometry) is not in its odometry, so the
+agent is predicted through that gap with the commanded (v, ω) of the profile, under the usual
+process noise (`NodeSpec.predict_gap`; without it the first interval's velocity would be
+extrapolated over the whole gap, which after a turn points the robot the wrong way). A node whose
+epoch is its own start has a gap of one encoder period.
 
 Motors: the node commands the trial's velocity profile through the MD49 (`--md49`), as a robot's
 controller would, and stops them on exit. With `--can` the encoders are read over CAN and nothing
@@ -122,6 +126,7 @@ class NodeSpec:
     method: str = "DCL-LM"
     epoch: float | None = None
     seed: int = 0
+    predict_gap: bool = True  # predict along the profile until the first encoder baseline
 
 
 class NodeRuntime:
@@ -254,6 +259,9 @@ class NodeRuntime:
 
     def _consume(self, out: NodeOutput) -> None:
         for odo in out.odometry:
+            if self.counts["odometry"] == 0 and self.spec.predict_gap:
+                for event in self._profile_inputs(odo.t - odo.dt):  # older than anything pending
+                    self.dcl.process(event)
             self.pending.append(odometry_event(self.rid, odo))
             self.counts["odometry"] += 1
             self._last_odometry = self.clock()
@@ -268,6 +276,19 @@ class NodeRuntime:
                 isinstance(e, RobotObservation) for e in events
             )
             self.pending.extend(events)
+
+    def _profile_inputs(self, until: float) -> list[OdometryInput]:
+        """The commanded profile from t = 0 to the first encoder baseline, as interval inputs
+        (one per segment end): the motion the encoders have not reported."""
+        out, end = [], 0.0
+        for seg in self.spec.scenario.trials[self.spec.trial].motion.get(self.robot.name, ()):
+            if end >= until:
+                break
+            end = min(end + seg.duration, until)
+            out.append(OdometryInput(self.rid, end, seg.v, seg.w))
+        if end < until:
+            out.append(OdometryInput(self.rid, until, 0.0, 0.0))
+        return out
 
     def _release(self, until: float) -> list[dict]:
         """Feed the agent, in stamp order, the events older than `until`."""
