@@ -1,0 +1,77 @@
+"""A node survives a link outage and recovers: two per-node DCL agents over one impaired link.
+
+Lockstep: robot 1 (landmarks, observes robot 2 every other step) and robot 2 each run their own
+DCL-LM instance, joined only by `LinkHub` endpoints on an `InMemoryLink` with a 4 s blackout.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dcl_hil.estimator.dcl import DCLLM, settle
+from dcl_hil.estimator.events import FilterConfig, RobotObservation
+from dcl_hil.estimator.models import ProcessNoise
+from dcl_hil.link import InMemoryLink, LinkConfig, LinkHub
+from tests.estimator_sim import simulate
+
+CFG = FilterConfig(
+    noise=ProcessNoise(0.02**2, 0.05**2),
+    gate=None,
+    input_mode="interval",
+    landmarks={10: (0.0, 5.0), 11: (4.0, -2.0)},
+)
+OUTAGE = (6.0, 10.0)
+DT, STEPS = 0.125, 160  # 20 s
+
+
+def _owner(ev) -> int:
+    return ev.observer if isinstance(ev, RobotObservation) else ev.robot
+
+
+def test_a_node_survives_a_link_outage_and_recovers() -> None:
+    sim = simulate(
+        np.random.default_rng(5), 2, STEPS, DT, CFG,
+        lambda k: [(1, 2)] if k % 2 == 0 else [], landmark_robots=(1,),
+    )  # fmt: skip
+    link = InMemoryLink(LinkConfig(latency_s=0.01, outages=(OUTAGE,)))
+    hub = LinkHub(link)
+    nodes = {
+        r: DCLLM({r: sim.initial[r]}, 0.0, CFG, link=hub.endpoint({r}), local={r}) for r in (1, 2)
+    }
+    fused_at, trace2_at, observed = {}, {}, {"during": 0}
+    marks = iter((OUTAGE[0], OUTAGE[1] + 1.0, sim.times[-1] + 1.0))
+    mark = next(marks)
+    for ev in sim.events:
+        while ev.t > mark:
+            fused_at[mark] = nodes[1].accounting.counts["robot"]["fused"]
+            trace2_at[mark] = float(np.trace(nodes[2].estimate(2)[1][:2, :2]))
+            mark = next(marks, np.inf)
+        observed["during"] += isinstance(ev, RobotObservation) and OUTAGE[0] <= ev.t < OUTAGE[1]
+        nodes[_owner(ev)].process(ev)
+        settle(nodes.values(), ev.t, hub.next_arrival)
+    settle(nodes.values(), sim.events[-1].t + 2.0, hub.next_arrival)
+    fused_at[mark] = nodes[1].accounting.counts["robot"]["fused"]
+    trace2_at[mark] = float(np.trace(nodes[2].estimate(2)[1][:2, :2]))
+    before, after_outage, end = sorted(fused_at)
+
+    # exchanges before the outage, none completed for observations inside it, and they resume
+    assert fused_at[before] >= 10
+    assert fused_at[after_outage] - fused_at[before] <= 1  # one may straddle the start
+    assert fused_at[end] - fused_at[after_outage] >= 20
+    # the observer's notices went out once per reply timeout (it refuses new exchanges while
+    # one is open) and were all dropped for the outage; nothing else was lost
+    counts = nodes[1].accounting.counts["robot"]
+    total = link.stats.total()
+    span = OUTAGE[1] - OUTAGE[0]
+    assert span / nodes[1].reply_timeout - 1 <= total.dropped_msgs["outage"] <= observed["during"]
+    assert sum(total.dropped_msgs.values()) == total.dropped_msgs["outage"]
+    assert total.in_flight_msgs == 0
+    assert counts["lost"] == nodes[1].comm["timeouts"] >= total.dropped_msgs["outage"] - 1
+    assert counts["lost"] + counts["busy"] >= observed["during"] - 1
+    # robot 2 (odometry only) drifts during the blackout and is pulled back after it
+    assert trace2_at[after_outage] > 2.0 * trace2_at[before]
+    assert trace2_at[end] < 0.5 * trace2_at[after_outage]
+    x2, P2 = nodes[2].estimate(2)
+    err = x2[:2] - sim.truth[2][-1][:2]
+    assert float(err @ np.linalg.solve(P2[:2, :2], err)) < 13.8  # χ²(2) at 99.9 %
+    assert np.all(np.linalg.eigvalsh(P2) > 0)
