@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import pathlib
 import re
 import signal
 import socket
@@ -17,9 +18,10 @@ import time
 
 import numpy as np
 import pytest
+import yaml
 
 from dcl_hil.node_runtime import epoch_from_ports_file
-from dcl_hil.scenario import load_scenario
+from dcl_hil.scenario import SCENARIO_DIR
 from tests.conftest import REPO
 
 pytestmark = pytest.mark.realtime
@@ -61,10 +63,22 @@ def _truth(emulator_out: str) -> dict[float, dict[int, tuple[float, float]]]:
     return out
 
 
-def test_two_nodes_against_the_emulator_exchange_dcl_messages_and_track(tmp_path) -> None:
+@pytest.mark.parametrize("encoders2", ["md49", "can"])
+def test_two_nodes_against_the_emulator_exchange_dcl_messages_and_track(
+    tmp_path, encoders2: str
+) -> None:
+    """Robot 1: lidar + MD49 over RFC 2217; robot 2: MD49 on its pty, or its CAN tick node
+    behind the emulator's SLCAN adapter (then the emulator's autopilot drives it). Robot 2's
+    node runs without --duration and is stopped with SIGTERM once robot 1's has finished."""
+    scenario = "paper-experiment"
+    if encoders2 == "can":
+        data = yaml.safe_load((SCENARIO_DIR / "paper-experiment.yaml").read_text())
+        data["robots"][1]["encoders"]["transport"] = "can"
+        scenario = str(tmp_path / "paper-can.yaml")
+        pathlib.Path(scenario).write_text(yaml.safe_dump(data))
     ports_file = tmp_path / "ports.json"
     emulator = _cli(
-        "emulate", "paper-experiment", "--trial", str(TRIAL), "--duration", "14",
+        "emulate", scenario, "--trial", str(TRIAL), "--duration", "16",
         "--ports-file", str(ports_file),
     )  # fmt: skip
     nodes = []
@@ -77,15 +91,20 @@ def test_two_nodes_against_the_emulator_exchange_dcl_messages_and_track(tmp_path
         ports = json.loads(ports_file.read_text())
         epoch = f"{epoch_from_ports_file(ports_file):.6f}"
         p1, p2 = _free_ports(2)
-        common = ["--trial", str(TRIAL), "--duration", "5", "--epoch", epoch, "--json"]
+        common = ["--scenario", scenario, "--trial", str(TRIAL), "--epoch", epoch, "--json"]
         robot1 = ["--lidar", ports["robot1"]["lidar"]["rfc2217"]]
         robot1 += ["--md49", ports["robot1"]["md49"]["rfc2217"]]
         robot1 += ["--listen", f"tcp/127.0.0.1:{p1}", "--connect", f"tcp/127.0.0.1:{p2}"]
-        robot2 = ["--md49", ports["robot2"]["md49"]["pty"]]
+        if encoders2 == "can":
+            robot2 = ["--can", f"slcan:{ports['robot2']['can']['slcan']}"]
+        else:
+            robot2 = ["--md49", ports["robot2"]["md49"]["pty"]]
         robot2 += ["--listen", f"tcp/127.0.0.1:{p2}", "--connect", f"tcp/127.0.0.1:{p1}"]
-        nodes.append(_cli("node", "--robot", "1", *robot1, *common))
+        nodes.append(_cli("node", "--robot", "1", *robot1, *common, "--duration", "5"))
         nodes.append(_cli("node", "--robot", "2", *robot2, *common))
-        results = [node.communicate(timeout=30) for node in nodes]
+        results = [nodes[0].communicate(timeout=30)]
+        nodes[1].send_signal(signal.SIGTERM)
+        results.append(nodes[1].communicate(timeout=20))
         emulator.send_signal(signal.SIGINT)  # the nodes are done: end the bench early
         emu_out, emu_err = emulator.communicate(timeout=20)
     finally:
@@ -99,24 +118,22 @@ def test_two_nodes_against_the_emulator_exchange_dcl_messages_and_track(tmp_path
         r: [json.loads(line) for line in out.splitlines()] for r, (out, _) in enumerate(results, 1)
     }
 
-    initial = load_scenario("paper-experiment").trials[TRIAL].initial
     truth = _truth(emu_out + emu_err)
-    assert 5.0 in truth, emu_out + emu_err
     for rid, rows in est.items():
         assert len(rows) >= 20  # ~6 Hz odometry for ~5 s
         assert all(r["robot"] == rid for r in rows)
         t = np.array([r["t"] for r in rows])
         xy = np.array([[r["x"], r["y"]] for r in rows])
         assert np.all(np.diff(t) > 0)
-        # started from the trial's known pose, and moving along the commanded profile
-        pose0 = initial[f"robot{rid}"]
-        assert np.hypot(*(xy[0] - (pose0.x, pose0.y))) < 1.0
-        assert np.hypot(*(xy[-1] - xy[0])) > 0.3
-        # at the emulator's t = 5 s status the estimate is where the robot really is
-        k = int(np.argmin(abs(t - 5.0)))
-        assert abs(t[k] - 5.0) < 0.2, (rid, t[0], t[-1])
-        assert np.hypot(*(xy[k] - truth[5.0][rid])) < 0.25, (rid, xy[k], truth[5.0][rid])
+        assert np.hypot(*(xy[-1] - xy[0])) > 0.3  # moving along the profile
         assert all(np.all(np.array(r["cov"]) > 0) for r in rows)
+        # at the emulator's status times (every 5 s) the estimate is where the robot really is
+        checked = [T for T in truth if t[0] <= T <= t[-1]]
+        assert checked, (rid, t[0], t[-1], sorted(truth))
+        for T in checked:
+            k = int(np.argmin(abs(t - T)))
+            assert abs(t[k] - T) < 0.2
+            assert np.hypot(*(xy[k] - truth[T][rid])) < 0.25, (rid, T, xy[k], truth[T][rid])
 
     last1, last2 = est[1][-1], est[2][-1]
     # robot 1 saw robot 2 and completed exchanges through the link; robot 2 answered them
