@@ -12,7 +12,8 @@ Clock. Every time in the node — driver stamps, events, the DCL agent, the link
 is `NodeClock`: `time.monotonic()` minus an epoch (default: the node's start). DCL messages carry
 the observation time, which the partner reads on its own clock, so the nodes of a team must share
 the epoch: on one host pass the same CLOCK_MONOTONIC value to every node (`--epoch`; monotonic is
-system-wide on Linux); across machines use synchronized clocks. CAN frames are stamped by
+system-wide on Linux); across machines use `--clock realtime` (the system clock, synchronized by
+NTP/PTP) and a common epoch in Unix time. CAN frames are stamped by
 python-can with `time.time()`; they are moved onto the node clock by the offset measured at start.
 
 Initial pose [OPEN, chosen]: known, as in the paper and the runner — the scenario trial's initial
@@ -75,14 +76,21 @@ LIDAR_SILENCE_S = 3.0  # no lidar byte for this long after start: the device is 
 ENCODER_SILENCE_S = 2.0  # no encoder sample for this long: the board or bus is dead
 
 
-class NodeClock:
-    """Seconds since `epoch` on CLOCK_MONOTONIC (default epoch: now)."""
+CLOCKS: dict[str, Callable[[], float]] = {"monotonic": time.monotonic, "realtime": time.time}
 
-    def __init__(self, epoch: float | None = None) -> None:
-        self.epoch = time.monotonic() if epoch is None else float(epoch)
+
+class NodeClock:
+    """Seconds since `epoch` on `source` ("monotonic": CLOCK_MONOTONIC, one host; "realtime":
+    the system clock, for a team on several machines with NTP/PTP-synchronized clocks)."""
+
+    def __init__(self, epoch: float | None = None, source: str = "monotonic") -> None:
+        if source not in CLOCKS:
+            raise ConfigError("--clock", f"{source!r}; choose from {sorted(CLOCKS)}")
+        self._now = CLOCKS[source]
+        self.epoch = self._now() if epoch is None else float(epoch)
 
     def __call__(self) -> float:
-        return time.monotonic() - self.epoch
+        return self._now() - self.epoch
 
 
 def epoch_from_ports_file(path: str | os.PathLike[str]) -> float:
@@ -125,6 +133,7 @@ class NodeSpec:
     impairment: str | None = None  # a link preset layered on the received messages
     method: str = "DCL-LM"
     epoch: float | None = None
+    clock: str = "monotonic"  # the epoch's time base (`NodeClock`)
     seed: int = 0
     predict_gap: bool = True  # predict along the profile until the first encoder baseline
 
@@ -153,7 +162,7 @@ class NodeRuntime:
             link_config(spec.impairment)
         can_spec = parse_can_spec(spec.can) if spec.can is not None else None
         self.rid, self.robot = spec.robot, robot
-        self.clock = NodeClock(spec.epoch)
+        self.clock = NodeClock(spec.epoch, spec.clock)
         listen, connect = loopback_endpoints(spec.robot, sorted(names), spec.base_port)
         listen = list(spec.listen) if spec.listen is not None else listen
         connect = list(spec.connect) if spec.connect is not None else connect

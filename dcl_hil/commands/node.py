@@ -52,8 +52,14 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         "--epoch",
         type=float,
         default=None,
-        help="team time origin, CLOCK_MONOTONIC seconds (default: this node's start); "
+        help="team time origin in --clock seconds (default: this node's start); "
         "nodes exchanging DCL messages must share it",
+    )
+    p.add_argument(
+        "--clock",
+        default="monotonic",
+        choices=("monotonic", "realtime"),
+        help="time base: monotonic (one host, default) or realtime (synchronized machines)",
     )
     p.add_argument("--json", action="store_true", help="one JSON object per estimate on stdout")
     p.set_defaults(func=run)
@@ -74,6 +80,7 @@ def run(args: argparse.Namespace) -> int:
         impairment=args.link_impairment,
         method=args.method,
         epoch=args.epoch,
+        clock=args.clock,
     )
     run_node(spec, duration=args.duration, json_lines=args.json)
     return 0
