@@ -340,12 +340,17 @@ class NodeRuntime:
             "theta": float(x[2]),
             "cov": [float(v) for v in np.diag(P)],
             "sent": int(comm["messages"]),
-            "received": self.link.stats.total().delivered_msgs,
+            "received": self._received(),
             "exchanges": int(comm["exchanges"]),
             "timeouts": int(comm["timeouts"]),
             "fused": {k: v.get("fused", 0) for k, v in fused.items()},
             "robot_observations": self.counts["robot_observations"],
         }
+
+    def _received(self) -> int:
+        """Messages handed to the agent (after the impairment model, when one is layered)."""
+        model = self.link.impairment
+        return (model.stats if model is not None else self.link.stats).total().delivered_msgs
 
     def stop_motors(self) -> None:
         md49 = self.node.md49

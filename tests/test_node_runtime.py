@@ -1,17 +1,19 @@
-"""A node survives a link outage and recovers: two per-node DCL agents over one impaired link.
-
-Lockstep: robot 1 (landmarks, observes robot 2 every other step) and robot 2 each run their own
-DCL-LM instance, joined only by `LinkHub` endpoints on an `InMemoryLink` with a 4 s blackout.
-"""
+"""The node outside real time: link outage and recovery (lockstep), clock, late-join prediction."""
 
 from __future__ import annotations
 
-import numpy as np
+import socket
 
+import numpy as np
+import pytest
+
+from dcl_hil.errors import ConfigError
 from dcl_hil.estimator.dcl import DCLLM, settle
 from dcl_hil.estimator.events import FilterConfig, RobotObservation
 from dcl_hil.estimator.models import ProcessNoise
 from dcl_hil.link import InMemoryLink, LinkConfig, LinkHub
+from dcl_hil.node_runtime import NodeClock, NodeRuntime, NodeSpec
+from dcl_hil.scenario import load_scenario
 from tests.estimator_sim import simulate
 
 CFG = FilterConfig(
@@ -29,6 +31,8 @@ def _owner(ev) -> int:
 
 
 def test_a_node_survives_a_link_outage_and_recovers() -> None:
+    """Robot 1 (landmarks, observes robot 2 every other step) and robot 2 each run their own
+    DCL-LM, joined only by `LinkHub` endpoints on an `InMemoryLink` with a 4 s blackout."""
     sim = simulate(
         np.random.default_rng(5), 2, STEPS, DT, CFG,
         lambda k: [(1, 2)] if k % 2 == 0 else [], landmark_robots=(1,),
@@ -75,3 +79,52 @@ def test_a_node_survives_a_link_outage_and_recovers() -> None:
     err = x2[:2] - sim.truth[2][-1][:2]
     assert float(err @ np.linalg.solve(P2[:2, :2], err)) < 13.8  # χ²(2) at 99.9 %
     assert np.all(np.linalg.eigvalsh(P2) > 0)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_a_late_node_is_predicted_along_the_commanded_profile_to_its_first_baseline() -> None:
+    scenario = load_scenario("paper-experiment")
+    spec = NodeSpec(
+        scenario, robot=2, trial=3, md49="loop://", listen=[f"tcp/127.0.0.1:{_free_port()}"]
+    )
+    with NodeRuntime(spec) as rt:
+        segments = scenario.trials[3].motion["robot2"]
+        until = segments[0].duration + 0.4  # inside the second segment
+        inputs = rt._profile_inputs(until)
+        assert [e.t for e in inputs] == pytest.approx([segments[0].duration, until])
+        assert [(e.v, e.w) for e in inputs] == [(s.v, s.w) for s in segments[:2]]
+        for event in inputs:
+            rt.dcl.process(event)
+        x, P = rt.dcl.estimate(2)
+    # the unicycle along the profile from the known initial pose
+    pose = scenario.trials[3].initial["robot2"]
+    th, px, py = pose.theta, pose.x, pose.y
+    for dt, seg in ((segments[0].duration, segments[0]), (0.4, segments[1])):
+        for _ in range(1000):
+            px += seg.v * np.cos(th) * dt / 1000
+            py += seg.v * np.sin(th) * dt / 1000
+            th += seg.w * dt / 1000
+    np.testing.assert_allclose(x, [px, py, th], atol=0.01)  # one model step per segment
+    assert P[0, 0] > 0.01**2  # the prediction grew the prior
+    # past the profile's end the robot stands still
+    total = sum(s.duration for s in segments)
+    assert rt._profile_inputs(total + 1.0)[-1].v == 0.0
+
+
+def test_node_clock_and_config_errors() -> None:
+    clock = NodeClock(epoch=0.0)
+    assert clock() > 0 and NodeClock()() < 1.0
+    with pytest.raises(ConfigError, match="--clock"):
+        NodeClock(source="gps")
+    scenario = load_scenario("paper-experiment")
+    with pytest.raises(ConfigError, match="--method"):
+        NodeRuntime(NodeSpec(scenario, robot=1, md49="loop://", method="CCL"))
+    with pytest.raises(ConfigError, match="--md49/--can"):
+        NodeRuntime(NodeSpec(scenario, robot=1))
+    with pytest.raises(ConfigError, match=r"link\.preset"):
+        NodeRuntime(NodeSpec(scenario, robot=1, md49="loop://", impairment="carrier-pigeon"))
