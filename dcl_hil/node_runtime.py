@@ -47,10 +47,11 @@ from typing import Any, TextIO
 import numpy as np
 
 from dcl_hil.drivers.encoder import md49_protocol
+from dcl_hil.drivers.encoder.can import CanWheelEncoder
 from dcl_hil.drivers.encoder.emg49 import Emg49Geometry
-from dcl_hil.drivers.encoder.errors import EncoderDisconnected, EncoderTimeout
+from dcl_hil.drivers.encoder.errors import EncoderTimeout
 from dcl_hil.drivers.encoder.md49 import MD49
-from dcl_hil.drivers.encoder.reader import parse_can_spec
+from dcl_hil.drivers.encoder.reader import open_can_bus, parse_can_spec
 from dcl_hil.drivers.rplidar.driver import RPLidar
 from dcl_hil.drivers.rplidar.errors import DeviceTimeout
 from dcl_hil.errors import ConfigError, DclHilError
@@ -160,7 +161,8 @@ class NodeRuntime:
             raise ConfigError("--lidar", f"{robot.name} carries no lidar in {scenario.name}")
         if spec.impairment is not None:
             link_config(spec.impairment)
-        can_spec = parse_can_spec(spec.can) if spec.can is not None else None
+        if spec.can is not None:
+            parse_can_spec(spec.can)
         self.rid, self.robot = spec.robot, robot
         self.clock = NodeClock(spec.epoch, spec.clock)
         listen, connect = loopback_endpoints(spec.robot, sorted(names), spec.base_port)
@@ -169,14 +171,14 @@ class NodeRuntime:
         self.endpoints = {"listen": listen, "connect": connect}
         self._stack = ExitStack()
         try:
-            self._open(scenario, ids, can_spec)
+            self._open(scenario, ids)
         except BaseException:
             self._stack.close()
             raise
         self.pending: list[Event] = []
         self.counts = {"odometry": 0, "scans": 0, "robot_observations": 0}
 
-    def _open(self, scenario: Scenario, ids: dict[str, int], can_spec) -> None:
+    def _open(self, scenario: Scenario, ids: dict[str, int]) -> None:
         spec, robot = self.spec, self.robot
         try:
             self.link = ZenohLink(
@@ -206,7 +208,7 @@ class NodeRuntime:
             md49 = MD49(spec.md49, baudrate=robot.encoders.md49_baudrate, clock=self.clock)
             self._stack.callback(md49.close)
         else:
-            can = self._open_can(*can_spec)
+            can = self._open_can()
         self.observer = None
         if spec.lidar is not None:
             lidar = RPLidar(spec.lidar, baudrate=robot.lidar.baudrate, clock=self.clock)
@@ -234,20 +236,8 @@ class NodeRuntime:
             poll_period=1.0 / robot.encoders.rate_hz,
         )
 
-    def _open_can(self, interface: str, channel: str) -> _CanOnNodeClock:
-        import can as python_can
-
-        from dcl_hil.drivers.encoder.can import CanWheelEncoder
-
-        kwargs: dict[str, Any] = {"interface": interface, "channel": channel}
-        if interface == "slcan":
-            kwargs |= {"bitrate": self.robot.encoders.can_bitrate, "sleep_after_open": 0}
-        try:
-            bus = python_can.Bus(**kwargs)
-        except (python_can.CanError, OSError, ValueError, ImportError) as exc:
-            raise EncoderDisconnected(
-                f"CAN {interface}:{channel}: cannot open the bus: {exc}"
-            ) from exc
+    def _open_can(self) -> _CanOnNodeClock:
+        bus = open_can_bus(self.spec.can, self.robot.encoders.can_bitrate)
         self._stack.callback(bus.shutdown)
         return _CanOnNodeClock(CanWheelEncoder(bus), self.clock)
 

@@ -43,6 +43,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         f"(default tcp/127.0.0.1:{DEFAULT_BASE_PORT}+J for every robot J < ID)",
     )  # fmt: skip
     p.add_argument(
+        "--base-port",
+        type=int,
+        default=DEFAULT_BASE_PORT,
+        help=f"default endpoints use BASE+robot id (default {DEFAULT_BASE_PORT})",
+    )
+    p.add_argument(
         "--link-impairment", choices=sorted(PRESETS), help="WiFi model applied to received messages"
     )
     p.add_argument(
@@ -77,6 +83,7 @@ def run(args: argparse.Namespace) -> int:
         can=args.can,
         listen=args.listen,
         connect=args.connect,
+        base_port=args.base_port,
         impairment=args.link_impairment,
         method=args.method,
         epoch=args.epoch,

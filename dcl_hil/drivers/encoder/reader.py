@@ -51,16 +51,20 @@ def open_samples(
         with driver:
             yield driver.samples(count)
         return
-    interface, channel = parse_can_spec(can_spec)  # type: ignore[arg-type]
+    with open_can_bus(can_spec, bitrate) as bus:  # type: ignore[arg-type]
+        yield CanWheelEncoder(bus).samples(count)
+
+
+def open_can_bus(can_spec: str, bitrate: int = 500_000) -> can.BusABC:
+    """The python-can bus named by 'INTERFACE:CHANNEL' (slcan at `bitrate`, no open delay)."""
+    interface, channel = parse_can_spec(can_spec)
     kwargs: dict[str, object] = {"interface": interface, "channel": channel}
     if interface == "slcan":
         kwargs |= {"bitrate": bitrate, "sleep_after_open": 0}
     try:
-        bus = can.Bus(**kwargs)
+        return can.Bus(**kwargs)
     except (can.CanError, OSError, ValueError, ImportError) as exc:
         raise EncoderDisconnected(f"CAN {interface}:{channel}: cannot open the bus: {exc}") from exc
-    with bus:
-        yield CanWheelEncoder(bus).samples(count)
 
 
 def with_odometry(
