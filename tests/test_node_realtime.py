@@ -1,0 +1,163 @@
+"""`dcl-hil node` in real time: two robots' nodes against `dcl-hil emulate`, DCL over Zenoh.
+
+Trial 3 of the paper experiment is used because robot 2 is in robot 1's view from about 1 s on
+(lockstep runner: 74 robot observations in the first 10 s), so exchanges happen within seconds.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import re
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import yaml
+
+from dcl_hil.node_runtime import epoch_from_ports_file
+from dcl_hil.scenario import SCENARIO_DIR
+from tests.conftest import REPO
+
+pytestmark = pytest.mark.realtime
+
+TRIAL = 3
+_XY = r"\(\s*([-\d.]+),\s*([-\d.]+),[^)]*\)"
+STATUS = re.compile(rf"t=\s*([\d.]+) s \| robot1 {_XY}.*?\| robot2 {_XY}")
+
+
+def _free_ports(n: int) -> list[int]:
+    socks = [socket.socket() for _ in range(n)]
+    for s in socks:
+        s.bind(("127.0.0.1", 0))
+    ports = [s.getsockname()[1] for s in socks]
+    for s in socks:
+        s.close()
+    return ports
+
+
+def _cli(*args: str, **kwargs) -> subprocess.Popen:
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    return subprocess.Popen(
+        [sys.executable, "-m", "dcl_hil", *args],
+        cwd=REPO,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        **kwargs,
+    )
+
+
+def _truth(emulator_out: str) -> dict[float, dict[int, tuple[float, float]]]:
+    """Ground truth positions from the emulator's status lines (printed every 5 s)."""
+    out = {}
+    for m in STATUS.finditer(emulator_out):
+        t, x1, y1, x2, y2 = map(float, m.groups())
+        out[t] = {1: (x1, y1), 2: (x2, y2)}
+    return out
+
+
+@pytest.mark.parametrize("encoders2", ["md49", "can"])
+def test_two_nodes_against_the_emulator_exchange_dcl_messages_and_track(
+    tmp_path, encoders2: str
+) -> None:
+    """Robot 1: lidar + MD49 over RFC 2217; robot 2: MD49 on its pty, or its CAN tick node
+    behind the emulator's SLCAN adapter (then the emulator's autopilot drives it). Robot 2's
+    node runs without --duration and is stopped with SIGTERM once robot 1's has finished."""
+    scenario = "paper-experiment"
+    if encoders2 == "can":
+        data = yaml.safe_load((SCENARIO_DIR / "paper-experiment.yaml").read_text())
+        data["robots"][1]["encoders"]["transport"] = "can"
+        scenario = str(tmp_path / "paper-can.yaml")
+        pathlib.Path(scenario).write_text(yaml.safe_dump(data))
+    ports_file = tmp_path / "ports.json"
+    emulator = _cli(
+        "emulate", scenario, "--trial", str(TRIAL), "--duration", "16",
+        "--ports-file", str(ports_file),
+    )  # fmt: skip
+    nodes = []
+    try:
+        deadline = time.monotonic() + 20
+        while not ports_file.exists():
+            assert emulator.poll() is None, emulator.communicate()[1]
+            assert time.monotonic() < deadline, "the emulator wrote no ports file"
+            time.sleep(0.02)
+        ports = json.loads(ports_file.read_text())
+        epoch = f"{epoch_from_ports_file(ports_file):.6f}"
+        p1, p2 = _free_ports(2)
+        common = ["--scenario", scenario, "--trial", str(TRIAL), "--epoch", epoch, "--json"]
+        robot1 = ["--lidar", ports["robot1"]["lidar"]["rfc2217"]]
+        robot1 += ["--md49", ports["robot1"]["md49"]["rfc2217"]]
+        robot1 += ["--listen", f"tcp/127.0.0.1:{p1}", "--connect", f"tcp/127.0.0.1:{p2}"]
+        if encoders2 == "can":
+            robot2 = ["--can", f"slcan:{ports['robot2']['can']['slcan']}"]
+        else:
+            robot2 = ["--md49", ports["robot2"]["md49"]["pty"]]
+        robot2 += ["--listen", f"tcp/127.0.0.1:{p2}", "--connect", f"tcp/127.0.0.1:{p1}"]
+        nodes.append(_cli("node", "--robot", "1", *robot1, *common, "--duration", "5"))
+        nodes.append(_cli("node", "--robot", "2", *robot2, *common))
+        results = [nodes[0].communicate(timeout=30)]
+        nodes[1].send_signal(signal.SIGTERM)
+        results.append(nodes[1].communicate(timeout=20))
+        emulator.send_signal(signal.SIGINT)  # the nodes are done: end the bench early
+        emu_out, emu_err = emulator.communicate(timeout=20)
+    finally:
+        for proc in [*nodes, emulator]:
+            if proc.poll() is None:
+                proc.kill()
+                proc.communicate()
+    for node, (_, err) in zip(nodes, results, strict=True):
+        assert node.returncode == 0, err
+    est = {
+        r: [json.loads(line) for line in out.splitlines()] for r, (out, _) in enumerate(results, 1)
+    }
+
+    truth = _truth(emu_out + emu_err)
+    for rid, rows in est.items():
+        assert len(rows) >= 20  # ~6 Hz odometry for ~5 s
+        assert all(r["robot"] == rid for r in rows)
+        t = np.array([r["t"] for r in rows])
+        xy = np.array([[r["x"], r["y"]] for r in rows])
+        assert np.all(np.diff(t) > 0)
+        assert np.hypot(*(xy[-1] - xy[0])) > 0.3  # moving along the profile
+        assert all(np.all(np.array(r["cov"]) > 0) for r in rows)
+        # at the emulator's status times (every 5 s) the estimate is where the robot really is
+        checked = [T for T in truth if t[0] <= T <= t[-1]]
+        assert checked, (rid, t[0], t[-1], sorted(truth))
+        for T in checked:
+            k = int(np.argmin(abs(t - T)))
+            assert abs(t[k] - T) < 0.2
+            assert np.hypot(*(xy[k] - truth[T][rid])) < 0.25, (rid, T, xy[k], truth[T][rid])
+
+    last1, last2 = est[1][-1], est[2][-1]
+    # robot 1 saw robot 2 and completed exchanges through the link; robot 2 answered them
+    assert last1["robot_observations"] >= 1
+    assert last1["exchanges"] >= 1 and last1["fused"].get("robot", 0) >= 1
+    assert last1["received"] >= 1 and last2["received"] >= 1 and last2["sent"] >= 1
+    assert last2["received"] >= last1["exchanges"]  # a notice and a reply per exchange
+    assert last1["fused"].get("landmark", 0) >= 1
+
+
+def test_bad_arguments_exit_2_and_dead_devices_exit_1(tmp_path) -> None:
+    two = _cli("node", "--robot", "1", "--md49", "loop://", "--can", "virtual:x")
+    assert two.wait(20) == 2
+    unknown = _cli("node", "--robot", "7", "--md49", "loop://")
+    _, err = unknown.communicate(timeout=20)
+    assert unknown.returncode == 2 and "--robot" in err and "Traceback" not in err
+    no_lidar = _cli("node", "--robot", "2", "--lidar", "loop://", "--md49", "loop://")
+    _, err = no_lidar.communicate(timeout=20)
+    assert no_lidar.returncode == 2 and "--lidar" in err
+    (port,) = _free_ports(1)
+    dead = _cli(
+        "node", "--robot", "1", "--md49", str(tmp_path / "no-such-tty"),
+        "--listen", f"tcp/127.0.0.1:{port}",
+    )  # fmt: skip
+    _, err = dead.communicate(timeout=20)
+    assert dead.returncode == 1 and "MD49" in err and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1
