@@ -46,7 +46,7 @@ from __future__ import annotations
 import math
 import struct
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -117,10 +117,13 @@ class _Scan:
     t_start: float
     next_k: int = 0  # index of the next sample to measure (time t_start + k · period)
     fresh: bool = True  # next capsule carries S = 1
-    pending: np.ndarray | None = None  # measured samples not yet sent (capsule modes)
+    # measured samples not yet sent (capsule modes): blocks of rows (t, raw°, mm, offset°),
+    # joined only once a capsule is complete (one call per transmit would copy them again)
+    pending: list[np.ndarray] = field(default_factory=list)
+    n_pending: int = 0
 
 
-# columns of _Scan.pending (capsule modes)
+# columns of the rows in _Scan.pending (capsule modes)
 _T, _RAW, _DIST, _OFF = range(4)
 
 
@@ -215,6 +218,8 @@ class RplidarA2:
 
     def transmit(self, t: float) -> list[tuple[float, bytes]]:
         self._generate(t)
+        if not self._out:
+            return []
         # replies of the accessory board can be queued between records: hand out in time order
         due = sorted((c for c in self._out if c[0] <= t), key=lambda c: c[0])
         if not due:
@@ -282,9 +287,13 @@ class RplidarA2:
     def phase(self, t: np.ndarray) -> np.ndarray:
         """Unwrapped rotor phase [revolutions] at times `t` (clockwise, raw encoder zero)."""
         t = np.asarray(t, float)
+        return self._phase(t, float(t.min()) if t.size else 0.0)
+
+    def _phase(self, t: np.ndarray, t_min: float) -> np.ndarray:
+        """`phase(t)` given the earliest of the times (the sampler knows it)."""
         tau, w_t = self.spin_up_tau, self._target
         lag = (self._w0 - w_t) * tau  # phase the spin-up lags (or leads) the steady motor by
-        if t.size and t.min() - self._t0 > 40 * tau:  # settled: exp(-40) is below 1e-17
+        if t.size and t_min - self._t0 > 40 * tau:  # settled: exp(-40) is below 1e-17
             return (self._phi0 + lag) + w_t * (t - self._t0)
         dt = np.maximum(t - self._t0, 0.0)
         return self._phi0 + w_t * dt + lag * (1.0 - np.exp(-dt / tau))
@@ -400,13 +409,14 @@ class RplidarA2:
             if t_ok < math.inf:
                 k_ok = min(k_ok, math.ceil((t_ok - sc.t_start) / period - 1e-9))
             if k_ok > sc.next_k:  # samples due while the rotation was unstable are lost
-                sc.next_k, sc.pending, sc.fresh = k_ok, None, True
+                sc.next_k, sc.fresh = k_ok, True
+                sc.pending, sc.n_pending = [], 0
                 if k_ok > k_last:
                     return
         standard = sc.mode.answer_type == AnswerType.MEASUREMENT
         first = sc.next_k - 1 if standard else sc.next_k  # standard: one more for the S flag
         t_all = sc.t_start + period * np.arange(first, k_last + 1)
-        ph = self.phase(t_all)
+        ph = self._phase(t_all, sc.t_start + period * first)  # t_all[0], as numpy computes it
         sc.next_k = k_last + 1
         if standard:
             turns = np.floor(ph)
@@ -422,18 +432,20 @@ class RplidarA2:
             return
         raw_deg = (ph % 1.0) * 360.0
         d_mm, _, _, off = self._measure(t_all, raw_deg, np.floor(ph), sc.mode.answer_type)
-        rows = np.stack([t_all, raw_deg, d_mm, off], axis=1)
-        sc.pending = rows if sc.pending is None else np.concatenate([sc.pending, rows])
+        rows = np.empty((len(t_all), 4))
+        rows[:, _T], rows[:, _RAW], rows[:, _DIST], rows[:, _OFF] = t_all, raw_deg, d_mm, off
+        sc.pending.append(rows)
+        sc.n_pending += len(rows)
 
     def _assemble(self, sc: _Scan) -> None:
         """Turn complete capsules of the pending samples into records."""
-        p = sc.pending
         atype = sc.mode.answer_type
         per = 32 if atype == AnswerType.CAPSULED else 96
         look = 1 if atype == AnswerType.ULTRA_CAPSULED else 0  # ultra: next capsule's major
-        m = 0 if p is None else (len(p) - look) // per
+        m = (sc.n_pending - look) // per
         if m <= 0:
             return
+        p = sc.pending[0] if len(sc.pending) == 1 else np.concatenate(sc.pending)
         body = p[: m * per]
         start_q6 = np.round(body[::per, _RAW] * 64)
         flags = np.zeros(m, np.int64)
@@ -452,7 +464,8 @@ class RplidarA2:
         ready = (ready + self.record_delay).tolist()
         self._out.extend((ready[i], data[i * size : (i + 1) * size], True) for i in range(m))
         self.records_sent += m
-        sc.pending = p[m * per :] if len(p) > m * per else None
+        sc.pending = [p[m * per :]] if len(p) > m * per else []
+        sc.n_pending = len(p) - m * per
 
     def _measure(
         self, t_k: np.ndarray, raw_deg: np.ndarray, turns: np.ndarray, atype: int

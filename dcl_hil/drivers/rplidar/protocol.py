@@ -434,12 +434,22 @@ def vbs_decode(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return _VBS_DIST[v], _VBS_LVL[v]
 
 
-def vbs_encode(d_mm: np.ndarray) -> np.ndarray:
-    """Distance mm -> 12-bit VBS value, flooring to the level's resolution ([OPEN] §5.3)."""
-    d = np.asarray(d_mm, np.int64)
+def _vbs_encode_formula(d: np.ndarray) -> np.ndarray:
     idx = np.argmax(d[..., None] >= _VBS_TARGET, axis=-1)
     v = _VBS_SCALED[idx] + ((d - _VBS_TARGET[idx]) >> _VBS_LEVEL[idx])
     return np.minimum(v, 4095)
+
+
+# every distance from 28656 mm on encodes to 4095, so this table covers all d >= 0
+_VBS_ENC = _vbs_encode_formula(np.arange(28657, dtype=np.int64))
+
+
+def vbs_encode(d_mm: np.ndarray) -> np.ndarray:
+    """Distance mm -> 12-bit VBS value, flooring to the level's resolution ([OPEN] §5.3)."""
+    d = np.asarray(d_mm, np.int64)
+    if d.size and d.min() < 0:
+        return _vbs_encode_formula(d)
+    return _VBS_ENC[np.minimum(d, len(_VBS_ENC) - 1)]
 
 
 _OFF_NEAR_Q16 = int(7.5 * 3.1415926535 * 65536 / 180)  # 8578
