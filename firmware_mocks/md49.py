@@ -95,6 +95,8 @@ class MD49Board:
         self._timed_out = False
         self._outbox: list[tuple[float, bytes]] = []
         self.timeouts = 0
+        self._targets_key: tuple | None = None
+        self._targets_value = (0, 0)
         self.speed_commands = 0
 
     # -- SerialDevice ---------------------------------------------------------------------------
@@ -207,7 +209,20 @@ class MD49Board:
 
     # -- motor model ----------------------------------------------------------------------------
     def targets(self) -> tuple[int, int]:
-        """Motor output targets (signed units, −128..127) from the registers, mode and faults."""
+        """Motor output targets (signed units, −128..127) from the registers, mode and faults.
+
+        Asked on every physics step (through `wheel_speed_targets`), so the last answer is kept
+        with the register values it came from.
+        """
+        key = (
+            self._volt_error, self._timed_out, self.speed1, self.speed2, self.mode,
+            self.turn_sign, self._latched_errors,
+        )  # fmt: skip
+        if key != self._targets_key:
+            self._targets_key, self._targets_value = key, self._targets()
+        return self._targets_value
+
+    def _targets(self) -> tuple[int, int]:
         if self._volt_error or self._timed_out:
             return 0, 0
         s1 = p.signed_speed(self.speed1, self.mode)
@@ -235,8 +250,10 @@ class MD49Board:
         return rpm * RPM_TO_RAD_S * self.output[k] / 127.0
 
     def _settled(self) -> bool:
-        return tuple(self.output) == self.targets() and all(
-            abs(self._omega[k] - self._omega_target(k)) < 1e-9 for k in (0, 1)
+        return (
+            tuple(self.output) == self.targets()
+            and abs(self._omega[0] - self._omega_target(0)) < 1e-9
+            and abs(self._omega[1] - self._omega_target(1)) < 1e-9
         )
 
     def _expiry(self) -> float:
