@@ -29,8 +29,9 @@ raw angle two revolutions earlier (1° bins; 7° before that). This is exact for
 where the device sends the compensated angle, and for legacy capsules, where the dθ sent is the
 offset used. For ultra capsules, where the host computes the offset, it is within
 off(d) − off(d two revolutions ago): nil in a static scene. Because of the two-revolution lag,
-the output (bytes and times) does not depend on how often `transmit` is called, provided it is
-called at least once per revolution.
+the mock's output (bytes and times) does not depend on how often `transmit` is called, provided
+it is called at least once per revolution and the source's answers do not depend on how the
+samples are batched (the bench's `LidarSource` draws its noise per call, so there they do).
 
 Faults: `set_health`, `byte_error_rate` / `byte_drop_rate` (random corruption of output bytes),
 `inject(data, t)` (stray bytes), `stall_motor(t)` / `release_motor(t)`.
