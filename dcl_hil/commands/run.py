@@ -54,7 +54,8 @@ def resolve_link(preset: str | None, scenario) -> tuple[LinkConfig, str]:
 
 
 def main(args: argparse.Namespace) -> int:
-    from dcl_hil.experiment.run import run_experiment, summary  # PyBullet: only when running
+    from dcl_hil.eval.report import report_text
+    from dcl_hil.experiment.run import run_experiment  # PyBullet: only when running
 
     if args.trials is not None and args.trials < 1:
         raise ConfigError("--trials", f"{args.trials!r} must be ≥ 1")
@@ -81,6 +82,6 @@ def main(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(metrics, sort_keys=True))
     else:
-        print(summary(metrics))
+        print(report_text(metrics))
         print(f"\nwrote {out}/ (metrics.json, table.md, *.png, run/run.mcap, tum/)")
     return 0

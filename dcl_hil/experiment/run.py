@@ -22,7 +22,7 @@ from dcl_hil.estimator.messages import StateBroadcast
 from dcl_hil.eval import plots
 from dcl_hil.eval.bags import RobotRecord, write_run_bag
 from dcl_hil.eval.metrics import anees_bounds, errors, method_metrics, nees
-from dcl_hil.eval.report import comm_section, report_text, write_table_md
+from dcl_hil.eval.report import comm_section, write_table_md
 from dcl_hil.eval.trajectory import Trajectory
 from dcl_hil.eval.tum import write_tum_set
 from dcl_hil.experiment.evaluate import TrialResult, evaluate
@@ -222,7 +222,3 @@ def run_experiment(
     if out is not None:
         write_outputs(out, scenario, results, metrics)
     return metrics
-
-
-def summary(metrics: dict) -> str:
-    return report_text(metrics)

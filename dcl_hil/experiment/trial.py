@@ -83,11 +83,9 @@ def front_end(scenario: Scenario, mount) -> FrontEndConfig:
         if robot.target is not None:
             classes.append(CylinderClass(ROBOT_CLASS, robot.target.diameter / 2))
             break
-    by_radius = {
-        lm.diameter / 2: cls
-        for lm, cls in zip(scenario.landmarks, landmark_classes(scenario).values(), strict=True)
-    }
-    classes += [CylinderClass(cls, r) for r, cls in sorted(by_radius.items())]
+    names = landmark_classes(scenario)
+    radii = {names[lm.id]: lm.diameter / 2 for lm in scenario.landmarks}
+    classes += [CylinderClass(name, r) for name, r in sorted(radii.items())]
     return FrontEndConfig(
         cylinders=tuple(classes),
         range_min=scenario.lidar.min_range,
@@ -110,10 +108,6 @@ class TrialRecord:
     odometry: dict[int, list] = field(default_factory=dict)
     counts: Counter = field(default_factory=Counter)
     wire_bytes: dict[str, int] = field(default_factory=dict)
-
-    @property
-    def t0(self) -> float:
-        return 0.0
 
     @property
     def duration(self) -> float:
