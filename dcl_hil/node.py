@@ -48,7 +48,11 @@ class NodeOutput:
 
 
 class RobotNode:
-    """One robot's host side. `robot` is the integer id the estimators use."""
+    """One robot's host side. `robot` is the integer id the estimators use.
+
+    The wheel counts come from the CAN tick node when `can` is given, else from the MD49's GET
+    ENCODERS polls; the MD49, when given, always takes the speed commands.
+    """
 
     def __init__(
         self,
@@ -92,6 +96,7 @@ class RobotNode:
         out = NodeOutput()
         if self.md49 is not None:
             self._drive(t)
+        if self.can is None:  # the MD49 is the encoder source unless a CAN tick node is
             ticks = self.md49.collect()
             if ticks is not None:
                 self._odometry(ticks, out)

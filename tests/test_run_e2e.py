@@ -164,3 +164,22 @@ def test_lossy_link_counts_and_bounded_dcl(trial0):
     x, _ = bad.estimates[2]
     truth = record.truth[2][:, 1:3]
     assert np.max(np.hypot(*(x[:, :2] - truth).T)) < 1.0
+
+
+def test_can_encoders_feed_the_same_pipeline():
+    """Robot 2's counts over the CAN tick node (MD49 still takes the speed commands)."""
+    import dataclasses
+
+    from dcl_hil.estimator import create
+    from dcl_hil.eval.replay import replay
+    from dcl_hil.experiment.trial import filter_config, initial_beliefs
+
+    scenario = load_scenario("paper-experiment")
+    r1, r2 = scenario.robots
+    r2 = dataclasses.replace(r2, encoders=dataclasses.replace(r2.encoders, transport="can"))
+    scenario = dataclasses.replace(scenario, robots=(r1, r2))
+    record = record_trial(scenario, 0, seed=1)
+    assert len(record.odometry[2]) >= scenario.protocol.steps - 3  # 6 Hz WHEEL_TICKS
+    dr = create("DR", initial_beliefs(scenario, 0), 0.0, filter_config(scenario))
+    x, _ = replay(dr, record.events, record.truth[2][:, 0])[2]
+    assert np.max(np.hypot(*(x[:, :2] - record.truth[2][:, 1:3]).T)) < 0.3
