@@ -31,7 +31,10 @@ SERVE_MODULES: tuple[str, ...] = ("dcl_hil.commands.serve_lidar", "dcl_hil.comma
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="dcl-hil", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="dcl-hil",
+        description="A hardware-in-the-loop bench for decentralized cooperative localization.",
+    )
     parser.add_argument("--version", action="version", version=f"dcl-hil {__version__}")
     commands = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name in COMMAND_MODULES:
