@@ -4,12 +4,15 @@ Both sides run the default scenario (`paper-experiment`, trial 0) and are timed 
 simulated seconds after a 2 s warm-up (lidar spin-up), so they cast the same rays:
 
 - `bench_rtf_physics_only`: the PyBullet world stepping at 240 Hz with both robots driven at the
-  profile's wheel speeds and robot 1's lidar rays cast per step at the Sensitivity mode's sample
-  rate (7874 samples/s, 10 Hz), through the same `LidarSource` (noise included);
+  profile's wheel speeds and robot 1's lidar rays cast at the Sensitivity mode's sample rate
+  (7874 samples/s, 10 Hz), through the same `LidarSource` (noise included), on the bench's lidar
+  schedule: every `Bench.lidar_every` steps (`LIDAR_SERVICE_HZ`, 60 Hz), all samples due since the
+  last service in one call — the batches the RPLIDAR mock hands its source on the full side;
 - `bench_rtf_full`: the `Bench` with every firmware mock producing bytes on its timed wires: the
   RPLIDAR mock streaming a Sensitivity scan (started by `RPLidar.start_scan`), both MD49 boards
   driven by the autopilot and answering GET ENCODERS at 6 Hz; the host side only drains the
-  wires (decoding is the drivers' cost, measured with the nodes in `e2e_rtf_over_physics_only`).
+  wires, at the lidar service rate (decoding is the drivers' cost, measured with the nodes in
+  `e2e_rtf_over_physics_only`).
 
 Runs alternate in pairs; the figures are medians (of the pairs' ratio for the ratio), so a noisy
 shared machine slows both sides alike.
@@ -23,7 +26,7 @@ import time
 import numpy as np
 
 from dcl_hil.drivers.rplidar.driver import RPLidar
-from dcl_hil.emulator.bench import Bench
+from dcl_hil.emulator.bench import LIDAR_SERVICE_HZ, Bench
 from dcl_hil.emulator.sources import LidarSource
 from dcl_hil.emulator.world import World
 from dcl_hil.scenario import load_scenario
@@ -42,6 +45,7 @@ def physics_only(seconds: float) -> float:
     world = World(s, trial)
     lidar = LidarSource(world, "robot1", s.lidar, np.random.default_rng(0))
     k_sample = int(WARMUP * SAMPLE_RATE)
+    every = max(1, round(1.0 / (LIDAR_SERVICE_HZ * world.dt)))  # as `Bench.lidar_every`
     started = 0.0
     while world.now < WARMUP + seconds - 1e-9:
         if not started and world.now >= WARMUP - 1e-9:
@@ -52,8 +56,8 @@ def physics_only(seconds: float) -> float:
             radius = r.wheels.diameter / 2
             world.robots[r.name].set_wheel_speeds((v - half) / radius, (v + half) / radius)
         world.step()
-        if world.now > WARMUP:
-            k_end = int(world.now * SAMPLE_RATE)  # the samples due in this step
+        if world.now > WARMUP and world.steps % every == 0:
+            k_end = int(world.now * SAMPLE_RATE)  # the samples due since the last service
             t = np.arange(k_sample, k_end) / SAMPLE_RATE
             k_sample = k_end
             lidar.ranges(t, (2 * math.pi * SCAN_HZ * t) % (2 * math.pi))
@@ -78,8 +82,9 @@ def full(seconds: float) -> float:
                 for port in boards:
                     port.write(GET_ENCODERS)
                 next_poll += 1 / 6
-            for port in (lidar, *boards):
-                received += len(port.read(1 << 16))
+            if bench.world.steps % bench.lidar_every == 0:  # drain as often as bytes move
+                for port in (lidar, *boards):
+                    received += len(port.read(1 << 16))
         elapsed = time.perf_counter() - started
         expected = 0.95 * 132 * SAMPLE_RATE / 96 * seconds  # ultra capsules at full rate
         if received < expected:

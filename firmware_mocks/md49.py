@@ -113,6 +113,11 @@ class MD49Board:
         self._outbox = self._outbox[len(ready) :]
         return ready
 
+    def next_ready(self) -> float:
+        """When the oldest queued answer is ready (inf if none): lets a transport skip idle
+        services."""
+        return self._outbox[0][0] if self._outbox else math.inf
+
     def set_dtr(self, level: bool, t: float) -> None:
         """The MD49 has no modem lines."""
 

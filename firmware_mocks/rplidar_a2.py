@@ -31,7 +31,7 @@ offset used. For ultra capsules, where the host computes the offset, it is withi
 off(d) − off(d two revolutions ago): nil in a static scene. Because of the two-revolution lag,
 the mock's output (bytes and times) does not depend on how often `transmit` is called, provided
 it is called at least once per revolution and the source's answers do not depend on how the
-samples are batched (the bench's `LidarSource` draws its noise per call, so there they do).
+samples are batched (the bench's `LidarSource` keys its noise to the sample, so they do not).
 
 Faults: `set_health`, `byte_error_rate` / `byte_drop_rate` (random corruption of output bytes),
 `inject(data, t)` (stray bytes), `stall_motor(t)` / `release_motor(t)`.

@@ -228,3 +228,51 @@ def test_rotation_matrices_match_pybullet() -> None:
     q = np.array([p.getQuaternionFromEuler(list(e)) for e in rng.uniform(-3, 3, (20, 3))])
     ref = np.array([np.reshape(p.getMatrixFromQuaternion(list(x)), (3, 3)) for x in q])
     assert np.allclose(rotation_matrices(q), ref, atol=1e-12)
+
+
+def test_lidar_noise_belongs_to_the_sample_not_to_the_call() -> None:
+    """The same samples read the same noise however they are split into `ranges` calls."""
+    s = dataclasses.replace(
+        load_scenario("bench-static"),
+        lidar=dataclasses.replace(
+            load_scenario("bench-static").lidar,
+            range_sigma=0.02, angle_sigma_deg=2.0, beam_angle_sigma_deg=1.0, dropout=0.1,
+        ),
+    )  # fmt: skip
+    n = 3 * 787 + 5  # three revolutions and a bit, several noise blocks' worth with the wraps
+    t = np.arange(n) / 7874.0
+    angles = (2 * math.pi * 10.0 * t) % (2 * math.pi)
+    cuts = np.cumsum(np.random.default_rng(3).integers(1, 400, 60))
+    cuts = cuts[cuts < n]
+    with Bench(s, devices=fake_devices) as one, Bench(s, devices=fake_devices) as many:
+        d1, q1 = one.lidar_sources["robot1"].ranges(t, angles)
+        parts = [
+            many.lidar_sources["robot1"].ranges(tk, ak)
+            for tk, ak in zip(np.split(t, cuts), np.split(angles, cuts), strict=True)
+        ]
+    assert np.array_equal(d1, np.concatenate([p[0] for p in parts]))
+    assert np.array_equal(q1, np.concatenate([p[1] for p in parts]))
+    assert 0.05 < (q1 == 0).mean() < 0.2  # the noise is there
+
+
+@pytest.mark.parametrize("rate", [240.0, 20.0])
+def test_lidar_bytes_do_not_depend_on_the_service_rate(rate: float) -> None:
+    """With the robots at rest, servicing the RPLIDAR link at any rate gives the same bytes at the
+    same wire times (the host only sees them up to one service period later)."""
+    from dcl_hil.drivers.rplidar.driver import RPLidar
+
+    def trace(hz: float) -> bytes:
+        with Bench(load_scenario("bench-static"), 0, lidar_service_hz=hz) as bench:
+            port = bench.ports["robot1"]["lidar"]
+            RPLidar(port, clock=lambda: bench.now).start_scan("Sensitivity")
+            port.timeout = 0
+            data = b""
+            while bench.now < 2.5:
+                bench.step()
+                data += port.read(1 << 16)
+            return data
+
+    data, other = trace(60.0), trace(rate)
+    n = min(len(data), len(other))
+    assert n > 15000  # ≈ 1.7 s of ultra capsules after the spin-up
+    assert data[:n] == other[:n]

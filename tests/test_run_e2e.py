@@ -123,8 +123,12 @@ def test_trial_events_come_from_the_byte_path(trial0):
 
 
 def test_robot_observations_match_ground_truth(trial0):
-    """Most robot-2 detections are within a few cm and degrees of the truth."""
-    _, record = trial0
+    """Most robot-2 detections are within the noise model of the truth: 5 cm (2.5 σ_d) and 3 σ_φ.
+
+    σ_φ is one bearing error per revolution, so a tighter bearing bound (it was 3° = 1.5 σ_φ,
+    ≤ 87 % even for a perfect front end) tests the seed's luck rather than the front end."""
+    scenario, record = trial0
+    bearing_tol = 3 * np.radians(scenario.lidar.angle_sigma_deg)
     tr1, tr2 = record.truth[1], record.truth[2]
     good = 0
     observations = [e for e in record.events if isinstance(e, RobotObservation)]
@@ -133,7 +137,7 @@ def test_robot_observations_match_ground_truth(trial0):
         dx, dy = tr2[k, 1] - tr1[k, 1], tr2[k, 2] - tr1[k, 2]
         bearing = np.arctan2(dy, dx) - tr1[k, 3]
         db = (e.bearing - bearing + np.pi) % (2 * np.pi) - np.pi
-        good += abs(e.range - np.hypot(dx, dy)) < 0.05 and abs(db) < np.radians(3)
+        good += abs(e.range - np.hypot(dx, dy)) < 0.05 and abs(db) < bearing_tol
     assert good >= 0.8 * len(observations)
 
 

@@ -101,6 +101,11 @@ class Autopilot:
     def set_dtr(self, level: bool, t: float) -> None:
         self.md49.set_dtr(level, t)
 
+    def next_ready(self) -> float:
+        """The board's `next_ready()`, or now-always (-inf) for boards that do not tell."""
+        next_ready = getattr(self.md49, "next_ready", None)
+        return -math.inf if next_ready is None else next_ready()
+
     def wheel_speed_targets(self, t: float) -> tuple[float, float]:
         return self.md49.wheel_speed_targets(t)
 

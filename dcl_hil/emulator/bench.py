@@ -14,6 +14,15 @@ physics step that is due (steps stay on the k·dt grid), the MD49 boards' speed 
 wheel motors, the autopilots send the profile's speeds where no host drives the board, and every
 device exchanges the bytes due by then over its timed wires (arrival times from the baud rate).
 
+The lidar links are serviced `lidar_service_hz` times a second (default 60: six per 10 Hz
+revolution; at least 20, once per revolution of the mock's fastest 15 Hz motor, which its offset
+model needs) and whenever host bytes reach the lidar, so the RPLIDAR mock measures a few steps of
+samples per call. Its bytes and their wire times do not depend on the rate (each record keeps its
+ready time; `LidarSource` noise is keyed by sample), but the host sees them up to one service
+period late, and the rays meet the other robot where it is at the service time (see
+`dcl_hil.emulator.sources`). The MD49 links move bytes only when the host's bytes have arrived or
+the board has an answer due (the same bytes at the same times as servicing them every step).
+
 Host hooks run once per `step()`, never from inside a blocking read, so a hook may itself block on
 a port. Everything is deterministic for a scenario, trial and seed: the same bytes on every wire.
 """
@@ -33,6 +42,8 @@ from dcl_hil.transport.wire import SimClock, WirePort
 from firmware_mocks.sim_can_bus import SimCanNetwork
 
 CAN_FRAME_BITS = 125  # an 8-byte standard frame with typical bit stuffing
+LIDAR_SERVICE_HZ = 60.0  # RPLIDAR link services per second (6 per 10 Hz revolution)
+MIN_LIDAR_SERVICE_HZ = 20.0  # at least once per revolution at the mock's 15 Hz top speed
 
 
 class Bench:
@@ -45,12 +56,18 @@ class Bench:
         seed: int | None = None,
         *,
         devices: DeviceFactory = mock_devices,
+        lidar_service_hz: float = LIDAR_SERVICE_HZ,
     ) -> None:
+        if not lidar_service_hz >= MIN_LIDAR_SERVICE_HZ:
+            raise ValueError(
+                f"lidar_service_hz must be >= {MIN_LIDAR_SERVICE_HZ:g}, got {lidar_service_hz!r}"
+            )
         self.rig = Rig(scenario, trial, seed, devices=devices)
         self.scenario, self.trial, self.seed = scenario, self.rig.trial, self.rig.seed
         self.world, self.dt = self.rig.world, self.rig.dt
         self.duration = scenario.protocol.duration
         self.clock = SimClock(step=self.dt)
+        self.lidar_every = max(1, round(1.0 / (lidar_service_hz * self.dt)))  # physics steps
         self.devices, self.autopilots = self.rig.devices, self.rig.autopilots
         self.lidar_sources, self.wheel_sources = self.rig.lidar_sources, self.rig.wheel_sources
         self.links: dict[str, dict[str, SerialLink]] = {}
@@ -61,6 +78,8 @@ class Bench:
                 links["lidar"] = SerialLink(devs.lidar, self.clock, f"{name}/lidar")
             self.links[name] = links
             self.ports[name] = {k: link.port for k, link in links.items()}
+        self._md49_links = [links["md49"] for links in self.links.values()]
+        self._lidar_links = [links["lidar"] for links in self.links.values() if "lidar" in links]
         # CAN: one segment per robot, the tick node on one bus, the host's bus in `self.can`.
         self.can: dict[str, can.BusABC] = {}
         self._can_nodes: list[tuple[TickNode, can.BusABC]] = []
@@ -111,8 +130,12 @@ class Bench:
     def _tick(self, now: float) -> None:
         self.rig.advance(now)
         self.rig.drive(now)
-        for links in self.links.values():
-            for link in links.values():
+        for link in self._md49_links:
+            if not link.idle(now):
+                link.service(now)
+        due = self.world.steps % self.lidar_every == 0
+        for link in self._lidar_links:
+            if due or link.host_bytes_arrived(now):
                 link.service(now)
         for node, bus in self._can_nodes:
             for msg in node.transmit(now):

@@ -7,9 +7,19 @@ plus N(0, σ_d). Its direction is the reported bearing plus the revolution's bea
 (N(0, σ_φ), drawn once per revolution — detected at each wrap of the device angle — so a feature
 extracted from one scan errs in bearing by σ_φ as the paper's hardware figure says, while the scan
 itself keeps its shape) plus an optional independent per-beam jitter. Returns outside
-[min_range, max_range] and random dropouts read 0 (no return). Rays of samples from earlier steps
-are cast against the current positions of the other robots: they moved at most a few millimetres
-(≤ 0.3 m/s over the few steps a capsule spans), well inside σ_d.
+[min_range, max_range] and random dropouts read 0 (no return).
+
+The noise is a function of the sample's index (its rank among the samples this source was asked
+for), not of how the samples are batched into calls: every noise kind has its own Generator,
+pre-drawn in blocks of `NOISE_BLOCK` values, and sample i takes value i of its stream; the
+revolution errors are a stream of their own, one value per wrap. So the mock may be serviced at
+any rate (at least once per revolution) and the same samples read the same noise.
+
+Approximation: the rays are cast against the other robots where they are at call time, not at
+each sample's step (PyBullet holds one state). The mock measures the samples due since its last
+call, so a ray is at most one service period old: on the bench (`lidar_service_hz`, 60 Hz) the
+other robot has moved at most 1/60 s × 0.3 m/s = 5 mm since, well inside σ_d = 2 cm. The lidar's
+own pose is exact per sample (the world keeps a pose history).
 
 `WheelSource` is a `WheelSource`: the unwrapped joint angles of the true wheels, linearly
 interpolated between physics steps, plus the scenario's random slip (wheel rotation that did not
@@ -23,12 +33,14 @@ noise setting never changes the physics sequence.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 
 from dcl_hil.emulator.world import World, rotation_matrices
 from dcl_hil.scenario import LidarSensor
 
+NOISE_BLOCK = 4096  # noise values pre-drawn at once per stream (≈ 0.5 s of Sensitivity samples)
 QUALITY_HIT = 47  # reported quality (0..63) of a valid return; 0 marks no return
 CAST_MARGIN = 0.5  # rays run this far past max_range so a return just beyond it reads as such [m]
 
@@ -50,7 +62,12 @@ class LidarSource:
         self._group = world.robots[robot].group
         self._scan_sigma = math.radians(sensor.angle_sigma_deg)
         self._beam_sigma = math.radians(sensor.beam_angle_sigma_deg)
-        self._rev_offset = rng.normal(0.0, self._scan_sigma) if self._scan_sigma > 0 else 0.0
+        rev, beam, rng_range, drop = rng.spawn(4)  # one stream per noise kind: batching-free
+        self._rev_rng = rev
+        self._rev_offset = rev.normal(0.0, self._scan_sigma) if self._scan_sigma > 0 else 0.0
+        self._beam_noise = _Stream(lambda n: beam.normal(0.0, self._beam_sigma, n))
+        self._range_noise = _Stream(lambda n: rng_range.normal(0.0, sensor.range_sigma, n))
+        self._dropout_draw = _Stream(drop.random)
         self._last_angle: float | None = None
         self.rays_cast = 0
 
@@ -69,7 +86,7 @@ class LidarSource:
         if self._scan_sigma > 0:
             bearing = bearing + self._revolution_offsets(angle_cw)
         if self._beam_sigma > 0:
-            bearing = bearing + self.rng.normal(0.0, self._beam_sigma, n)
+            bearing = bearing + self._beam_noise.take(n)
         c, s = np.cos(bearing), np.sin(bearing)  # direction in base_link: (c, s, 0)
         r = rot[which]
         direction = r[:, :, 0] * c[:, None] + r[:, :, 1] * s[:, None]
@@ -79,10 +96,10 @@ class LidarSource:
         hit = fraction < 1.0
         dist = fraction * length
         if self.sensor.range_sigma > 0:
-            dist = dist + self.rng.normal(0.0, self.sensor.range_sigma, n)
+            dist = dist + self._range_noise.take(n)
         valid = hit & (dist >= self.sensor.min_range) & (dist <= self.sensor.max_range)
         if self.sensor.dropout > 0:
-            valid &= self.rng.random(n) >= self.sensor.dropout
+            valid &= self._dropout_draw.take(n) >= self.sensor.dropout
         dist = np.where(valid, dist, 0.0)
         return dist, np.where(valid, QUALITY_HIT, 0)
 
@@ -93,10 +110,30 @@ class LidarSource:
         self._last_angle = float(angle_cw[-1])
         if wraps[-1] == 0:
             return np.full(len(angle_cw), self._rev_offset)
-        fresh = self.rng.normal(0.0, self._scan_sigma, int(wraps[-1]))
+        fresh = self._rev_rng.normal(0.0, self._scan_sigma, int(wraps[-1]))
         offsets = np.concatenate([[self._rev_offset], fresh])
         self._rev_offset = float(offsets[-1])
         return offsets[wraps]
+
+
+class _Stream:
+    """Values of one noise stream consumed in order: value i goes to the i-th sample asked for."""
+
+    def __init__(self, draw: Callable[[int], np.ndarray]) -> None:
+        self._draw = draw
+        self._buf = np.zeros(0)
+        self._pos = 0
+
+    def take(self, n: int) -> np.ndarray:
+        end = self._pos + n
+        if end > len(self._buf):
+            rest = self._buf[self._pos :]
+            blocks = -(-(n - len(rest)) // NOISE_BLOCK)
+            self._buf = np.concatenate([rest, self._draw(blocks * NOISE_BLOCK)])
+            self._pos, end = 0, n
+        out = self._buf[self._pos : end]
+        self._pos = end
+        return out
 
 
 class WheelSource:

@@ -34,6 +34,19 @@ class SerialLink:
             self.rx, self.tx, clock, timeout=timeout, on_dtr=device.set_dtr, name=name
         )
         self.crc = 0
+        self._next_ready = getattr(device, "next_ready", None)
+
+    def host_bytes_arrived(self, now: float) -> bool:
+        """Whether a host byte has fully arrived at the device by `now`."""
+        t = self.tx.next_arrival()
+        return t is not None and t <= now + 1e-9
+
+    def idle(self, now: float) -> bool:
+        """True when `service(now)` would move nothing: no host byte arrived and, if the device
+        tells when its next output is ready (`next_ready() -> float`), none is due by `now`.
+        Devices without `next_ready` are never idle."""
+        next_ready = self._next_ready
+        return next_ready is not None and not self.host_bytes_arrived(now) and next_ready() > now
 
     def service(self, now: float) -> None:
         data = self.tx.receive(now)
