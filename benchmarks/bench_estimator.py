@@ -33,7 +33,8 @@ DATA = (
 )
 R = np.diag([0.05**2, 0.02**2])
 N = 100
-REPS = 300
+REPS = 100
+ROUNDS = 5
 
 
 def _team(n: int):
@@ -80,16 +81,30 @@ def _agent_cost(dcl, n: int) -> float:
     return (time.perf_counter() - started) / REPS
 
 
+def _median_ratio(numerator, denominator, rounds: int = ROUNDS) -> float:
+    """Median over alternating rounds of numerator()/denominator(): load hits both sides."""
+    return float(np.median([numerator() / denominator() for _ in range(rounds)]))
+
+
 def run() -> dict[str, float]:
     cfg = FilterConfig(gate=None, input_mode="interval")
-    ccl_step = _team_cost(create("CCL", _team(N), 0.0, cfg), N, predicted=N, reps=60)
-    ccl_one = _team_cost(create("CCL", _team(N), 0.0, cfg), N)
-    dcl_team = _team_cost(create("DCL", _team(N), 0.0, cfg), N)
-    dcl_agent = _agent_cost(create("DCL", _team(N), 0.0, cfg), N)
+
+    def ccl_step() -> float:
+        return _team_cost(create("CCL", _team(N), 0.0, cfg), N, predicted=N, reps=30)
+
+    def ccl_one() -> float:
+        return _team_cost(create("CCL", _team(N), 0.0, cfg), N, reps=100)
+
+    def dcl_team() -> float:
+        return _team_cost(create("DCL", _team(N), 0.0, cfg), N, reps=100)
+
+    def dcl_agent() -> float:
+        return _agent_cost(create("DCL", _team(N), 0.0, cfg), N)
+
     figures = {
-        "dcl_agent_vs_ccl_update_speedup_100_robots": ccl_step / dcl_agent,
-        "dcl_agent_vs_ccl_single_update_speedup_100_robots": ccl_one / dcl_agent,
-        "dcl_team_sim_vs_ccl_update_speedup_100_robots": ccl_one / dcl_team,
+        "dcl_agent_vs_ccl_update_speedup_100_robots": _median_ratio(ccl_step, dcl_agent),
+        "dcl_agent_vs_ccl_single_update_speedup_100_robots": _median_ratio(ccl_one, dcl_agent),
+        "dcl_team_sim_vs_ccl_update_speedup_100_robots": _median_ratio(ccl_one, dcl_team),
     }
     from dcl_hil.eval.mrclam_experiment import run_mrclam
 
