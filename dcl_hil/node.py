@@ -137,6 +137,29 @@ class RobotNode:
                 device.close()
 
 
+class ReorderBuffer:
+    """Events handed out in stamp order once they are `delay` seconds old.
+
+    A node's own filter needs its inputs in stamp order, but they arrive out of it: an encoder
+    sample latched inside a scan arrives after that scan's detections.
+    """
+
+    def __init__(self, delay: float) -> None:
+        self.delay = delay
+        self._pending: list = []
+
+    def push(self, events) -> None:
+        self._pending.extend(events)
+
+    def release(self, now: float) -> list:
+        """The events stamped at or before `now - delay`, oldest first."""
+        pending = sorted(self._pending, key=lambda e: e.t)
+        until = now - self.delay
+        ready = [e for e in pending if e.t <= until]
+        self._pending = pending[len(ready) :]
+        return ready
+
+
 def odometry_event(robot: int, odo: Odometry) -> OdometryInput:
     """An encoder sample as the estimators take it (mean velocities over the interval)."""
     return OdometryInput(robot, odo.t, odo.v, odo.w)

@@ -48,7 +48,6 @@ import numpy as np
 
 from dcl_hil.drivers.encoder import md49_protocol
 from dcl_hil.drivers.encoder.can import CanWheelEncoder
-from dcl_hil.drivers.encoder.emg49 import Emg49Geometry
 from dcl_hil.drivers.encoder.errors import EncoderTimeout
 from dcl_hil.drivers.encoder.md49 import MD49
 from dcl_hil.drivers.encoder.reader import open_can_bus, parse_can_spec
@@ -56,7 +55,7 @@ from dcl_hil.drivers.rplidar.driver import RPLidar
 from dcl_hil.drivers.rplidar.errors import DeviceTimeout
 from dcl_hil.errors import ConfigError, DclHilError
 from dcl_hil.estimator import create
-from dcl_hil.estimator.events import Event, OdometryInput, RobotObservation
+from dcl_hil.estimator.events import OdometryInput, RobotObservation
 from dcl_hil.estimator.frontend import CylinderDetector
 from dcl_hil.experiment.trial import (
     HOST_RATE_HZ,
@@ -66,10 +65,11 @@ from dcl_hil.experiment.trial import (
     initial_beliefs,
     landmark_classes,
     robot_ids,
+    wheel_geometry,
 )
 from dcl_hil.link import link_config
 from dcl_hil.link.zenoh_link import DEFAULT_BASE_PORT, ZenohLink, loopback_endpoints
-from dcl_hil.node import NodeOutput, Observer, RobotNode, odometry_event
+from dcl_hil.node import NodeOutput, Observer, ReorderBuffer, RobotNode, odometry_event
 from dcl_hil.scenario import Scenario
 
 METHODS = ("DCL", "DCL-LM")
@@ -175,7 +175,7 @@ class NodeRuntime:
         except BaseException:
             self._stack.close()
             raise
-        self.pending: list[Event] = []
+        self.ordered = ReorderBuffer(REORDER_DELAY)
         self.counts = {"odometry": 0, "scans": 0, "robot_observations": 0}
 
     def _open(self, scenario: Scenario, ids: dict[str, int]) -> None:
@@ -222,11 +222,7 @@ class NodeRuntime:
         trial = scenario.trials[spec.trial]
         self.node = RobotNode(
             self.rid,
-            Emg49Geometry(
-                track_width=robot.wheels.track,
-                counts_per_rev=robot.encoders.counts_per_rev,
-                wheel_diameter=robot.wheels.diameter,
-            ),
+            wheel_geometry(robot),
             md49=md49,
             can=can,
             lidar=lidar,
@@ -250,7 +246,7 @@ class NodeRuntime:
     def step(self, now: float) -> list[dict]:
         """One host-loop iteration at `now`; returns the estimates produced (one per odometry)."""
         self._consume(self.node.step(now))
-        estimates = self._release(now - REORDER_DELAY)
+        estimates = self._release(now)
         while self.dcl.poll(now):
             pass
         self._watchdog(now)
@@ -261,7 +257,7 @@ class NodeRuntime:
             if self.counts["odometry"] == 0 and self.spec.predict_gap:
                 for event in self._profile_inputs(odo.t - odo.dt):  # older than anything pending
                     self.dcl.process(event)
-            self.pending.append(odometry_event(self.rid, odo))
+            self.ordered.push([odometry_event(self.rid, odo)])
             self.counts["odometry"] += 1
             self._last_odometry = self.clock()
         self.counts["scans"] += len(out.scans)
@@ -274,7 +270,7 @@ class NodeRuntime:
             self.counts["robot_observations"] += sum(
                 isinstance(e, RobotObservation) for e in events
             )
-            self.pending.extend(events)
+            self.ordered.push(events)
 
     def _profile_inputs(self, until: float) -> list[OdometryInput]:
         """The commanded profile from t = 0 to the first encoder baseline, as interval inputs
@@ -289,13 +285,10 @@ class NodeRuntime:
             out.append(OdometryInput(self.rid, until, 0.0, 0.0))
         return out
 
-    def _release(self, until: float) -> list[dict]:
-        """Feed the agent, in stamp order, the events older than `until`."""
-        pending = sorted(self.pending, key=lambda e: e.t)
-        ready = [e for e in pending if e.t <= until]
-        self.pending = pending[len(ready) :]
+    def _release(self, now: float) -> list[dict]:
+        """Feed the agent, in stamp order, the events the reorder buffer lets go at `now`."""
         out = []
-        for event in ready:
+        for event in self.ordered.release(now):
             self.dcl.process(event)
             if isinstance(event, OdometryInput):
                 out.append(self.estimate(event.t))

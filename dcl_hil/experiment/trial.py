@@ -26,9 +26,9 @@ from dcl_hil.drivers.encoder.emg49 import Emg49Geometry
 from dcl_hil.drivers.encoder.md49 import MD49
 from dcl_hil.drivers.rplidar.driver import RPLidar
 from dcl_hil.estimator import create
-from dcl_hil.estimator.events import Event, FilterConfig, OdometryInput
+from dcl_hil.estimator.events import Event, FilterConfig
 from dcl_hil.estimator.frontend import CylinderClass, CylinderDetector, FrontEndConfig
-from dcl_hil.node import NodeOutput, Observer, RobotNode, odometry_event
+from dcl_hil.node import NodeOutput, Observer, ReorderBuffer, RobotNode, odometry_event
 from dcl_hil.samples import Scan
 from dcl_hil.scenario import Scenario
 
@@ -46,6 +46,15 @@ LANDMARK_CLASS = "landmark"
 def robot_ids(scenario: Scenario) -> dict[str, int]:
     """Scenario robot names → the integer ids the estimators use (1, 2, … in file order)."""
     return {robot.name: k + 1 for k, robot in enumerate(scenario.robots)}
+
+
+def wheel_geometry(robot) -> Emg49Geometry:
+    """The nominal drive geometry a robot's host uses (the world runs the true sizes)."""
+    return Emg49Geometry(
+        track_width=robot.wheels.track,
+        counts_per_rev=robot.encoders.counts_per_rev,
+        wheel_diameter=robot.wheels.diameter,
+    )
 
 
 def landmark_map(scenario: Scenario) -> dict[int, tuple[float, float]]:
@@ -130,11 +139,7 @@ class _Team:
         for robot in scenario.robots:
             rid = self.ids[robot.name]
             ports = bench.ports[robot.name]
-            geometry = Emg49Geometry(
-                track_width=robot.wheels.track,
-                counts_per_rev=robot.encoders.counts_per_rev,
-                wheel_diameter=robot.wheels.diameter,
-            )
+            geometry = wheel_geometry(robot)
             md49 = MD49(
                 ports["md49"], baudrate=robot.encoders.md49_baudrate, clock=lambda: bench.now
             )
@@ -163,7 +168,7 @@ class _Team:
         self.events: list[Event] = []
         self.scans: dict[int, list[Scan]] = {rid: [] for rid in self.nodes}
         self.odometry: dict[int, list] = {rid: [] for rid in self.nodes}
-        self._pending: dict[int, list[OdometryInput]] = {rid: [] for rid in self.nodes}
+        self._ordered = {rid: ReorderBuffer(REORDER_DELAY) for rid in self.local}
         self._next_host = 0.0
 
     def start(self, t: float) -> None:
@@ -184,7 +189,7 @@ class _Team:
             self.events.append(event)
             self.odometry[rid].append(odo)
             if rid in self.local:
-                self._pending[rid].append(event)
+                self._ordered[rid].push([event])
         self.scans[rid].extend(out.scans)
         if rid not in self.observers:
             return
@@ -194,16 +199,9 @@ class _Team:
             x, P = local.estimate(rid, t_det)
             observations = self.observers[rid].events(found, x, P)
             self.events.extend(observations)
-            self._pending[rid].extend(observations)
-        self._release(rid, now - REORDER_DELAY)
-
-    def _release(self, rid: int, until: float) -> None:
-        """Feed the node's own filter, in stamp order, what is older than `until`."""
-        pending = sorted(self._pending[rid], key=lambda e: e.t)
-        ready = [e for e in pending if e.t <= until]
-        self._pending[rid] = pending[len(ready) :]
-        for event in ready:
-            self.local[rid].process(event)
+            self._ordered[rid].push(observations)
+        for event in self._ordered[rid].release(now):
+            local.process(event)
 
 
 def record_trial(scenario: Scenario, trial: int, seed: int | None = None) -> TrialRecord:
