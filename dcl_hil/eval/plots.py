@@ -19,6 +19,7 @@ from matplotlib.patches import Rectangle
 from scipy.stats import chi2
 
 from dcl_hil.estimator.models import wrap_array
+from dcl_hil.eval import metrics
 from dcl_hil.eval.trajectory import Trajectory as Track
 
 COLORS = {
@@ -54,9 +55,7 @@ def errors(est: Track, truth: Track) -> np.ndarray:
 
 def nees(est: Track, truth: Track, dof: int = 3) -> np.ndarray:
     """ε_k = eᵀP⁻¹e over the pose (dof 3) or the position block (dof 2)."""
-    e = errors(est, truth)[:, :dof]
-    P = est.cov[:, :dof, :dof]
-    return np.einsum("ki,ki->k", e, np.linalg.solve(P, e[..., None])[..., 0])
+    return metrics.nees(errors(est, truth), est.cov, dims=tuple(range(dof)))
 
 
 def _methods(estimates: Mapping[str, Mapping[int, Track]]) -> list[str]:
@@ -173,7 +172,7 @@ def plot_errors(
 
 def nees_bounds(dof: int, n_runs: int = 1) -> tuple[float, float]:
     """Two-sided 95 % interval of the (average over n_runs) NEES (estimation.md §7.3)."""
-    lo, hi = chi2.ppf([0.025, 0.975], n_runs * dof) / n_runs
+    lo, hi = metrics.anees_bounds(dof, n_runs)
     return float(lo), float(hi)
 
 
