@@ -31,9 +31,26 @@ sys.path.insert(0, str(ROOT))
 FLOAT_TOL = 1e-12
 
 
+NODES_FIELDS = (
+    "answer_type",
+    "sync_flag",
+    "quality",
+    "angle_z_q14",
+    "dist_mm_q2",
+    "t",
+    "restart",
+    "rejected_bytes",
+    "records",
+)
+
+
 def flatten(obj, prefix: str, out: dict[str, np.ndarray]) -> None:
     """Every leaf of `obj` as a numpy array under a dotted key."""
-    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+    if type(obj).__name__ == "Nodes":  # a dataclass on main, a lazily decoded batch later
+        out[f"{prefix}.__type__"] = np.array("Nodes")
+        for name in NODES_FIELDS:
+            flatten(getattr(obj, name), f"{prefix}.{name}", out)
+    elif dataclasses.is_dataclass(obj) and not isinstance(obj, type):
         out[f"{prefix}.__type__"] = np.array(type(obj).__name__)
         for f in dataclasses.fields(obj):
             flatten(getattr(obj, f.name), f"{prefix}.{f.name}", out)
@@ -200,7 +217,11 @@ def frontend_record() -> dict[str, np.ndarray]:
         7,
         [(4.5, 3.9, 0.06), (3.8, 2.6, 0.05), (5.0, 4.7, 0.1), (1.0, 1.0, 0.05), (5.85, 2.0, 0.06)],
     )
-    classes = (CylinderClass("robot", 0.06), CylinderClass("post", 0.05), CylinderClass("pillar", 0.1))
+    classes = (
+        CylinderClass("robot", 0.06),
+        CylinderClass("post", 0.05),
+        CylinderClass("pillar", 0.1),
+    )
     out: dict[str, np.ndarray] = {}
     for occlusion in ("reject", "inflate"):
         detector = CylinderDetector(FrontEndConfig(cylinders=classes, occlusion=occlusion))
@@ -226,10 +247,7 @@ def _same(key: str, a: np.ndarray, b: np.ndarray) -> str | None:
         if not np.allclose(a, b, rtol=0.0, atol=FLOAT_TOL, equal_nan=True):
             return f"{key}: max |diff| {np.nanmax(np.abs(a - b)):.3g}"
         return None
-    if a.dtype.kind in "fc":
-        equal = np.array_equal(a, b, equal_nan=True)
-    else:
-        equal = np.array_equal(a, b)
+    equal = np.array_equal(a, b, equal_nan=a.dtype.kind in "fc")
     return None if equal else f"{key}: differs"
 
 

@@ -26,7 +26,8 @@ def as_tuple(node):
 
 def stream_nodes(events):
     nodes = [e for e in events if isinstance(e, P.Nodes)]
-    cols = [np.concatenate([getattr(n, f) for n in nodes]) for f in P.Nodes.__slots__[1:5]]
+    fields = ("sync_flag", "quality", "angle_z_q14", "dist_mm_q2")
+    cols = [np.concatenate([getattr(n, f) for n in nodes]) for f in fields]
     return list(zip(*(c.tolist() for c in cols), strict=True))
 
 

@@ -234,29 +234,123 @@ class ConfReply:
         return self.data.split(b"\0", 1)[0].decode("ascii", "replace")
 
 
-@dataclass(slots=True, eq=False)  # not frozen: built on the hot path; treat as read-only
 class Nodes:
     """A batch of measurement nodes in the HQ convention, with per-node host times.
 
+    Columns: `sync_flag`, `quality`, `angle_z_q14`, `dist_mm_q2` and `t` (equal-length arrays).
     `restart` asks the assembler to drop its partial revolution first (an S = 1 capsule, §5.1).
     `rejected_bytes` is how many bytes the decoder rejected since the previous batch.
     `records` are the validated wire records these nodes come from: a `NODE_DTYPE` array for
     standard nodes (0x81), or an (M, 84 | 132) uint8 array of the legacy (0x82) or ultra (0x84)
     capsules whose nodes these are (each decoded with the capsule that followed it).
+    `starts` lists the nodes with sync bit 0 set (where a revolution begins).
+
+    Small capsule batches (a few capsules, as a fast poll loop gets them) are decoded lazily: the
+    stream decoder only finds where revolutions start, and the columns are decoded on first
+    access, for all the pending batches of one capsule chain in one vectorized call (the
+    assembler does that once per revolution). Treat a batch as read-only.
     """
 
-    answer_type: int
-    sync_flag: np.ndarray
-    quality: np.ndarray
-    angle_z_q14: np.ndarray
-    dist_mm_q2: np.ndarray
-    t: np.ndarray
-    restart: bool = False
-    rejected_bytes: int = 0
-    records: np.ndarray | None = None
+    __slots__ = (
+        "_chain",
+        "_cols",
+        "_edges",
+        "_ends",
+        "_n",
+        "_pairs",
+        "_records",
+        "_starts",
+        "_t",
+        "answer_type",
+        "rejected_bytes",
+        "restart",
+    )
+
+    def __init__(
+        self,
+        answer_type: int,
+        sync_flag: np.ndarray,
+        quality: np.ndarray,
+        angle_z_q14: np.ndarray,
+        dist_mm_q2: np.ndarray,
+        t: np.ndarray,
+        restart: bool = False,
+        rejected_bytes: int = 0,
+        records: np.ndarray | None = None,
+    ) -> None:
+        self.answer_type = answer_type
+        self.restart = restart
+        self.rejected_bytes = rejected_bytes
+        self._cols = (sync_flag, quality, angle_z_q14, dist_mm_q2)
+        self._t = t
+        self._records = records
+        self._n = len(sync_flag)
+        self._starts: list[int] | None = None
+        self._pairs: np.ndarray | None = None
+
+    @classmethod
+    def _lazy(
+        cls,
+        answer_type: int,
+        pairs: np.ndarray,
+        edges: list[float],
+        ends: list[float],
+        starts: list[int],
+        chain: tuple[int, int],
+        restart: bool,
+        rejected_bytes: int,
+    ) -> Nodes:
+        """Nodes of capsules pairs[:-1], each spread over [edges[i], ends[i]), not yet decoded."""
+        self = cls.__new__(cls)
+        self.answer_type = answer_type
+        self.restart = restart
+        self.rejected_bytes = rejected_bytes
+        self._cols = None
+        self._t = None
+        self._records = None
+        self._n = (len(pairs) - 1) * SAMPLES_PER_RECORD[answer_type]
+        self._starts = starts
+        self._pairs, self._edges, self._ends, self._chain = pairs, edges, ends, chain
+        return self
 
     def __len__(self) -> int:
-        return len(self.sync_flag)
+        return self._n
+
+    def _columns(self) -> tuple[np.ndarray, ...]:
+        if self._cols is None:
+            _materialize([self])
+        return self._cols
+
+    @property
+    def sync_flag(self) -> np.ndarray:
+        return self._columns()[0]
+
+    @property
+    def quality(self) -> np.ndarray:
+        return self._columns()[1]
+
+    @property
+    def angle_z_q14(self) -> np.ndarray:
+        return self._columns()[2]
+
+    @property
+    def dist_mm_q2(self) -> np.ndarray:
+        return self._columns()[3]
+
+    @property
+    def t(self) -> np.ndarray:
+        self._columns()
+        return self._t
+
+    @property
+    def records(self) -> np.ndarray | None:
+        return self._pairs[:-1] if self._pairs is not None else self._records
+
+    @property
+    def starts(self) -> list[int]:
+        if self._starts is None:
+            self._starts = np.flatnonzero(np.asarray(self.sync_flag) & 1).tolist()
+        return self._starts
 
 
 @dataclass(frozen=True, slots=True, eq=False)
@@ -691,7 +785,7 @@ class _Stream:
     answer_type: int
     record_len: int
     kind: str = "raw"  # "nodes", "capsules" or "raw" (undecoded records)
-    prev: np.ndarray | None = None  # last capsule, waiting for its successor
+    prev: np.ndarray | None = None  # last capsule (1, size), waiting for its successor
     prev_t: float = 0.0
     before_t: float | None = None  # arrival of the capsule before `prev`, if contiguous
     resync: bool = False
@@ -722,6 +816,8 @@ class Decoder:
         self._stream: _Stream | None = None
         self._restart = False
         self._rejected_since = 0
+        self._chain = 0  # capsule chain: changes wherever pairing breaks
+        self._seq = 0  # capsule batches emitted
         self._t_prev = float("-inf")
         self._timing = (0.0, 0, 0.0)  # (t, buffer end, t_first) of the current feed
 
@@ -795,6 +891,7 @@ class Decoder:
             self.bytes_decoded += DESCRIPTOR_LEN
             if mode == SEND_MODE_MULTI:
                 self._stream = _Stream(dtype, length, _stream_kind(dtype, length))
+                self._chain += 1
                 pos = d_end
                 continue
             payload = bytes(buf[d_end : d_end + length])
@@ -813,11 +910,11 @@ class Decoder:
     def _decode_stream(self, pos: int, when, events: list[Event]) -> int:
         st = self._stream
         assert st is not None
+        if st.kind == "capsules":
+            return self._decode_capsule_stream(pos, when, events)
         arr = np.frombuffer(bytes(self._buf), np.uint8)
         if st.kind == "nodes":
             return self._decode_nodes_stream(arr, pos, events)
-        if st.kind == "capsules":
-            return self._decode_capsule_stream(arr, pos, when, events)
         n = (len(arr) - pos) // st.record_len * st.record_len
         if n:
             events.append(
@@ -911,27 +1008,51 @@ class Decoder:
                 return p, True
         return max(pos, n - NODE_LEN + 1), False
 
-    def _decode_capsule_stream(self, arr: np.ndarray, pos: int, when, events: list[Event]) -> int:
+    def _decode_capsule_stream(self, pos: int, when, events: list[Event]) -> int:
+        """Validate every complete capsule (resynchronizing on bad ones), then pair them.
+
+        A few capsules (a fast poll loop's share) are checked in Python; larger blocks at once
+        with numpy. Both give the same capsules, times and rejections.
+        """
         st = self._stream
         assert st is not None
         size = st.record_len
-        items: list[tuple[np.ndarray, np.ndarray] | None] = []  # valid blocks; None = a gap
-        while pos + size <= len(arr):
-            n = (len(arr) - pos) // size
-            block = arr[pos : pos + n * size].reshape(n, size)
-            sync_ok = ((block[:, 0] >> 4) == 0xA) & ((block[:, 1] >> 4) == 0x5)
-            chk = (block[:, 0] & 0xF) | ((block[:, 1] & 0xF) << 4)
-            sum_ok = np.bitwise_xor.reduce(block[:, 2:], axis=1) == chk
-            bad = np.flatnonzero(~(sync_ok & sum_ok))
-            good = n if len(bad) == 0 else int(bad[0])
-            if good:
-                items.append((block[:good], when(pos + size * np.arange(1, good + 1))))
+        buf = self._buf
+        t, end, t_first = self._timing
+        bt = self.byte_time
+        # valid blocks (capsules, arrival times, S = 1 rows); None = a gap
+        items: list[tuple[np.ndarray, list[float], list[int]] | None] = []
+        while pos + size <= len(buf):
+            n = (len(buf) - pos) // size
+            if n <= _SMALL_BATCH:
+                good, reason, starts = _check_capsules(buf, pos, n, size)
+                if good:
+                    block = np.frombuffer(bytes(buf[pos : pos + good * size]), np.uint8)
+                    times = [
+                        max(t - (end - q) * bt, t_first)
+                        for q in range(pos + size, pos + good * size + 1, size)
+                    ]
+                    items.append((block.reshape(good, size), times, starts))
+            else:
+                block = np.frombuffer(bytes(buf[pos : pos + n * size]), np.uint8).reshape(n, size)
+                sync_ok = ((block[:, 0] >> 4) == 0xA) & ((block[:, 1] >> 4) == 0x5)
+                chk = (block[:, 0] & 0xF) | ((block[:, 1] & 0xF) << 4)
+                sum_ok = np.bitwise_xor.reduce(block[:, 2:], axis=1) == chk
+                bad = np.flatnonzero(~(sync_ok & sum_ok))
+                good = n if len(bad) == 0 else int(bad[0])
+                if good:
+                    block = block[:good]
+                    times = when(pos + size * np.arange(1, good + 1)).tolist()
+                    items.append((block, times, np.flatnonzero(block[:, 3] & 0x80).tolist()))
+                reason = None
+                if good < n:
+                    reason = "capsule_checksum" if sync_ok[good] else "capsule_sync"
             self.bytes_decoded += good * size
             pos += good * size
-            if len(bad):
-                self._reject("capsule_sync" if not sync_ok[good] else "capsule_checksum", 1)
+            if reason is not None:
+                self._reject(reason, 1)
                 pos += 1
-                rest = arr[pos:]
+                rest = np.frombuffer(bytes(buf[pos:]), np.uint8)
                 hit = np.flatnonzero(((rest[:-1] >> 4) == 0xA) & ((rest[1:] >> 4) == 0x5))
                 skip = int(hit[0]) if len(hit) else max(0, len(rest) - 1)
                 self._reject("capsule_sync", skip)
@@ -945,17 +1066,9 @@ class Decoder:
         """Decode runs of consecutive capsules; a gap or an S = 1 capsule breaks the pairing."""
         st = self._stream
         assert st is not None
-        n_per = SAMPLES_PER_RECORD[AnswerType(st.answer_type)]
-        decode = decode_capsule_pairs if st.record_len == CAPSULE_LEN else decode_ultra_pairs
-        frac = np.arange(n_per) / n_per
-        run: list[np.ndarray] = [] if st.prev is None else [st.prev[None, :]]
-        run_t: list[np.ndarray] = [] if st.prev is None else [np.array([st.prev_t])]
+        run: list[np.ndarray] = [] if st.prev is None else [st.prev]  # (k, size) blocks
+        run_t: list[float] = [] if st.prev is None else [st.prev_t]  # one arrival per capsule
         before = st.before_t if st.prev is not None else None
-
-        def joined() -> tuple[np.ndarray, np.ndarray]:
-            if len(run) == 1:
-                return run[0], run_t[0]
-            return np.concatenate(run), np.concatenate(run_t)
 
         def flush() -> None:
             # Samples of capsule i were measured while capsule i-1 was on its way: spread them
@@ -963,31 +1076,32 @@ class Decoder:
             nonlocal before
             if not run:
                 return
-            caps, tt = joined()
-            if len(caps) >= 2:
-                cols = tuple(c.ravel() for c in decode(caps))
-                first = 2 * tt[0] - tt[1] if before is None else before
-                edges = np.concatenate([[first], tt[:-2]])
-                span = tt[:-1] - edges
-                times = (edges[:, None] + frac[None, :] * span[:, None]).ravel()
-                self._emit(events, cols, times, caps[:-1])
-                before = float(tt[-2])
-            run[:], run_t[:] = [caps[-1:]], [tt[-1:]]
+            caps = run[0] if len(run) == 1 else np.concatenate(run)
+            if len(run_t) >= 2:
+                first = 2 * run_t[0] - run_t[1] if before is None else before
+                self._emit_capsules(events, caps, [first, *run_t[:-2]], run_t[:-1])
+                before = run_t[-2]
+            run[:] = [caps[-1:]]
+            del run_t[:-1]
 
         def drop() -> None:
             nonlocal before
             flush()
-            self.capsules_unpaired += len(run)
+            self.capsules_unpaired += len(run_t)
             run.clear()
             run_t.clear()
             before = None
+            self._chain += 1
 
         for item in items:
             if item is None:
                 drop()
                 continue
-            block, tb = item
-            starts = np.flatnonzero(block[:, 3] & 0x80).tolist()
+            block, tb, starts = item
+            if not starts:
+                run.append(block)
+                run_t.extend(tb)
+                continue
             for a, b in itertools.pairwise([0, *starts, len(block)]):
                 if a == b:
                     continue
@@ -995,10 +1109,129 @@ class Decoder:
                     drop()
                     self._restart = True
                 run.append(block[a:b])
-                run_t.append(tb[a:b])
+                run_t.extend(tb[a:b])
         flush()
-        st.prev, st.prev_t = (run[0][-1], float(run_t[0][-1])) if run else (None, 0.0)
+        st.prev, st.prev_t = (run[0], run_t[0]) if run else (None, 0.0)
         st.before_t = before
+
+    def _emit_capsules(
+        self, events: list[Event], caps: np.ndarray, edges: list[float], ends: list[float]
+    ) -> None:
+        """Nodes of caps[:-1]: lazily decoded for a few capsules, at once for a big block."""
+        st = self._stream
+        assert st is not None
+        self._seq += 1
+        if len(caps) - 1 > _SMALL_BATCH:
+            cols, times = _decode_run(caps, np.array(edges), np.array(ends))
+            self._emit(events, cols, times, caps[:-1])
+            return
+        events.append(
+            Nodes._lazy(
+                st.answer_type,
+                caps,
+                edges,
+                ends,
+                _capsule_starts(caps),
+                (self._chain, self._seq),
+                self._restart,
+                self._rejected_since,
+            )
+        )
+        self._restart = False
+        self._rejected_since = 0
+
+
+_SMALL_BATCH = 4  # at most this many capsules per feed: checked in Python, decoded lazily
+_FOLDS = tuple((k, (1 << k) - 1) for k in (1024, 512, 256, 128, 64, 32, 16, 8))
+
+
+def _check_capsules(buf: bytearray, pos: int, n: int, size: int) -> tuple[int, str | None, list]:
+    """(good, reason, S rows): the leading run of valid capsules among `n` at `pos`, why the next
+    one failed (None if all passed) and which good ones have S = 1. Same test as the vectorized
+    check: sync nibbles A/5, XOR of bytes 2.. equal to the split checksum nibbles."""
+    starts = []
+    for i in range(n):
+        p = pos + i * size
+        b0, b1 = buf[p], buf[p + 1]
+        if b0 >> 4 != 0xA or b1 >> 4 != 0x5:
+            return i, "capsule_sync", starts
+        x = int.from_bytes(buf[p + 2 : p + size], "little")
+        for k, mask in _FOLDS:  # XOR of all bytes, by folding the integer in halves
+            x = (x >> k) ^ (x & mask)
+        if x != (b0 & 0xF) | ((b1 & 0xF) << 4):
+            return i, "capsule_checksum", starts
+        if buf[p + 3] & 0x80:
+            starts.append(i)
+    return n, None, starts
+
+
+def _capsule_starts(caps: np.ndarray) -> list[int]:
+    """Indices of the nodes of pairs (caps[i], caps[i+1]) whose sync flag is 1, in Python.
+
+    Same integers as `_pair_angles`: node k of a pair starts a revolution when
+    (acc_k + step) mod 360° < step, acc_k = a0 + k·step; for step > 0 that is the first k with
+    a0 + (k+1)·step >= j·360° for each multiple j passed, none for step <= 0.
+    """
+    n = 32 if caps.shape[1] == CAPSULE_LEN else 96
+    lo, hi = caps[:, 2].tolist(), caps[:, 3].tolist()
+    out = []
+    for i in range(len(lo) - 1):
+        a0 = (lo[i] | (hi[i] & 0x7F) << 8) << 2
+        span = ((lo[i + 1] | (hi[i + 1] & 0x7F) << 8) << 2) - a0
+        if span < 0:
+            span += 360 << 8
+        step = (span << 3) if n == 32 else (span << 3) // 3
+        if step <= 0:
+            continue
+        acc0 = a0 << 8
+        for j in range((acc0 + step) // Q16_FULL, (acc0 + step * n) // Q16_FULL + 1):
+            k = -((acc0 - j * Q16_FULL) // step) - 1  # ceil((j·F − acc0) / step) − 1
+            if 0 <= k < n:
+                out.append(i * n + k)
+    return out
+
+
+_FRAC = {32: np.arange(32) / 32, 96: np.arange(96) / 96}
+
+
+def _decode_run(
+    caps: np.ndarray, edges: np.ndarray, ends: np.ndarray
+) -> tuple[tuple[np.ndarray, ...], np.ndarray]:
+    """HQ columns and per-node times of capsules caps[:-1] (each spread over [edge, end))."""
+    decode = decode_capsule_pairs if caps.shape[1] == CAPSULE_LEN else decode_ultra_pairs
+    n = 32 if caps.shape[1] == CAPSULE_LEN else 96
+    cols = tuple(c.ravel() for c in decode(caps))
+    span = ends - edges
+    return cols, (edges[:, None] + _FRAC[n][None, :] * span[:, None]).ravel()
+
+
+def _materialize(batches: list[Nodes]) -> None:
+    """Decode the lazy batches among `batches`: consecutive batches of one capsule chain share
+    their boundary capsule, so each such group is decoded in one call."""
+    group: list[Nodes] = []
+
+    def decode() -> None:
+        caps = [b._pairs[:-1] for b in group[:-1]] + [group[-1]._pairs]
+        edges = [e for b in group for e in b._edges]
+        ends = [e for b in group for e in b._ends]
+        cols, times = _decode_run(
+            caps[0] if len(caps) == 1 else np.concatenate(caps), np.array(edges), np.array(ends)
+        )
+        off = 0
+        for b in group:
+            b._cols = tuple(c[off : off + b._n] for c in cols)
+            b._t = times[off : off + b._n]
+            off += b._n
+        group.clear()
+
+    for b in batches:
+        if b._cols is not None or (group and b is group[-1]):
+            continue
+        if group and b._chain != (group[-1]._chain[0], group[-1]._chain[1] + 1):
+            decode()
+        group.append(b)
+    if group:
+        decode()
 
 
 def _stream_kind(dtype: int, length: int) -> str:
@@ -1041,7 +1274,7 @@ class ScanAssembler:
     def __init__(self, mode: str = "", min_points: int = 5) -> None:
         self.mode = mode
         self.min_points = min_points
-        self._parts: list[tuple[np.ndarray, ...]] = []
+        self._parts: list[tuple[Nodes, int, int]] = []  # (batch, first, stop) node slices
         self._open = False  # the buffered partial began with a sync node
         self._rejected = 0
         self.scans_dropped = 0
@@ -1055,21 +1288,18 @@ class ScanAssembler:
         if nodes.restart:
             self.clear()
         self._rejected += nodes.rejected_bytes
-        cols = (nodes.sync_flag, nodes.quality, nodes.angle_z_q14, nodes.dist_mm_q2, nodes.t)
-        starts = np.flatnonzero(np.asarray(nodes.sync_flag) & 1)
         out: list[Scan] = []
         prev = 0
-        for s in starts:
-            s = int(s)
+        for s in nodes.starts:
             if s > prev:
-                self._parts.append(tuple(c[prev:s] for c in cols))
+                self._parts.append((nodes, prev, s))
             scan = self._finish()
             if scan is not None:
                 out.append(scan)
             self._open = True
             prev = s
         if prev < len(nodes):
-            self._parts.append(tuple(c[prev:] for c in cols))
+            self._parts.append((nodes, prev, len(nodes)))
         return out
 
     def _finish(self) -> Scan | None:
@@ -1077,10 +1307,14 @@ class ScanAssembler:
         self._parts, self._rejected = [], 0
         if not parts or not was_open:
             return None
-        _, quality, angle_q14, dist_q2, t = (np.concatenate(c) for c in zip(*parts, strict=True))
-        if len(t) < self.min_points:
+        if sum(b - a for _, a, b in parts) < self.min_points:
             self.scans_dropped += 1
             return None
+        _materialize([nodes for nodes, _, _ in parts])
+        quality, angle_q14, dist_q2, t = (
+            np.concatenate([getattr(nodes, name)[a:b] for nodes, a, b in parts])
+            for name in ("quality", "angle_z_q14", "dist_mm_q2", "t")
+        )
         cw = angle_q14 * (math.pi / 2 / 16384.0)
         angle = (math.pi - cw) % (2 * math.pi) - math.pi
         return Scan(
