@@ -12,7 +12,8 @@ What is recorded (as .npz, no pickle):
 - trial: `record_trial(paper-experiment, 0, seed=1)`: every Scan, every ScanDetections the nodes
   made, the events, the odometry, the counts and every driver counter at the end;
 - frontend: detections of the benchmark's synthetic scans (787 and 394 beams).
-Integers, strings and the decoded samples must match exactly; detection floats within 1e-12.
+Integers, strings and the decoded samples must match exactly; floats computed from detections
+(detections and the observation events) within 1e-12.
 """
 
 from __future__ import annotations
@@ -29,6 +30,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 FLOAT_TOL = 1e-12
+# float leaves computed from detections (the fits may round differently); all else is exact
+TOLERANT = (".detections.", "trial.events.", "fe.")
 
 
 NODES_FIELDS = (
@@ -243,7 +246,7 @@ PARTS = {"decoder": decoder_record, "frontend": frontend_record, "trial": trial_
 def _same(key: str, a: np.ndarray, b: np.ndarray) -> str | None:
     if a.dtype != b.dtype or a.shape != b.shape:
         return f"{key}: dtype/shape {a.dtype}{a.shape} != {b.dtype}{b.shape}"
-    if a.dtype.kind == "f" and (".detections." in key or key.startswith("fe.")):
+    if a.dtype.kind == "f" and any(part in key for part in TOLERANT):
         if not np.allclose(a, b, rtol=0.0, atol=FLOAT_TOL, equal_nan=True):
             return f"{key}: max |diff| {np.nanmax(np.abs(a - b)):.3g}"
         return None
@@ -269,7 +272,15 @@ def main() -> int:
         problems += [f"{k}: new" for k in sorted(set(got) - set(want))]
         problems += [p for k in sorted(set(want) & set(got)) if (p := _same(k, want[k], got[k]))]
         bad += len(problems)
-        print(f"{part}: {len(want)} arrays, {len(problems)} differences")
+        worst = max(
+            (
+                float(np.nan_to_num(np.abs(want[k] - got[k])).max(initial=0.0))
+                for k in set(want) & set(got)
+                if want[k].dtype.kind == "f" and want[k].shape == got[k].shape
+            ),
+            default=0.0,
+        )
+        print(f"{part}: {len(want)} arrays, {len(problems)} differences, max |Δfloat| {worst:.3g}")
         for p in problems[:20]:
             print("   ", p)
     return 1 if bad else 0

@@ -11,6 +11,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -30,38 +32,73 @@ def _mean(v: np.ndarray, mask: np.ndarray, n: np.ndarray) -> np.ndarray:
 def fit_known_radius(
     x: np.ndarray, y: np.ndarray, mask: np.ndarray, radius: np.ndarray, iterations: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Centres (m, 2), information JᵀJ (m, 2, 2) and residual RMS (m,) of known-radius fits."""
+    """Centres (m, 2), information JᵀJ (m, 2, 2) and residual RMS (m,) of known-radius fits.
+
+    x and y are stacked and padding is zeroed by a 0/1 weight, so one Gauss–Newton step is a
+    couple of dozen array operations whatever m is.
+    """
     n = mask.sum(axis=1)
     cx, cy = _mean(x, mask, n), _mean(y, mask, n)
     norm = np.hypot(cx, cy)
     norm = np.where(norm > 0.0, norm, 1.0)
-    cx, cy = cx + radius * cx / norm, cy + radius * cy / norm
-    for _ in range(iterations + 1):
-        dx, dy = cx[:, None] - x, cy[:, None] - y
-        dist = np.hypot(dx, dy)
-        dist = np.where(mask & (dist > 1e-12), dist, 1.0)
-        jx, jy = np.where(mask, dx / dist, 0.0), np.where(mask, dy / dist, 0.0)
-        e = np.where(mask, dist - radius[:, None], 0.0)
-        a, b, d = (jx * jx).sum(1), (jx * jy).sum(1), (jy * jy).sum(1)
-        gx, gy = (jx * e).sum(1), (jy * e).sum(1)
-        det = a * d - b * b
-        det = np.where(np.abs(det) > 1e-18, det, 1e-18)
-        if _ == iterations:
+    c = np.stack([cx + radius * cx / norm, cy + radius * cy / norm])  # (2, m)
+    p = np.stack([x, y])  # (2, m, L)
+    w = mask.astype(float)
+    r = radius[:, None]
+    je = np.empty((3, *x.shape))  # jx, jy, e (0 in the padding)
+    for it in range(iterations + 1):
+        d = c[:, :, None] - p
+        dist = np.hypot(d[0], d[1])
+        if not dist.min() > 1e-12:  # a point on the centre (or padding at the origin)
+            dist = np.where(mask & (dist > 1e-12), dist, 1.0)
+        np.multiply(np.divide(d, dist, out=je[:2]), w, out=je[:2])
+        np.multiply(np.subtract(dist, r, out=je[2]), w, out=je[2])
+        s = (je[:2, None] * je[None]).sum(-1)  # [[Σjx², Σjxjy, Σjx·e], [Σjyjx, Σjy², Σjy·e]]
+        det = s[0, 0] * s[1, 1] - s[0, 1] * s[0, 1]
+        if not np.abs(det).min() > 1e-18:
+            det = np.where(np.abs(det) > 1e-18, det, 1e-18)
+        if it == iterations:
             break
-        cx = cx - (d * gx - b * gy) / det
-        cy = cy - (a * gy - b * gx) / det
-    info = np.stack([np.stack([a, b], -1), np.stack([b, d], -1)], -2)
-    rms = np.sqrt((e * e).sum(1) / n)
-    return np.stack([cx, cy], -1), info, rms
+        # Δc = (JᵀJ)⁻¹ Jᵀe: [d·gx − b·gy, a·gy − b·gx] / det
+        c = c - (s[[1, 0], [1, 0]] * s[:, 2] - s[0, 1] * s[::-1, 2]) / det
+    rms = np.sqrt((je[2] * je[2]).sum(1) / n)
+    return c.T, s[:, :2].transpose(2, 0, 1), rms
 
 
-def fit_taubin(x: np.ndarray, y: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Centres (m, 2) and radii (m,) of Taubin fits (NaN where the fit is degenerate)."""
+def centred_moments(x: np.ndarray, y: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, ...]:
+    """(n, mean x, mean y, x − mean, y − mean (0 in the padding), Mxx, Myy, Mxy) per row: what
+    the Taubin fit and the line fit share."""
     n = mask.sum(axis=1)
     mx, my = _mean(x, mask, n), _mean(y, mask, n)
     xi, yi = np.where(mask, x - mx[:, None], 0.0), np.where(mask, y - my[:, None], 0.0)
-    zi = xi * xi + yi * yi
     mxx, myy, mxy = (xi * xi).sum(1) / n, (yi * yi).sum(1) / n, (xi * yi).sum(1) / n
+    return n, mx, my, xi, yi, mxx, myy, mxy
+
+
+def _newton_roots(a0: np.ndarray, a1: np.ndarray, a2: np.ndarray, a3: np.ndarray) -> np.ndarray:
+    """Newton on a0 + a1·r + a2·r² + a3·r³ from r = 0, per row, while |P(r)| keeps decreasing
+    (at most 30 steps). Python floats: a row takes a few steps, and the IEEE arithmetic is the
+    same as numpy's element-wise."""
+    out = []
+    for c0, c1, c2, c3 in zip(a0.tolist(), a1.tolist(), a2.tolist(), a3.tolist(), strict=True):
+        root, val = 0.0, c0
+        for _ in range(30):
+            slope = c1 + root * (2.0 * c2 + 3.0 * c3 * root)
+            if slope == 0.0 or slope != slope:
+                break  # the step would be ±inf or NaN
+            new = root - val / slope
+            new_val = c0 + new * (c1 + new * (c2 + new * c3))
+            if not (math.isfinite(new) and abs(new_val) < abs(val)):
+                break
+            root, val = new, new_val
+        out.append(root)
+    return np.array(out, dtype=float)
+
+
+def taubin_from_moments(moments: tuple[np.ndarray, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """`fit_taubin` from `centred_moments`."""
+    n, mx, my, xi, yi, mxx, myy, mxy = moments
+    zi = xi * xi + yi * yi
     mxz, myz, mzz = (xi * zi).sum(1) / n, (yi * zi).sum(1) / n, (zi * zi).sum(1) / n
     mz = mxx + myy
     cov_xy = mxx * myy - mxy * mxy
@@ -70,17 +107,8 @@ def fit_taubin(x: np.ndarray, y: np.ndarray, mask: np.ndarray) -> tuple[np.ndarr
     a2 = -3.0 * mz * mz - mzz
     a1 = var_z * mz + 4.0 * cov_xy * mz - mxz * mxz - myz * myz
     a0 = mxz * (mxz * myy - myz * mxy) + myz * (myz * mxx - mxz * mxy) - var_z * cov_xy
-    root = np.zeros_like(mz)
-    val = a0.copy()
+    root = _newton_roots(a0, a1, a2, a3)
     with np.errstate(divide="ignore", invalid="ignore"):
-        for _ in range(30):
-            slope = a1 + root * (2.0 * a2 + 3.0 * a3 * root)
-            new = root - val / slope
-            new_val = a0 + new * (a1 + new * (a2 + new * a3))
-            ok = np.isfinite(new) & (np.abs(new_val) < np.abs(val))
-            if not ok.any():
-                break  # every fit has converged (Newton stopped decreasing |P(root)|)
-            root, val = np.where(ok, new, root), np.where(ok, new_val, val)
         det = root * root - root * mz + cov_xy
         ux = (mxz * (myy - root) - myz * mxy) / det / 2.0
         uy = (myz * (mxx - root) - mxz * mxy) / det / 2.0
@@ -88,15 +116,22 @@ def fit_taubin(x: np.ndarray, y: np.ndarray, mask: np.ndarray) -> tuple[np.ndarr
     return np.stack([ux + mx, uy + my], -1), radius
 
 
-def line_rms(x: np.ndarray, y: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """RMS orthogonal distance to the total-least-squares line: √(smallest scatter eigenvalue)."""
-    n = mask.sum(axis=1)
-    mx, my = _mean(x, mask, n), _mean(y, mask, n)
-    xi, yi = np.where(mask, x - mx[:, None], 0.0), np.where(mask, y - my[:, None], 0.0)
-    sxx, syy, sxy = (xi * xi).sum(1) / n, (yi * yi).sum(1) / n, (xi * yi).sum(1) / n
+def fit_taubin(x: np.ndarray, y: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Centres (m, 2) and radii (m,) of Taubin fits (NaN where the fit is degenerate)."""
+    return taubin_from_moments(centred_moments(x, y, mask))
+
+
+def line_rms_from_moments(moments: tuple[np.ndarray, ...]) -> np.ndarray:
+    """`line_rms` from `centred_moments`."""
+    _, _, _, _, _, sxx, syy, sxy = moments
     half_tr = 0.5 * (sxx + syy)
     lam_min = half_tr - np.sqrt(np.maximum(half_tr * half_tr - (sxx * syy - sxy * sxy), 0.0))
     return np.sqrt(np.maximum(lam_min, 0.0))
+
+
+def line_rms(x: np.ndarray, y: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """RMS orthogonal distance to the total-least-squares line: √(smallest scatter eigenvalue)."""
+    return line_rms_from_moments(centred_moments(x, y, mask))
 
 
 def inscribed_angle_stats(

@@ -17,11 +17,12 @@ import numpy as np
 
 from dcl_hil.estimator.frontend.abd import Segmentation, segment
 from dcl_hil.estimator.frontend.circle import (
+    centred_moments,
     fit_known_radius,
-    fit_taubin,
     inscribed_angle_stats,
-    line_rms,
+    line_rms_from_moments,
     pad,
+    taubin_from_moments,
 )
 from dcl_hil.estimator.frontend.config import FrontEndConfig
 from dcl_hil.estimator.frontend.covariance import range_bearing, to_base_link
@@ -36,16 +37,15 @@ REJECT_REASONS = ("chord", "residual", "free_radius", "iav", "line")
 
 @dataclass(frozen=True, slots=True)
 class _Circles:
-    """Runs that passed the circle test, with the best class's fit and the quality figures."""
+    """Circle-test results for every run: the first check that left no class (an index into
+    `REJECT_REASONS`, -1 if the run passed), the best passing class's fit, the quality figures."""
 
-    start: np.ndarray
-    length: np.ndarray
+    failed: np.ndarray
     cls: np.ndarray
     centre: np.ndarray
     info: np.ndarray
     rms: np.ndarray
     quality: dict[str, np.ndarray]
-    index: np.ndarray  # position of each passing run in the input runs
 
 
 class CylinderDetector:
@@ -56,11 +56,17 @@ class CylinderDetector:
         self._radii = np.array([c.radius for c in self.config.cylinders])
 
     def detect(self, scan: Scan) -> ScanDetections:
-        """Detect cylinders in one scan; see the module docstring for the steps."""
+        """Detect cylinders in one scan; see the module docstring for the steps.
+
+        The runs inside wall segments (bulges, end arcs) only count in segments whose own
+        circle test failed; they are found in every segment and tested in the same batch as
+        the ABD segments, and the ones in accepted segments are dropped afterwards.
+        """
         cfg = self.config
         pts = scan_points(scan, cfg.range_min, cfg.range_max)
         seg = segment(pts, cfg.abd_lambda, cfg.abd_sigma)
-        counts = {"points": len(pts), "invalid": pts.n_beams - len(pts), "segments": len(seg.start)}
+        n_seg = len(seg.start)
+        counts = {"points": len(pts), "invalid": pts.n_beams - len(pts), "segments": n_seg}
         counts.update({f"rejected_{r}": 0 for r in REJECT_REASONS})
         big = seg.length >= cfg.n_min_classify
         counts["rejected_few_points"] = int(np.count_nonzero(~big))
@@ -70,27 +76,58 @@ class CylinderDetector:
         short = chord <= 2.0 * cfg.max_radius + cfg.chord_margin_sigma * cfg.sigma_r
         counts["rejected_chord"] = int(np.count_nonzero(big & ~short))
         cand = np.flatnonzero(big & short)
-        found = self._circle_test(seg, seg.start[cand], seg.length[cand], counts)
-        accepted = np.zeros(len(seg.start), dtype=bool)
-        accepted[cand[found.index]] = True
+        labels = seg.labels
+        none = np.zeros(n_seg, dtype=bool)
+        bulge = bulge_runs(
+            seg, none, cfg.max_radius, cfg.sigma_r, cfg.bump_min_sigma, cfg.n_min_classify
+        )
+        tail = end_arcs(seg, none, cfg.max_radius, cfg.n_min_classify)
+        starts = np.concatenate((seg.start[cand], bulge[0], tail[0]))
+        stops = np.concatenate((seg.stop[cand], bulge[1], tail[1]))
+        found = self._circle_test(seg, starts, stops - starts)
+        k = len(cand)
+        failed = found.failed[:k]
+        for i, reason in enumerate(REJECT_REASONS):
+            counts[f"rejected_{reason}"] += int(np.count_nonzero(failed == i))
+        accepted = none.copy()
+        accepted[cand[failed < 0]] = True
         start_occ, end_occ = occluded_ends(seg)
-        occluded = (start_occ | end_occ)[cand[found.index]]
-        detections = self._build(seg, found, occluded, near_wall=False)
-        detections.extend(self._merged(seg, accepted, counts))
+        # runs inside wall segments, where the segment itself is no cylinder
+        in_bulge = np.arange(k, k + len(bulge[0]))
+        in_tail = np.arange(k + len(bulge[0]), len(starts))
+        in_bulge = in_bulge[~accepted[labels[starts[in_bulge]]]]
+        in_tail = in_tail[~accepted[labels[starts[in_tail]]]]
+        counts["bulge_runs"], counts["end_arcs"] = len(in_bulge), len(in_tail)
+        merged = np.concatenate((in_bulge, in_tail))
+        flank = 2 * (stops[merged] - starts[merged]).max(initial=0)
+        wall = on_straight_wall(
+            seg, starts[merged], stops[merged], flank, cfg.sigma_r, cfg.bump_min_sigma
+        )
+        counts["merged_off_wall"] = int(np.count_nonzero(~wall))
+        merged = merged[wall]
+        counts["merged_rejected"] = int(np.count_nonzero(found.failed[merged] >= 0))
+        own = np.flatnonzero(failed < 0)
+        merged = merged[found.failed[merged] < 0]
+        occluded = np.concatenate(((start_occ | end_occ)[cand[own]], np.zeros(len(merged), bool)))
+        near_wall = np.concatenate((np.zeros(len(own), bool), np.ones(len(merged), bool)))
+        built = self._build(seg, found, np.concatenate((own, merged)), starts, stops - starts,
+                            occluded, near_wall)  # fmt: skip
+        detections = built[: len(own)]
+        for d in built[len(own) :]:
+            if all(np.hypot(*(d.centre - u.centre)) > d.radius for u in detections[len(own) :]):
+                detections.append(d)  # a bulge and an end arc may find the same cylinder
         counts["detections"] = len(detections)
         for status in DetectionStatus:
             counts[status.value] = sum(d.status is status for d in detections)
         return ScanDetections(stamp=scan.stamp, detections=tuple(detections), counts=counts)
 
-    def _circle_test(
-        self, seg: Segmentation, start: np.ndarray, length: np.ndarray, counts: dict[str, int]
-    ) -> _Circles:
+    def _circle_test(self, seg: Segmentation, start: np.ndarray, length: np.ndarray) -> _Circles:
         """Known-radius fits against every class, then the calibrated checks (batched)."""
         cfg = self.config
         m, k = len(start), len(self._radii)
         if m == 0:
             z = np.zeros(0, dtype=int)
-            return _Circles(z, z, z, np.zeros((0, 2)), np.zeros((0, 2, 2)), np.zeros(0), {}, z)
+            return _Circles(z, z, np.zeros((0, 2)), np.zeros((0, 2, 2)), np.zeros(0), {})
         xs, mask = pad(seg.x, start, length)
         ys, _ = pad(seg.y, start, length)
         centres, info, rms = fit_known_radius(
@@ -103,9 +140,10 @@ class CylinderDetector:
         centres, info, rms = centres.reshape(m, k, 2), info.reshape(m, k, 2, 2), rms.reshape(m, k)
         rows = np.arange(m)
         chord = np.hypot(xs[rows, length - 1] - xs[:, 0], ys[rows, length - 1] - ys[:, 0])
-        _, free_r = fit_taubin(xs, ys, mask)
+        moments = centred_moments(xs, ys, mask)
+        _, free_r = taubin_from_moments(moments)
         iav_mean, iav_std = inscribed_angle_stats(xs, ys, mask)
-        lrms = line_rms(xs, ys, mask)
+        lrms = line_rms_from_moments(moments)
         radii = self._radii[None, :]
         lo, hi = np.radians(cfg.iav_mean_deg)
         iav_ok = (iav_mean >= lo) & (iav_mean <= hi) & (iav_std <= np.radians(cfg.iav_std_max_deg))
@@ -118,12 +156,11 @@ class CylinderDetector:
             "line": lrms[:, None] >= cfg.line_ratio_min * rms,
         }
         passed = np.ones(rms.shape, dtype=bool)
-        for reason in REJECT_REASONS:
-            fails = passed.any(1) & ~(passed & checks[reason]).any(1)
-            counts[f"rejected_{reason}"] += int(np.count_nonzero(fails))
+        failed = np.full(m, -1)
+        for i, reason in enumerate(REJECT_REASONS):
             passed &= checks[reason]
-        sel = np.flatnonzero(passed.any(1))
-        best = np.argmin(np.where(passed, rms, np.inf), axis=1)[sel]
+            failed[(failed < 0) & ~passed.any(1)] = i
+        best = np.argmin(np.where(passed, rms, np.inf), axis=1)
         quality = {
             "iav_mean": iav_mean,
             "iav_std": iav_std,
@@ -131,84 +168,77 @@ class CylinderDetector:
             "line_rms": lrms,
         }
         return _Circles(
-            start[sel],
-            length[sel],
-            best,
-            centres[sel, best],
-            info[sel, best],
-            rms[sel, best],
-            {key: v[sel] for key, v in quality.items()},
-            sel,
+            failed, best, centres[rows, best], info[rows, best], rms[rows, best], quality
         )
-
-    def _merged(
-        self, seg: Segmentation, accepted: np.ndarray, counts: dict[str, int]
-    ) -> list[Detection]:
-        """Cylinders ABD merged into a wall: always NEAR_WALL (reported, never fused)."""
-        cfg = self.config
-        start, stop = bulge_runs(
-            seg, accepted, cfg.max_radius, cfg.sigma_r, cfg.bump_min_sigma, cfg.n_min_classify
-        )
-        tail_start, tail_stop = end_arcs(seg, accepted, cfg.max_radius, cfg.n_min_classify)
-        counts["bulge_runs"], counts["end_arcs"] = len(start), len(tail_start)
-        start, stop = np.concatenate((start, tail_start)), np.concatenate((stop, tail_stop))
-        flank = 2 * (stop - start).max(initial=0)
-        wall = on_straight_wall(seg, start, stop, flank, cfg.sigma_r, cfg.bump_min_sigma)
-        counts["merged_off_wall"] = int(np.count_nonzero(~wall))
-        start, stop = start[wall], stop[wall]
-        scratch = {f"rejected_{r}": 0 for r in REJECT_REASONS}
-        found = self._circle_test(seg, start, stop - start, scratch)
-        counts["merged_rejected"] = sum(scratch.values())
-        unique: list[Detection] = []
-        for d in self._build(seg, found, np.zeros(len(found.start), dtype=bool), near_wall=True):
-            if all(np.hypot(*(d.centre - u.centre)) > d.radius for u in unique):
-                unique.append(d)  # a bulge and an end arc may find the same cylinder
-        return unique
 
     def _build(
-        self, seg: Segmentation, found: _Circles, occluded: np.ndarray, near_wall: bool
+        self,
+        seg: Segmentation,
+        found: _Circles,
+        sel: np.ndarray,
+        start: np.ndarray,
+        length: np.ndarray,
+        occluded: np.ndarray,
+        near_wall: np.ndarray,
     ) -> list[Detection]:
-        """Covariance, base_link transform, (ρ, φ), status and time of each passing run."""
+        """Covariance, base_link transform, (ρ, φ), status and time of the passing runs `sel`."""
         cfg = self.config
-        if len(found.start) == 0:
+        if len(sel) == 0:
             return []
-        cov = cfg.sigma_r**2 * np.linalg.inv(found.info)
+        cls = found.cls[sel]
+        cov = cfg.sigma_r**2 * np.linalg.inv(found.info[sel])
         if cfg.occlusion == "inflate":
             cov = np.where(occluded[:, None, None], cov * cfg.occlusion_inflation, cov)
-        radius = self._radii[found.cls]
-        clear = clearance(seg, found.centre, radius + 3.0 * cfg.sigma_r)
-        c_base, cov_base = to_base_link(found.centre, cov, cfg.mount)
+        radius = self._radii[cls]
+        centre = found.centre[sel]
+        clear = clearance(seg, centre, radius + 3.0 * cfg.sigma_r)
+        c_base, cov_base = to_base_link(centre, cov, cfg.mount)
         rho, phi, rz = range_bearing(c_base, cov_base, cfg.r_extra)
         rho = rho + cfg.range_bias_gain * cfg.sigma_r**2 / radius
         c_base = rho[:, None] * np.stack([np.cos(phi), np.sin(phi)], -1)
-        t_mid = seg.t[(found.start + found.length // 2) % len(seg.t)]
+        n_points = length[sel]
+        t_mid = seg.t[(start[sel] + n_points // 2) % len(seg.t)]
+        occluded_status = (
+            DetectionStatus.OCCLUDED_INFLATED
+            if cfg.occlusion == "inflate"
+            else DetectionStatus.OCCLUDED
+        )
+        quality = {key: v[sel].tolist() for key, v in found.quality.items()}
+        names = [cfg.cylinders[c].name for c in cls.tolist()]
         out = []
-        for j in range(len(found.start)):
-            if near_wall or clear[j] < cfg.near_wall_m:
+        for j, (t, r, p, rad, n, rms, cl) in enumerate(
+            zip(
+                t_mid.tolist(),
+                rho.tolist(),
+                phi.tolist(),
+                radius.tolist(),
+                n_points.tolist(),
+                found.rms[sel].tolist(),
+                clear.tolist(),
+                strict=True,
+            )
+        ):
+            if near_wall[j] or cl < cfg.near_wall_m:
                 status = DetectionStatus.NEAR_WALL
             elif occluded[j]:
-                status = (
-                    DetectionStatus.OCCLUDED_INFLATED
-                    if cfg.occlusion == "inflate"
-                    else DetectionStatus.OCCLUDED
-                )
+                status = occluded_status
             else:
                 status = DetectionStatus.OK
             out.append(
                 Detection(
-                    t=float(t_mid[j]),
-                    range=float(rho[j]),
-                    bearing=float(phi[j]),
+                    t=t,
+                    range=r,
+                    bearing=p,
                     R=rz[j],
                     centre=c_base[j],
                     centre_cov=cov_base[j],
-                    cls=cfg.cylinders[found.cls[j]].name,
-                    radius=float(radius[j]),
+                    cls=names[j],
+                    radius=rad,
                     status=status,
-                    n_points=int(found.length[j]),
-                    rms=float(found.rms[j]),
-                    clearance=float(clear[j]),
-                    **{key: float(v[j]) for key, v in found.quality.items()},
+                    n_points=n,
+                    rms=rms,
+                    clearance=cl,
+                    **{key: v[j] for key, v in quality.items()},
                 )
             )
         return out
