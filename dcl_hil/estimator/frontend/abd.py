@@ -27,6 +27,19 @@ def abd_threshold(r_prev: np.ndarray, dphi: np.ndarray, lam: float, sigma_r: flo
     return np.where(denom > 0.0, d, -1.0)
 
 
+def sorted_median(v: np.ndarray) -> float:
+    """`np.median` of a finite 1-D array, by a sort: the same value, without np.median's
+    overhead (and its slow partition on the few distinct angle steps of a scan)."""
+    s = np.sort(v)
+    k = len(s) // 2
+    return float(s[k] if len(s) % 2 else (s[k - 1] + s[k]) / 2)
+
+
+def _next(v: np.ndarray) -> np.ndarray:
+    """v rolled by one: element k is v[k+1], the last is v[0]."""
+    return np.concatenate((v[1:], v[:1]))
+
+
 @dataclass(frozen=True, slots=True)
 class Segmentation:
     """Points (rotated so segments are contiguous) and the segment runs [start, stop).
@@ -62,15 +75,14 @@ def segment(points: ScanPoints, lam: float, sigma_r: float) -> Segmentation:
     n = len(points)
     x, y, r, a = points.x, points.y, points.range, points.angle
     # pair k is (k, k+1) for k < n−1, and pair n−1 is the seam (n−1, 0)
-    nxt = np.roll(np.arange(n), -1)
-    dphi = (a[nxt] - a) % TWO_PI
-    dist = np.hypot(x[nxt] - x, y[nxt] - y)
+    dphi = (_next(a) - a) % TWO_PI
+    dist = np.hypot(_next(x) - x, _next(y) - y)
     adjacent = np.append(points.adjacent, points.seam_adjacent)
     if n < 2:
         adjacent = np.zeros(n, dtype=bool)
     split = dist > abd_threshold(r, dphi, lam, sigma_r)
     brk = ~adjacent | split
-    step = float(np.median(dphi[adjacent])) if adjacent.any() else 0.0
+    step = sorted_median(dphi[adjacent]) if adjacent.any() else 0.0
     if n == 0:
         empty = np.zeros(0, dtype=int)
         return Segmentation(x, y, r, a, points.t, empty, empty, empty > 0, empty > 0, step)
@@ -79,7 +91,7 @@ def segment(points: ScanPoints, lam: float, sigma_r: float) -> Segmentation:
     breaks = np.flatnonzero(brk)
     shift = int(breaks[-1] + 1) % n if len(breaks) else (int(np.argmax(r)) + 1) % n
     if not brk[n - 1]:
-        rot = np.roll(np.arange(n), -shift)
+        rot = (np.arange(n) + shift) % n  # np.roll by −shift
         x, y, r, a, t = x[rot], y[rot], r[rot], a[rot], points.t[rot]
         brk, split, adjacent = brk[rot], split[rot], adjacent[rot]
     else:
@@ -90,5 +102,5 @@ def segment(points: ScanPoints, lam: float, sigma_r: float) -> Segmentation:
         ends = np.append(ends, n)
     starts = np.concatenate(([0], ends[:-1]))
     split_after = split[ends - 1] & adjacent[ends - 1]
-    split_before = np.roll(split_after, 1)
+    split_before = np.concatenate((split_after[-1:], split_after[:-1]))
     return Segmentation(x, y, r, a, t, starts, ends, split_before, split_after, step)

@@ -17,16 +17,17 @@ import numpy as np
 
 
 def pad(values: np.ndarray, start: np.ndarray, length: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Gather runs values[start:start+length] into an (m, max length) array and its mask."""
+    """Gather runs values[..., start:start+length] (cyclic) into an (..., m, max length) array
+    (0 past each run's end) and its (m, max length) mask."""
     width = int(length.max()) if len(length) else 0
     cols = np.arange(width)
     mask = cols[None, :] < length[:, None]
-    idx = np.where(mask, start[:, None] + cols[None, :], 0) % max(len(values), 1)
-    return np.where(mask, values[idx], 0.0), mask
+    idx = np.where(mask, start[:, None] + cols[None, :], 0) % max(values.shape[-1], 1)
+    return np.where(mask, values[..., idx], 0.0), mask
 
 
 def _mean(v: np.ndarray, mask: np.ndarray, n: np.ndarray) -> np.ndarray:
-    return np.where(mask, v, 0.0).sum(axis=1) / n
+    return np.add.reduce(np.where(mask, v, 0.0), axis=1) / n
 
 
 def fit_known_radius(
@@ -34,35 +35,38 @@ def fit_known_radius(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Centres (m, 2), information JᵀJ (m, 2, 2) and residual RMS (m,) of known-radius fits.
 
-    x and y are stacked and padding is zeroed by a 0/1 weight, so one Gauss–Newton step is a
-    couple of dozen array operations whatever m is.
+    Padding is zeroed by a 0/1 weight and the five sums of a step come from one batched
+    matrix product, so a Gauss–Newton step is about fifteen array operations whatever m is.
     """
     n = mask.sum(axis=1)
     cx, cy = _mean(x, mask, n), _mean(y, mask, n)
     norm = np.hypot(cx, cy)
     norm = np.where(norm > 0.0, norm, 1.0)
     c = np.stack([cx + radius * cx / norm, cy + radius * cy / norm])  # (2, m)
-    p = np.stack([x, y])  # (2, m, L)
+    m, width = x.shape
+    p = np.stack([x, y])
     w = mask.astype(float)
     r = radius[:, None]
-    je = np.empty((3, *x.shape))  # jx, jy, e (0 in the padding)
+    b = np.empty((m, 3, width))  # jx, jy, e of every row (0 in the padding)
+    j, e = b.transpose(1, 0, 2)[:2], b[:, 2]
+    bt = b.transpose(0, 2, 1)
     for it in range(iterations + 1):
         d = c[:, :, None] - p
         dist = np.hypot(d[0], d[1])
-        if not dist.min() > 1e-12:  # a point on the centre (or padding at the origin)
+        if not np.minimum.reduce(dist, axis=None) > 1e-12:  # a point on the centre
             dist = np.where(mask & (dist > 1e-12), dist, 1.0)
-        np.multiply(np.divide(d, dist, out=je[:2]), w, out=je[:2])
-        np.multiply(np.subtract(dist, r, out=je[2]), w, out=je[2])
-        s = (je[:2, None] * je[None]).sum(-1)  # [[Σjx², Σjxjy, Σjx·e], [Σjyjx, Σjy², Σjy·e]]
-        det = s[0, 0] * s[1, 1] - s[0, 1] * s[0, 1]
-        if not np.abs(det).min() > 1e-18:
+        np.multiply(d, w / dist, out=j)
+        np.multiply(np.subtract(dist, r, out=e), w, out=e)
+        s = np.matmul(b[:, :2], bt).reshape(m, 6).T  # Σjx², Σjxjy, Σjx·e, Σjyjx, Σjy², Σjy·e
+        det = s[0] * s[4] - s[1] * s[1]
+        if not np.minimum.reduce(det) > 1e-18:
             det = np.where(np.abs(det) > 1e-18, det, 1e-18)
         if it == iterations:
             break
-        # Δc = (JᵀJ)⁻¹ Jᵀe: [d·gx − b·gy, a·gy − b·gx] / det
-        c = c - (s[[1, 0], [1, 0]] * s[:, 2] - s[0, 1] * s[::-1, 2]) / det
-    rms = np.sqrt((je[2] * je[2]).sum(1) / n)
-    return c.T, s[:, :2].transpose(2, 0, 1), rms
+        # Δc = (JᵀJ)⁻¹ Jᵀe = [Σjy²·gx − Σjxjy·gy, Σjx²·gy − Σjxjy·gx] / det
+        c = c - (s[4::-4] * s[2::3] - s[1] * s[5::-3]) / det
+    rms = np.sqrt(np.add.reduce(e * e, axis=1) / n)
+    return c.T, s[[0, 1, 3, 4]].T.reshape(m, 2, 2), rms
 
 
 def centred_moments(x: np.ndarray, y: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, ...]:

@@ -15,6 +15,8 @@ def to_base_link(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Apply the `base_link -> laser` mount (x, y, yaw) to centres (m, 2), covariances (m, 2, 2)."""
     mx, my, yaw = mount
+    if mx == 0.0 and my == 0.0 and yaw == 0.0:
+        return centre, cov  # the identity mount (the default) needs no arithmetic
     c, s = np.cos(yaw), np.sin(yaw)
     rot = np.array([[c, -s], [s, c]])
     return centre @ rot.T + np.array([mx, my]), rot @ cov @ rot.T
@@ -27,6 +29,10 @@ def range_bearing(
     cx, cy = centre[:, 0], centre[:, 1]
     q = cx * cx + cy * cy
     rho = np.sqrt(q)
-    jp = np.stack([np.stack([cx / rho, cy / rho], -1), np.stack([-cy / q, cx / q], -1)], -2)
-    rz = jp @ cov @ np.swapaxes(jp, -1, -2) + np.diag(np.square(r_extra))
-    return rho, np.arctan2(cy, cx), 0.5 * (rz + np.swapaxes(rz, -1, -2))
+    jp = np.empty((len(q), 2, 2))
+    jp[:, 0, 0], jp[:, 0, 1] = cx / rho, cy / rho
+    jp[:, 1, 0], jp[:, 1, 1] = -cy / q, cx / q
+    rz = jp @ cov @ jp.transpose(0, 2, 1)
+    rz[:, 0, 0] += r_extra[0] ** 2
+    rz[:, 1, 1] += r_extra[1] ** 2
+    return rho, np.arctan2(cy, cx), 0.5 * (rz + rz.transpose(0, 2, 1))

@@ -11,6 +11,7 @@ is counted under the first check it failed.
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass
 
 import numpy as np
@@ -87,8 +88,9 @@ class CylinderDetector:
         found = self._circle_test(seg, starts, stops - starts)
         k = len(cand)
         failed = found.failed[:k]
-        for i, reason in enumerate(REJECT_REASONS):
-            counts[f"rejected_{reason}"] += int(np.count_nonzero(failed == i))
+        rejected = np.bincount(failed[failed >= 0], minlength=len(REJECT_REASONS)).tolist()
+        for reason, count in zip(REJECT_REASONS, rejected, strict=True):
+            counts[f"rejected_{reason}"] += count
         accepted = none.copy()
         accepted[cand[failed < 0]] = True
         start_occ, end_occ = occluded_ends(seg)
@@ -117,19 +119,20 @@ class CylinderDetector:
             if all(np.hypot(*(d.centre - u.centre)) > d.radius for u in detections[len(own) :]):
                 detections.append(d)  # a bulge and an end arc may find the same cylinder
         counts["detections"] = len(detections)
+        statuses = Counter(d.status for d in detections)
         for status in DetectionStatus:
-            counts[status.value] = sum(d.status is status for d in detections)
+            counts[status.value] = statuses[status]
         return ScanDetections(stamp=scan.stamp, detections=tuple(detections), counts=counts)
 
     def _circle_test(self, seg: Segmentation, start: np.ndarray, length: np.ndarray) -> _Circles:
         """Known-radius fits against every class, then the calibrated checks (batched)."""
         cfg = self.config
-        m, k = len(start), len(self._radii)
+        m = len(start)
         if m == 0:
             z = np.zeros(0, dtype=int)
             return _Circles(z, z, np.zeros((0, 2)), np.zeros((0, 2, 2)), np.zeros(0), {})
-        xs, mask = pad(seg.x, start, length)
-        ys, _ = pad(seg.y, start, length)
+        (xs, ys), mask = pad(np.stack((seg.x, seg.y)), start, length)
+        k = len(self._radii)
         centres, info, rms = fit_known_radius(
             np.repeat(xs, k, 0),
             np.repeat(ys, k, 0),
@@ -152,7 +155,7 @@ class CylinderDetector:
             "residual": rms <= cfg.residual_rms_max_sigma * cfg.sigma_r,
             "free_radius": (free_r[:, None] >= cfg.free_radius_ratio[0] * radii)
             & (free_r[:, None] <= cfg.free_radius_ratio[1] * radii),
-            "iav": np.broadcast_to(iav_ok[:, None], rms.shape),
+            "iav": iav_ok[:, None],
             "line": lrms[:, None] >= cfg.line_ratio_min * rms,
         }
         passed = np.ones(rms.shape, dtype=bool)

@@ -40,7 +40,9 @@ def scan_points(scan: Scan, range_min: float, range_max: float) -> ScanPoints:
     """Sort the beams by CCW angle, drop invalid ranges, convert to x, y."""
     angle = wrap_array(scan.angle)  # (−π, π]: a beam at exactly ±π sorts last
     rng = np.asarray(scan.range, dtype=float)
-    t = np.broadcast_to(np.asarray(scan.t, dtype=float), rng.shape)
+    t = np.asarray(scan.t, dtype=float)
+    if t.shape != rng.shape:
+        t = np.broadcast_to(t, rng.shape)
     order = np.argsort(angle, kind="stable")
     angle, rng, t = angle[order], rng[order], t[order]
     with np.errstate(invalid="ignore"):
@@ -54,7 +56,7 @@ def scan_points(scan: Scan, range_min: float, range_max: float) -> ScanPoints:
         x=r * np.cos(a),
         y=r * np.sin(a),
         t=t[pos],
-        adjacent=np.diff(pos) == 1,
+        adjacent=pos[1:] - pos[:-1] == 1,
         seam_adjacent=bool(len(pos) > 1 and pos[0] == 0 and pos[-1] == len(rng) - 1),
         n_beams=len(rng),
     )

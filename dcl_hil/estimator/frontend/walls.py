@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from dcl_hil.estimator.frontend.abd import Segmentation
+from dcl_hil.estimator.frontend.abd import Segmentation, sorted_median
 
 
 def clearance(seg: Segmentation, centres: np.ndarray, surface: np.ndarray) -> np.ndarray:
@@ -21,8 +21,10 @@ def clearance(seg: Segmentation, centres: np.ndarray, surface: np.ndarray) -> np
     """
     if len(centres) == 0 or len(seg.x) == 0:
         return np.full(len(centres), np.inf)
-    d = np.hypot(seg.x[None, :] - centres[:, :1], seg.y[None, :] - centres[:, 1:])
-    return np.where(d <= surface[:, None], np.inf, d).min(axis=1)
+    dx, dy = seg.x[None, :] - centres[:, :1], seg.y[None, :] - centres[:, 1:]
+    d2 = dx * dx + dy * dy  # squared: a square root per point costs more than the rest
+    d2[d2 <= (surface * surface)[:, None]] = np.inf
+    return np.sqrt(np.minimum.reduce(d2, axis=1))
 
 
 def bulge_runs(
@@ -87,6 +89,14 @@ def end_arcs(
     return starts, stops
 
 
+def _scatter(v: np.ndarray) -> np.ndarray:
+    """`np.cov(v, bias=True)` of a (2, n) array, without np.cov's argument handling."""
+    v = v - v.mean(axis=1)[:, None]
+    c = np.dot(v, v.T.conj())
+    c *= np.true_divide(1, v.shape[1])
+    return c
+
+
 def on_straight_wall(
     seg: Segmentation,
     start: np.ndarray,
@@ -111,12 +121,12 @@ def on_straight_wall(
         if len(fx) < 3:
             continue
         mx, my = fx.mean(), fy.mean()
-        evals, evecs = np.linalg.eigh(np.cov(np.stack([fx - mx, fy - my]), bias=True))
+        evals, evecs = np.linalg.eigh(_scatter(np.stack([fx - mx, fy - my])))
         normal = evecs[:, 0]
         if normal @ np.array([-mx, -my]) < 0.0:
             normal = -normal  # toward the sensor
         dev = (seg.x[a:b] - mx) * normal[0] + (seg.y[a:b] - my) * normal[1]
-        keep[j] = np.sqrt(max(evals[0], 0.0)) <= 2.0 * sigma_r and np.median(dev) > (
+        keep[j] = np.sqrt(max(evals[0], 0.0)) <= 2.0 * sigma_r and sorted_median(dev) > (
             min_sigma * sigma_r
         )
     return keep
