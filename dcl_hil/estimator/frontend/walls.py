@@ -9,6 +9,8 @@ known-radius fit on that run locates it. Both come out as NEAR_WALL detections.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from dcl_hil.estimator.frontend.abd import Segmentation, sorted_median
@@ -55,8 +57,10 @@ def bulge_runs(
     flip = np.where(nx * -ax + ny * -ay >= 0.0, 1.0, -1.0)  # normal toward the sensor
     dev = flip * (nx * (seg.x - ax) + ny * (seg.y - ay))
     flagged = inside & (dev > min_sigma * sigma_r)
-    edges = np.diff(np.concatenate(([0], flagged.astype(np.int8), [0])))
-    starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+    padded = np.zeros(n + 2, dtype=bool)
+    padded[1:-1] = flagged
+    changes = np.flatnonzero(padded[1:] != padded[:-1])  # a run's start, then its stop, ...
+    starts, stops = changes[0::2], changes[1::2]
     # runs never cross segments: a flagged point has a neighbour on both sides in its segment
     keep = (stops - starts) >= n_min
     return starts[keep], stops[keep]
@@ -97,6 +101,17 @@ def _scatter(v: np.ndarray) -> np.ndarray:
     return c
 
 
+def _smallest_eigen(c: np.ndarray) -> tuple[float, tuple[float, float]]:
+    """Smallest eigenvalue of a symmetric 2×2 matrix and its unit eigenvector, in closed form
+    (np.linalg.eigh costs more than the whole rest of a flank test)."""
+    p, q, s = float(c[0, 0]), float(c[0, 1]), float(c[1, 1])
+    lam = 0.5 * (p + s) - math.hypot(0.5 * (p - s), q)
+    # (q, λ − p) and (λ − s, q) both solve (C − λI)v = 0; take the better conditioned one
+    v = (q, lam - p) if abs(lam - p) >= abs(lam - s) else (lam - s, q)
+    norm = math.hypot(*v)
+    return lam, (v[0] / norm, v[1] / norm) if norm > 0.0 else (1.0, 0.0)
+
+
 def on_straight_wall(
     seg: Segmentation,
     start: np.ndarray,
@@ -121,12 +136,11 @@ def on_straight_wall(
         if len(fx) < 3:
             continue
         mx, my = fx.mean(), fy.mean()
-        evals, evecs = np.linalg.eigh(_scatter(np.stack([fx - mx, fy - my])))
-        normal = evecs[:, 0]
-        if normal @ np.array([-mx, -my]) < 0.0:
-            normal = -normal  # toward the sensor
+        lam, normal = _smallest_eigen(_scatter(np.stack([fx - mx, fy - my])))
+        if normal[0] * -mx + normal[1] * -my < 0.0:
+            normal = (-normal[0], -normal[1])  # toward the sensor
         dev = (seg.x[a:b] - mx) * normal[0] + (seg.y[a:b] - my) * normal[1]
-        keep[j] = np.sqrt(max(evals[0], 0.0)) <= 2.0 * sigma_r and sorted_median(dev) > (
+        keep[j] = math.sqrt(max(lam, 0.0)) <= 2.0 * sigma_r and sorted_median(dev) > (
             min_sigma * sigma_r
         )
     return keep
