@@ -30,52 +30,64 @@ def _mean(v: np.ndarray, mask: np.ndarray, n: np.ndarray) -> np.ndarray:
     return np.add.reduce(np.where(mask, v, 0.0), axis=1) / n
 
 
+# A Gauss–Newton step Δc = (JᵀJ)⁻¹Jᵀe from s = [Σjx², Σjxjy, gx, Σjyjx, Σjy², gy] (gx = Σjx·e):
+# [Σjy²·gx − Σjxjy·gy, Σjx²·gy − Σjxjy·gx, det] = s[A]·s[C] − s[B]·s[D], with A+B+C+D gathered
+# in one take
+_GN_TAKE = [4, 0, 0, 1, 1, 1, 2, 5, 4, 5, 2, 1]
+
+
 def fit_known_radius(
     x: np.ndarray, y: np.ndarray, mask: np.ndarray, radius: np.ndarray, iterations: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Centres (m, 2), information JᵀJ (m, 2, 2) and residual RMS (m,) of known-radius fits.
 
-    Padding is zeroed by a 0/1 weight and the five sums of a step come from one batched
-    matrix product, so a Gauss–Newton step is about fifteen array operations whatever m is.
+    The sums of a step come from one batched matrix product with the padding weighted out, and
+    the 2×2 solve from one gather, so a Gauss–Newton step is about fifteen array operations
+    whatever m is (they, not the arithmetic, are the cost at a scan's few short runs).
     """
-    n = mask.sum(axis=1)
+    n = np.count_nonzero(mask, axis=1)
     cx, cy = _mean(x, mask, n), _mean(y, mask, n)
     norm = np.hypot(cx, cy)
     norm = np.where(norm > 0.0, norm, 1.0)
-    c = np.stack([cx + radius * cx / norm, cy + radius * cy / norm])  # (2, m)
+    c = np.empty((len(n), 2))
+    c[:, 0], c[:, 1] = cx + radius * cx / norm, cy + radius * cy / norm
     m, width = x.shape
-    p = np.stack([x, y])
+    p = np.empty((m, 2, width))
+    p[:, 0], p[:, 1] = x, y
     w = mask.astype(float)
+    w2 = w[:, None]
     r = radius[:, None]
-    b = np.empty((m, 3, width))  # jx, jy, e of every row (0 in the padding)
-    j, e = b.transpose(1, 0, 2)[:2], b[:, 2]
+    b = np.empty((m, 3, width))  # jx, jy, e of every row (padding: finite, weighted out)
+    j, e = b[:, :2], b[:, 2]
     bt = b.transpose(0, 2, 1)
     for it in range(iterations + 1):
         d = c[:, :, None] - p
-        dist = np.hypot(d[0], d[1])
+        dist = np.hypot(d[:, 0], d[:, 1])
         if not np.minimum.reduce(dist, axis=None) > 1e-12:  # a point on the centre
             dist = np.where(mask & (dist > 1e-12), dist, 1.0)
-        np.multiply(d, w / dist, out=j)
-        np.multiply(np.subtract(dist, r, out=e), w, out=e)
-        s = np.matmul(b[:, :2], bt).reshape(m, 6).T  # Σjx², Σjxjy, Σjx·e, Σjyjx, Σjy², Σjy·e
-        det = s[0] * s[4] - s[1] * s[1]
+        np.divide(d, dist[:, None], out=j)
+        np.subtract(dist, r, out=e)
+        s = np.matmul(j * w2, bt).reshape(m, 6)  # Σjx², Σjxjy, Σjx·e, Σjyjx, Σjy², Σjy·e
+        t = s.take(_GN_TAKE, axis=1)
+        q = t[:, :3] * t[:, 6:9] - t[:, 3:6] * t[:, 9:]  # Δc numerators, det
+        det = q[:, 2]
         if not np.minimum.reduce(det) > 1e-18:
             det = np.where(np.abs(det) > 1e-18, det, 1e-18)
         if it == iterations:
             break
-        # Δc = (JᵀJ)⁻¹ Jᵀe = [Σjy²·gx − Σjxjy·gy, Σjx²·gy − Σjxjy·gx] / det
-        c = c - (s[4::-4] * s[2::3] - s[1] * s[5::-3]) / det
+        c = c - q[:, :2] / det[:, None]
+    e *= w
     rms = np.sqrt(np.add.reduce(e * e, axis=1) / n)
-    return c.T, s[[0, 1, 3, 4]].T.reshape(m, 2, 2), rms
+    return c, s.take([0, 1, 3, 4], axis=1).reshape(m, 2, 2), rms
 
 
 def centred_moments(x: np.ndarray, y: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, ...]:
     """(n, mean x, mean y, x − mean, y − mean (0 in the padding), Mxx, Myy, Mxy) per row: what
     the Taubin fit and the line fit share."""
-    n = mask.sum(axis=1)
+    n = np.count_nonzero(mask, axis=1)
     mx, my = _mean(x, mask, n), _mean(y, mask, n)
     xi, yi = np.where(mask, x - mx[:, None], 0.0), np.where(mask, y - my[:, None], 0.0)
-    mxx, myy, mxy = (xi * xi).sum(1) / n, (yi * yi).sum(1) / n, (xi * yi).sum(1) / n
+    mxx, myy, mxy = np.add.reduce(np.array([xi * xi, yi * yi, xi * yi]), axis=2) / n
     return n, mx, my, xi, yi, mxx, myy, mxy
 
 
@@ -103,7 +115,7 @@ def taubin_from_moments(moments: tuple[np.ndarray, ...]) -> tuple[np.ndarray, np
     """`fit_taubin` from `centred_moments`."""
     n, mx, my, xi, yi, mxx, myy, mxy = moments
     zi = xi * xi + yi * yi
-    mxz, myz, mzz = (xi * zi).sum(1) / n, (yi * zi).sum(1) / n, (zi * zi).sum(1) / n
+    mxz, myz, mzz = np.add.reduce(np.array([xi, yi, zi]) * zi, axis=2) / n
     mz = mxx + myy
     cov_xy = mxx * myy - mxy * mxy
     var_z = mzz - mz * mz
@@ -142,7 +154,7 @@ def inscribed_angle_stats(
     x: np.ndarray, y: np.ndarray, mask: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """Mean and std [rad] of ∠APB over interior points P, A and B the end points (NaN if n < 3)."""
-    n = mask.sum(axis=1)
+    n = np.count_nonzero(mask, axis=1)
     rows = np.arange(len(n))
     last = np.maximum(n - 1, 0)
     ax, ay = x[:, :1], y[:, :1]
@@ -151,8 +163,8 @@ def inscribed_angle_stats(
     interior = mask & (cols > 0) & (cols < last[:, None])
     pax, pay, pbx, pby = ax - x, ay - y, bx - x, by - y
     ang = np.arctan2(np.abs(pax * pby - pay * pbx), pax * pbx + pay * pby)
-    k = interior.sum(axis=1)
+    k = np.count_nonzero(interior, axis=1)
     with np.errstate(invalid="ignore", divide="ignore"):
-        mean = np.where(interior, ang, 0.0).sum(1) / k
-        var = np.where(interior, (ang - mean[:, None]) ** 2, 0.0).sum(1) / k
+        mean = np.add.reduce(np.where(interior, ang, 0.0), axis=1) / k
+        var = np.add.reduce(np.where(interior, (ang - mean[:, None]) ** 2, 0.0), axis=1) / k
     return np.where(k > 0, mean, np.nan), np.where(k > 0, np.sqrt(var), np.nan)

@@ -131,7 +131,7 @@ class CylinderDetector:
         if m == 0:
             z = np.zeros(0, dtype=int)
             return _Circles(z, z, np.zeros((0, 2)), np.zeros((0, 2, 2)), np.zeros(0), {})
-        (xs, ys), mask = pad(np.stack((seg.x, seg.y)), start, length)
+        (xs, ys), mask = pad(np.array((seg.x, seg.y)), start, length)
         k = len(self._radii)
         centres, info, rms = fit_known_radius(
             np.repeat(xs, k, 0),
@@ -198,7 +198,8 @@ class CylinderDetector:
         c_base, cov_base = to_base_link(centre, cov, cfg.mount)
         rho, phi, rz = range_bearing(c_base, cov_base, cfg.r_extra)
         rho = rho + cfg.range_bias_gain * cfg.sigma_r**2 / radius
-        c_base = rho[:, None] * np.stack([np.cos(phi), np.sin(phi)], -1)
+        c_base = np.empty((len(rho), 2))
+        c_base[:, 0], c_base[:, 1] = rho * np.cos(phi), rho * np.sin(phi)
         n_points = length[sel]
         t_mid = seg.t[(start[sel] + n_points // 2) % len(seg.t)]
         occluded_status = (

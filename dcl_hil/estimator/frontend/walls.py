@@ -135,8 +135,8 @@ def on_straight_wall(
         fy = np.concatenate((seg.y[lo:a], seg.y[b:hi]))
         if len(fx) < 3:
             continue
-        mx, my = fx.mean(), fy.mean()
-        lam, normal = _smallest_eigen(_scatter(np.stack([fx - mx, fy - my])))
+        mx, my = np.add.reduce(fx) / len(fx), np.add.reduce(fy) / len(fy)  # fx.mean(), cheaper
+        lam, normal = _smallest_eigen(_scatter(np.array([fx - mx, fy - my])))
         if normal[0] * -mx + normal[1] * -my < 0.0:
             normal = (-normal[0], -normal[1])  # toward the sensor
         dev = (seg.x[a:b] - mx) * normal[0] + (seg.y[a:b] - my) * normal[1]
