@@ -59,15 +59,11 @@ class Segmentation:
     split_before: np.ndarray
     split_after: np.ndarray
     step: float
+    labels: np.ndarray  # segment index of every point
 
     @property
     def length(self) -> np.ndarray:
         return self.stop - self.start
-
-    @property
-    def labels(self) -> np.ndarray:
-        """Segment index of every point."""
-        return np.repeat(np.arange(len(self.start)), self.length)
 
 
 def segment(points: ScanPoints, lam: float, sigma_r: float) -> Segmentation:
@@ -77,7 +73,7 @@ def segment(points: ScanPoints, lam: float, sigma_r: float) -> Segmentation:
     # pair k is (k, k+1) for k < n−1, and pair n−1 is the seam (n−1, 0)
     dphi = (_next(a) - a) % TWO_PI
     dist = np.hypot(_next(x) - x, _next(y) - y)
-    adjacent = np.append(points.adjacent, points.seam_adjacent)
+    adjacent = np.concatenate((points.adjacent, [points.seam_adjacent]))
     if n < 2:
         adjacent = np.zeros(n, dtype=bool)
     split = dist > abd_threshold(r, dphi, lam, sigma_r)
@@ -85,7 +81,7 @@ def segment(points: ScanPoints, lam: float, sigma_r: float) -> Segmentation:
     step = sorted_median(dphi[adjacent]) if adjacent.any() else 0.0
     if n == 0:
         empty = np.zeros(0, dtype=int)
-        return Segmentation(x, y, r, a, points.t, empty, empty, empty > 0, empty > 0, step)
+        return Segmentation(x, y, r, a, points.t, empty, empty, empty > 0, empty > 0, step, empty)
     # rotate so point 0 follows a break; a scan without any break is a closed ring, cut after
     # its farthest point so that no near object straddles the cut
     breaks = np.flatnonzero(brk)
@@ -103,4 +99,5 @@ def segment(points: ScanPoints, lam: float, sigma_r: float) -> Segmentation:
     starts = np.concatenate(([0], ends[:-1]))
     split_after = split[ends - 1] & adjacent[ends - 1]
     split_before = np.concatenate((split_after[-1:], split_after[:-1]))
-    return Segmentation(x, y, r, a, t, starts, ends, split_before, split_after, step)
+    labels = np.repeat(np.arange(len(starts)), ends - starts)
+    return Segmentation(x, y, r, a, t, starts, ends, split_before, split_after, step, labels)

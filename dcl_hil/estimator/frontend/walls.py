@@ -83,8 +83,9 @@ def end_arcs(
     near_start = seg.split_before & (seg.range[first] < seg.range[(first - 1) % n])
     near_end = seg.split_after & (seg.range[last] < seg.range[seg.stop % n])
     # points a cylinder spans when its near surface is at range r: 2·asin(R/(r + R)) / step
-    span = 2.0 * np.arcsin(np.minimum(1.0, radius / (seg.range + radius))) / seg.step
-    k_start, k_end = np.floor(span[first]).astype(int), np.floor(span[last]).astype(int)
+    r_ends = seg.range[np.concatenate((first, last))]
+    span = 2.0 * np.arcsin(np.minimum(1.0, radius / (r_ends + radius))) / seg.step
+    k_start, k_end = np.split(np.floor(span).astype(int), 2)
     long_enough = seg.length > np.maximum(k_start, k_end) + n_min
     ok_s = near_start & ~skip & long_enough & (k_start >= n_min)
     ok_e = near_end & ~skip & long_enough & (k_end >= n_min)
