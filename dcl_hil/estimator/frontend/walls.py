@@ -85,7 +85,8 @@ def end_arcs(
     # points a cylinder spans when its near surface is at range r: 2·asin(R/(r + R)) / step
     r_ends = seg.range[np.concatenate((first, last))]
     span = 2.0 * np.arcsin(np.minimum(1.0, radius / (r_ends + radius))) / seg.step
-    k_start, k_end = np.split(np.floor(span).astype(int), 2)
+    k = np.floor(span).astype(int)
+    k_start, k_end = k[: len(first)], k[len(first) :]
     long_enough = seg.length > np.maximum(k_start, k_end) + n_min
     ok_s = near_start & ~skip & long_enough & (k_start >= n_min)
     ok_e = near_end & ~skip & long_enough & (k_end >= n_min)
