@@ -727,30 +727,31 @@ def decode_capsule_pairs(caps: np.ndarray) -> tuple[np.ndarray, ...]:
     return _hq((acc - (dq3 << 13)) >> 10, newrev, dist)
 
 
-def _signed10(v: np.ndarray) -> np.ndarray:
-    return (v ^ 0x200) - 0x200
+# a 10-bit prediction code as a signed value, and whether it is one (not −512 / +511 = no return)
+_P10 = (np.arange(1024, dtype=np.int64) ^ 0x200) - 0x200
+_P10_OK = (_P10 != -512) & (_P10 != 511)
 
 
 def decode_ultra_pairs(caps: np.ndarray) -> tuple[np.ndarray, ...]:
     """(M+1, 132) consecutive ultra capsules -> HQ node arrays (M, 96) for capsules 0..M-1."""
     acc, newrev = _pair_angles(caps, 96)
+    m = len(caps) - 1
     words = np.ascontiguousarray(caps[:, 4:]).view("<u4").astype(np.int64)  # (M+1, 32)
-    major = words & 0xFFF
-    p1 = _signed10((words[:-1] >> 12) & 0x3FF)
-    p2 = _signed10((words[:-1] >> 22) & 0x3FF)
-    d0, l0 = vbs_decode(major[:-1])
-    nxt = np.concatenate([major[:-1, 1:], major[1:, :1]], axis=1)
-    d1, l1 = vbs_decode(nxt)
-    use_next = (d0 == 0) & (d1 != 0)
-    base, lb = np.where(use_next, d1, d0), np.where(use_next, l1, l0)
-    bad1 = (p1 == -512) | (p1 == 511)
-    bad2 = (p2 == -512) | (p2 == 511)
-    s1 = np.where(bad1, 0, (((p1 << lb) + base) << 2) & 0xFFFFFFFF)
-    s2 = np.where(bad2, 0, (((p2 << l1) + d1) << 2) & 0xFFFFFFFF)
-    m = major.shape[0] - 1
-    dist = np.empty((m, 96), np.int64)
-    dist[:, 0::3], dist[:, 1::3], dist[:, 2::3] = d0 << 2, s1, s2
-    return _hq((acc - _OFF_TABLE32[np.minimum(dist, len(_OFF_TABLE) - 1)]) >> 10, newrev, dist)
+    # every major of capsules 0..M-1 and the first of capsule M: major k's successor is k + 1
+    majors = (words & 0xFFF).ravel()[: m * 32 + 1]
+    dist, level = _VBS_DIST[majors], _VBS_LVL[majors]
+    d0, d1 = dist[:-1].reshape(m, 32), dist[1:].reshape(m, 32)
+    l0, l1 = level[:-1].reshape(m, 32), level[1:].reshape(m, 32)
+    w = words[:-1]
+    p1, p2 = (w >> 12) & 0x3FF, w >> 22
+    # sample 1 predicts from its own major, or from the next one where its own is 0 (no return)
+    own = d0 != 0
+    base, lb = np.where(own, d0, d1), np.where(own, l0, l1)
+    s1 = np.where(_P10_OK[p1], (((_P10[p1] << lb) + base) << 2) & 0xFFFFFFFF, 0)
+    s2 = np.where(_P10_OK[p2], (((_P10[p2] << l1) + d1) << 2) & 0xFFFFFFFF, 0)
+    out = np.empty((m, 96), np.int64)
+    out[:, 0::3], out[:, 1::3], out[:, 2::3] = d0 << 2, s1, s2
+    return _hq((acc - _OFF_TABLE32[np.minimum(out, len(_OFF_TABLE) - 1)]) >> 10, newrev, out)
 
 
 @dataclass(frozen=True, slots=True)
