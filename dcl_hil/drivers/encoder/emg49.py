@@ -119,6 +119,7 @@ class Odometer:
         self, geometry: Emg49Geometry, x: float = 0.0, y: float = 0.0, theta: float = 0.0
     ) -> None:
         self.geometry = geometry
+        self._per_count = geometry.meters_per_count  # the geometry is frozen: once, not per sample
         self.x, self.y, self.theta = x, y, theta
         self._last: WheelTicks | None = None
         self.baselines = 0
@@ -141,7 +142,7 @@ class Odometer:
         dl, dr = self.geometry.wheel_deltas(
             count_delta(ticks.left, last.left, bits), count_delta(ticks.right, last.right, bits)
         )
-        cl, cr = self.geometry.meters_per_count
+        cl, cr = self._per_count
         ds = 0.5 * (cr * dr + cl * dl)
         dtheta = (cr * dr - cl * dl) / self.geometry.track_width
         self.x, self.y, self.theta = integrate_arc(self.x, self.y, self.theta, ds, dtheta)
