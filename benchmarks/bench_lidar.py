@@ -5,6 +5,9 @@ capsules). Our `Decoder.feed` gets them in 4096-byte reads (a pty-sized chunk), 
 included (resync checks, HQ conversion, per-node times); the `rplidar` package's node parser
 (`rplidar._process_scan`, one call per 5-byte node) and `pyrplidar`'s ultra-capsule parser
 (`PyRPlidarScanUltraCapsule` + `_parse_capsule` per capsule pair) get the same bytes.
+The polled figures feed the Sensitivity stream as a node's poll loop at 100 Hz and 10 Hz gets
+it (115 and 1152 bytes per poll) through `Decoder.feed` and `ScanAssembler.push`: simulated
+seconds per CPU second, so 1e6 / (100 · figure) is the CPU µs per 100 Hz poll.
 Figures are ratios of times measured here, side by side (see `side_by_side`).
 """
 
@@ -63,6 +66,34 @@ def ours(kind: int, body: bytes):
     return run
 
 
+def polled(kind: int, body: bytes, rate_hz: float):
+    """A node's poll loop: the stream fed as `rate_hz` polls deliver it (11 520 B/s / rate bytes
+    each), decoded and cut into scans, as `RPLidar.poll` does on every host step."""
+    stream = P.encode_stream_descriptor(kind) + body
+    chunk = round(LINE_RATE / rate_hz)
+
+    def run() -> None:
+        dec, asm = P.Decoder(), P.ScanAssembler()
+        scans = 0
+        for k, i in enumerate(range(0, len(stream), chunk)):
+            for event in dec.feed(stream[i : i + chunk], k / rate_hz):
+                if isinstance(event, P.Nodes):
+                    scans += len(asm.push(event))
+        if dec.rejected_total or not scans:
+            raise RuntimeError(f"benchmark stream did not decode cleanly: {dec.rejected}")
+
+    return run
+
+
+def best_of(fn, repeats: int = 5) -> float:
+    best = float("inf")
+    for _ in range(repeats):
+        started = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - started)
+    return best
+
+
 def lockstep_cpu(seconds: float = 5.0) -> float:
     """CPU seconds for `seconds` of simulated Sensitivity scanning through the whole protocol
     path in lockstep: mock `transmit` at 240 Hz, timed wire, `RPLidar.poll` on a `WirePort`."""
@@ -99,6 +130,9 @@ def run() -> dict[str, float]:
             PyRPlidarScanUltraCapsule._parse_capsule(prev, cur)
             prev = cur
 
+    seconds = len(ultra) / LINE_RATE  # of Sensitivity output
+    t_100 = best_of(polled(0x84, ultra, 100.0))
+    t_10 = best_of(polled(0x84, ultra, 10.0))
     t_std, t_rplidar = side_by_side(ours(0x81, std), rplidar_nodes)
     t_ultra, t_pyrplidar = side_by_side(ours(0x84, ultra), pyrplidar_capsules)
     rate = min(len(std) / t_std, len(ultra) / t_ultra)
@@ -106,6 +140,8 @@ def run() -> dict[str, float]:
         "lidar_standard_decode_speedup_vs_rplidar": t_rplidar / t_std,
         "lidar_ultra_decode_speedup_vs_pyrplidar": t_pyrplidar / t_ultra,
         "lidar_decode_bytes_per_s_over_line_rate": rate / LINE_RATE,
+        "lidar_sensitivity_polled_100hz_sim_s_per_cpu_s": seconds / t_100,
+        "lidar_sensitivity_polled_10hz_sim_s_per_cpu_s": seconds / t_10,
         "lidar_mock_sensitivity_sim_s_per_cpu_s": 10.0 / mock_cpu,
         "lidar_lockstep_sim_s_per_cpu_s": 5.0 / lockstep_cpu(5.0),
     }
