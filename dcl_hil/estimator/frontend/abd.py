@@ -71,7 +71,9 @@ def segment(points: ScanPoints, lam: float, sigma_r: float) -> Segmentation:
     n = len(points)
     x, y, r, a = points.x, points.y, points.range, points.angle
     # pair k is (k, k+1) for k < n−1, and pair n−1 is the seam (n−1, 0)
-    dphi = (_next(a) - a) % TWO_PI
+    dphi = _next(a) - a
+    back = dphi < 0.0  # only where the order wraps (the seam): elsewhere x % 2π is x itself
+    dphi[back] %= TWO_PI
     dist = np.hypot(_next(x) - x, _next(y) - y)
     adjacent = np.concatenate((points.adjacent, [points.seam_adjacent]))
     if n < 2:
