@@ -5,6 +5,7 @@ from __future__ import annotations
 import itertools
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -158,3 +159,57 @@ def test_node_decoder_matches_the_rplidar_package_on_valid_nodes(records):
         for s, q, a, d in zip(n.sync_flag, n.quality, n.angle_z_q14, n.dist_mm_q2, strict=True)
     ]
     assert got == [want for _, want in accepted]
+
+
+def _decode_with(data: bytes, cuts: list[int], small: int, monkeypatch) -> tuple:
+    """Everything a capsule stream decodes to, with batches of up to `small` capsules taking the
+    Python check and lazy decode (`protocol._SMALL_BATCH`)."""
+    monkeypatch.setattr(P, "_SMALL_BATCH", small)
+    dec, asm = P.Decoder(), P.ScanAssembler("x", min_points=1)
+    batches, scans = [], []
+    bounds = sorted({0, len(data), *(c % (len(data) + 1) for c in cuts)})
+    for i, (a, b) in enumerate(itertools.pairwise(bounds)):
+        for ev in dec.feed(data[a:b], 0.01 * (i + 1)):
+            if isinstance(ev, P.Nodes):
+                batches.append(ev)
+                scans.extend(asm.push(ev))
+    for b in batches:
+        assert b.starts == np.flatnonzero(b.sync_flag & 1).tolist()
+    columns = ("sync_flag", "quality", "angle_z_q14", "dist_mm_q2", "t")
+    nodes = [[b.restart, b.rejected_bytes, b.records.tobytes()] for b in batches]
+    for row, b in zip(nodes, batches, strict=True):
+        row.extend(getattr(b, c).tolist() for c in columns)
+    fields = ("angle", "range", "quality", "t")
+    revolutions = [
+        (s.stamp, s.rejected_bytes, *(getattr(s, f).tolist() for f in fields)) for s in scans
+    ]
+    counters = (dict(dec.rejected), dec.bytes_decoded, dec.capsules_unpaired, dec.buffered)
+    return nodes, revolutions, counters, asm.scans_dropped
+
+
+@FAST
+@given(
+    st.sampled_from([0x82, 0x84]),
+    st.integers(2, 16),
+    st.integers(0, 2**16),
+    st.lists(
+        st.tuples(st.integers(0, 10**6), st.integers(0, 255), st.sampled_from("xdi")), max_size=4
+    ),
+    st.lists(st.integers(0, 4000), max_size=12),
+)
+def test_small_and_large_capsule_batches_decode_alike(kind, n, seed, mutations, cuts):
+    """The per-capsule Python check with lazy decoding (small feeds) and the vectorized check
+    with eager decoding give the same batches, times, scans and counters, bit for bit."""
+    data = bytearray(_valid_stream(kind, n, seed))  # random S flags: restarts included
+    for pos, value, op in mutations:
+        p = pos % (len(data) + 1)
+        if op == "x" and p < len(data):
+            data[p] ^= value or 1
+        elif op == "d" and p < len(data):
+            del data[p]
+        else:
+            data.insert(p, value)
+    with pytest.MonkeyPatch.context() as mp:
+        lazy = _decode_with(bytes(data), cuts, 10**6, mp)
+        eager = _decode_with(bytes(data), cuts, 0, mp)
+    assert lazy == eager
