@@ -339,3 +339,28 @@ def test_association_uses_the_joint_covariance_supplied():
     tight = associate([robot], [Target("robot2", z, np.diag([1e-4, 1e-4]))])
     joint = associate([robot], [Target("robot2", z, np.diag([0.04, 1e-4]))])
     assert tight.counts["gated_out"] == 1 and joint.counts["associated"] == 1
+
+
+def test_flank_eigenpair_matches_numpy_eigh():
+    from dcl_hil.estimator.frontend.walls import _smallest_eigen
+
+    rng = np.random.default_rng(3)
+    mats = [np.diag([2.0, 1.0]), np.diag([1.0, 2.0]), np.array([[1.0, 0.5], [0.5, 1.0]])]
+    for _ in range(200):
+        a = rng.normal(size=(2, 2)) * rng.uniform(1e-4, 1.0)
+        mats.append(a @ a.T)
+    for c in mats:
+        lam, v = _smallest_eigen(c)
+        evals, evecs = np.linalg.eigh(c)
+        assert abs(lam - evals[0]) <= 1e-12 * max(1.0, evals[1])
+        assert abs(abs(np.dot(v, evecs[:, 0])) - 1.0) < 1e-9  # same line, either sign
+
+
+def test_known_radius_fit_survives_a_point_on_its_centre():
+    """The fit starts at the centroid pushed out by R, here exactly on the point (3, 0): that
+    point has no direction, so it is kept out of the step instead of dividing by zero."""
+    x, y = np.array([[1.0, 3.0, 2.0, 2.0]]), np.array([[0.0, 0.0, 1.0, -1.0]])
+    with np.errstate(all="raise"):
+        c, info, rms = fit_known_radius(x, y, np.ones((1, 4), dtype=bool), np.array([1.0]), 8)
+    assert np.all(np.isfinite(c)) and np.all(np.isfinite(info)) and np.isfinite(rms[0])
+    assert np.allclose(c, [[2.0, 0.0]], atol=1e-9) and rms[0] < 1e-9  # the unit circle about (2, 0)
