@@ -150,19 +150,19 @@ class CylinderDetector:
         radii = self._radii[None, :]
         lo, hi = np.radians(cfg.iav_mean_deg)
         iav_ok = (iav_mean >= lo) & (iav_mean <= hi) & (iav_std <= np.radians(cfg.iav_std_max_deg))
-        checks = {
-            "chord": chord[:, None] <= 2.0 * radii + cfg.chord_margin_sigma * cfg.sigma_r,
-            "residual": rms <= cfg.residual_rms_max_sigma * cfg.sigma_r,
-            "free_radius": (free_r[:, None] >= cfg.free_radius_ratio[0] * radii)
-            & (free_r[:, None] <= cfg.free_radius_ratio[1] * radii),
-            "iav": iav_ok[:, None],
-            "line": lrms[:, None] >= cfg.line_ratio_min * rms,
-        }
-        passed = np.ones(rms.shape, dtype=bool)
-        failed = np.full(m, -1)
-        for i, reason in enumerate(REJECT_REASONS):
-            passed &= checks[reason]
-            failed[(failed < 0) & ~passed.any(1)] = i
+        checks = np.empty((len(REJECT_REASONS), *rms.shape), dtype=bool)  # REJECT_REASONS order
+        np.less_equal(chord[:, None], 2.0 * radii + cfg.chord_margin_sigma * cfg.sigma_r, checks[0])
+        np.less_equal(rms, cfg.residual_rms_max_sigma * cfg.sigma_r, checks[1])
+        checks[2] = (free_r[:, None] >= cfg.free_radius_ratio[0] * radii) & (
+            free_r[:, None] <= cfg.free_radius_ratio[1] * radii
+        )
+        checks[3] = iav_ok[:, None]
+        np.greater_equal(lrms[:, None], cfg.line_ratio_min * rms, checks[4])
+        # a run fails at the first check after which no class passes every check so far
+        alive = np.logical_and.accumulate(checks, axis=0)
+        passed = alive[-1]
+        alive = alive.any(axis=2)
+        failed = np.where(alive[-1], -1, np.argmin(alive, axis=0))
         best = np.argmin(np.where(passed, rms, np.inf), axis=1)
         quality = {
             "iav_mean": iav_mean,
