@@ -11,7 +11,6 @@ is counted under the first check it failed.
 
 from __future__ import annotations
 
-from collections import Counter
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,6 +33,7 @@ from dcl_hil.estimator.frontend.walls import bulge_runs, clearance, end_arcs, on
 from dcl_hil.samples import Scan
 
 REJECT_REASONS = ("chord", "residual", "free_radius", "iav", "line")
+_REJECT_KEYS = tuple(f"rejected_{r}" for r in REJECT_REASONS)
 
 
 @dataclass(frozen=True, slots=True)
@@ -68,7 +68,7 @@ class CylinderDetector:
         seg = segment(pts, cfg.abd_lambda, cfg.abd_sigma)
         n_seg = len(seg.start)
         counts = {"points": len(pts), "invalid": pts.n_beams - len(pts), "segments": n_seg}
-        counts.update({f"rejected_{r}": 0 for r in REJECT_REASONS})
+        counts.update(dict.fromkeys(_REJECT_KEYS, 0))
         big = seg.length >= cfg.n_min_classify
         counts["rejected_few_points"] = int(np.count_nonzero(~big))
         # cheap gate before any fit: walls are far longer than a cylinder's chord
@@ -89,8 +89,8 @@ class CylinderDetector:
         k = len(cand)
         failed = found.failed[:k]
         rejected = np.bincount(failed[failed >= 0], minlength=len(REJECT_REASONS)).tolist()
-        for reason, count in zip(REJECT_REASONS, rejected, strict=True):
-            counts[f"rejected_{reason}"] += count
+        for key, count in zip(_REJECT_KEYS, rejected, strict=True):
+            counts[key] += count
         accepted = none.copy()
         accepted[cand[failed < 0]] = True
         start_occ, end_occ = occluded_ends(seg)
@@ -110,18 +110,21 @@ class CylinderDetector:
         counts["merged_rejected"] = int(np.count_nonzero(found.failed[merged] >= 0))
         own = np.flatnonzero(failed < 0)
         merged = merged[found.failed[merged] < 0]
-        occluded = np.concatenate(((start_occ | end_occ)[cand[own]], np.zeros(len(merged), bool)))
-        near_wall = np.concatenate((np.zeros(len(own), bool), np.ones(len(merged), bool)))
-        built = self._build(seg, found, np.concatenate((own, merged)), starts, stops - starts,
+        sel = np.concatenate((own, merged))
+        occluded = np.zeros(len(sel), dtype=bool)
+        occluded[: len(own)] = (start_occ | end_occ)[cand[own]]
+        near_wall = np.arange(len(sel)) >= len(own)
+        built = self._build(seg, found, sel, starts, stops - starts,
                             occluded, near_wall)  # fmt: skip
         detections = built[: len(own)]
         for d in built[len(own) :]:
             if all(np.hypot(*(d.centre - u.centre)) > d.radius for u in detections[len(own) :]):
                 detections.append(d)  # a bulge and an end arc may find the same cylinder
         counts["detections"] = len(detections)
-        statuses = Counter(d.status for d in detections)
-        for status in DetectionStatus:
-            counts[status.value] = statuses[status]
+        tally = dict.fromkeys(DetectionStatus, 0)
+        for d in detections:
+            tally[d.status] += 1
+        counts.update({status.value: n for status, n in tally.items()})
         return ScanDetections(stamp=scan.stamp, detections=tuple(detections), counts=counts)
 
     def _circle_test(self, seg: Segmentation, start: np.ndarray, length: np.ndarray) -> _Circles:
