@@ -27,6 +27,11 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     p.add_argument("--link", help=f"link preset {sorted(PRESETS)} (default: the scenario's link)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON, no table")
     p.add_argument(
+        "--serial",
+        action="store_true",
+        help="run the estimators in this process, not in a worker beside the bench (same results)",
+    )
+    p.add_argument(
         "--ccl-late",
         choices=LATE_POLICIES,
         default="drop",
@@ -78,6 +83,7 @@ def main(args: argparse.Namespace) -> int:
             out=out,
             progress=lambda k: bar.update(1),
             ccl_late=args.ccl_late,
+            parallel=not args.serial,
         )
     if args.json:
         print(json.dumps(metrics, sort_keys=True))

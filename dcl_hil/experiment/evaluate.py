@@ -20,13 +20,16 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dcl_hil.estimator import create
-from dcl_hil.eval.replay import replay
+from dcl_hil.estimator.events import Event
+from dcl_hil.eval.replay import Replay
 from dcl_hil.eval.trajectory import Trajectory
 from dcl_hil.experiment.trial import TrialRecord, filter_config, initial_beliefs
 from dcl_hil.link import InMemoryLink, LinkConfig
+from dcl_hil.scenario import Scenario
 
 LINKED_METHODS = frozenset({"DCL", "DCL-LM"})
 DEPLOYED = {"CCL": "CCL-DEPLOYED", "CCL-LM": "CCL-LM-DEPLOYED"}
+FLUSH_AFTER = 10.0  # s after the last grid time by which messages still in flight have landed
 
 
 @dataclass
@@ -60,6 +63,65 @@ class TrialResult:
         return truth, estimates
 
 
+class Evaluation:
+    """Every method of a run fed one trial's events as they become final, in stamp order.
+
+    `evaluate` feeds a whole recorded trial at once; `experiment.pipeline` feeds it while the
+    bench is still running. Both produce the same `MethodRun`s.
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        trial: int,
+        methods: Sequence[str],
+        link: LinkConfig,
+        link_seed: int = 0,
+        ccl_late: str = "drop",
+    ) -> None:
+        config = filter_config(scenario)
+        initial = initial_beliefs(scenario, trial)
+        self._runs: dict[str, tuple[Replay, InMemoryLink | None]] = {}
+        for name in methods:
+            options: dict = {}
+            channel = None
+            registered = name
+            if name in LINKED_METHODS or name in DEPLOYED:
+                channel = InMemoryLink(link, seed=link_seed)
+                options["link"] = channel
+            if name in DEPLOYED:
+                registered = DEPLOYED[name]
+                options["late"] = ccl_late
+            method = create(registered, initial, 0.0, config, **options)
+            self._runs[name] = (Replay(method), channel)
+
+    def add_times(self, times: Sequence[float]) -> None:
+        """Extend the evaluation grid (before any event later than these times is fed)."""
+        for run, _ in self._runs.values():
+            run.add_times(times)
+
+    def feed(self, events: Sequence[Event]) -> None:
+        """Events in stamp order, after every event fed before."""
+        for run, _ in self._runs.values():
+            run.feed(events)
+
+    def finish(self, end: float) -> dict[str, MethodRun]:
+        """Sample the rest of the grid, let in-flight messages land by `end`, and report."""
+        runs = {}
+        for name, (run, channel) in self._runs.items():
+            estimates = run.finish()
+            method = run.method
+            if hasattr(method, "flush"):
+                method.flush(end)
+            runs[name] = MethodRun(
+                estimates,
+                method.accounting.as_dict(),
+                method.comm_stats(),
+                channel.stats.as_dict() if channel is not None else {},
+            )
+        return runs
+
+
 def evaluate(
     record: TrialRecord,
     methods: Sequence[str],
@@ -68,29 +130,8 @@ def evaluate(
     ccl_late: str = "drop",
 ) -> TrialResult:
     """Replay `methods` on `record`; estimates are sampled on the 10 Hz ground-truth grid."""
-    scenario = record.scenario
-    config = filter_config(scenario)
-    initial = initial_beliefs(scenario, record.trial)
     eval_times = next(iter(record.truth.values()))[:, 0]
-    runs: dict[str, MethodRun] = {}
-    for name in methods:
-        options: dict = {}
-        channel = None
-        registered = name
-        if name in LINKED_METHODS or name in DEPLOYED:
-            channel = InMemoryLink(link, seed=link_seed)
-            options["link"] = channel
-        if name in DEPLOYED:
-            registered = DEPLOYED[name]
-            options["late"] = ccl_late
-        method = create(registered, initial, 0.0, config, **options)
-        estimates = replay(method, record.events, eval_times)
-        if hasattr(method, "flush"):
-            method.flush(float(eval_times[-1]) + 10.0)
-        runs[name] = MethodRun(
-            estimates,
-            method.accounting.as_dict(),
-            method.comm_stats(),
-            channel.stats.as_dict() if channel is not None else {},
-        )
-    return TrialResult(record, eval_times, runs)
+    run = Evaluation(record.scenario, record.trial, methods, link, link_seed, ccl_late)
+    run.add_times(eval_times)
+    run.feed(record.events)
+    return TrialResult(record, eval_times, run.finish(float(eval_times[-1]) + FLUSH_AFTER))

@@ -1,16 +1,18 @@
 """`dcl-hil run`: every trial through the byte path, every method on the same data, all outputs.
 
-For each trial: `record_trial` (bench + nodes in lockstep) → `evaluate` (all methods replay the
-same events). Metrics pool the evaluation epochs of all trials per robot (the paper's Table I
-is over its 10 trials); `trials` keeps each trial's own figures. Consistency across trials is the
-ANEES per epoch against the two-sided χ² bounds for the number of trials (Bar-Shalom §5.4).
+For each trial: `run_trial` — the bench and the nodes' drivers in lockstep, the perception and
+every method fed the same events (in a worker process beside the bench; the same results as
+`record_trial` → `evaluate`). Metrics pool the evaluation epochs of all trials per robot (the
+paper's Table I is over its 10 trials); `trials` keeps each trial's own figures. Consistency
+across trials is the ANEES per epoch against the two-sided χ² bounds for the number of trials
+(Bar-Shalom §5.4).
 Outputs of the first trial (plots, bag, TUM files) show one run in full.
 """
 
 from __future__ import annotations
 
 import json
-import time
+import os
 from collections import Counter
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -25,8 +27,8 @@ from dcl_hil.eval.metrics import anees_bounds, errors, method_metrics, nees
 from dcl_hil.eval.report import comm_section, write_table_md
 from dcl_hil.eval.trajectory import Trajectory
 from dcl_hil.eval.tum import write_tum_set
-from dcl_hil.experiment.evaluate import TrialResult, evaluate
-from dcl_hil.experiment.trial import record_trial
+from dcl_hil.experiment.evaluate import TrialResult
+from dcl_hil.experiment.pipeline import run_trial
 from dcl_hil.link import LinkConfig
 from dcl_hil.scenario import Scenario
 
@@ -194,6 +196,12 @@ def write_outputs(out: Path, scenario: Scenario, results: Sequence[TrialResult],
     write_tum_set(out / "tum", tum)
 
 
+def _cpu_seconds() -> float:
+    """CPU time of this process and of its finished workers."""
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
 def run_experiment(
     scenario: Scenario,
     *,
@@ -205,20 +213,26 @@ def run_experiment(
     out: Path | None = None,
     progress: Callable[[int], None] | None = None,
     ccl_late: str = "drop",
+    parallel: bool = True,
 ) -> dict:
-    """Run the first `trials` trials (default: the scenario's protocol) and return the metrics."""
+    """Run the first `trials` trials (default: the scenario's protocol) and return the metrics.
+
+    With `parallel`, each trial's estimators run in a worker process beside the bench
+    (`experiment.pipeline`); the results are the same either way."""
     count = scenario.protocol.trials if trials is None else trials
     results = []
-    started = time.process_time()
+    started = _cpu_seconds()
     for k in range(count):
         trial_seed = None if seed is None else seed + k
-        record = record_trial(scenario, k % len(scenario.trials), trial_seed)
-        results.append(evaluate(record, methods, link, link_seed=record.seed, ccl_late=ccl_late))
+        results.append(
+            run_trial(scenario, k % len(scenario.trials), methods, link, seed=trial_seed,
+                      ccl_late=ccl_late, parallel=parallel)
+        )  # fmt: skip
         if progress is not None:
             progress(k + 1)
     metrics = build_metrics(scenario, results, link, link_name)
     metrics["ccl_late"] = ccl_late
-    metrics["cpu_s"] = time.process_time() - started
+    metrics["cpu_s"] = _cpu_seconds() - started
     if out is not None:
         write_outputs(out, scenario, results, metrics)
     return metrics

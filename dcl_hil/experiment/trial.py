@@ -16,6 +16,7 @@ known, as in the paper (motion capture at t = 0); see `initial_beliefs`.
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -123,12 +124,13 @@ class TrialRecord:
         return self.scenario.protocol.duration
 
 
-class _Team:
-    """The host side of every robot, hooked to the bench."""
+class Perception:
+    """What the robots' hosts make of their samples: front end, association, the observer's own
+    filter. `consume` is called once per host-loop iteration and robot, in loop order."""
 
-    def __init__(self, bench: Bench, scenario: Scenario, trial: int) -> None:
+    def __init__(self, scenario: Scenario, trial: int) -> None:
         self.ids = robot_ids(scenario)
-        self.nodes: dict[int, RobotNode] = {}
+        self.detectors: dict[int, CylinderDetector] = {}
         self.observers: dict[int, Observer] = {}
         self.local: dict[int, object] = {}
         config = filter_config(scenario)
@@ -138,63 +140,28 @@ class _Team:
         )
         for robot in scenario.robots:
             rid = self.ids[robot.name]
-            ports = bench.ports[robot.name]
-            geometry = wheel_geometry(robot)
-            md49 = MD49(
-                ports["md49"], baudrate=robot.encoders.md49_baudrate, clock=lambda: bench.now
-            )
-            can = CanWheelEncoder(bench.can[robot.name]) if robot.name in bench.can else None
-            lidar = detector = None
-            if robot.lidar is not None and "lidar" in ports:
-                lidar = RPLidar(ports["lidar"], baudrate=robot.lidar.baudrate)
-                detector = CylinderDetector(front_end(scenario, robot.lidar))
-                if target_robot is not None and target_robot != rid:
-                    self.observers[rid] = Observer(
-                        rid, target_robot, config.landmarks,
-                        landmark_classes=landmark_classes(scenario),
-                    )  # fmt: skip
-                    self.local[rid] = create("SL", {rid: initial[rid]}, 0.0, config)
-            self.nodes[rid] = RobotNode(
-                rid,
-                geometry,
-                md49=md49,
-                can=can if robot.encoders.transport == "can" else None,
-                lidar=lidar,
-                detector=detector,
-                command=lambda t, name=robot.name: scenario.trials[trial].command(name, t),
-                lidar_mode=scenario.lidar.mode,
-                poll_period=1.0 / robot.encoders.rate_hz,
-            )
+            if robot.lidar is None:
+                continue
+            self.detectors[rid] = CylinderDetector(front_end(scenario, robot.lidar))
+            if target_robot is not None and target_robot != rid:
+                self.observers[rid] = Observer(
+                    rid, target_robot, config.landmarks, landmark_classes=landmark_classes(scenario)
+                )
+                self.local[rid] = create("SL", {rid: initial[rid]}, 0.0, config)
         self.events: list[Event] = []
-        self.scans: dict[int, list[Scan]] = {rid: [] for rid in self.nodes}
-        self.odometry: dict[int, list] = {rid: [] for rid in self.nodes}
         self._ordered = {rid: ReorderBuffer(REORDER_DELAY) for rid in self.local}
-        self._next_host = 0.0
 
-    def start(self, t: float) -> None:
-        for node in self.nodes.values():
-            node.start(t)
-
-    def hook(self, t: float) -> None:
-        """Every bench step; the hosts run their loop at `HOST_RATE_HZ`, as a robot's would."""
-        if t + 1e-9 < self._next_host:
-            return
-        self._next_host += 1.0 / HOST_RATE_HZ
-        for rid, node in self.nodes.items():
-            self._consume(rid, node.step(t), t)
-
-    def _consume(self, rid: int, out: NodeOutput, now: float) -> None:
+    def consume(self, rid: int, out: NodeOutput, now: float) -> None:
         for odo in out.odometry:
             event = odometry_event(rid, odo)
             self.events.append(event)
-            self.odometry[rid].append(odo)
             if rid in self.local:
                 self._ordered[rid].push([event])
-        self.scans[rid].extend(out.scans)
         if rid not in self.observers:
             return
         local = self.local[rid]
-        for found in out.detections:
+        for scan in out.scans:
+            found = self.detectors[rid].detect(scan)
             t_det = min((d.t for d in found.detections), default=found.stamp)
             x, P = local.estimate(rid, t_det)
             observations = self.observers[rid].events(found, x, P)
@@ -203,41 +170,111 @@ class _Team:
         for event in self._ordered[rid].release(now):
             local.process(event)
 
+    def counts(self) -> Counter:
+        out: Counter = Counter()
+        for rid, observer in self.observers.items():
+            out.update({f"robot{rid}_{k}": v for k, v in observer.counts.items()})
+        return out
+
+
+class Hosts:
+    """The device side of every robot's host, hooked to the bench: drivers → samples.
+
+    Every `HOST_RATE_HZ` the nodes exchange what is due and `sink(rid, out, now)` gets each
+    node's new samples; the scans and odometry are also kept for the outputs (bag, TUM).
+    """
+
+    def __init__(
+        self,
+        bench: Bench,
+        scenario: Scenario,
+        trial: int,
+        sink: Callable[[int, NodeOutput, float], None],
+    ) -> None:
+        self.ids = robot_ids(scenario)
+        self.sink = sink
+        self.nodes: dict[int, RobotNode] = {}
+        for robot in scenario.robots:
+            rid = self.ids[robot.name]
+            ports = bench.ports[robot.name]
+            md49 = MD49(
+                ports["md49"], baudrate=robot.encoders.md49_baudrate, clock=lambda: bench.now
+            )
+            can = CanWheelEncoder(bench.can[robot.name]) if robot.name in bench.can else None
+            lidar = None
+            if robot.lidar is not None and "lidar" in ports:
+                lidar = RPLidar(ports["lidar"], baudrate=robot.lidar.baudrate)
+            self.nodes[rid] = RobotNode(
+                rid,
+                wheel_geometry(robot),
+                md49=md49,
+                can=can if robot.encoders.transport == "can" else None,
+                lidar=lidar,
+                command=lambda t, name=robot.name: scenario.trials[trial].command(name, t),
+                lidar_mode=scenario.lidar.mode,
+                poll_period=1.0 / robot.encoders.rate_hz,
+            )
+        self.scans: dict[int, list[Scan]] = {rid: [] for rid in self.nodes}
+        self.odometry: dict[int, list] = {rid: [] for rid in self.nodes}
+        self._next_host = 0.0
+        started = bench.now  # one start time for all: a lidar's start request takes sim time
+        for node in self.nodes.values():
+            node.start(started)
+        bench.add_host(self.hook)
+
+    def hook(self, t: float) -> None:
+        """Every bench step; the hosts run their loop at `HOST_RATE_HZ`, as a robot's would."""
+        if t + 1e-9 < self._next_host:
+            return
+        self._next_host += 1.0 / HOST_RATE_HZ
+        for rid, node in self.nodes.items():
+            out = node.step(t)
+            self.odometry[rid].extend(out.odometry)
+            self.scans[rid].extend(out.scans)
+            self.sink(rid, out, t)
+
+    def counts(self) -> Counter:
+        out: Counter = Counter()
+        for rid, node in self.nodes.items():
+            out.update({f"robot{rid}_{k}": v for k, v in node.counts.items()})
+        return out
+
+    def close(self) -> None:
+        for node in self.nodes.values():
+            node.close()
+
+
+def truth_rows(bench: Bench, scenario: Scenario) -> dict[int, np.ndarray]:
+    """robot id → (K, 4) rows of t, x, y, θ: the ground truth at 10 Hz so far."""
+    ids = robot_ids(scenario)
+    out = {}
+    for robot in scenario.robots:
+        track = bench.ground_truth.downsampled(robot.name, 10.0)
+        out[ids[robot.name]] = np.column_stack([track.t, track.x, track.y, track.theta])
+    return out
+
+
+def wire_bytes(bench: Bench) -> dict[str, int]:
+    return {
+        f"{name}/{kind}": link.rx.bytes_sent
+        for name, links in bench.links.items()
+        for kind, link in links.items()
+    }
+
 
 def record_trial(scenario: Scenario, trial: int, seed: int | None = None) -> TrialRecord:
     """Run trial `trial` of `scenario` in lockstep and return what the hosts decoded."""
     from dcl_hil.emulator.bench import Bench
 
     with Bench(scenario, trial=trial, seed=seed) as bench:
-        team = _Team(bench, scenario, trial)
-        team.start(bench.now)
-        bench.add_host(team.hook)
+        perception = Perception(scenario, trial)
+        hosts = Hosts(bench, scenario, trial, perception.consume)
         bench.run()
-        truth = {}
-        for robot in scenario.robots:
-            track = bench.ground_truth.downsampled(robot.name, 10.0)
-            truth[team.ids[robot.name]] = np.column_stack([track.t, track.x, track.y, track.theta])
-        counts: Counter = Counter()
-        for rid, node in team.nodes.items():
-            counts.update({f"robot{rid}_{k}": v for k, v in node.counts.items()})
-        for rid, observer in team.observers.items():
-            counts.update({f"robot{rid}_{k}": v for k, v in observer.counts.items()})
-        wire = {
-            f"{name}/{kind}": link.rx.bytes_sent
-            for name, links in bench.links.items()
-            for kind, link in links.items()
-        }
-        for node in team.nodes.values():
-            node.close()
-        events = sorted(team.events, key=lambda e: e.t)
+        truth, wire = truth_rows(bench, scenario), wire_bytes(bench)
+        hosts.close()  # may take simulated time (the MD49's stop command)
+        counts = hosts.counts()
+        counts.update(perception.counts())
+        events = sorted(perception.events, key=lambda e: e.t)
         return TrialRecord(
-            scenario,
-            trial,
-            bench.seed,
-            events,
-            truth,
-            team.scans,
-            team.odometry,
-            counts,
-            wire,
+            scenario, trial, bench.seed, events, truth, hosts.scans, hosts.odometry, counts, wire
         )
