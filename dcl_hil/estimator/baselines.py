@@ -13,7 +13,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from dcl_hil.estimator.ekf import ekf_update, symmetrize
+from dcl_hil.estimator.ekf import ekf_update
 from dcl_hil.estimator.events import (
     FilterConfig,
     LandmarkObservation,
@@ -23,8 +23,7 @@ from dcl_hil.estimator.events import (
 from dcl_hil.estimator.models import (
     innovation,
     landmark_model,
-    motion,
-    process_cov,
+    predict,
     relative_model,
     wrap,
     wrap_array,
@@ -53,10 +52,10 @@ class Independent(TeamMethod):
 
     def _propagator(self, robot: int):
         def propagate(dt: float, v: float, w: float) -> None:
-            x_new, F, G = motion(self.x[robot], v, w, dt, self.config.midpoint)
-            self.x[robot] = x_new
-            P = self.P[robot]
-            self.P[robot] = symmetrize(F @ P @ F.T + process_cov(G, dt, self.config.noise))
+            cfg = self.config
+            self.x[robot], self.P[robot], _ = predict(
+                self.x[robot], self.P[robot], v, w, dt, cfg.midpoint, cfg.noise, jacobian=False
+            )
 
         return propagate
 

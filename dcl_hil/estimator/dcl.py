@@ -61,7 +61,6 @@ split team gives the single-instance team's result (tests/test_estimator_nodes.p
 
 from __future__ import annotations
 
-import copy
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 
@@ -69,7 +68,7 @@ import numpy as np
 from scipy.optimize import minimize_scalar
 
 from dcl_hil.errors import ConfigError
-from dcl_hil.estimator.ekf import ekf_update, is_pd, passes_gate, symmetrize
+from dcl_hil.estimator.ekf import ekf_update, inv_sym2, is_pd, joseph, nis2, passes_gate
 from dcl_hil.estimator.errors import EstimatorError
 from dcl_hil.estimator.events import (
     FilterConfig,
@@ -93,8 +92,7 @@ from dcl_hil.estimator.messages import (
 from dcl_hil.estimator.models import (
     innovation,
     landmark_model,
-    motion,
-    process_cov,
+    predict,
     relative_model,
     wrap,
 )
@@ -102,16 +100,6 @@ from dcl_hil.estimator.team import TIME_EPS, InputClock, TeamMethod
 
 STALE = 0x04  # BeliefSnapshot flag: the observed robot has moved past t and cannot answer
 BUSY = 0x08  # BeliefSnapshot flag: the observed robot has another exchange open
-
-
-I6 = np.eye(6)
-
-
-def inv2(S: np.ndarray) -> np.ndarray:
-    """Inverse of a 2×2 (closed form: cheaper than a LAPACK call at this size)."""
-    a, b, c, d = S[0, 0], S[0, 1], S[1, 0], S[1, 1]
-    det = a * d - b * c
-    return np.array([[d, -b], [-c, a]]) / det
 
 
 @dataclass
@@ -191,21 +179,23 @@ class Agent:
         return {
             "x": self.x.copy(),
             "P": self.P.copy(),
-            "clock": copy.copy(self.clock),
+            "clock": self.clock.copy(),
             "sigma": self.sigma.copy(),
         }
 
     def restore(self, cp: dict) -> None:
         self.x, self.P = cp["x"].copy(), cp["P"].copy()
-        self.clock = copy.copy(cp["clock"])
+        self.clock = cp["clock"].copy()
         self.sigma = cp["sigma"].copy()
 
     # -- Algorithm 1: prediction -----------------------------------------------------------------
     def propagate(self, dt: float, v: float, w: float) -> None:
-        x_new, F, G = motion(self.x, v, w, dt, self.config.midpoint)
-        self.x = x_new
-        self.P = symmetrize(F @ self.P @ F.T + process_cov(G, dt, self.config.noise))
-        self.sigma.left_multiply(F)
+        cfg, sigma = self.config, self.sigma
+        self.x, self.P, F = predict(
+            self.x, self.P, v, w, dt, cfg.midpoint, cfg.noise, jacobian=bool(sigma.ids)
+        )
+        if F is not None:
+            sigma.left_multiply(F)
 
     def predict_to(self, t: float) -> None:
         dt = t - self.clock.t
@@ -507,16 +497,14 @@ class DCL(TeamMethod):
         H = np.empty((2, 6))
         H[:, :3], H[:, 3:] = H1, H2
         PHt = prior @ H.T
-        S = symmetrize(H @ PHt + R)
-        S_inv = inv2(S)
-        d2 = float(r @ S_inv @ r)
+        S_inv = inv_sym2(H @ PHt + R)
+        d2 = nis2(r, S_inv)
         self.accounting.nis["robot"].append(d2)
         if not passes_gate(d2, self.config.gate):
             self.accounting.count("robot", "gated")
             return False, xj, Pjj
         K = PHt @ S_inv
-        IKH = I6 - K @ H
-        post = symmetrize(IKH @ prior @ IKH.T + K @ R @ K.T)
+        post = joseph(prior, K, H, R)
         x = np.concatenate([i.x, xj]) + K @ r
         x[2], x[5] = wrap(x[2]), wrap(x[5])
         i.x, i.P = x[:3], post[:3, :3]

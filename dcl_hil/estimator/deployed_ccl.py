@@ -50,7 +50,6 @@ delivery addressed to any other node raises.
 from __future__ import annotations
 
 import bisect
-import copy
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
 
@@ -138,7 +137,7 @@ class CCLCentre:
         return {
             "X": f.X.copy(),
             "P": f.P.copy(),
-            "clocks": {r: copy.copy(c) for r, c in f.clocks.items()},
+            "clocks": {r: c.copy() for r, c in f.clocks.items()},
             "counts": {k: dict(v) for k, v in f.accounting.counts.items()},
             "nis": {k: len(v) for k, v in f.accounting.nis.items()},
         }
@@ -146,7 +145,7 @@ class CCLCentre:
     def _restore(self, state: dict) -> None:
         f = self.filter
         f.X, f.P = state["X"].copy(), state["P"].copy()
-        f.clocks = {r: copy.copy(c) for r, c in state["clocks"].items()}
+        f.clocks = {r: c.copy() for r, c in state["clocks"].items()}
         f.accounting.counts.clear()
         for kind, counts in state["counts"].items():
             f.accounting.counts[kind].update(counts)

@@ -1,11 +1,13 @@
 """EKF primitives shared by every filter: Joseph-form update, gating, input checks, accounting.
 
-Every update goes through `gate_and_gain` + `joseph` (or their block-sparse equivalents in
-`joint.py`), so CCL, DCL and the oracles take identical gate decisions on identical data.
+Every update gates on rᵀS⁻¹r with S⁻¹ from `inv_sym2` and applies the Joseph form (`joseph`, or
+its block-sparse equivalent in `joint.py`), so CCL, DCL and the oracles take identical gate
+decisions on identical data.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from collections import defaultdict
 from dataclasses import dataclass, field
@@ -43,6 +45,14 @@ class Accounting:
         return {k: dict(v) for k, v in self.counts.items()}
 
 
+@functools.cache
+def identity(n: int) -> np.ndarray:
+    """The n×n identity, read-only and built once (np.eye costs more than the 3×3 algebra)."""
+    eye = np.eye(n)
+    eye.setflags(write=False)
+    return eye
+
+
 def symmetrize(P: np.ndarray) -> np.ndarray:
     return 0.5 * (P + P.T)
 
@@ -54,9 +64,12 @@ def finite(*values: float) -> bool:
 def valid_R(R: np.ndarray) -> bool:
     """2×2, finite, symmetric positive definite."""
     R = np.asarray(R, dtype=float)
-    if R.shape != (2, 2) or not np.all(np.isfinite(R)) or abs(R[0, 1] - R[1, 0]) > 1e-12:
+    if R.shape != (2, 2):
         return False
-    return R[0, 0] > 0.0 and R[0, 0] * R[1, 1] - R[0, 1] * R[1, 0] > 0.0
+    (a, b), (c, d) = R.tolist()
+    if not finite(a, b, c, d) or abs(b - c) > 1e-12:
+        return False
+    return a > 0.0 and a * d - b * c > 0.0
 
 
 def is_pd(P: np.ndarray) -> bool:
@@ -67,8 +80,24 @@ def is_pd(P: np.ndarray) -> bool:
     return True
 
 
-def mahalanobis(r: np.ndarray, S: np.ndarray) -> float:
-    return float(r @ np.linalg.solve(S, r))
+def inv_sym2(S: np.ndarray) -> np.ndarray:
+    """Inverse of the symmetrized 2×2 innovation covariance, ½(S + Sᵀ)⁻¹, in closed form.
+
+    Every update has a 2-vector range–bearing residual; at this size the adjugate formula is
+    several times cheaper than a LAPACK call. The result is exactly symmetric.
+    """
+    (a, b), (c, d) = S.tolist()
+    b = 0.5 * (b + c)
+    det = a * d - b * b
+    off = -b / det
+    return np.array([[d / det, off], [off, a / det]])
+
+
+def nis2(r: np.ndarray, S_inv: np.ndarray) -> float:
+    """rᵀ S⁻¹ r for a 2-vector residual (S⁻¹ from `inv_sym2`)."""
+    r0, r1 = r.tolist()
+    (a, b), (_, d) = S_inv.tolist()
+    return r0 * (a * r0 + b * r1) + r1 * (b * r0 + d * r1)
 
 
 def passes_gate(d2: float, gate: float | None) -> bool:
@@ -77,18 +106,19 @@ def passes_gate(d2: float, gate: float | None) -> bool:
 
 def joseph(P: np.ndarray, K: np.ndarray, H: np.ndarray, R: np.ndarray) -> np.ndarray:
     """(I − KH) P (I − KH)ᵀ + K R Kᵀ, symmetrized: valid for any gain, PSD by construction."""
-    A = np.eye(P.shape[0]) - K @ H
+    A = identity(P.shape[0]) - K @ H
     return symmetrize(A @ P @ A.T + K @ R @ K.T)
 
 
 def ekf_update(
     x: np.ndarray, P: np.ndarray, H: np.ndarray, r: np.ndarray, R: np.ndarray, gate: float | None
 ) -> tuple[np.ndarray, np.ndarray, float] | tuple[None, None, float]:
-    """Dense EKF update of (x, P) with residual r: (x⁺, P⁺, NIS), or (None, None, NIS) if gated."""
+    """Dense EKF update of (x, P) with a 2-vector residual r: (x⁺, P⁺, NIS), or (None, None, NIS)
+    if gated."""
     PHt = P @ H.T
-    S = symmetrize(H @ PHt + R)
-    d2 = mahalanobis(r, S)
+    S_inv = inv_sym2(H @ PHt + R)
+    d2 = nis2(r, S_inv)
     if not passes_gate(d2, gate):
         return None, None, d2
-    K = np.linalg.solve(S, PHt.T).T
+    K = PHt @ S_inv
     return x + K @ r, joseph(P, K, H, R), d2

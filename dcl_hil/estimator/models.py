@@ -72,6 +72,50 @@ def motion(
     return x_new, F, G
 
 
+def predict(
+    x: np.ndarray,
+    P: np.ndarray,
+    v: float,
+    w: float,
+    dt: float,
+    midpoint: bool,
+    noise: ProcessNoise,
+    jacobian: bool = True,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """(x⁺, P⁺ = F P Fᵀ + G Q Gᵀ (+ q_θΔt on Σ_θθ), F) for one step of `dt` > 0 s (paper eq. 1–2).
+
+    The same step as `motion` + `process_cov`, written out entrywise because the filters call it
+    at every input and every evaluation sample: F = I + f e₃ᵀ with f = (−VΔt sin φ, VΔt cos φ, 0),
+    so F P Fᵀ = P + f cᵀ + c fᵀ + P_θθ f fᵀ with c = P e₃ (P symmetric; its upper triangle is
+    read), and G Q Gᵀ = Σ_k Q_kk g_k g_kᵀ over the two columns g_k of G. P⁺ is exactly symmetric.
+    Equal to `symmetrize(F @ P @ F.T + process_cov(G, dt, noise))` up to rounding (tested).
+    `jacobian=False` skips building F (None), for callers that only need the belief.
+    """
+    th = float(x[2])
+    phi = th + 0.5 * w * dt if midpoint else th
+    c, s = math.cos(phi), math.sin(phi)
+    vdt = v * dt
+    h = 0.5 * vdt * dt if midpoint else 0.0
+    x_new = np.array([x[0] + vdt * c, x[1] + vdt * s, wrap(th + w * dt)])
+    (p00, p01, p02), (_, p11, p12), (_, _, p22) = P.tolist()
+    a, b = -vdt * s, vdt * c  # f = ∂x⁺/∂θ
+    g0, g1 = dt * c, dt * s  # g_V = ∂x⁺/∂V = (g0, g1, 0)
+    k0, k1, k2 = -h * s, h * c, dt  # g_ω = ∂x⁺/∂ω
+    qv, qw = noise.q_v / dt, noise.q_w / dt  # Q = diag(q_v, q_w)/Δt
+    q01 = p01 + a * p12 + b * p02 + a * b * p22 + qv * g0 * g1 + qw * k0 * k1
+    q02 = p02 + a * p22 + qw * k0 * k2
+    q12 = p12 + b * p22 + qw * k1 * k2
+    P_new = np.array(
+        [
+            [p00 + 2.0 * a * p02 + a * a * p22 + qv * g0 * g0 + qw * k0 * k0, q01, q02],
+            [q01, p11 + 2.0 * b * p12 + b * b * p22 + qv * g1 * g1 + qw * k1 * k1, q12],
+            [q02, q12, p22 + qw * k2 * k2 + noise.q_theta * dt],
+        ]
+    )
+    F = np.array([[1.0, 0.0, a], [0.0, 1.0, b], [0.0, 0.0, 1.0]]) if jacobian else None
+    return x_new, P_new, F
+
+
 def process_cov(G: np.ndarray, dt: float, noise: ProcessNoise) -> np.ndarray:
     """G Q Gᵀ (paper eq. 2) plus the optional heading random walk, for a step of `dt` s."""
     if dt <= 0.0:

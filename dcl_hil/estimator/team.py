@@ -35,20 +35,23 @@ from dcl_hil.estimator.events import (
     OdometryInput,
     RobotObservation,
 )
-from dcl_hil.estimator.models import motion, process_cov
+from dcl_hil.estimator.models import predict
 
 # Events this much older than the filter time still count as "now" (duplicate stamps, and the
 # integer-ns times of DCL messages: at Unix-epoch magnitudes a float64 second has 0.24 µs steps).
 TIME_EPS = 1e-6
 
 
-@dataclass
+@dataclass(slots=True)
 class InputClock:
     """One robot's filter time and held input."""
 
     t: float
     v: float = 0.0
     w: float = 0.0
+
+    def copy(self) -> InputClock:
+        return InputClock(self.t, self.v, self.w)
 
 
 def predict_pose(
@@ -58,8 +61,10 @@ def predict_pose(
     dt = t - clock.t
     if dt <= 0.0:
         return x.copy(), P.copy()
-    x_new, F, G = motion(x, clock.v, clock.w, dt, config.midpoint)
-    return x_new, symmetrize(F @ P @ F.T + process_cov(G, dt, config.noise))
+    x_new, P_new, _ = predict(
+        x, P, clock.v, clock.w, dt, config.midpoint, config.noise, jacobian=False
+    )
+    return x_new, P_new
 
 
 def check_initial(initial: Mapping[int, tuple[np.ndarray, np.ndarray]]) -> dict:
