@@ -51,7 +51,7 @@ from __future__ import annotations
 
 import bisect
 from collections.abc import Mapping
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -80,7 +80,7 @@ def upload(event: Event, seq: int, centre: int) -> OdometryUpload | DetectionUpl
     if isinstance(event, OdometryInput):
         t_ns = to_ns(event.t)
         return OdometryUpload(event.robot, centre, seq, t_ns, v=event.v, w=event.w)
-    return replace(DetectionUpload.from_event(event, seq), dst=centre)
+    return DetectionUpload.from_event(event, seq, centre)
 
 
 def event_from(msg: OdometryUpload | DetectionUpload) -> Event:

@@ -17,23 +17,31 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from dcl_hil.estimator.ekf import passes_gate, symmetrize
+from dcl_hil.estimator.ekf import inv_sym2, nis2, passes_gate, symmetrize
 from dcl_hil.estimator.events import (
     FilterConfig,
     LandmarkObservation,
     OdometryInput,
     RobotObservation,
 )
-from dcl_hil.estimator.messages import CENTRE, DetectionUpload, OdometryUpload, to_ns
+from dcl_hil.estimator.messages import DetectionUpload, OdometryUpload
 from dcl_hil.estimator.models import (
     innovation,
     landmark_model,
-    motion,
-    process_cov,
+    predict,
     relative_model,
     wrap_array,
 )
 from dcl_hil.estimator.team import InputClock, TeamMethod
+
+
+def sum_blocks(M: np.ndarray, slices) -> np.ndarray:
+    """M Hᵀ for a block-sparse H: Σ over the participants' (columns, 2×3 block) of M[:, s] Hₛᵀ."""
+    (s0, H0), *rest = slices
+    out = M[:, s0] @ H0.T
+    for s, H in rest:
+        out += M[:, s] @ H.T
+    return out
 
 
 class JointEKF(TeamMethod):
@@ -65,7 +73,6 @@ class JointEKF(TeamMethod):
         self.clocks = {r: InputClock(self.t0) for r in self.robots}
         self.upload_bytes = 0
         self.upload_messages = 0
-        self._seq = 0
 
     def _s(self, robot: int) -> slice:
         k = 3 * self.index[robot]
@@ -80,10 +87,10 @@ class JointEKF(TeamMethod):
         return self.P[self._s(a), self._s(b)].copy()
 
     # -- streaming cost: what each robot would upload to the centre (estimation.md §7.5) --------
-    def _upload(self, message) -> None:
-        self.upload_bytes += len(message.to_bytes())
+    def _upload(self, message_type: type[OdometryUpload | DetectionUpload]) -> None:
+        """Count one upload; the messages are fixed-size, so its bytes are `size()`."""
+        self.upload_bytes += message_type.size()
         self.upload_messages += 1
-        self._seq += 1
 
     def comm_stats(self) -> dict[str, float]:
         return {"upload_messages": self.upload_messages, "upload_bytes": self.upload_bytes}
@@ -93,11 +100,12 @@ class JointEKF(TeamMethod):
         s = self._s(robot)
 
         def propagate(dt: float, v: float, w: float) -> None:
-            x_new, F, G = motion(self.X[s], v, w, dt, self.config.midpoint)
-            self.X[s] = x_new
-            self.P[s, :] = F @ self.P[s, :]
-            self.P[:, s] = self.P[:, s] @ F.T
-            self.P[s, s] = symmetrize(self.P[s, s] + process_cov(G, dt, self.config.noise))
+            cfg, P = self.config, self.P
+            self.X[s], P_ii, F = predict(self.X[s], P[s, s], v, w, dt, cfg.midpoint, cfg.noise)
+            rows = F @ P[s, :]  # P_i· ← F P_i·; P is symmetric, so P_·i ← (F P_i·)ᵀ
+            P[s, :] = rows
+            P[:, s] = rows.T
+            P[s, s] = P_ii  # F P_ii Fᵀ + G Q Gᵀ
 
         return propagate
 
@@ -105,8 +113,7 @@ class JointEKF(TeamMethod):
         self._predict_with(self.clocks[robot], t, self._propagator(robot))
 
     def _odometry(self, ev: OdometryInput) -> None:
-        msg = OdometryUpload(ev.robot, CENTRE, self._seq & 0xFFFFFFFF, to_ns(ev.t), v=ev.v, w=ev.w)
-        self._upload(msg)
+        self._upload(OdometryUpload)
         self._advance(self.clocks[ev.robot], ev, self._propagator(ev.robot))
 
     # -- updates ---------------------------------------------------------------------------------
@@ -114,14 +121,14 @@ class JointEKF(TeamMethod):
         """Block-sparse Joseph update; blocks = [(robot, H_block 2×3), …]."""
         P = self.P
         slices = [(self._s(rb), H) for rb, H in blocks]
-        PHt = sum(P[:, s] @ H.T for s, H in slices)
-        S = symmetrize(sum(H @ PHt[s] for s, H in slices) + R)
-        d2 = float(r @ np.linalg.solve(S, r))
+        PHt = sum_blocks(P, slices)
+        S_inv = inv_sym2(sum(H @ PHt[s] for s, H in slices) + R)
+        d2 = nis2(r, S_inv)
         self.accounting.nis[kind].append(d2)
         if not passes_gate(d2, self.config.gate):
             self.accounting.count(kind, "gated")
             return
-        K = np.linalg.solve(S, PHt.T).T
+        K = PHt @ S_inv
         if self.schmidt:
             mask = np.zeros(len(self.X), dtype=bool)
             for s, _ in slices:
@@ -130,12 +137,11 @@ class JointEKF(TeamMethod):
         self.X += K @ r
         self.X[2::3] = wrap_array(self.X[2::3])
         A = P - K @ PHt.T
-        AHt = sum(A[:, s] @ H.T for s, H in slices)
-        self.P = symmetrize(A - AHt @ K.T + K @ R @ K.T)
+        self.P = symmetrize(A - sum_blocks(A, slices) @ K.T + K @ R @ K.T)
         self.accounting.count(kind, "fused")
 
     def _landmark(self, ev: LandmarkObservation, landmark: np.ndarray) -> None:
-        self._upload(DetectionUpload.from_event(ev, self._seq))
+        self._upload(DetectionUpload)
         self._predict(ev.robot, ev.t)
         model = landmark_model(self.X[self._s(ev.robot)], landmark)
         if model is None:
@@ -146,7 +152,7 @@ class JointEKF(TeamMethod):
         self._update([(ev.robot, H1)], r, np.asarray(ev.R, dtype=float), "landmark")
 
     def _relative(self, ev: RobotObservation) -> None:
-        self._upload(DetectionUpload.from_event(ev, self._seq))
+        self._upload(DetectionUpload)
         self._predict(ev.observer, ev.t)
         self._predict(ev.observed, ev.t)
         model = relative_model(self.X[self._s(ev.observer)], self.X[self._s(ev.observed)])

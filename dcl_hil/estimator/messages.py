@@ -189,7 +189,7 @@ class DetectionUpload(_Message):
     R: tuple[float, ...] = (0.0,) * 3
 
     @classmethod
-    def from_event(cls, ev, seq: int) -> DetectionUpload:
+    def from_event(cls, ev, seq: int, dst: int = CENTRE) -> DetectionUpload:
         """From a LandmarkObservation or RobotObservation (duck-typed on `landmark`)."""
         landmark = getattr(ev, "landmark", None)
         src = ev.robot if landmark is not None else ev.observer
@@ -198,7 +198,7 @@ class DetectionUpload(_Message):
         )
         R = np.asarray(ev.R, dtype=float)
         return cls(
-            src=src, dst=CENTRE, seq=seq & 0xFFFFFFFF, t_ns=to_ns(ev.t), kind=kind,
+            src=src, dst=dst, seq=seq & 0xFFFFFFFF, t_ns=to_ns(ev.t), kind=kind,
             target=target, range=ev.range, bearing=ev.bearing,
             R=(float(R[0, 0]), float(R[0, 1]), float(R[1, 1])),
         )  # fmt: skip
