@@ -65,6 +65,7 @@ from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.linalg.lapack import dgesv
 from scipy.optimize import minimize_scalar
 
 from dcl_hil.errors import ConfigError
@@ -204,9 +205,16 @@ class Agent:
             self.clock.t = t
 
     def scale_factors(self, P_prior: np.ndarray, exclude: tuple[int, ...] = ()) -> None:
-        """σ_ik ← Λ σ_ik with Λ = Σ_ii⁺ (Σ_ii⁻)⁻¹ (linear solve; Σ symmetric)."""
+        """σ_ik ← Λ σ_ik with Λ = Σ_ii⁺ (Σ_ii⁻)⁻¹ = ((Σ_ii⁻)⁻¹ Σ_ii⁺)ᵀ (linear solve; Σ symmetric).
+
+        LAPACK's gesv directly: the same LU solve as `np.linalg.solve` (bit for bit) without
+        its ~3 µs of per-call checks, which dominate at 3×3.
+        """
         if any(k not in exclude for k in self.sigma.ids):
-            self.sigma.left_multiply(np.linalg.solve(P_prior, self.P).T, exclude)
+            _, _, X, info = dgesv(P_prior, self.P)
+            if info != 0:
+                raise np.linalg.LinAlgError(f"singular prior covariance of robot {self.id}")
+            self.sigma.left_multiply(X.T, exclude)
 
     # -- Algorithm 2: private update -------------------------------------------------------------
     def private_update(

@@ -58,7 +58,7 @@ def symmetrize(P: np.ndarray) -> np.ndarray:
 
 
 def finite(*values: float) -> bool:
-    return all(math.isfinite(v) for v in values)
+    return all(map(math.isfinite, values))
 
 
 def valid_R(R: np.ndarray) -> bool:
