@@ -50,6 +50,9 @@ class Independent(TeamMethod):
     def _belief(self, robot: int):
         return self.x[robot], self.P[robot], self.clocks[robot]
 
+    def _clock(self, robot: int) -> InputClock:
+        return self.clocks[robot]
+
     def _propagator(self, robot: int):
         def propagate(dt: float, v: float, w: float) -> None:
             cfg = self.config

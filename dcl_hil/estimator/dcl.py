@@ -311,6 +311,9 @@ class DCL(TeamMethod):
             raise EstimatorError(f"robot {robot} is not hosted here (local: {self.robots})")
         return a.x, a.P, a.clock
 
+    def _clock(self, robot: int) -> InputClock:
+        return self.agents[robot].clock
+
     def comm_stats(self) -> dict[str, float]:
         return {**self.comm, **{f"bytes_{k}": v for k, v in self.bytes_by_type.items()}}
 

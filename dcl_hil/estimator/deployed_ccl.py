@@ -168,14 +168,15 @@ class CCLCentre:
 
     def _drop_or_fuse(self, key: tuple, ev: Event) -> None:
         robots = (ev.observer, ev.observed) if isinstance(ev, RobotObservation) else (ev.robot,)
-        clocks = self.filter.clocks
-        if any(r in clocks and ev.t < clocks[r].t - TIME_EPS for r in robots):
-            self.dropped_late[_KIND[type(ev)]] += 1
-            return
-        if any(key < self._newest.get(r, key) for r in robots):
+        clocks, newest = self.filter.clocks, self._newest
+        for r in robots:
+            if r in clocks and ev.t < clocks[r].t - TIME_EPS:
+                self.dropped_late[_KIND[type(ev)]] += 1
+                return
+        if any([key < newest.get(r, key) for r in robots]):
             self.out_of_order += 1
         for r in robots:
-            self._newest[r] = max(key, self._newest.get(r, key))
+            newest[r] = max(key, newest.get(r, key))
         self.filter.process(ev)
 
     def _reprocess(self, key: tuple, ev: Event) -> None:

@@ -63,6 +63,7 @@ class JointEKF(TeamMethod):
         super().__init__(initial, t0, config, use_landmarks=use_landmarks)
         n = len(self.robots)
         self.index = {r: k for k, r in enumerate(self.robots)}
+        self._slices = {r: slice(3 * k, 3 * k + 3) for r, k in self.index.items()}
         self.X = np.concatenate([self.initial[r][0] for r in self.robots])
         self.P = np.zeros((3 * n, 3 * n))
         for r, k in self.index.items():
@@ -75,8 +76,10 @@ class JointEKF(TeamMethod):
         self.upload_messages = 0
 
     def _s(self, robot: int) -> slice:
-        k = 3 * self.index[robot]
-        return slice(k, k + 3)
+        return self._slices[robot]
+
+    def _clock(self, robot: int) -> InputClock:
+        return self.clocks[robot]
 
     def _belief(self, robot: int):
         s = self._s(robot)

@@ -146,6 +146,7 @@ class TeamMethod(ABC):
 
     # -- shared validation and accounting ------------------------------------------------------
     def _clock(self, robot: int) -> InputClock:
+        """The robot's filter clock (subclasses read it directly: `_belief` builds views)."""
         return self._belief(robot)[2]
 
     def _hosts(self, robot: int) -> bool:
