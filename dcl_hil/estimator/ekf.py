@@ -114,7 +114,9 @@ def ekf_update(
     x: np.ndarray, P: np.ndarray, H: np.ndarray, r: np.ndarray, R: np.ndarray, gate: float | None
 ) -> tuple[np.ndarray, np.ndarray, float] | tuple[None, None, float]:
     """Dense EKF update of (x, P) with a 2-vector residual r: (x⁺, P⁺, NIS), or (None, None, NIS)
-    if gated."""
+    if gated. A 3-state belief (one robot's pose) takes `_update_pose`, the same algebra."""
+    if P.shape == (3, 3):
+        return _update_pose(x, P, H, r, R, gate)
     PHt = P @ H.T
     S_inv = inv_sym2(H @ PHt + R)
     d2 = nis2(r, S_inv)
@@ -122,3 +124,72 @@ def ekf_update(
         return None, None, d2
     K = PHt @ S_inv
     return x + K @ r, joseph(P, K, H, R), d2
+
+
+def _update_pose(x, P, H, r, R, gate):
+    """`ekf_update` for a 3×3 P, written out on scalars: S = H P Hᵀ + R (symmetrized), gate on
+    rᵀS⁻¹r, K = P Hᵀ S⁻¹, x⁺ = x + K r, P⁺ = A P Aᵀ + K R Kᵀ with A = I − K H (Joseph form).
+
+    SL, NAIVE and DCL-LM make one such update per landmark sighting; at 3×3 numpy's per-call
+    overhead is ~3× the arithmetic. P is symmetric (every filter stores it symmetrized), so its
+    upper triangle is read, and P⁺'s upper triangle is computed and mirrored (exactly
+    symmetric). Equal to the matrix form up to rounding (tested).
+    """
+    (p00, p01, p02), (_, p11, p12), (_, _, p22) = P.tolist()
+    (h00, h01, h02), (h10, h11, h12) = H.tolist()
+    (r00, r01), (r10, r11) = np.asarray(R, dtype=float).tolist()
+    # P Hᵀ = [u v]: u for the range row of H, v for the bearing row
+    u0 = p00 * h00 + p01 * h01 + p02 * h02
+    u1 = p01 * h00 + p11 * h01 + p12 * h02
+    u2 = p02 * h00 + p12 * h01 + p22 * h02
+    v0 = p00 * h10 + p01 * h11 + p02 * h12
+    v1 = p01 * h10 + p11 * h11 + p12 * h12
+    v2 = p02 * h10 + p12 * h11 + p22 * h12
+    s00 = h00 * u0 + h01 * u1 + h02 * u2 + r00
+    s01 = 0.5 * ((h00 * v0 + h01 * v1 + h02 * v2 + r01) + (h10 * u0 + h11 * u1 + h12 * u2 + r10))
+    s11 = h10 * v0 + h11 * v1 + h12 * v2 + r11
+    det = s00 * s11 - s01 * s01
+    i00, i01, i11 = s11 / det, -s01 / det, s00 / det  # S⁻¹
+    e0, e1 = r.tolist()
+    d2 = e0 * (i00 * e0 + i01 * e1) + e1 * (i01 * e0 + i11 * e1)
+    if not passes_gate(d2, gate):
+        return None, None, d2
+    # K = P Hᵀ S⁻¹, row i = (k_i0, k_i1)
+    k00, k01 = u0 * i00 + v0 * i01, u0 * i01 + v0 * i11
+    k10, k11 = u1 * i00 + v1 * i01, u1 * i01 + v1 * i11
+    k20, k21 = u2 * i00 + v2 * i01, u2 * i01 + v2 * i11
+    # A = I − K H
+    a00 = 1.0 - (k00 * h00 + k01 * h10)
+    a01 = -(k00 * h01 + k01 * h11)
+    a02 = -(k00 * h02 + k01 * h12)
+    a10 = -(k10 * h00 + k11 * h10)
+    a11 = 1.0 - (k10 * h01 + k11 * h11)
+    a12 = -(k10 * h02 + k11 * h12)
+    a20 = -(k20 * h00 + k21 * h10)
+    a21 = -(k20 * h01 + k21 * h11)
+    a22 = 1.0 - (k20 * h02 + k21 * h12)
+    # B = A P
+    b00 = a00 * p00 + a01 * p01 + a02 * p02
+    b01 = a00 * p01 + a01 * p11 + a02 * p12
+    b02 = a00 * p02 + a01 * p12 + a02 * p22
+    b10 = a10 * p00 + a11 * p01 + a12 * p02
+    b11 = a10 * p01 + a11 * p11 + a12 * p12
+    b12 = a10 * p02 + a11 * p12 + a12 * p22
+    b20 = a20 * p00 + a21 * p01 + a22 * p02
+    b21 = a20 * p01 + a21 * p11 + a22 * p12
+    b22 = a20 * p02 + a21 * p12 + a22 * p22
+    # C = K R
+    c00, c01 = k00 * r00 + k01 * r10, k00 * r01 + k01 * r11
+    c10, c11 = k10 * r00 + k11 * r10, k10 * r01 + k11 * r11
+    c20, c21 = k20 * r00 + k21 * r10, k20 * r01 + k21 * r11
+    # P⁺_ij = B_i· A_j· + C_i· K_j·, i ≤ j
+    q00 = b00 * a00 + b01 * a01 + b02 * a02 + c00 * k00 + c01 * k01
+    q01 = b00 * a10 + b01 * a11 + b02 * a12 + c00 * k10 + c01 * k11
+    q02 = b00 * a20 + b01 * a21 + b02 * a22 + c00 * k20 + c01 * k21
+    q11 = b10 * a10 + b11 * a11 + b12 * a12 + c10 * k10 + c11 * k11
+    q12 = b10 * a20 + b11 * a21 + b12 * a22 + c10 * k20 + c11 * k21
+    q22 = b20 * a20 + b21 * a21 + b22 * a22 + c20 * k20 + c21 * k21
+    x0, x1, x2 = x.tolist()
+    x_new = np.array([x0 + k00 * e0 + k01 * e1, x1 + k10 * e0 + k11 * e1, x2 + k20 * e0 + k21 * e1])
+    P_new = np.array([[q00, q01, q02], [q01, q11, q12], [q02, q12, q22]])
+    return x_new, P_new, d2
