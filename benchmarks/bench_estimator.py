@@ -14,6 +14,13 @@ and the CCL's 300×300 covariance are both at full size), per filter step of the
   process, three encoded messages).
 `dcl_agent_vs_ccl_single_update_speedup_100_robots` charges the CCL with one robot's prediction
 only (the centre's cost per relative measurement, ignoring the other robots' predictions).
+
+`paper_trial_evaluate_over_physics`: wall time of `evaluate` (all seven methods, as the e2e
+benchmark replays them) on trial 0 of paper-experiment, over the physics-only world's wall time
+for the same simulated span (`bench_emulator.physics_only`, rays included), alternating, median.
+The trial is recorded once; the first `evaluate` (imports, scipy.optimize ≈ 0.3 s) is not
+counted. Issue 6: an estimator worker running beside the physics needs this well under 1.
+`paper_trial_evaluate_rtf` is the same `evaluate` as simulated seconds per wall second.
 """
 
 from __future__ import annotations
@@ -23,7 +30,7 @@ import time
 
 import numpy as np
 
-from dcl_hil.estimator import create
+from dcl_hil.estimator import METHODS, create
 from dcl_hil.estimator.dcl import Pending
 from dcl_hil.estimator.events import FilterConfig, OdometryInput, RobotObservation
 from dcl_hil.estimator.messages import BeliefSnapshot, tri
@@ -86,6 +93,36 @@ def _median_ratio(numerator, denominator, rounds: int = ROUNDS) -> float:
     return float(np.median([numerator() / denominator() for _ in range(rounds)]))
 
 
+def _paper_trial(rounds: int = ROUNDS) -> dict[str, float]:
+    from benchmarks.bench_emulator import physics_only
+    from dcl_hil.experiment.evaluate import evaluate
+    from dcl_hil.experiment.trial import record_trial
+    from dcl_hil.link import LinkConfig
+    from dcl_hil.scenario import load_scenario
+
+    scenario = load_scenario("paper-experiment")
+    record = record_trial(scenario, 0, seed=1)
+    link = LinkConfig.from_scenario(scenario.link)
+    seconds = scenario.protocol.duration - 2.0  # as bench_e2e compares them
+
+    def evaluate_s() -> float:
+        started = time.perf_counter()
+        evaluate(record, list(METHODS), link, link_seed=1)
+        return time.perf_counter() - started
+
+    evaluate_s()
+    ratios, rtf = [], []
+    for _ in range(rounds):
+        physics_s = seconds / physics_only(seconds)
+        spent = evaluate_s()
+        ratios.append(spent / physics_s)
+        rtf.append(scenario.protocol.duration / spent)
+    return {
+        "paper_trial_evaluate_over_physics": float(np.median(ratios)),
+        "paper_trial_evaluate_rtf": float(np.median(rtf)),
+    }
+
+
 def run() -> dict[str, float]:
     cfg = FilterConfig(gate=None, input_mode="interval")
 
@@ -106,6 +143,7 @@ def run() -> dict[str, float]:
         "dcl_agent_vs_ccl_single_update_speedup_100_robots": _median_ratio(ccl_one, dcl_agent),
         "dcl_team_sim_vs_ccl_update_speedup_100_robots": _median_ratio(ccl_one, dcl_team),
     }
+    figures.update(_paper_trial())
     from dcl_hil.eval.mrclam_experiment import run_mrclam
 
     started = time.process_time()
