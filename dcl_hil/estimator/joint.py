@@ -30,7 +30,7 @@ from dcl_hil.estimator.models import (
     landmark_model,
     predict,
     relative_model,
-    wrap_array,
+    wrap,
 )
 from dcl_hil.estimator.team import InputClock, TeamMethod
 
@@ -125,7 +125,10 @@ class JointEKF(TeamMethod):
         P = self.P
         slices = [(self._s(rb), H) for rb, H in blocks]
         PHt = sum_blocks(P, slices)
-        S_inv = inv_sym2(sum(H @ PHt[s] for s, H in slices) + R)
+        S = R.copy()
+        for s, H in slices:
+            S += H @ PHt[s]
+        S_inv = inv_sym2(S)
         d2 = nis2(r, S_inv)
         self.accounting.nis[kind].append(d2)
         if not passes_gate(d2, self.config.gate):
@@ -137,8 +140,10 @@ class JointEKF(TeamMethod):
             for s, _ in slices:
                 mask[s] = True
             K[~mask] = 0.0
-        self.X += K @ r
-        self.X[2::3] = wrap_array(self.X[2::3])
+        X = self.X
+        X += K @ r
+        for k in range(2, len(X), 3):  # scalar `wrap` as in DCL; cheaper than numpy for few robots
+            X[k] = wrap(X[k])
         A = P - K @ PHt.T
         self.P = symmetrize(A - sum_blocks(A, slices) @ K.T + K @ R @ K.T)
         self.accounting.count(kind, "fused")
