@@ -13,8 +13,8 @@ revolution after its first beam, an encoder sample a reply later). An event is f
 `RELEASE_HORIZON` has passed since its stamp; a later arrival raises instead of silently changing
 the order. The evaluation grid (the 10 Hz ground-truth times) goes along with the samples.
 
-The worker is forked before the world connects to PyBullet; batches and results cross a
-`multiprocessing` pipe (pickled, between this process and its own child only).
+The worker is forked before the world connects to PyBullet; batches and results cross
+`multiprocessing` queues and pipes (pickled, between this process and its own child only).
 """
 
 from __future__ import annotations
@@ -87,49 +87,48 @@ class _Scoring:
         return events, self.perception.counts(), runs
 
 
-def _worker(connection, scoring_args: tuple) -> None:
+def _worker(batches, results, scoring_args: tuple) -> None:
     try:
         scoring = _Scoring(*scoring_args)
         while True:
-            kind, ticks, times = connection.recv()
+            kind, ticks, times = batches.get()
             scoring.take(ticks, times)
             if kind == "end":
-                connection.send(("done", scoring.finish()))
+                results.send(("done", scoring.finish()))
                 return
     except Exception:
-        connection.send(("error", traceback.format_exc()))
+        results.send(("error", traceback.format_exc()))
     finally:
-        connection.close()
+        results.close()
 
 
 class _Remote:
-    """`_Scoring` in a forked worker process, spoken to over a pipe."""
+    """`_Scoring` in a forked worker process. Batches go through a queue (its feeder thread
+    keeps the bench from waiting on a full pipe); the result or a traceback comes back on a pipe."""
 
     def __init__(self, scoring_args: tuple) -> None:
         context = multiprocessing.get_context("fork")
-        self._connection, child = context.Pipe()
-        self._process = context.Process(target=_worker, args=(child, scoring_args), daemon=True)
+        self._batches = context.Queue()
+        self._results, child = context.Pipe(duplex=False)
+        self._process = context.Process(
+            target=_worker, args=(self._batches, child, scoring_args), daemon=True
+        )
         self._process.start()
         child.close()
 
     def take(self, ticks: Sequence[Tick], times: Sequence[float]) -> None:
-        self._send("batch", ticks, times)
+        if self._results.poll():  # the worker only speaks early when it has failed
+            self._result()
+        self._batches.put(("batch", list(ticks), list(times)))
 
     def finish_with(self, ticks: Sequence[Tick], times: Sequence[float]):
-        self._send("end", ticks, times)
+        self.take(ticks, times)
+        self._batches.put(("end", [], []))
         return self._result()
-
-    def _send(self, kind: str, ticks: Sequence[Tick], times: Sequence[float]) -> None:
-        if self._connection.poll():  # the worker only speaks first when it has failed
-            self._result()
-        try:
-            self._connection.send((kind, list(ticks), list(times)))
-        except (BrokenPipeError, ConnectionResetError):
-            self._result()
 
     def _result(self):
         try:
-            status, payload = self._connection.recv()
+            status, payload = self._results.recv()
         except EOFError:
             raise RuntimeError("the estimator worker died without a result") from None
         if status == "error":
@@ -137,7 +136,9 @@ class _Remote:
         return payload
 
     def close(self) -> None:
-        self._connection.close()
+        self._results.close()
+        self._batches.cancel_join_thread()  # a dead worker leaves its batches unread
+        self._batches.close()
         self._process.join(timeout=5.0)
         if self._process.is_alive():
             self._process.kill()
