@@ -50,9 +50,8 @@ delivery addressed to any other node raises.
 from __future__ import annotations
 
 import bisect
-import copy
 from collections.abc import Mapping
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -81,7 +80,7 @@ def upload(event: Event, seq: int, centre: int) -> OdometryUpload | DetectionUpl
     if isinstance(event, OdometryInput):
         t_ns = to_ns(event.t)
         return OdometryUpload(event.robot, centre, seq, t_ns, v=event.v, w=event.w)
-    return replace(DetectionUpload.from_event(event, seq), dst=centre)
+    return DetectionUpload.from_event(event, seq, centre)
 
 
 def event_from(msg: OdometryUpload | DetectionUpload) -> Event:
@@ -138,7 +137,7 @@ class CCLCentre:
         return {
             "X": f.X.copy(),
             "P": f.P.copy(),
-            "clocks": {r: copy.copy(c) for r, c in f.clocks.items()},
+            "clocks": {r: c.copy() for r, c in f.clocks.items()},
             "counts": {k: dict(v) for k, v in f.accounting.counts.items()},
             "nis": {k: len(v) for k, v in f.accounting.nis.items()},
         }
@@ -146,7 +145,7 @@ class CCLCentre:
     def _restore(self, state: dict) -> None:
         f = self.filter
         f.X, f.P = state["X"].copy(), state["P"].copy()
-        f.clocks = {r: copy.copy(c) for r, c in state["clocks"].items()}
+        f.clocks = {r: c.copy() for r, c in state["clocks"].items()}
         f.accounting.counts.clear()
         for kind, counts in state["counts"].items():
             f.accounting.counts[kind].update(counts)
@@ -169,14 +168,15 @@ class CCLCentre:
 
     def _drop_or_fuse(self, key: tuple, ev: Event) -> None:
         robots = (ev.observer, ev.observed) if isinstance(ev, RobotObservation) else (ev.robot,)
-        clocks = self.filter.clocks
-        if any(r in clocks and ev.t < clocks[r].t - TIME_EPS for r in robots):
-            self.dropped_late[_KIND[type(ev)]] += 1
-            return
-        if any(key < self._newest.get(r, key) for r in robots):
+        clocks, newest = self.filter.clocks, self._newest
+        for r in robots:
+            if r in clocks and ev.t < clocks[r].t - TIME_EPS:
+                self.dropped_late[_KIND[type(ev)]] += 1
+                return
+        if any([key < newest.get(r, key) for r in robots]):
             self.out_of_order += 1
         for r in robots:
-            self._newest[r] = max(key, self._newest.get(r, key))
+            newest[r] = max(key, newest.get(r, key))
         self.filter.process(ev)
 
     def _reprocess(self, key: tuple, ev: Event) -> None:
