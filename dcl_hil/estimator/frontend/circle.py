@@ -111,8 +111,10 @@ def _newton_roots(a0: np.ndarray, a1: np.ndarray, a2: np.ndarray, a3: np.ndarray
     return np.array(out, dtype=float)
 
 
-def taubin_from_moments(moments: tuple[np.ndarray, ...]) -> tuple[np.ndarray, np.ndarray]:
-    """`fit_taubin` from `centred_moments`."""
+def taubin_from_moments(
+    moments: tuple[np.ndarray, ...],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Centre x, centre y and radius (each (m,)) of `fit_taubin`, from `centred_moments`."""
     n, mx, my, xi, yi, mxx, myy, mxy = moments
     zi = xi * xi + yi * yi
     mxz, myz, mzz = np.add.reduce(np.array([xi, yi, zi]) * zi, axis=2) / n
@@ -129,12 +131,13 @@ def taubin_from_moments(moments: tuple[np.ndarray, ...]) -> tuple[np.ndarray, np
         ux = (mxz * (myy - root) - myz * mxy) / det / 2.0
         uy = (myz * (mxx - root) - mxz * mxy) / det / 2.0
         radius = np.sqrt(ux * ux + uy * uy + mz)
-    return np.stack([ux + mx, uy + my], -1), radius
+    return ux + mx, uy + my, radius
 
 
 def fit_taubin(x: np.ndarray, y: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Centres (m, 2) and radii (m,) of Taubin fits (NaN where the fit is degenerate)."""
-    return taubin_from_moments(centred_moments(x, y, mask))
+    cx, cy, radius = taubin_from_moments(centred_moments(x, y, mask))
+    return np.stack([cx, cy], -1), radius
 
 
 def line_rms_from_moments(moments: tuple[np.ndarray, ...]) -> np.ndarray:

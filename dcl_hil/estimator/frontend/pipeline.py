@@ -34,6 +34,7 @@ from dcl_hil.samples import Scan
 
 REJECT_REASONS = ("chord", "residual", "free_radius", "iav", "line")
 _REJECT_KEYS = tuple(f"rejected_{r}" for r in REJECT_REASONS)
+_STATUS_KEYS = {status: status.value for status in DetectionStatus}
 
 
 @dataclass(frozen=True, slots=True)
@@ -47,6 +48,15 @@ class _Circles:
     info: np.ndarray
     rms: np.ndarray
     quality: dict[str, np.ndarray]
+
+
+def _inverse(m: np.ndarray) -> np.ndarray:
+    """Inverses of (n, 2, 2) matrices by the adjugate (np.linalg.inv's call costs more)."""
+    a, b, c, d = m[:, 0, 0], m[:, 0, 1], m[:, 1, 0], m[:, 1, 1]
+    det = a * d - b * c
+    out = np.empty_like(m)
+    out[:, 0, 0], out[:, 0, 1], out[:, 1, 0], out[:, 1, 1] = d / det, -b / det, -c / det, a / det
+    return out
 
 
 class CylinderDetector:
@@ -121,10 +131,10 @@ class CylinderDetector:
             if all(np.hypot(*(d.centre - u.centre)) > d.radius for u in detections[len(own) :]):
                 detections.append(d)  # a bulge and an end arc may find the same cylinder
         counts["detections"] = len(detections)
-        tally = dict.fromkeys(DetectionStatus, 0)
+        tally = dict.fromkeys(_STATUS_KEYS, 0)
         for d in detections:
             tally[d.status] += 1
-        counts.update({status.value: n for status, n in tally.items()})
+        counts.update({_STATUS_KEYS[status]: n for status, n in tally.items()})
         return ScanDetections(stamp=scan.stamp, detections=tuple(detections), counts=counts)
 
     def _circle_test(self, seg: Segmentation, start: np.ndarray, length: np.ndarray) -> _Circles:
@@ -147,7 +157,7 @@ class CylinderDetector:
         rows = np.arange(m)
         chord = np.hypot(xs[rows, length - 1] - xs[:, 0], ys[rows, length - 1] - ys[:, 0])
         moments = centred_moments(xs, ys, mask)
-        _, free_r = taubin_from_moments(moments)
+        _, _, free_r = taubin_from_moments(moments)
         iav_mean, iav_std = inscribed_angle_stats(xs, ys, mask)
         lrms = line_rms_from_moments(moments)
         radii = self._radii[None, :]
@@ -192,7 +202,7 @@ class CylinderDetector:
         if len(sel) == 0:
             return []
         cls = found.cls[sel]
-        cov = cfg.sigma_r**2 * np.linalg.inv(found.info[sel])
+        cov = cfg.sigma_r**2 * _inverse(found.info[sel])
         if cfg.occlusion == "inflate":
             cov = np.where(occluded[:, None, None], cov * cfg.occlusion_inflation, cov)
         radius = self._radii[cls]

@@ -97,9 +97,9 @@ def end_arcs(
 
 def _scatter(v: np.ndarray) -> np.ndarray:
     """`np.cov(v, bias=True)` of a (2, n) array, without np.cov's argument handling."""
-    v = v - v.mean(axis=1)[:, None]
-    c = np.dot(v, v.T.conj())
-    c *= np.true_divide(1, v.shape[1])
+    v = v - (np.add.reduce(v, axis=1) / v.shape[1])[:, None]  # v.mean(axis=1)
+    c = np.dot(v, v.T)
+    c *= 1.0 / v.shape[1]
     return c
 
 
