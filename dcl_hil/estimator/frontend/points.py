@@ -45,9 +45,9 @@ def scan_points(scan: Scan, range_min: float, range_max: float) -> ScanPoints:
         t = np.broadcast_to(t, rng.shape)
     order = np.argsort(angle, kind="stable")
     angle, rng, t = angle[order], rng[order], t[order]
-    with np.errstate(invalid="ignore"):
-        valid = np.isfinite(rng) & np.isfinite(angle) & (rng >= range_min) & (rng <= range_max)
-        valid &= rng > 0.0
+    # comparisons with NaN are False (and silent)
+    valid = np.isfinite(rng) & np.isfinite(angle) & (rng >= range_min) & (rng <= range_max)
+    valid &= rng > 0.0
     pos = np.flatnonzero(valid)
     a, r = angle[pos], rng[pos]
     return ScanPoints(
