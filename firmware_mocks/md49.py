@@ -97,6 +97,11 @@ class MD49Board:
         self.timeouts = 0
         self._targets_key: tuple | None = None
         self._targets_value = (0, 0)
+        # quiet: settled with the regulator on, so until `_quiet_until` (the serial timeout) only
+        # the angles move, at `_quiet_omega`; any command, voltage or fault ends it
+        self._quiet_until = -math.inf
+        self._quiet_omega = (0.0, 0.0)
+        self._wheels_now: tuple[float, float] | None = None  # wheel_speed_targets of _omega
         self.speed_commands = 0
 
     # -- SerialDevice ---------------------------------------------------------------------------
@@ -123,10 +128,15 @@ class MD49Board:
 
     # -- for the world and for tests ------------------------------------------------------------
     def wheel_speed_targets(self, t: float) -> tuple[float, float]:
-        """(left, right) output-shaft angular velocity [rad/s] at `t`, positive forward."""
+        """(left, right) output-shaft angular velocity [rad/s] at `t`, positive forward.
+
+        Asked on every physics step: between speed changes it is the same tuple.
+        """
         self._advance(t)
-        wheel = [-w if inv else w for w, inv in zip(self._omega, self.invert, strict=True)]
-        return (wheel[1], wheel[0]) if self.swap else (wheel[0], wheel[1])
+        if self._wheels_now is None:
+            wheel = [-w if inv else w for w, inv in zip(self._omega, self.invert, strict=True)]
+            self._wheels_now = (wheel[1], wheel[0]) if self.swap else (wheel[0], wheel[1])
+        return self._wheels_now
 
     def counts(self, t: float) -> tuple[int, int]:
         """(encoder 1, encoder 2) as the board's int32 registers hold them at `t`."""
@@ -139,6 +149,7 @@ class MD49Board:
 
     def set_volts(self, volts: float) -> None:
         """Battery voltage; sets/clears UNDER 16V (release ≥ 18 V) and OVER 30V (release ≤ 28 V)."""
+        self._quiet_until = -math.inf
         self.volts = volts
         if volts < 16.0:
             self._volt_error |= p.ERR_UNDER_16V
@@ -151,6 +162,7 @@ class MD49Board:
 
     def inject_error(self, bits: int) -> None:
         """Latch MOTOR SHORT / TRIP bits (until a new board is made: a power cycle)."""
+        self._quiet_until = -math.inf
         self._latched_errors |= bits & 0x3C
 
     @property
@@ -159,6 +171,7 @@ class MD49Board:
 
     # -- command handling -----------------------------------------------------------------------
     def _apply(self, command: p.Command, data: int | None) -> None:
+        self._quiet_until = -math.inf
         self._last_command = self._t
         self._timed_out = False
         C = p.Command
@@ -267,6 +280,17 @@ class MD49Board:
         return self._last_command + self.serial_timeout
 
     def _advance(self, t: float) -> None:
+        if self._t < t < self._quiet_until:  # what the loop below does in one settled stretch
+            w0, w1 = self._quiet_omega
+            dt = t - self._t
+            self._angle[0] += w0 * dt
+            self._angle[1] += w1 * dt  # _omega is already (w0, w1): the regulator sets it
+            self._t = t
+            self._tick = max(self._tick, math.floor(t / TICK + 1e-9) + 1)
+            return
+        if self._t >= t:
+            return
+        self._wheels_now = None
         while self._t < t:
             settled = self._settled()
             t_tick = self._tick * TICK
@@ -285,6 +309,9 @@ class MD49Board:
             elif self._t >= t_tick:
                 self._ramp()
                 self._tick += 1
+        if self.regulator and self._settled():
+            self._quiet_until = self._expiry()
+            self._quiet_omega = (self._omega_target(0), self._omega_target(1))
 
     def _ramp(self) -> None:
         for k, target in enumerate(self.targets()):

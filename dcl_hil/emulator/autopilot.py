@@ -106,9 +106,6 @@ class Autopilot:
         next_ready = getattr(self.md49, "next_ready", None)
         return -math.inf if next_ready is None else next_ready()
 
-    def wheel_speed_targets(self, t: float) -> tuple[float, float]:
-        return self.md49.wheel_speed_targets(t)
-
     def drive(self, t: float) -> None:
         """Send the profile's speeds if one autopilot period has passed and the host lets us."""
         if self.host_in_control or t < self._next or self._host.state != "sync":

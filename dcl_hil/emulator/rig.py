@@ -59,6 +59,12 @@ class Rig:
             self.autopilots[name] = Autopilot(
                 devs.md49, self._profile(name), robot.wheels.diameter / 2, robot.wheels.track
             )
+        # (the board's wheel_speed_targets, the robot's set_wheel_speeds): PyBullet hears of a
+        # target only when it changes (`RobotBody.set_wheel_speeds`)
+        self._motors = [
+            (pilot.md49.wheel_speed_targets, self.world.robots[name].set_wheel_speeds)
+            for name, pilot in self.autopilots.items()
+        ]
         self._apply_wheel_targets()
 
     def _profile(self, robot: str) -> Callable[[float], tuple[float, float]]:
@@ -79,8 +85,8 @@ class Rig:
 
     def _apply_wheel_targets(self) -> None:
         t = self.world.now
-        for name, pilot in self.autopilots.items():
-            self.world.robots[name].set_wheel_speeds(*pilot.wheel_speed_targets(t))
+        for targets, set_speeds in self._motors:
+            set_speeds(*targets(t))
 
     def close(self) -> None:
         self.world.close()

@@ -505,11 +505,12 @@ def encode_nodes(
 
 def _capsule_header(body: np.ndarray, start_q6: np.ndarray, start_flag: np.ndarray) -> np.ndarray:
     word = (np.asarray(start_q6, np.int64) % Q6_FULL) | (np.asarray(start_flag, np.int64) << 15)
-    body[:, 2] = word & 0xFF
-    body[:, 3] = word >> 8
-    chk = np.bitwise_xor.reduce(body[:, 2:], axis=1).astype(np.int64)
-    body[:, 0] = 0xA0 | (chk & 0xF)
-    body[:, 1] = 0x50 | (chk >> 4)
+    body[:, 2:4] = word.astype("<u2").view(np.uint8).reshape(-1, 2)
+    chk = np.bitwise_xor.reduce(body[:, 2:], axis=1)
+    body[:, 0] = chk & 0xF
+    body[:, 0] |= 0xA0
+    body[:, 1] = chk >> 4
+    body[:, 1] |= 0x50
     return body
 
 
@@ -531,27 +532,38 @@ def encode_capsules(
     return _capsule_header(body, start_q6, start_flag).tobytes()
 
 
-def _predict(s: np.ndarray, base: np.ndarray, level: np.ndarray) -> np.ndarray:
-    p = np.round((s - base) / (1 << level)).astype(np.int64)
-    ok = (s > 0) & (p >= -511) & (p <= 510)
-    return np.where(ok, p, 0x1FF)
+_PREDICT_SCALE = 2.0 ** -np.arange(5)  # 1 / 2**level: exact, so the same as dividing
 
 
 def encode_ultra_capsules(
     start_q6: np.ndarray, start_flag: np.ndarray, dist_mm: np.ndarray, next_major_mm: np.ndarray
 ) -> bytes:
-    """Ultra capsules (§5.6): (M, 96) distances; `next_major_mm[i]` is sample 0 of capsule i+1."""
+    """Ultra capsules (§5.6): (M, 96) distances; `next_major_mm[i]` is sample 0 of capsule i+1.
+
+    Each 32-bit word holds a major (sample 0 of a triple, VBS) and the predictions of samples 1
+    and 2 from it (sample 1 from the next major when this one is 0 and that one is not), 0x1FF
+    when a prediction is invalid. Both predictions are computed in one pass over (M, 32, 2).
+    """
     d = np.asarray(dist_mm, np.int64)
     m = d.shape[0]
-    majors = vbs_encode(np.concatenate([d[:, 0::3], np.asarray(next_major_mm)[:, None]], axis=1))
+    lead = np.empty((m, 33), np.int64)  # the 32 majors, then the next capsule's first
+    lead[:, :32] = d[:, 0::3]
+    lead[:, 32] = next_major_mm
+    majors = vbs_encode(lead)
     b, lvl = vbs_decode(majors)
-    b0, l0, b1, l1 = b[:, :-1], lvl[:, :-1], b[:, 1:], lvl[:, 1:]
-    use_next = (b0 == 0) & (b1 != 0)
-    p1 = _predict(d[:, 1::3], np.where(use_next, b1, b0), np.where(use_next, l1, l0))
-    p2 = _predict(d[:, 2::3], b1, l1)
-    words = (majors[:, :-1] | (p1 & 0x3FF) << 12 | (p2 & 0x3FF) << 22).astype("<u4")
-    body = np.zeros((m, ULTRA_CAPSULE_LEN), np.uint8)
-    body[:, 4:] = words.view(np.uint8).reshape(m, 128)
+    base, level = np.empty((2, m, 32, 2), np.int64)  # what samples 1 and 2 are predicted from
+    base[:, :, 0], base[:, :, 1] = b[:, :-1], b[:, 1:]
+    level[:, :, 0], level[:, :, 1] = lvl[:, :-1], lvl[:, 1:]
+    use_next = (base[:, :, 0] == 0) & (base[:, :, 1] != 0)
+    base[:, :, 0][use_next] = base[:, :, 1][use_next]
+    level[:, :, 0][use_next] = level[:, :, 1][use_next]
+    s = d.reshape(m, 32, 3)[:, :, 1:]
+    pred = np.rint((s - base) * _PREDICT_SCALE[level])
+    ok = (s > 0) & (pred >= -511) & (pred <= 510)
+    pred = np.where(ok, pred, 0x1FF).astype(np.int64) & 0x3FF
+    words = majors[:, :-1] | pred[:, :, 0] << 12 | pred[:, :, 1] << 22
+    body = np.empty((m, ULTRA_CAPSULE_LEN), np.uint8)
+    body[:, 4:] = words.astype("<u4").view(np.uint8)
     return _capsule_header(body, start_q6, start_flag).tobytes()
 
 
