@@ -118,14 +118,40 @@ class _Scan:
     t_start: float
     next_k: int = 0  # index of the next sample to measure (time t_start + k · period)
     fresh: bool = True  # next capsule carries S = 1
-    # measured samples not yet sent (capsule modes): blocks of rows (t, raw°, mm, offset°),
-    # joined only once a capsule is complete (one call per transmit would copy them again)
-    pending: list[np.ndarray] = field(default_factory=list)
+    # measured samples not yet sent (capsule modes), in preallocated buffers: raw angle [deg],
+    # distance [mm, rounded], offset [deg, legacy capsules only]; the oldest is sample number
+    # next_k - n_pending (its time is t_start + k · period again, so times need no column)
+    raw: np.ndarray = field(default_factory=lambda: np.empty(_PENDING_CAPACITY))
+    mm: np.ndarray = field(default_factory=lambda: np.empty(_PENDING_CAPACITY, np.int64))
+    off: np.ndarray = field(default_factory=lambda: np.empty(_PENDING_CAPACITY))
     n_pending: int = 0
 
+    def push(self, raw_deg: np.ndarray, d_mm: np.ndarray, off: np.ndarray | None) -> None:
+        n, end = self.n_pending, self.n_pending + len(raw_deg)
+        if end > len(self.raw):
+            size = max(end, 2 * len(self.raw))
+            self.raw, self.mm, self.off = (
+                np.concatenate([a[:n], np.empty(size - n, a.dtype)])
+                for a in (self.raw, self.mm, self.off)
+            )
+        self.raw[n:end] = raw_deg
+        self.mm[n:end] = np.rint(d_mm)
+        if off is not None:
+            self.off[n:end] = off
+        self.n_pending = end
 
-# columns of the rows in _Scan.pending (capsule modes)
-_T, _RAW, _DIST, _OFF = range(4)
+    def drop(self, used: int, off: bool) -> None:
+        """Forget the oldest `used` samples (sent); the rest move to the front."""
+        n, rest = self.n_pending, self.n_pending - used
+        if rest:
+            self.raw[:rest] = self.raw[used:n]
+            self.mm[:rest] = self.mm[used:n]
+            if off:
+                self.off[:rest] = self.off[used:n]
+        self.n_pending = rest
+
+
+_PENDING_CAPACITY = 2048  # samples (≈ 0.26 s of Sensitivity); the buffers grow when needed
 
 
 class RplidarA2:
@@ -410,8 +436,7 @@ class RplidarA2:
             if t_ok < math.inf:
                 k_ok = min(k_ok, math.ceil((t_ok - sc.t_start) / period - 1e-9))
             if k_ok > sc.next_k:  # samples due while the rotation was unstable are lost
-                sc.next_k, sc.fresh = k_ok, True
-                sc.pending, sc.n_pending = [], 0
+                sc.next_k, sc.fresh, sc.n_pending = k_ok, True, 0
                 if k_ok > k_last:
                     return
         standard = sc.mode.answer_type == AnswerType.MEASUREMENT
@@ -431,42 +456,40 @@ class RplidarA2:
             self._out.extend((r, data[5 * i : 5 * i + 5], True) for i, r in enumerate(ready))
             self.records_sent += len(ready)
             return
-        raw_deg = (ph % 1.0) * 360.0
-        d_mm, _, _, off = self._measure(t_all, raw_deg, np.floor(ph), sc.mode.answer_type)
-        rows = np.empty((len(t_all), 4))
-        rows[:, _T], rows[:, _RAW], rows[:, _DIST], rows[:, _OFF] = t_all, raw_deg, d_mm, off
-        sc.pending.append(rows)
-        sc.n_pending += len(rows)
+        turns, frac = np.divmod(ph, 1.0)  # the same values as np.floor(ph) and ph % 1.0
+        raw_deg = frac * 360.0
+        d_mm, _, _, off = self._measure(t_all, raw_deg, turns, sc.mode.answer_type)
+        sc.push(raw_deg, d_mm, off if sc.mode.answer_type == AnswerType.CAPSULED else None)
 
     def _assemble(self, sc: _Scan) -> None:
         """Turn complete capsules of the pending samples into records."""
-        atype = sc.mode.answer_type
-        per = 32 if atype == AnswerType.CAPSULED else 96
-        look = 1 if atype == AnswerType.ULTRA_CAPSULED else 0  # ultra: next capsule's major
-        m = (sc.n_pending - look) // per
+        capsuled = sc.mode.answer_type == AnswerType.CAPSULED
+        per = 32 if capsuled else 96
+        m = (sc.n_pending - (0 if capsuled else 1)) // per  # ultra: needs the next capsule's major
         if m <= 0:
             return
-        p = sc.pending[0] if len(sc.pending) == 1 else np.concatenate(sc.pending)
-        body = p[: m * per]
-        start_q6 = np.round(body[::per, _RAW] * 64)
+        used = m * per
+        start_q6 = np.rint(sc.raw[:used:per] * 64)
         flags = np.zeros(m, np.int64)
         flags[0] = sc.fresh
         sc.fresh = False
-        mm = np.round(body[:, _DIST]).astype(np.int64).reshape(m, per)
-        if atype == AnswerType.CAPSULED:
-            dq3 = np.where(mm > 0, np.round(body[:, _OFF] * 8).reshape(m, per), 0)
+        mm = sc.mm[:used].reshape(m, per)
+        k0 = sc.next_k - sc.n_pending  # sample number of the oldest pending sample
+        if capsuled:
+            dq3 = np.where(mm > 0, np.rint(sc.off[:used] * 8).reshape(m, per), 0)
             data = encode_capsules(start_q6, flags, mm, dq3)
-            ready = body[per - 1 :: per, _T]
+            ready_k = range(k0 + per - 1, k0 + used, per)  # a capsule's last sample
         else:
-            nxt = np.round(p[per : m * per + 1 : per, _DIST]).astype(np.int64)
-            data = encode_ultra_capsules(start_q6, flags, mm, nxt)
-            ready = p[per : m * per + 1 : per, _T]
+            data = encode_ultra_capsules(start_q6, flags, mm, sc.mm[per : used + 1 : per])
+            ready_k = range(k0 + per, k0 + used + 1, per)  # the next capsule's first sample
         size = len(data) // m
-        ready = (ready + self.record_delay).tolist()
-        self._out.extend((ready[i], data[i * size : (i + 1) * size], True) for i in range(m))
+        t0, period, delay = sc.t_start, sc.mode.us_per_sample * 1e-6, self.record_delay
+        self._out.extend(
+            (t0 + period * k + delay, data[i * size : (i + 1) * size], True)
+            for i, k in enumerate(ready_k)
+        )
         self.records_sent += m
-        sc.pending = [p[m * per :]] if len(p) > m * per else []
-        sc.n_pending = len(p) - m * per
+        sc.drop(used, capsuled)
 
     def _measure(
         self, t_k: np.ndarray, raw_deg: np.ndarray, turns: np.ndarray, atype: int
@@ -479,8 +502,11 @@ class RplidarA2:
         bearing = raw_deg - off
         d_m, quality = self.source.ranges(t_k, np.deg2rad(bearing))
         d_m = np.asarray(d_m, float)
-        noise = self._rng.standard_normal(d_m.shape)
-        noisy = d_m + noise * (self.range_noise_m + self.range_noise_rel * d_m)
+        noise = self._rng.standard_normal(d_m.shape)  # drawn even when unused: one stream
+        if self.range_noise_m or self.range_noise_rel:
+            noisy = d_m + noise * (self.range_noise_m + self.range_noise_rel * d_m)
+        else:  # adding noise · 0 = ±0 changes no value that can pass `ok`
+            noisy = d_m
         ok = (d_m > 0) & (noisy >= self.min_range_m) & (noisy <= self._max_range_m)  # NaN: False
         d_mm = np.where(ok, noisy * 1000.0, 0.0)
         self._offset_learn(bins, turns, ok, d_mm)

@@ -80,7 +80,8 @@ class Autopilot:
     ) -> None:
         self.md49, self.command, self.radius, self.track = md49, command, radius, track
         self._host = _HostFraming()
-        self._next = 0.0
+        self.next_drive = 0.0  # no frame before this time (inf once a host has taken over)
+        self._board_next_ready = getattr(md49, "next_ready", None)
         self.frames_sent = 0
 
     @property
@@ -103,14 +104,17 @@ class Autopilot:
 
     def next_ready(self) -> float:
         """The board's `next_ready()`, or now-always (-inf) for boards that do not tell."""
-        next_ready = getattr(self.md49, "next_ready", None)
+        next_ready = self._board_next_ready
         return -math.inf if next_ready is None else next_ready()
 
     def drive(self, t: float) -> None:
         """Send the profile's speeds if one autopilot period has passed and the host lets us."""
-        if self.host_in_control or t < self._next or self._host.state != "sync":
+        if t < self.next_drive or self._host.state != "sync":
             return
-        self._next = t + PERIOD
+        if self.host_in_control:
+            self.next_drive = math.inf
+            return
+        self.next_drive = t + PERIOD
         v, w = self.command(t)
         half = 0.5 * w * self.track
         self.md49.receive(set_speed_frames((v - half) / self.radius, (v + half) / self.radius), t)

@@ -66,6 +66,7 @@ class Rig:
             for name, pilot in self.autopilots.items()
         ]
         self._apply_wheel_targets()
+        self._next_drive = 0.0
 
     def _profile(self, robot: str) -> Callable[[float], tuple[float, float]]:
         return lambda t: self.trial.command(robot, t)
@@ -80,8 +81,11 @@ class Rig:
         return taken
 
     def drive(self, t: float) -> None:
+        if t < self._next_drive:  # no autopilot is due
+            return
         for pilot in self.autopilots.values():
             pilot.drive(t)
+        self._next_drive = min(pilot.next_drive for pilot in self.autopilots.values())
 
     def _apply_wheel_targets(self) -> None:
         t = self.world.now

@@ -137,7 +137,12 @@ class _Stream:
 
 
 class WheelSource:
-    """Counted wheel angles of robot `robot`: true joint angles plus random slip."""
+    """Counted wheel angles of robot `robot`: true joint angles plus random slip.
+
+    Counting is lazy: the steps since the last count are counted together (vectorized, the same
+    float operations in the same order as one step at a time, so the same values) when an
+    encoder asks, or when half of the world's history has passed unasked.
+    """
 
     def __init__(self, world: World, robot: str, rng: np.random.Generator) -> None:
         config = world.scenario.robot(robot)
@@ -146,24 +151,42 @@ class WheelSource:
         self._period = max(1, round(world.scenario.physics.rate_hz / config.encoders.rate_hz))
         n = world.history_steps
         self._counted = np.zeros((n, 2))
-        self._last = world.robots[robot].wheel_angles()
-        self._sum = self._last
-        self._counted[world.steps % n] = self._last
-        self._gain = (1.0, 1.0)
+        self._last = np.array(world.robots[robot].wheel_angles())  # joint angles at _done
+        self._sum = self._last.copy()  # counted angles at _done
+        self._counted[world.steps % n] = self._sum
+        self._gain = np.ones(2)  # slip gain of the encoder period _done is in
+        self._done = world.steps  # the last step counted
+        self._horizon = n // 2
         world.add_listener(self._on_step)
 
     def _on_step(self, step: int) -> None:
-        if self._sigma > 0 and step % self._period == 1 % self._period:
-            self._gain = tuple(1.0 + self.rng.normal(0.0, self._sigma, 2))
-        (ql, qr), (gl, gr) = self.world.wheels_now[self.robot], self._gain
-        self._sum = (
-            self._sum[0] + (ql - self._last[0]) * gl,
-            self._sum[1] + (qr - self._last[1]) * gr,
-        )
-        self._counted[step % len(self._counted)] = self._sum
-        self._last = (ql, qr)
+        if step - self._done >= self._horizon:  # before the world's history forgets the steps
+            self._count()
+
+    def _count(self) -> None:
+        """Count every step since the last one counted: joint-angle increments times the gain
+        of their encoder period (a new gain is drawn at the first step of each period)."""
+        end = self.world.steps
+        if end == self._done:
+            return
+        steps = np.arange(self._done + 1, end + 1)
+        q = self.world.wheel_history(self.robot, steps)
+        gains = self._gain[None, :]
+        which = np.zeros(len(steps), np.int64)
+        if self._sigma > 0:
+            new = steps % self._period == 1 % self._period
+            which = np.cumsum(new)
+            if which[-1]:
+                fresh = 1.0 + self.rng.normal(0.0, self._sigma, 2 * int(which[-1]))
+                gains = np.concatenate([gains, fresh.reshape(-1, 2)])
+        inc = np.diff(np.concatenate([self._last[None, :], q]), axis=0) * gains[which]
+        sums = np.cumsum(np.concatenate([self._sum[None, :], inc]), axis=0)[1:]
+        self._counted[steps % len(self._counted)] = sums
+        self._sum, self._last, self._gain = sums[-1], q[-1], gains[which[-1]]
+        self._done = end
 
     def wheel_angles(self, t: float) -> tuple[float, float]:
+        self._count()
         dt = self.world.dt
         k = t / dt
         k0, k1 = (

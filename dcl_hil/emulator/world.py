@@ -132,7 +132,6 @@ class World:
         self._pos = {n: np.zeros((n_hist, 3)) for n in names}
         self._quat = {n: np.zeros((n_hist, 4)) for n in names}
         self._wheels = {n: np.zeros((n_hist, 2)) for n in names}
-        self.wheels_now: dict[str, tuple[float, float]] = {}
         self.ground_truth = GroundTruth(names, scenario.physics.ground_truth_hz)
         self._gt_every = round(scenario.physics.rate_hz / scenario.physics.ground_truth_hz)
         self._listeners: list[Callable[[int], None]] = []
@@ -166,8 +165,7 @@ class World:
             pos, quat = body.base_pose()
             self._pos[name][k] = pos
             self._quat[name][k] = quat
-            self.wheels_now[name] = wheels = body.wheel_angles()
-            self._wheels[name][k] = wheels
+            self._wheels[name][k] = body.wheel_angles()
             if record_gt:
                 x, y, z, w = quat
                 poses[name] = (
