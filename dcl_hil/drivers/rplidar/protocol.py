@@ -503,15 +503,25 @@ def encode_nodes(
     return out.tobytes()
 
 
-def _capsule_header(body: np.ndarray, start_q6: np.ndarray, start_flag: np.ndarray) -> np.ndarray:
-    word = (np.asarray(start_q6, np.int64) % Q6_FULL) | (np.asarray(start_flag, np.int64) << 15)
-    body[:, 2:4] = word.astype("<u2").view(np.uint8).reshape(-1, 2)
-    chk = np.bitwise_xor.reduce(body[:, 2:], axis=1)
-    body[:, 0] = chk & 0xF
-    body[:, 0] |= 0xA0
-    body[:, 1] = chk >> 4
-    body[:, 1] |= 0x50
-    return body
+def _with_headers(payload: np.ndarray, start_q6: np.ndarray, start_flag: np.ndarray) -> bytes:
+    """Capsules from their (M, L) payloads: sync nibbles + checksum, start angle and S flag.
+
+    The checksum is the XOR of bytes 2.. of the capsule: of the payload (one reduction) and of
+    the angle word. A capsule or two per call (the mock's usual), so the headers are built in
+    Python.
+    """
+    chk = np.bitwise_xor.reduce(payload, axis=1).tolist()
+    raw, n = payload.tobytes(), payload.shape[1]
+    q6 = np.asarray(start_q6, np.int64).tolist()
+    flag = np.asarray(start_flag, np.int64).tolist()
+    out = []
+    for i, (angle, s, c) in enumerate(zip(q6, flag, chk, strict=True)):
+        w = (angle % Q6_FULL) | (s << 15)
+        lo, hi = w & 0xFF, (w >> 8) & 0xFF
+        c ^= lo ^ hi
+        out.append(bytes((0xA0 | (c & 0xF), 0x50 | (c >> 4), lo, hi)))
+        out.append(raw[i * n : (i + 1) * n])
+    return b"".join(out)
 
 
 def encode_capsules(
@@ -521,18 +531,37 @@ def encode_capsules(
     d = np.asarray(dist_mm, np.int64) & 0x3FFF
     dq = np.asarray(dtheta_q3, np.int64) & 0x3F
     m = d.shape[0]
-    body = np.zeros((m, CAPSULE_LEN), np.uint8)
-    cab = np.zeros((m, 16, 5), np.int64)
+    cab = np.zeros((m, 16, 5), np.uint8)
     w1 = (d[:, 0::2] << 2) | (dq[:, 0::2] >> 4)
     w2 = (d[:, 1::2] << 2) | (dq[:, 1::2] >> 4)
     cab[:, :, 0], cab[:, :, 1] = w1 & 0xFF, w1 >> 8
     cab[:, :, 2], cab[:, :, 3] = w2 & 0xFF, w2 >> 8
     cab[:, :, 4] = (dq[:, 0::2] & 0xF) | ((dq[:, 1::2] & 0xF) << 4)
-    body[:, 4:] = cab.reshape(m, 80)
-    return _capsule_header(body, start_q6, start_flag).tobytes()
+    return _with_headers(cab.reshape(m, 80), start_q6, start_flag)
 
 
-_PREDICT_SCALE = 2.0 ** -np.arange(5)  # 1 / 2**level: exact, so the same as dividing
+def _prediction_fields(delta: np.ndarray, level: int) -> np.ndarray:
+    """10-bit field of samples 1/2 at `delta` = distance − base mm: round(delta / 2**level),
+    or 0x1FF when that falls outside −511..510 (§5.6)."""
+    p = np.rint(delta / (1 << level)).astype(np.int64)
+    return np.where((p >= -511) & (p <= 510), p & 0x3FF, 0x1FF)
+
+
+# Ultra-capsule tables. Per distance d (clipped to the VBS table): its major, the base a
+# prediction from it subtracts, and where its level's block starts in _ULTRA_FIELDS, which holds
+# every prediction field by level and delta. A delta beyond ±8192 mm is invalid at every level
+# (8184 = 511.5 · 16), so deltas are clipped to that and a sample of 0 (no return) is moved out
+# of it.
+_DELTA = 8192
+_DELTA_MIN, _DELTA_MAX = np.int64(-_DELTA), np.int64(_DELTA - 1)  # numpy scalars: cheaper ufuncs
+_NO_RETURN, _ZERO = np.int64(-(1 << 40)), np.int64(0)
+_VBS_ENC_LAST = np.int64(len(_VBS_ENC) - 1)
+_VBS_ENC_BASE, _VBS_ENC_LEVEL = vbs_decode(_VBS_ENC)
+_VBS_ENC_BLOCK = _DELTA + _VBS_ENC_LEVEL * (2 * _DELTA)
+_ULTRA_FIELDS = np.concatenate(
+    [_prediction_fields(np.arange(-_DELTA, _DELTA), lvl) for lvl in range(5)]
+)
+_ULTRA_FIELDS_12, _ULTRA_FIELDS_22 = _ULTRA_FIELDS << 12, _ULTRA_FIELDS << 22
 
 
 def encode_ultra_capsules(
@@ -541,30 +570,28 @@ def encode_ultra_capsules(
     """Ultra capsules (§5.6): (M, 96) distances; `next_major_mm[i]` is sample 0 of capsule i+1.
 
     Each 32-bit word holds a major (sample 0 of a triple, VBS) and the predictions of samples 1
-    and 2 from it (sample 1 from the next major when this one is 0 and that one is not), 0x1FF
-    when a prediction is invalid. Both predictions are computed in one pass over (M, 32, 2).
+    and 2 from it (sample 1 from the next major when this one is 0), 0x1FF when a prediction is
+    invalid or its sample is 0. Distances are mm >= 0 (a negative one encodes as 0, no return).
     """
     d = np.asarray(dist_mm, np.int64)
     m = d.shape[0]
     lead = np.empty((m, 33), np.int64)  # the 32 majors, then the next capsule's first
     lead[:, :32] = d[:, 0::3]
     lead[:, 32] = next_major_mm
-    majors = vbs_encode(lead)
-    b, lvl = vbs_decode(majors)
-    base, level = np.empty((2, m, 32, 2), np.int64)  # what samples 1 and 2 are predicted from
-    base[:, :, 0], base[:, :, 1] = b[:, :-1], b[:, 1:]
-    level[:, :, 0], level[:, :, 1] = lvl[:, :-1], lvl[:, 1:]
-    use_next = (base[:, :, 0] == 0) & (base[:, :, 1] != 0)
-    base[:, :, 0][use_next] = base[:, :, 1][use_next]
-    level[:, :, 0][use_next] = level[:, :, 1][use_next]
-    s = d.reshape(m, 32, 3)[:, :, 1:]
-    pred = np.rint((s - base) * _PREDICT_SCALE[level])
-    ok = (s > 0) & (pred >= -511) & (pred <= 510)
-    pred = np.where(ok, pred, 0x1FF).astype(np.int64) & 0x3FF
-    words = majors[:, :-1] | pred[:, :, 0] << 12 | pred[:, :, 1] << 22
-    body = np.empty((m, ULTRA_CAPSULE_LEN), np.uint8)
-    body[:, 4:] = words.astype("<u4").view(np.uint8)
-    return _capsule_header(body, start_q6, start_flag).tobytes()
+    np.maximum(lead, _ZERO, out=lead)  # (np.clip costs 3 times more on small arrays)
+    np.minimum(lead, _VBS_ENC_LAST, out=lead)
+    ref = np.empty((2, m, 32), np.int64)  # the major samples 1 and 2 are predicted from
+    ref[0] = np.where(lead[:, :-1] == 0, lead[:, 1:], lead[:, :-1])
+    ref[1] = lead[:, 1:]
+    s = np.where(d <= _ZERO, _NO_RETURN, d).reshape(m, 32, 3)
+    delta = np.empty((2, m, 32), np.int64)
+    np.subtract(s[:, :, 1], _VBS_ENC_BASE[ref[0]], out=delta[0])
+    np.subtract(s[:, :, 2], _VBS_ENC_BASE[ref[1]], out=delta[1])
+    np.maximum(delta, _DELTA_MIN, out=delta)
+    np.minimum(delta, _DELTA_MAX, out=delta)
+    delta += _VBS_ENC_BLOCK[ref]
+    words = _VBS_ENC[lead[:, :-1]] | _ULTRA_FIELDS_12[delta[0]] | _ULTRA_FIELDS_22[delta[1]]
+    return _with_headers(words.astype("<u4").view(np.uint8), start_q6, start_flag)
 
 
 # --- measurement records, host role (§4, §5.2, §5.3) -----------------------------------------
