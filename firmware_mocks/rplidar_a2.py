@@ -154,6 +154,10 @@ class _Scan:
 _PENDING_CAPACITY = 2048  # samples (≈ 0.26 s of Sensitivity); the buffers grow when needed
 
 
+def _ready_time(chunk: tuple[float, bytes, bool]) -> float:
+    return chunk[0]
+
+
 class RplidarA2:
     """An RPLIDAR A2M8 on its USB adapter, as a `SerialDevice`.
 
@@ -245,13 +249,17 @@ class RplidarA2:
 
     def transmit(self, t: float) -> list[tuple[float, bytes]]:
         self._generate(t)
-        if not self._out:
-            return []
-        # replies of the accessory board can be queued between records: hand out in time order
-        due = sorted((c for c in self._out if c[0] <= t), key=lambda c: c[0])
+        due = [c for c in self._out if c[0] <= t]
         if not due:
             return []
-        self._out = deque(c for c in self._out if c[0] > t)
+        if len(due) == len(self._out):
+            self._out.clear()
+        else:
+            self._out = deque(c for c in self._out if c[0] > t)
+        # replies of the accessory board can be queued between records: hand out in time order
+        due.sort(key=_ready_time)
+        if not (self.byte_error_rate or self.byte_drop_rate):
+            return [(t_ready, data) for t_ready, data, _ in due if data]
         out: list[tuple[float, bytes]] = []
         for t_ready, data, _ in due:
             data = self._corrupt(data)
@@ -505,9 +513,13 @@ class RplidarA2:
         noise = self._rng.standard_normal(d_m.shape)  # drawn even when unused: one stream
         if self.range_noise_m or self.range_noise_rel:
             noisy = d_m + noise * (self.range_noise_m + self.range_noise_rel * d_m)
-        else:  # adding noise · 0 = ±0 changes no value that can pass `ok`
+            ok = (d_m > 0) & (noisy >= self.min_range_m) & (noisy <= self._max_range_m)
+        elif self.min_range_m > 0:  # noise · 0 adds ±0, which changes no value that passes `ok`
             noisy = d_m
-        ok = (d_m > 0) & (noisy >= self.min_range_m) & (noisy <= self._max_range_m)  # NaN: False
+            ok = (d_m >= self.min_range_m) & (d_m <= self._max_range_m)  # implies d_m > 0
+        else:
+            noisy = d_m
+            ok = (d_m > 0) & (d_m <= self._max_range_m)  # NaN: False
         d_mm = np.where(ok, noisy * 1000.0, 0.0)
         self._offset_learn(bins, turns, ok, d_mm)
         if atype == AnswerType.MEASUREMENT:
