@@ -213,6 +213,9 @@ class RplidarA2:
         self.byte_error_rate = 0.0
         self.byte_drop_rate = 0.0
         self._rng = np.random.default_rng(seed)
+        # range-noise draws due but not made (no noise configured): made before the generator's
+        # next use, in one call, which leaves it exactly where drawing them one by one would
+        self._owed_normals = 0
         self._requests = RequestDecoder()
         self._out: deque[tuple[float, bytes, bool]] = deque()  # (ready, bytes, is_record)
         self._scan: _Scan | None = None
@@ -510,14 +513,16 @@ class RplidarA2:
         bearing = raw_deg - off
         d_m, quality = self.source.ranges(t_k, np.deg2rad(bearing))
         d_m = np.asarray(d_m, float)
-        noise = self._rng.standard_normal(d_m.shape)  # drawn even when unused: one stream
         if self.range_noise_m or self.range_noise_rel:
+            noise = self._draw().standard_normal(d_m.shape)
             noisy = d_m + noise * (self.range_noise_m + self.range_noise_rel * d_m)
             ok = (d_m > 0) & (noisy >= self.min_range_m) & (noisy <= self._max_range_m)
         elif self.min_range_m > 0:  # noise · 0 adds ±0, which changes no value that passes `ok`
+            self._owed_normals += d_m.size
             noisy = d_m
             ok = (d_m >= self.min_range_m) & (d_m <= self._max_range_m)  # implies d_m > 0
         else:
+            self._owed_normals += d_m.size
             noisy = d_m
             ok = (d_m > 0) & (d_m <= self._max_range_m)  # NaN: False
         d_mm = np.where(ok, noisy * 1000.0, 0.0)
@@ -562,11 +567,19 @@ class RplidarA2:
             seg = ok if first == last else (turns == r) & ok
             self._offset_live[bins[seg]] = _OFF_DEG_BY_MM[d_mm[seg].astype(np.int64)]
 
+    def _draw(self) -> np.random.Generator:
+        """The noise and fault generator, once the range-noise draws owed are made."""
+        while self._owed_normals:  # in bounded chunks: after an hour of scans it is 28 M draws
+            n = min(self._owed_normals, 1 << 16)
+            self._rng.standard_normal(n)
+            self._owed_normals -= n
+        return self._rng
+
     def _corrupt(self, data: bytes) -> bytes:
         if not (self.byte_error_rate or self.byte_drop_rate):
             return data
         arr = np.frombuffer(data, np.uint8).copy()
-        flip = self._rng.random(len(arr)) < self.byte_error_rate
+        flip = self._draw().random(len(arr)) < self.byte_error_rate
         arr[flip] ^= self._rng.integers(1, 256, int(flip.sum()), dtype=np.uint8)
         keep = self._rng.random(len(arr)) >= self.byte_drop_rate
         return arr[keep].tobytes()

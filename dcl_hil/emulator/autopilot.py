@@ -41,6 +41,10 @@ def set_speed_frames(left_rad_s: float, right_rad_s: float) -> bytes:
     )
 
 
+def _always() -> float:
+    return -math.inf
+
+
 class _HostFraming:
     """Where the host's byte stream is in the MD49 framing (sync, command, optional data byte)."""
 
@@ -81,7 +85,9 @@ class Autopilot:
         self.md49, self.command, self.radius, self.track = md49, command, radius, track
         self._host = _HostFraming()
         self.next_drive = 0.0  # no frame before this time (inf once a host has taken over)
-        self._board_next_ready = getattr(md49, "next_ready", None)
+        # the board's `next_ready()` (when its queued answer is ready), or now-always (-inf) for
+        # boards that do not tell; bound once, as the bench asks every physics step
+        self.next_ready: Callable[[], float] = getattr(md49, "next_ready", _always)
         self.frames_sent = 0
 
     @property
@@ -101,11 +107,6 @@ class Autopilot:
 
     def set_dtr(self, level: bool, t: float) -> None:
         self.md49.set_dtr(level, t)
-
-    def next_ready(self) -> float:
-        """The board's `next_ready()`, or now-always (-inf) for boards that do not tell."""
-        next_ready = self._board_next_ready
-        return -math.inf if next_ready is None else next_ready()
 
     def drive(self, t: float) -> None:
         """Send the profile's speeds if one autopilot period has passed and the host lets us."""

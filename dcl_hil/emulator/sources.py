@@ -156,12 +156,10 @@ class WheelSource:
         self._counted[world.steps % n] = self._sum
         self._gain = np.ones(2)  # slip gain of the encoder period _done is in
         self._done = world.steps  # the last step counted
-        self._horizon = n // 2
-        world.add_listener(self._on_step)
+        world.add_listener(self._on_step, every=n // 2)  # before the history forgets a step
 
     def _on_step(self, step: int) -> None:
-        if step - self._done >= self._horizon:  # before the world's history forgets the steps
-            self._count()
+        self._count()
 
     def _count(self) -> None:
         """Count every step since the last one counted: joint-angle increments times the gain

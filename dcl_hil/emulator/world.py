@@ -134,7 +134,7 @@ class World:
         self._wheels = {n: np.zeros((n_hist, 2)) for n in names}
         self.ground_truth = GroundTruth(names, scenario.physics.ground_truth_hz)
         self._gt_every = round(scenario.physics.rate_hz / scenario.physics.ground_truth_hz)
-        self._listeners: list[Callable[[int], None]] = []
+        self._listeners: list[tuple[Callable[[int], None], int]] = []
         self._record()
 
     # -- time -------------------------------------------------------------------------------
@@ -145,16 +145,18 @@ class World:
     def time_of(self, step: int) -> float:
         return step * self.dt
 
-    def add_listener(self, fn: Callable[[int], None]) -> None:
-        """`fn(step)` after every physics step (sources keep their own state this way)."""
-        self._listeners.append(fn)
+    def add_listener(self, fn: Callable[[int], None], every: int = 1) -> None:
+        """`fn(step)` after every `every`-th physics step (sources keep their own state this
+        way; `every` < `history_steps` lets one catch up from the history)."""
+        self._listeners.append((fn, every))
 
     def step(self) -> float:
         p.stepSimulation(physicsClientId=self.client)
         self.steps += 1
         self._record()
-        for fn in self._listeners:
-            fn(self.steps)
+        for fn, every in self._listeners:
+            if self.steps % every == 0:
+                fn(self.steps)
         return self.now
 
     def _record(self) -> None:

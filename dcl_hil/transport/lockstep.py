@@ -46,7 +46,10 @@ class SerialLink:
         tells when its next output is ready (`next_ready() -> float`), none is due by `now`.
         Devices without `next_ready` are never idle."""
         next_ready = self._next_ready
-        return next_ready is not None and not self.host_bytes_arrived(now) and next_ready() > now
+        if next_ready is None or next_ready() <= now:
+            return False
+        t = self.tx.next_arrival()
+        return t is None or t > now + 1e-9
 
     def service(self, now: float) -> None:
         data = self.tx.receive(now)
