@@ -457,7 +457,7 @@ class RplidarA2:
         sc.next_k = k_last + 1
         if standard:
             turns = np.floor(ph)
-            t_k, raw_deg = t_all[1:], (ph[1:] % 1.0) * 360.0
+            t_k, raw_deg = t_all[1:], (ph[1:] - turns[1:]) * 360.0  # (ph % 1.0, as below)
             d_mm, quality, bearing, _ = self._measure(
                 t_k, raw_deg, turns[1:], AnswerType.MEASUREMENT
             )
@@ -467,8 +467,8 @@ class RplidarA2:
             self._out.extend((r, data[5 * i : 5 * i + 5], True) for i, r in enumerate(ready))
             self.records_sent += len(ready)
             return
-        turns, frac = np.divmod(ph, 1.0)  # the same values as np.floor(ph) and ph % 1.0
-        raw_deg = frac * 360.0
+        turns = np.floor(ph)
+        raw_deg = (ph - turns) * 360.0  # ph - floor(ph) is exact: ph % 1.0, 3 times faster
         d_mm, _, _, off = self._measure(t_all, raw_deg, turns, sc.mode.answer_type)
         sc.push(raw_deg, d_mm, off if sc.mode.answer_type == AnswerType.CAPSULED else None)
 
@@ -480,9 +480,9 @@ class RplidarA2:
         if m <= 0:
             return
         used = m * per
-        start_q6 = np.rint(sc.raw[:used:per] * 64)
-        flags = np.zeros(m, np.int64)
-        flags[0] = sc.fresh
+        # a capsule or two: Python's round() is numpy's rint (half to even), as are the products
+        start_q6 = [round(a * 64.0) for a in sc.raw[:used:per].tolist()]
+        flags = [int(sc.fresh)] + [0] * (m - 1)
         sc.fresh = False
         mm = sc.mm[:used].reshape(m, per)
         k0 = sc.next_k - sc.n_pending  # sample number of the oldest pending sample

@@ -185,13 +185,12 @@ class WheelSource:
 
     def wheel_angles(self, t: float) -> tuple[float, float]:
         self._count()
-        dt = self.world.dt
-        k = t / dt
-        k0, k1 = (
-            int(s) for s in self.world.clamp_steps(np.array([math.floor(k), math.floor(k) + 1]))
-        )
+        world = self.world
+        k = t / world.dt
+        lo, hi = max(0, world.steps - world.history_steps + 1), world.steps  # `clamp_steps`
+        k0 = min(max(math.floor(k), lo), hi)
+        k1 = min(max(math.floor(k) + 1, lo), hi)
         n = len(self._counted)
-        a, b = self._counted[k0 % n], self._counted[k1 % n]
+        (a0, a1), (b0, b1) = self._counted[k0 % n].tolist(), self._counted[k1 % n].tolist()
         f = min(max(k - k0, 0.0), 1.0) if k1 > k0 else 0.0
-        left, right = a + (b - a) * f
-        return float(left), float(right)
+        return a0 + (b0 - a0) * f, a1 + (b1 - a1) * f

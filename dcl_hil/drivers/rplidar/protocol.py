@@ -583,10 +583,8 @@ def encode_ultra_capsules(
     ref = np.empty((2, m, 32), np.int64)  # the major samples 1 and 2 are predicted from
     ref[0] = np.where(lead[:, :-1] == 0, lead[:, 1:], lead[:, :-1])
     ref[1] = lead[:, 1:]
-    s = np.where(d <= _ZERO, _NO_RETURN, d).reshape(m, 32, 3)
-    delta = np.empty((2, m, 32), np.int64)
-    np.subtract(s[:, :, 1], _VBS_ENC_BASE[ref[0]], out=delta[0])
-    np.subtract(s[:, :, 2], _VBS_ENC_BASE[ref[1]], out=delta[1])
+    s = np.where(d <= _ZERO, _NO_RETURN, d).reshape(m, 32, 3)[:, :, 1:].transpose(2, 0, 1)
+    delta = np.subtract(s, _VBS_ENC_BASE[ref])  # (2, M, 32): samples 1 and 2
     np.maximum(delta, _DELTA_MIN, out=delta)
     np.minimum(delta, _DELTA_MAX, out=delta)
     delta += _VBS_ENC_BLOCK[ref]
