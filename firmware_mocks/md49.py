@@ -102,6 +102,7 @@ class MD49Board:
         self._quiet_until = -math.inf
         self._quiet_omega = (0.0, 0.0)
         self._wheels_now: tuple[float, float] | None = None  # wheel_speed_targets of _omega
+        self._coasted = False  # quiet steps taken since `_tick` was last brought up to date
         self.speed_commands = 0
 
     # -- SerialDevice ---------------------------------------------------------------------------
@@ -130,13 +131,22 @@ class MD49Board:
     def wheel_speed_targets(self, t: float) -> tuple[float, float]:
         """(left, right) output-shaft angular velocity [rad/s] at `t`, positive forward.
 
-        Asked on every physics step: between speed changes it is the same tuple.
+        Asked on every physics step: between speed changes it is the same tuple, and while the
+        board is settled with a wheel source (the counts come from the wheels, not from the
+        board's own angles) only its clock moves.
         """
+        if self._t < t < self._quiet_until and self.wheels is not None:
+            self._t = t
+            self._coasted = True
+            return self._wheels_now  # type: ignore[return-value]
         self._advance(t)
         if self._wheels_now is None:
-            wheel = [-w if inv else w for w, inv in zip(self._omega, self.invert, strict=True)]
-            self._wheels_now = (wheel[1], wheel[0]) if self.swap else (wheel[0], wheel[1])
+            self._wheels_now = self._wheel_speeds()
         return self._wheels_now
+
+    def _wheel_speeds(self) -> tuple[float, float]:
+        wheel = [-w if inv else w for w, inv in zip(self._omega, self.invert, strict=True)]
+        return (wheel[1], wheel[0]) if self.swap else (wheel[0], wheel[1])
 
     def counts(self, t: float) -> tuple[int, int]:
         """(encoder 1, encoder 2) as the board's int32 registers hold them at `t`."""
@@ -286,10 +296,13 @@ class MD49Board:
             self._angle[0] += w0 * dt
             self._angle[1] += w1 * dt  # _omega is already (w0, w1): the regulator sets it
             self._t = t
-            self._tick = max(self._tick, math.floor(t / TICK + 1e-9) + 1)
+            self._coasted = True
             return
         if self._t >= t:
             return
+        if self._coasted:  # what each quiet step did to the tick, at once (floor is monotone)
+            self._tick = max(self._tick, math.floor(self._t / TICK + 1e-9) + 1)
+            self._coasted = False
         self._wheels_now = None
         while self._t < t:
             settled = self._settled()
@@ -312,6 +325,7 @@ class MD49Board:
         if self.regulator and self._settled():
             self._quiet_until = self._expiry()
             self._quiet_omega = (self._omega_target(0), self._omega_target(1))
+            self._wheels_now = self._wheel_speeds()
 
     def _ramp(self) -> None:
         for k, target in enumerate(self.targets()):

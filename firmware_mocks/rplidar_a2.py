@@ -118,37 +118,35 @@ class _Scan:
     t_start: float
     next_k: int = 0  # index of the next sample to measure (time t_start + k · period)
     fresh: bool = True  # next capsule carries S = 1
-    # measured samples not yet sent (capsule modes), in preallocated buffers: raw angle [deg],
-    # distance [mm, rounded], offset [deg, legacy capsules only]; the oldest is sample number
-    # next_k - n_pending (its time is t_start + k · period again, so times need no column)
+    # measured samples not yet sent (capsule modes), in preallocated buffers from index lo on:
+    # raw angle [deg], distance [mm, rounded], offset [deg, legacy capsules only]; the oldest is
+    # sample number next_k - n_pending (its time is t_start + k · period, so needs no column)
     raw: np.ndarray = field(default_factory=lambda: np.empty(_PENDING_CAPACITY))
     mm: np.ndarray = field(default_factory=lambda: np.empty(_PENDING_CAPACITY, np.int64))
     off: np.ndarray = field(default_factory=lambda: np.empty(_PENDING_CAPACITY))
+    lo: int = 0
     n_pending: int = 0
 
     def push(self, raw_deg: np.ndarray, d_mm: np.ndarray, off: np.ndarray | None) -> None:
-        n, end = self.n_pending, self.n_pending + len(raw_deg)
-        if end > len(self.raw):
-            size = max(end, 2 * len(self.raw))
+        lo, n, k = self.lo, self.n_pending, len(raw_deg)
+        if lo + n + k > len(self.raw):  # the end is reached: pending samples to the front
+            size = max(len(self.raw), 2 * (n + k))
             self.raw, self.mm, self.off = (
-                np.concatenate([a[:n], np.empty(size - n, a.dtype)])
+                np.concatenate([a[lo : lo + n], np.empty(size - n, a.dtype)])
                 for a in (self.raw, self.mm, self.off)
             )
-        self.raw[n:end] = raw_deg
-        self.mm[n:end] = np.rint(d_mm)
+            lo = self.lo = 0
+        start, end = lo + n, lo + n + k
+        self.raw[start:end] = raw_deg
+        self.mm[start:end] = np.rint(d_mm)
         if off is not None:
-            self.off[n:end] = off
-        self.n_pending = end
+            self.off[start:end] = off
+        self.n_pending = n + k
 
-    def drop(self, used: int, off: bool) -> None:
-        """Forget the oldest `used` samples (sent); the rest move to the front."""
-        n, rest = self.n_pending, self.n_pending - used
-        if rest:
-            self.raw[:rest] = self.raw[used:n]
-            self.mm[:rest] = self.mm[used:n]
-            if off:
-                self.off[:rest] = self.off[used:n]
-        self.n_pending = rest
+    def drop(self, used: int) -> None:
+        """Forget the oldest `used` samples (sent)."""
+        self.n_pending -= used
+        self.lo = self.lo + used if self.n_pending else 0
 
 
 _PENDING_CAPACITY = 2048  # samples (≈ 0.26 s of Sensitivity); the buffers grow when needed
@@ -481,17 +479,18 @@ class RplidarA2:
             return
         used = m * per
         # a capsule or two: Python's round() is numpy's rint (half to even), as are the products
-        start_q6 = [round(a * 64.0) for a in sc.raw[:used:per].tolist()]
+        lo = sc.lo
+        start_q6 = [round(a * 64.0) for a in sc.raw[lo : lo + used : per].tolist()]
         flags = [int(sc.fresh)] + [0] * (m - 1)
         sc.fresh = False
-        mm = sc.mm[:used].reshape(m, per)
+        mm = sc.mm[lo : lo + used].reshape(m, per)
         k0 = sc.next_k - sc.n_pending  # sample number of the oldest pending sample
         if capsuled:
-            dq3 = np.where(mm > 0, np.rint(sc.off[:used] * 8).reshape(m, per), 0)
+            dq3 = np.where(mm > 0, np.rint(sc.off[lo : lo + used] * 8).reshape(m, per), 0)
             data = encode_capsules(start_q6, flags, mm, dq3)
             ready_k = range(k0 + per - 1, k0 + used, per)  # a capsule's last sample
         else:
-            data = encode_ultra_capsules(start_q6, flags, mm, sc.mm[per : used + 1 : per])
+            data = encode_ultra_capsules(start_q6, flags, mm, sc.mm[lo + per : lo + used + 1 : per])
             ready_k = range(k0 + per, k0 + used + 1, per)  # the next capsule's first sample
         size = len(data) // m
         t0, period, delay = sc.t_start, sc.mode.us_per_sample * 1e-6, self.record_delay
@@ -500,14 +499,15 @@ class RplidarA2:
             for i, k in enumerate(ready_k)
         )
         self.records_sent += m
-        sc.drop(used, capsuled)
+        sc.drop(used)
 
     def _measure(
         self, t_k: np.ndarray, raw_deg: np.ndarray, turns: np.ndarray, atype: int
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(distance mm, quality 0..63, bearing deg CW, offset deg) at raw angles `raw_deg`."""
         bins = raw_deg.astype(np.int64)  # 1° bins
-        off = self._offset_guess(bins, turns)
+        first, last = int(turns[0]), int(turns[-1])  # revolutions of the batch
+        off = self._offset_guess(bins, turns, first, last)
         if atype == AnswerType.CAPSULED:
             off = np.round(np.clip(off, 0.0, 63 / 8) * 8) / 8  # the dθ actually sent
         bearing = raw_deg - off
@@ -526,19 +526,20 @@ class RplidarA2:
             noisy = d_m
             ok = (d_m > 0) & (d_m <= self._max_range_m)  # NaN: False
         d_mm = np.where(ok, noisy * 1000.0, 0.0)
-        self._offset_learn(bins, turns, ok, d_mm)
+        self._offset_learn(bins, turns, first, last, ok, d_mm)
         if atype == AnswerType.MEASUREMENT:
             quality = np.where(ok, quality, 0)
         return d_mm, quality, bearing, off
 
-    def _offset_guess(self, bins: np.ndarray, turns: np.ndarray) -> np.ndarray:
+    def _offset_guess(
+        self, bins: np.ndarray, turns: np.ndarray, first: int, last: int
+    ) -> np.ndarray:
         """Offset to cast each ray with: what its bin saw up to two revolutions earlier.
 
         Samples of revolution r use the state after revolutions <= r-2 were measured, which is
         known before this batch whenever `transmit` runs at least once per revolution: the
         output then does not depend on how often `transmit` is called.
         """
-        first, last = int(turns[0]), int(turns[-1])
         if first == last:  # the usual batch: within one revolution
             return self._offset_state(first)[bins]
         out = np.empty(len(bins))
@@ -555,9 +556,14 @@ class RplidarA2:
         return snap
 
     def _offset_learn(
-        self, bins: np.ndarray, turns: np.ndarray, ok: np.ndarray, d_mm: np.ndarray
+        self,
+        bins: np.ndarray,
+        turns: np.ndarray,
+        first: int,
+        last: int,
+        ok: np.ndarray,
+        d_mm: np.ndarray,
     ) -> None:
-        first, last = int(turns[0]), int(turns[-1])
         for r in range(first, last + 1):
             if r > self._offset_turn:  # entering revolution r: keep the state after <= r-1
                 self._offset_snaps[r] = self._offset_live.copy()

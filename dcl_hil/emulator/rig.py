@@ -59,10 +59,11 @@ class Rig:
             self.autopilots[name] = Autopilot(
                 devs.md49, self._profile(name), robot.wheels.diameter / 2, robot.wheels.track
             )
-        # (the board's wheel_speed_targets, the robot's set_wheel_speeds): PyBullet hears of a
+        # [the board's wheel_speed_targets, the robot's set_wheel_speeds, the targets last set]:
+        # a board answers with the same tuple while its speeds hold, and PyBullet hears of a
         # target only when it changes (`RobotBody.set_wheel_speeds`)
         self._motors = [
-            (pilot.md49.wheel_speed_targets, self.world.robots[name].set_wheel_speeds)
+            [pilot.md49.wheel_speed_targets, self.world.robots[name].set_wheel_speeds, None]
             for name, pilot in self.autopilots.items()
         ]
         self._apply_wheel_targets()
@@ -88,9 +89,12 @@ class Rig:
         self._next_drive = min(pilot.next_drive for pilot in self.autopilots.values())
 
     def _apply_wheel_targets(self) -> None:
-        t = self.world.now
-        for targets, set_speeds in self._motors:
-            set_speeds(*targets(t))
+        t = self.world.steps * self.dt  # world.now
+        for motor in self._motors:
+            speeds = motor[0](t)
+            if speeds is not motor[2]:
+                motor[2] = speeds
+                motor[1](*speeds)
 
     def close(self) -> None:
         self.world.close()

@@ -512,11 +512,9 @@ def _with_headers(payload: np.ndarray, start_q6: np.ndarray, start_flag: np.ndar
     """
     chk = np.bitwise_xor.reduce(payload, axis=1).tolist()
     raw, n = payload.tobytes(), payload.shape[1]
-    q6 = np.asarray(start_q6, np.int64).tolist()
-    flag = np.asarray(start_flag, np.int64).tolist()
     out = []
-    for i, (angle, s, c) in enumerate(zip(q6, flag, chk, strict=True)):
-        w = (angle % Q6_FULL) | (s << 15)
+    for i, (angle, s, c) in enumerate(zip(start_q6, start_flag, chk, strict=True)):
+        w = (int(angle) % Q6_FULL) | (int(s) << 15)  # int(): as astype(int64), truncating
         lo, hi = w & 0xFF, (w >> 8) & 0xFF
         c ^= lo ^ hi
         out.append(bytes((0xA0 | (c & 0xF), 0x50 | (c >> 4), lo, hi)))
