@@ -68,6 +68,7 @@ from dcl_hil.drivers.rplidar.protocol import (
     encode_response,
     encode_stream_descriptor,
     encode_ultra_capsules,
+    encode_ultra_rows,
 )
 from firmware_mocks.device import RangeSource
 
@@ -490,7 +491,11 @@ class RplidarA2:
             data = encode_capsules(start_q6, flags, mm, dq3)
             ready_k = range(k0 + per - 1, k0 + used, per)  # a capsule's last sample
         else:
-            data = encode_ultra_capsules(start_q6, flags, mm, sc.mm[lo + per : lo + used + 1 : per])
+            if m == 1:  # the usual: the capsule and the next sample are one row of the buffer
+                data = encode_ultra_rows(start_q6, flags, sc.mm[lo : lo + per + 1][None])
+            else:
+                nxt = sc.mm[lo + per : lo + used + 1 : per]
+                data = encode_ultra_capsules(start_q6, flags, mm, nxt)
             ready_k = range(k0 + per, k0 + used + 1, per)  # the next capsule's first sample
         size = len(data) // m
         t0, period, delay = sc.t_start, sc.mode.us_per_sample * 1e-6, self.record_delay

@@ -545,49 +545,56 @@ def _prediction_fields(delta: np.ndarray, level: int) -> np.ndarray:
     return np.where((p >= -511) & (p <= 510), p & 0x3FF, 0x1FF)
 
 
-# Ultra-capsule tables. Per distance d (clipped to the VBS table): its major, the base a
-# prediction from it subtracts, and where its level's block starts in _ULTRA_FIELDS, which holds
-# every prediction field by level and delta. A delta beyond ±8192 mm is invalid at every level
-# (8184 = 511.5 · 16), so deltas are clipped to that and a sample of 0 (no return) is moved out
-# of it.
-_DELTA = 8192
-_DELTA_MIN, _DELTA_MAX = np.int64(-_DELTA), np.int64(_DELTA - 1)  # numpy scalars: cheaper ufuncs
-_NO_RETURN, _ZERO = np.int64(-(1 << 40)), np.int64(0)
-_VBS_ENC_LAST = np.int64(len(_VBS_ENC) - 1)
-_VBS_ENC_BASE, _VBS_ENC_LEVEL = vbs_decode(_VBS_ENC)
-_VBS_ENC_BLOCK = _DELTA + _VBS_ENC_LEVEL * (2 * _DELTA)
-_ULTRA_FIELDS = np.concatenate(
-    [_prediction_fields(np.arange(-_DELTA, _DELTA), lvl) for lvl in range(5)]
-)
-_ULTRA_FIELDS_12, _ULTRA_FIELDS_22 = _ULTRA_FIELDS << 12, _ULTRA_FIELDS << 22
+# Ultra-capsule tables, indexed by distance mm clipped to [0, _ULTRA_CAP] (every distance from
+# 28656 mm on has major 4095; every sample from _ULTRA_CAP on predicts out of range from any
+# major, as a clipped one does): the major, and _ULTRA_KEY = where the major's level block
+# starts in the field tables, minus its base. A field table holds the 10-bit prediction field of
+# every level and every delta = sample − base in [-_ULTRA_HALF, _ULTRA_HALF), pre-shifted to its
+# place in the word; a sample of 0 (no return) reads as _ULTRA_NO_RETURN, whose deltas are
+# invalid at every level. So a prediction is one add and one lookup.
+_ULTRA_CAP = 40960  # > 28656 + 8184 (511.5 · 16: the widest valid delta)
+_ULTRA_HALF = 45056  # > 16384 + 28656: the most negative delta (a no-return sample)
+_ULTRA_NO_RETURN = -16384
+_ULTRA_MAJOR = vbs_encode(np.arange(_ULTRA_CAP + 1)).astype(np.uint32)
+_base, _level = vbs_decode(_ULTRA_MAJOR)
+_ULTRA_KEY = _ULTRA_HALF + _level * (2 * _ULTRA_HALF) - _base
+_ULTRA_SAMPLE = np.arange(_ULTRA_CAP + 1)
+_ULTRA_SAMPLE[0] = _ULTRA_NO_RETURN
+_fields = np.concatenate(
+    [_prediction_fields(np.arange(-_ULTRA_HALF, _ULTRA_HALF), lvl) for lvl in range(5)]
+).astype(np.uint32)
+_ULTRA_FIELD_1, _ULTRA_FIELD_2 = _fields << 12, _fields << 22
+del _base, _level, _fields
+_ZERO, _CAP = np.int64(0), np.int64(_ULTRA_CAP)  # numpy scalars: cheaper ufunc calls
 
 
 def encode_ultra_capsules(
     start_q6: np.ndarray, start_flag: np.ndarray, dist_mm: np.ndarray, next_major_mm: np.ndarray
 ) -> bytes:
-    """Ultra capsules (§5.6): (M, 96) distances; `next_major_mm[i]` is sample 0 of capsule i+1.
+    """Ultra capsules (§5.6): (M, 96) distances; `next_major_mm[i]` is sample 0 of capsule i+1."""
+    d = np.asarray(dist_mm, np.int64)
+    rows = np.empty((d.shape[0], 97), np.int64)
+    rows[:, :96] = d
+    rows[:, 96] = next_major_mm
+    return encode_ultra_rows(start_q6, start_flag, rows)
+
+
+def encode_ultra_rows(start_q6: np.ndarray, start_flag: np.ndarray, rows: np.ndarray) -> bytes:
+    """Ultra capsules from (M, 97) rows: a capsule's 96 distances [mm], then the next one's first.
 
     Each 32-bit word holds a major (sample 0 of a triple, VBS) and the predictions of samples 1
     and 2 from it (sample 1 from the next major when this one is 0), 0x1FF when a prediction is
-    invalid or its sample is 0. Distances are mm >= 0 (a negative one encodes as 0, no return).
+    invalid or its sample is 0. A negative distance encodes as 0 (no return).
     """
-    d = np.asarray(dist_mm, np.int64)
-    m = d.shape[0]
-    lead = np.empty((m, 33), np.int64)  # the 32 majors, then the next capsule's first
-    lead[:, :32] = d[:, 0::3]
-    lead[:, 32] = next_major_mm
-    np.maximum(lead, _ZERO, out=lead)  # (np.clip costs 3 times more on small arrays)
-    np.minimum(lead, _VBS_ENC_LAST, out=lead)
-    ref = np.empty((2, m, 32), np.int64)  # the major samples 1 and 2 are predicted from
-    ref[0] = np.where(lead[:, :-1] == 0, lead[:, 1:], lead[:, :-1])
-    ref[1] = lead[:, 1:]
-    s = np.where(d <= _ZERO, _NO_RETURN, d).reshape(m, 32, 3)[:, :, 1:].transpose(2, 0, 1)
-    delta = np.subtract(s, _VBS_ENC_BASE[ref])  # (2, M, 32): samples 1 and 2
-    np.maximum(delta, _DELTA_MIN, out=delta)
-    np.minimum(delta, _DELTA_MAX, out=delta)
-    delta += _VBS_ENC_BLOCK[ref]
-    words = _VBS_ENC[lead[:, :-1]] | _ULTRA_FIELDS_12[delta[0]] | _ULTRA_FIELDS_22[delta[1]]
-    return _with_headers(words.astype("<u4").view(np.uint8), start_q6, start_flag)
+    d = np.maximum(rows, _ZERO)  # (np.clip costs 3 times more on small arrays)
+    np.minimum(d, _CAP, out=d)
+    s = _ULTRA_SAMPLE[d]
+    major = d[:, 0::3]  # (M, 33): the 32 majors, then the next capsule's first
+    ref1 = np.where(major[:, :-1] == 0, major[:, 1:], major[:, :-1])
+    words = _ULTRA_MAJOR[major[:, :-1]]
+    words |= _ULTRA_FIELD_1[s[:, 1:96:3] + _ULTRA_KEY[ref1]]
+    words |= _ULTRA_FIELD_2[s[:, 2:96:3] + _ULTRA_KEY[major[:, 1:]]]
+    return _with_headers(words.astype("<u4", copy=False).view(np.uint8), start_q6, start_flag)
 
 
 # --- measurement records, host role (§4, §5.2, §5.3) -----------------------------------------
@@ -1167,6 +1174,7 @@ __all__ = [
     "encode_response",
     "encode_stream_descriptor",
     "encode_ultra_capsules",
+    "encode_ultra_rows",
     "q6_to_q14",
     "vbs_decode",
     "vbs_encode",
