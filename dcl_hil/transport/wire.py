@@ -88,6 +88,8 @@ class TimedWire:
 
     def receive(self, now: float) -> bytes:
         """Every byte that has fully arrived by `now`, in order."""
+        if not self._chunks:
+            return b""
         out = bytearray()
         while self._chunks:
             data, start, per_byte = self._chunks[0]
@@ -174,6 +176,15 @@ class WirePort:
 
     def read(self, size: int = 1) -> bytes:
         """Up to `size` bytes; waits (advancing simulated time) at most `timeout` seconds."""
+        if not self._buffer:  # what arrived may be the answer as it is, without buffering
+            data = self.rx.receive(self.clock.now)
+            if data:
+                self._newest_arrival = self.rx.last_arrival
+                if len(data) == size or (self.timeout == 0 and len(data) < size):
+                    return data
+                self._buffer += data
+            elif self.timeout == 0:
+                return b""
         self._pull()
         if len(self._buffer) < size and self.timeout != 0:
             limit = 3600.0 if self.timeout is None else self.timeout
