@@ -164,23 +164,31 @@ class WheelSource:
     def _count(self) -> None:
         """Count every step since the last one counted: joint-angle increments times the gain
         of their encoder period (a new gain is drawn at the first step of each period)."""
-        end = self.world.steps
-        if end == self._done:
+        end, done = self.world.steps, self._done
+        if end == done:
             return
-        steps = np.arange(self._done + 1, end + 1)
-        q = self.world.wheel_history(self.robot, steps)
-        gains = self._gain[None, :]
-        which = np.zeros(len(steps), np.int64)
-        if self._sigma > 0:
-            new = steps % self._period == 1 % self._period
-            which = np.cumsum(new)
-            if which[-1]:
-                fresh = 1.0 + self.rng.normal(0.0, self._sigma, 2 * int(which[-1]))
-                gains = np.concatenate([gains, fresh.reshape(-1, 2)])
-        inc = np.diff(np.concatenate([self._last[None, :], q]), axis=0) * gains[which]
-        sums = np.cumsum(np.concatenate([self._sum[None, :], inc]), axis=0)[1:]
-        self._counted[steps % len(self._counted)] = sums
-        self._sum, self._last, self._gain = sums[-1], q[-1], gains[which[-1]]
+        q = np.concatenate([self._last[None, :], self.world.wheel_span(self.robot, done + 1, end)])
+        inc = np.subtract(q[1:], q[:-1])
+        if self._sigma > 0:  # (without slip every gain is 1.0, and x * 1.0 is x)
+            p = self._period
+            first_new = done + 1 + (1 % p - (done + 1)) % p  # first step of the next period
+            if first_new <= end:
+                fresh = self.rng.normal(0.0, self._sigma, 2 * ((end - first_new) // p + 1))
+                gains = np.concatenate([self._gain[None, :], (1.0 + fresh).reshape(-1, 2)])
+                # step s takes gain (s - first_new) // p + 1 from first_new on, the old one before
+                inc *= gains[np.arange(done + 1 - first_new + p, end + 1 - first_new + p) // p]
+                self._gain = gains[-1]
+            else:
+                inc *= self._gain
+        sums = np.cumsum(np.concatenate([self._sum[None, :], inc]), axis=0)
+        n = len(self._counted)
+        a, b = (done + 1) % n, end % n
+        if a <= b:
+            self._counted[a : b + 1] = sums[1:]
+        else:
+            self._counted[a:] = sums[1 : n - a + 1]
+            self._counted[: b + 1] = sums[n - a + 1 :]
+        self._sum, self._last = sums[-1], q[-1].copy()
         self._done = end
 
     def wheel_angles(self, t: float) -> tuple[float, float]:

@@ -192,6 +192,13 @@ class World:
         idx = steps % self.history_steps
         return self._pos[robot][idx], self._quat[robot][idx]
 
+    def wheel_span(self, robot: str, first: int, last: int) -> np.ndarray:
+        """Joint angles (last - first + 1, 2) [rad] of the kept steps first..last (a view of the
+        history when it does not wrap: copy what must outlive the next steps)."""
+        n, h = self.history_steps, self._wheels[robot]
+        a, b = first % n, last % n
+        return h[a : b + 1] if a <= b else np.concatenate([h[a:], h[: b + 1]])
+
     def wheel_history(self, robot: str, steps: np.ndarray) -> np.ndarray:
         """Joint angles (n, 2) [rad] at the given steps."""
         return self._wheels[robot][steps % self.history_steps]
