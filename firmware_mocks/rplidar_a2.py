@@ -232,6 +232,8 @@ class RplidarA2:
         self._offset_turn = -(1 << 62)  # revolution of the newest sample in _offset_live
         self._offset_snaps: dict[int, np.ndarray] = {}
         self._max_range_m = min(m.max_distance_m for m in profile.modes)
+        # measured distances [mm] lie in [0, max range] (0 = no return) while min_range_m >= 0
+        self._mm_in_range = self._max_range_m <= 40.96
         self.requests_seen: list[Request] = []
         self.ignored_bytes = 0
         self.records_sent = 0
@@ -492,7 +494,9 @@ class RplidarA2:
             ready_k = range(k0 + per - 1, k0 + used, per)  # a capsule's last sample
         else:
             if m == 1:  # the usual: the capsule and the next sample are one row of the buffer
-                data = encode_ultra_rows(start_q6, flags, sc.mm[lo : lo + per + 1][None])
+                row = sc.mm[lo : lo + per + 1][None]
+                in_range = self._mm_in_range and self.min_range_m >= 0
+                data = encode_ultra_rows(start_q6, flags, row, in_range=in_range)
             else:
                 nxt = sc.mm[lo + per : lo + used + 1 : per]
                 data = encode_ultra_capsules(start_q6, flags, mm, nxt)

@@ -135,6 +135,7 @@ class World:
         self.ground_truth = GroundTruth(names, scenario.physics.ground_truth_hz)
         self._gt_every = round(scenario.physics.rate_hz / scenario.physics.ground_truth_hz)
         self._listeners: list[tuple[Callable[[int], None], int]] = []
+        self._next_listen = 1 << 62  # the next step some listener is due at
         self._record()
 
     # -- time -------------------------------------------------------------------------------
@@ -149,14 +150,17 @@ class World:
         """`fn(step)` after every `every`-th physics step (sources keep their own state this
         way; `every` < `history_steps` lets one catch up from the history)."""
         self._listeners.append((fn, every))
+        self._next_listen = min(self._next_listen, self.steps + every - self.steps % every)
 
     def step(self) -> float:
         p.stepSimulation(physicsClientId=self.client)
         self.steps += 1
         self._record()
-        for fn, every in self._listeners:
-            if self.steps % every == 0:
-                fn(self.steps)
+        if self.steps >= self._next_listen:
+            for fn, every in self._listeners:
+                if self.steps % every == 0:
+                    fn(self.steps)
+            self._next_listen = min(self.steps + e - self.steps % e for _, e in self._listeners)
         return self.now
 
     def _record(self) -> None:

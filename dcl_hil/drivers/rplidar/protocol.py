@@ -579,15 +579,21 @@ def encode_ultra_capsules(
     return encode_ultra_rows(start_q6, start_flag, rows)
 
 
-def encode_ultra_rows(start_q6: np.ndarray, start_flag: np.ndarray, rows: np.ndarray) -> bytes:
+def encode_ultra_rows(
+    start_q6: np.ndarray, start_flag: np.ndarray, rows: np.ndarray, *, in_range: bool = False
+) -> bytes:
     """Ultra capsules from (M, 97) rows: a capsule's 96 distances [mm], then the next one's first.
 
     Each 32-bit word holds a major (sample 0 of a triple, VBS) and the predictions of samples 1
     and 2 from it (sample 1 from the next major when this one is 0), 0x1FF when a prediction is
-    invalid or its sample is 0. A negative distance encodes as 0 (no return).
+    invalid or its sample is 0. A negative distance encodes as 0 (no return). `in_range`: the
+    caller guarantees 0 <= rows <= 40960 (a lidar's own range), so they need no clipping.
     """
-    d = np.maximum(rows, _ZERO)  # (np.clip costs 3 times more on small arrays)
-    np.minimum(d, _CAP, out=d)
+    if in_range:
+        d = rows
+    else:
+        d = np.maximum(rows, _ZERO)  # (np.clip costs 3 times more on small arrays)
+        np.minimum(d, _CAP, out=d)
     s = _ULTRA_SAMPLE[d]
     major = d[:, 0::3]  # (M, 33): the 32 majors, then the next capsule's first
     ref1 = np.where(major[:, :-1] == 0, major[:, 1:], major[:, :-1])
