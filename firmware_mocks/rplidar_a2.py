@@ -261,7 +261,8 @@ class RplidarA2:
         else:
             self._out = deque(c for c in self._out if c[0] > t)
         # replies of the accessory board can be queued between records: hand out in time order
-        due.sort(key=_ready_time)
+        if len(due) > 1:
+            due.sort(key=_ready_time)
         if not (self.byte_error_rate or self.byte_drop_rate):
             return [(t_ready, data) for t_ready, data, _ in due if data]
         out: list[tuple[float, bytes]] = []
@@ -501,12 +502,15 @@ class RplidarA2:
                 nxt = sc.mm[lo + per : lo + used + 1 : per]
                 data = encode_ultra_capsules(start_q6, flags, mm, nxt)
             ready_k = range(k0 + per, k0 + used + 1, per)  # the next capsule's first sample
-        size = len(data) // m
         t0, period, delay = sc.t_start, sc.mode.us_per_sample * 1e-6, self.record_delay
-        self._out.extend(
-            (t0 + period * k + delay, data[i * size : (i + 1) * size], True)
-            for i, k in enumerate(ready_k)
-        )
+        if m == 1:
+            self._out.append((t0 + period * ready_k[0] + delay, data, True))
+        else:
+            size = len(data) // m
+            self._out.extend(
+                (t0 + period * k + delay, data[i * size : (i + 1) * size], True)
+                for i, k in enumerate(ready_k)
+            )
         self.records_sent += m
         sc.drop(used)
 

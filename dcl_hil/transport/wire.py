@@ -69,7 +69,10 @@ class TimedWire:
         duration = len(data) * byte_time(self.baudrate)
         self._line_free = start + duration
         self.bytes_sent += len(data)
-        delivered = resample(data, self.baudrate, self.receiver_baudrate)
+        if self.baudrate == self.receiver_baudrate:
+            delivered = bytes(data)  # (what `resample` returns for equal rates)
+        else:
+            delivered = resample(data, self.baudrate, self.receiver_baudrate)
         if delivered:
             self._chunks.append((delivered, start, duration / len(delivered)))
         return self._line_free
