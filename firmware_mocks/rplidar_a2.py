@@ -74,7 +74,8 @@ from firmware_mocks.device import RangeSource
 
 STALL_ERROR_CODE = 0x0002  # invented [INF]: A-series health codes are undocumented (§3.7)
 _OFFSET_BINS = 360
-_OFF_DEG_BY_MM = angle_offset_deg(np.arange(20000))  # optical offset per whole mm (< 16 m)
+# optical offset per whole mm (< 16 m); float32 holds these k / 65536 exactly, in half the cache
+_OFF_DEG_BY_MM = angle_offset_deg(np.arange(20000)).astype(np.float32)
 
 
 @dataclass(frozen=True, slots=True)
