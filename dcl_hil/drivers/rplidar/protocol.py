@@ -555,14 +555,14 @@ def _prediction_fields(delta: np.ndarray, level: int) -> np.ndarray:
 _ULTRA_CAP = 40960  # > 28656 + 8184 (511.5 · 16: the widest valid delta)
 _ULTRA_HALF = 45056  # > 16384 + 28656: the most negative delta (a no-return sample)
 _ULTRA_NO_RETURN = -16384
-_ULTRA_MAJOR = vbs_encode(np.arange(_ULTRA_CAP + 1)).astype(np.uint32)
+_ULTRA_MAJOR = vbs_encode(np.arange(_ULTRA_CAP + 1)).astype("<u4")  # (words are LE on the wire)
 _base, _level = vbs_decode(_ULTRA_MAJOR)
 _ULTRA_KEY = _ULTRA_HALF + _level * (2 * _ULTRA_HALF) - _base
 _ULTRA_SAMPLE = np.arange(_ULTRA_CAP + 1)
 _ULTRA_SAMPLE[0] = _ULTRA_NO_RETURN
 _fields = np.concatenate(
     [_prediction_fields(np.arange(-_ULTRA_HALF, _ULTRA_HALF), lvl) for lvl in range(5)]
-).astype(np.uint32)
+).astype("<u4")
 _ULTRA_FIELD_1, _ULTRA_FIELD_2 = _fields << 12, _fields << 22
 del _base, _level, _fields
 _ZERO, _CAP = np.int64(0), np.int64(_ULTRA_CAP)  # numpy scalars: cheaper ufunc calls
@@ -600,7 +600,7 @@ def encode_ultra_rows(
     words = _ULTRA_MAJOR[major[:, :-1]]
     words |= _ULTRA_FIELD_1[s[:, 1:96:3] + _ULTRA_KEY[ref1]]
     words |= _ULTRA_FIELD_2[s[:, 2:96:3] + _ULTRA_KEY[major[:, 1:]]]
-    return _with_headers(words.astype("<u4", copy=False).view(np.uint8), start_q6, start_flag)
+    return _with_headers(words.view(np.uint8), start_q6, start_flag)  # words: "<u4"
 
 
 # --- measurement records, host role (§4, §5.2, §5.3) -----------------------------------------
