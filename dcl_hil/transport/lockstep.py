@@ -38,8 +38,7 @@ class SerialLink:
 
     def host_bytes_arrived(self, now: float) -> bool:
         """Whether a host byte has fully arrived at the device by `now`."""
-        t = self.tx.next_arrival()
-        return t is not None and t <= now + 1e-9
+        return bool(self.tx.in_flight) and self.tx.next_arrival() <= now + 1e-9  # type: ignore[operator]
 
     def idle(self, now: float) -> bool:
         """True when `service(now)` would move nothing: no host byte arrived and, if the device
@@ -48,8 +47,7 @@ class SerialLink:
         next_ready = self._next_ready
         if next_ready is None or next_ready() <= now:
             return False
-        t = self.tx.next_arrival()
-        return t is None or t > now + 1e-9
+        return not self.tx.in_flight or self.tx.next_arrival() > now + 1e-9  # type: ignore[operator]
 
     def service(self, now: float) -> None:
         data = self.tx.receive(now)

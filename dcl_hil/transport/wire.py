@@ -54,8 +54,10 @@ class TimedWire:
     def __init__(self, baudrate: int, *, receiver_baudrate: int | None = None) -> None:
         self.baudrate = baudrate
         self.receiver_baudrate = baudrate if receiver_baudrate is None else receiver_baudrate
-        # chunks: (payload, time the first byte starts, seconds per delivered byte)
+        # chunks: (payload, time the first byte starts, seconds per delivered byte); `in_flight`
+        # is the same deque, for callers that only ask whether it is empty (every physics step)
         self._chunks: deque[tuple[bytes, float, float]] = deque()
+        self.in_flight = self._chunks
         self._head_taken = 0
         self._line_free = float("-inf")
         self.bytes_sent = 0
