@@ -181,6 +181,7 @@ class MD49Board:
 
     # -- command handling -----------------------------------------------------------------------
     def _apply(self, command: p.Command, data: int | None) -> None:
+        quiet = self._quiet_until > self._t
         self._quiet_until = -math.inf
         self._last_command = self._t
         self._timed_out = False
@@ -188,6 +189,8 @@ class MD49Board:
         if command in p.REPLY_LENGTH:
             reply = p.encode_reply(command, self._register(command))
             self._outbox.append((self._t + self.turnaround, reply))
+            if quiet:  # a query changes no register: still settled, until the new timeout
+                self._quiet_until = self._expiry()
         elif command is C.SET_SPEED_1:
             self.speed1 = data  # type: ignore[assignment]
             self.speed_commands += 1

@@ -128,8 +128,10 @@ class Bench:
             yield self.step()
 
     def _tick(self, now: float) -> None:
-        self.rig.advance(now)
-        self.rig.drive(now)
+        rig = self.rig
+        rig.advance(now)
+        if now >= rig.next_drive:
+            rig.drive(now)
         for link in self._md49_links:
             if not link.idle(now):
                 link.service(now)

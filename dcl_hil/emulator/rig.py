@@ -67,7 +67,7 @@ class Rig:
             for name, pilot in self.autopilots.items()
         ]
         self._apply_wheel_targets()
-        self._next_drive = 0.0
+        self.next_drive = 0.0  # no autopilot sends before this time
 
     def _profile(self, robot: str) -> Callable[[float], tuple[float, float]]:
         return lambda t: self.trial.command(robot, t)
@@ -75,18 +75,20 @@ class Rig:
     def advance(self, now: float) -> int:
         """Take every physics step due by `now`; return how many were taken."""
         taken = 0
-        while (self.world.steps + 1) * self.dt <= now + EPS:
-            self.world.step()
+        world, dt = self.world, self.dt
+        while (world.steps + 1) * dt <= now + EPS:
+            world.step()
             self._apply_wheel_targets()
             taken += 1
         return taken
 
     def drive(self, t: float) -> None:
-        if t < self._next_drive:  # no autopilot is due
+        """Let the autopilots send; a no-op before `next_drive` (callers may skip the call)."""
+        if t < self.next_drive:  # no autopilot is due
             return
         for pilot in self.autopilots.values():
             pilot.drive(t)
-        self._next_drive = min(pilot.next_drive for pilot in self.autopilots.values())
+        self.next_drive = min(pilot.next_drive for pilot in self.autopilots.values())
 
     def _apply_wheel_targets(self) -> None:
         t = self.world.steps * self.dt  # world.now
