@@ -97,6 +97,12 @@ class MD49Board:
         self.timeouts = 0
         self._targets_key: tuple | None = None
         self._targets_value = (0, 0)
+        # quiet: settled with the regulator on, so until `_quiet_until` (the serial timeout) only
+        # the angles move, at `_quiet_omega`; any command, voltage or fault ends it
+        self._quiet_until = -math.inf
+        self._quiet_omega = (0.0, 0.0)
+        self._wheels_now: tuple[float, float] | None = None  # wheel_speed_targets of _omega
+        self._coasted = False  # quiet steps taken since `_tick` was last brought up to date
         self.speed_commands = 0
 
     # -- SerialDevice ---------------------------------------------------------------------------
@@ -123,8 +129,22 @@ class MD49Board:
 
     # -- for the world and for tests ------------------------------------------------------------
     def wheel_speed_targets(self, t: float) -> tuple[float, float]:
-        """(left, right) output-shaft angular velocity [rad/s] at `t`, positive forward."""
+        """(left, right) output-shaft angular velocity [rad/s] at `t`, positive forward.
+
+        Asked on every physics step: between speed changes it is the same tuple, and while the
+        board is settled with a wheel source (the counts come from the wheels, not from the
+        board's own angles) only its clock moves.
+        """
+        if self._t < t < self._quiet_until and self.wheels is not None:
+            self._t = t
+            self._coasted = True
+            return self._wheels_now  # type: ignore[return-value]
         self._advance(t)
+        if self._wheels_now is None:
+            self._wheels_now = self._wheel_speeds()
+        return self._wheels_now
+
+    def _wheel_speeds(self) -> tuple[float, float]:
         wheel = [-w if inv else w for w, inv in zip(self._omega, self.invert, strict=True)]
         return (wheel[1], wheel[0]) if self.swap else (wheel[0], wheel[1])
 
@@ -139,6 +159,7 @@ class MD49Board:
 
     def set_volts(self, volts: float) -> None:
         """Battery voltage; sets/clears UNDER 16V (release ≥ 18 V) and OVER 30V (release ≤ 28 V)."""
+        self._quiet_until = -math.inf
         self.volts = volts
         if volts < 16.0:
             self._volt_error |= p.ERR_UNDER_16V
@@ -151,6 +172,7 @@ class MD49Board:
 
     def inject_error(self, bits: int) -> None:
         """Latch MOTOR SHORT / TRIP bits (until a new board is made: a power cycle)."""
+        self._quiet_until = -math.inf
         self._latched_errors |= bits & 0x3C
 
     @property
@@ -159,12 +181,16 @@ class MD49Board:
 
     # -- command handling -----------------------------------------------------------------------
     def _apply(self, command: p.Command, data: int | None) -> None:
+        quiet = self._quiet_until > self._t
+        self._quiet_until = -math.inf
         self._last_command = self._t
         self._timed_out = False
         C = p.Command
         if command in p.REPLY_LENGTH:
             reply = p.encode_reply(command, self._register(command))
             self._outbox.append((self._t + self.turnaround, reply))
+            if quiet:  # a query changes no register: still settled, until the new timeout
+                self._quiet_until = self._expiry()
         elif command is C.SET_SPEED_1:
             self.speed1 = data  # type: ignore[assignment]
             self.speed_commands += 1
@@ -267,6 +293,20 @@ class MD49Board:
         return self._last_command + self.serial_timeout
 
     def _advance(self, t: float) -> None:
+        if self._t < t < self._quiet_until:  # what the loop below does in one settled stretch
+            w0, w1 = self._quiet_omega
+            dt = t - self._t
+            self._angle[0] += w0 * dt
+            self._angle[1] += w1 * dt  # _omega is already (w0, w1): the regulator sets it
+            self._t = t
+            self._coasted = True
+            return
+        if self._t >= t:
+            return
+        if self._coasted:  # what each quiet step did to the tick, at once (floor is monotone)
+            self._tick = max(self._tick, math.floor(self._t / TICK + 1e-9) + 1)
+            self._coasted = False
+        self._wheels_now = None
         while self._t < t:
             settled = self._settled()
             t_tick = self._tick * TICK
@@ -285,6 +325,10 @@ class MD49Board:
             elif self._t >= t_tick:
                 self._ramp()
                 self._tick += 1
+        if self.regulator and self._settled():
+            self._quiet_until = self._expiry()
+            self._quiet_omega = (self._omega_target(0), self._omega_target(1))
+            self._wheels_now = self._wheel_speeds()
 
     def _ramp(self) -> None:
         for k, target in enumerate(self.targets()):

@@ -68,12 +68,14 @@ from dcl_hil.drivers.rplidar.protocol import (
     encode_response,
     encode_stream_descriptor,
     encode_ultra_capsules,
+    encode_ultra_rows,
 )
 from firmware_mocks.device import RangeSource
 
 STALL_ERROR_CODE = 0x0002  # invented [INF]: A-series health codes are undocumented (§3.7)
 _OFFSET_BINS = 360
-_OFF_DEG_BY_MM = angle_offset_deg(np.arange(20000))  # optical offset per whole mm (< 16 m)
+# optical offset per whole mm (< 16 m); float32 holds these k / 65536 exactly, in half the cache
+_OFF_DEG_BY_MM = angle_offset_deg(np.arange(20000)).astype(np.float32)
 
 
 @dataclass(frozen=True, slots=True)
@@ -118,14 +120,42 @@ class _Scan:
     t_start: float
     next_k: int = 0  # index of the next sample to measure (time t_start + k · period)
     fresh: bool = True  # next capsule carries S = 1
-    # measured samples not yet sent (capsule modes): blocks of rows (t, raw°, mm, offset°),
-    # joined only once a capsule is complete (one call per transmit would copy them again)
-    pending: list[np.ndarray] = field(default_factory=list)
+    # measured samples not yet sent (capsule modes), in preallocated buffers from index lo on:
+    # raw angle [deg], distance [mm, rounded], offset [deg, legacy capsules only]; the oldest is
+    # sample number next_k - n_pending (its time is t_start + k · period, so needs no column)
+    raw: np.ndarray = field(default_factory=lambda: np.empty(_PENDING_CAPACITY))
+    mm: np.ndarray = field(default_factory=lambda: np.empty(_PENDING_CAPACITY, np.int64))
+    off: np.ndarray = field(default_factory=lambda: np.empty(_PENDING_CAPACITY))
+    lo: int = 0
     n_pending: int = 0
 
+    def push(self, raw_deg: np.ndarray, d_mm: np.ndarray, off: np.ndarray | None) -> None:
+        lo, n, k = self.lo, self.n_pending, len(raw_deg)
+        if lo + n + k > len(self.raw):  # the end is reached: pending samples to the front
+            size = max(len(self.raw), 2 * (n + k))
+            self.raw, self.mm, self.off = (
+                np.concatenate([a[lo : lo + n], np.empty(size - n, a.dtype)])
+                for a in (self.raw, self.mm, self.off)
+            )
+            lo = self.lo = 0
+        start, end = lo + n, lo + n + k
+        self.raw[start:end] = raw_deg
+        self.mm[start:end] = np.rint(d_mm)
+        if off is not None:
+            self.off[start:end] = off
+        self.n_pending = n + k
 
-# columns of the rows in _Scan.pending (capsule modes)
-_T, _RAW, _DIST, _OFF = range(4)
+    def drop(self, used: int) -> None:
+        """Forget the oldest `used` samples (sent)."""
+        self.n_pending -= used
+        self.lo = self.lo + used if self.n_pending else 0
+
+
+_PENDING_CAPACITY = 2048  # samples (≈ 0.26 s of Sensitivity); the buffers grow when needed
+
+
+def _ready_time(chunk: tuple[float, bytes, bool]) -> float:
+    return chunk[0]
 
 
 class RplidarA2:
@@ -183,6 +213,9 @@ class RplidarA2:
         self.byte_error_rate = 0.0
         self.byte_drop_rate = 0.0
         self._rng = np.random.default_rng(seed)
+        # range-noise draws due but not made (no noise configured): made before the generator's
+        # next use, in one call, which leaves it exactly where drawing them one by one would
+        self._owed_normals = 0
         self._requests = RequestDecoder()
         self._out: deque[tuple[float, bytes, bool]] = deque()  # (ready, bytes, is_record)
         self._scan: _Scan | None = None
@@ -200,6 +233,8 @@ class RplidarA2:
         self._offset_turn = -(1 << 62)  # revolution of the newest sample in _offset_live
         self._offset_snaps: dict[int, np.ndarray] = {}
         self._max_range_m = min(m.max_distance_m for m in profile.modes)
+        # measured distances [mm] lie in [0, max range] (0 = no return) while min_range_m >= 0
+        self._mm_in_range = self._max_range_m <= 40.96
         self.requests_seen: list[Request] = []
         self.ignored_bytes = 0
         self.records_sent = 0
@@ -219,13 +254,18 @@ class RplidarA2:
 
     def transmit(self, t: float) -> list[tuple[float, bytes]]:
         self._generate(t)
-        if not self._out:
-            return []
-        # replies of the accessory board can be queued between records: hand out in time order
-        due = sorted((c for c in self._out if c[0] <= t), key=lambda c: c[0])
+        due = [c for c in self._out if c[0] <= t]
         if not due:
             return []
-        self._out = deque(c for c in self._out if c[0] > t)
+        if len(due) == len(self._out):
+            self._out.clear()
+        else:
+            self._out = deque(c for c in self._out if c[0] > t)
+        # replies of the accessory board can be queued between records: hand out in time order
+        if len(due) > 1:
+            due.sort(key=_ready_time)
+        if not (self.byte_error_rate or self.byte_drop_rate):
+            return [(t_ready, data) for t_ready, data, _ in due if data]
         out: list[tuple[float, bytes]] = []
         for t_ready, data, _ in due:
             data = self._corrupt(data)
@@ -410,8 +450,7 @@ class RplidarA2:
             if t_ok < math.inf:
                 k_ok = min(k_ok, math.ceil((t_ok - sc.t_start) / period - 1e-9))
             if k_ok > sc.next_k:  # samples due while the rotation was unstable are lost
-                sc.next_k, sc.fresh = k_ok, True
-                sc.pending, sc.n_pending = [], 0
+                sc.next_k, sc.fresh, sc.n_pending = k_ok, True, 0
                 if k_ok > k_last:
                     return
         standard = sc.mode.answer_type == AnswerType.MEASUREMENT
@@ -421,7 +460,7 @@ class RplidarA2:
         sc.next_k = k_last + 1
         if standard:
             turns = np.floor(ph)
-            t_k, raw_deg = t_all[1:], (ph[1:] % 1.0) * 360.0
+            t_k, raw_deg = t_all[1:], (ph[1:] - turns[1:]) * 360.0  # (ph % 1.0, as below)
             d_mm, quality, bearing, _ = self._measure(
                 t_k, raw_deg, turns[1:], AnswerType.MEASUREMENT
             )
@@ -431,71 +470,90 @@ class RplidarA2:
             self._out.extend((r, data[5 * i : 5 * i + 5], True) for i, r in enumerate(ready))
             self.records_sent += len(ready)
             return
-        raw_deg = (ph % 1.0) * 360.0
-        d_mm, _, _, off = self._measure(t_all, raw_deg, np.floor(ph), sc.mode.answer_type)
-        rows = np.empty((len(t_all), 4))
-        rows[:, _T], rows[:, _RAW], rows[:, _DIST], rows[:, _OFF] = t_all, raw_deg, d_mm, off
-        sc.pending.append(rows)
-        sc.n_pending += len(rows)
+        turns = np.floor(ph)
+        raw_deg = (ph - turns) * 360.0  # ph - floor(ph) is exact: ph % 1.0, 3 times faster
+        d_mm, _, _, off = self._measure(t_all, raw_deg, turns, sc.mode.answer_type)
+        sc.push(raw_deg, d_mm, off if sc.mode.answer_type == AnswerType.CAPSULED else None)
 
     def _assemble(self, sc: _Scan) -> None:
         """Turn complete capsules of the pending samples into records."""
-        atype = sc.mode.answer_type
-        per = 32 if atype == AnswerType.CAPSULED else 96
-        look = 1 if atype == AnswerType.ULTRA_CAPSULED else 0  # ultra: next capsule's major
-        m = (sc.n_pending - look) // per
+        capsuled = sc.mode.answer_type == AnswerType.CAPSULED
+        per = 32 if capsuled else 96
+        m = (sc.n_pending - (0 if capsuled else 1)) // per  # ultra: needs the next capsule's major
         if m <= 0:
             return
-        p = sc.pending[0] if len(sc.pending) == 1 else np.concatenate(sc.pending)
-        body = p[: m * per]
-        start_q6 = np.round(body[::per, _RAW] * 64)
-        flags = np.zeros(m, np.int64)
-        flags[0] = sc.fresh
+        used = m * per
+        # a capsule or two: Python's round() is numpy's rint (half to even), as are the products
+        lo = sc.lo
+        start_q6 = [round(a * 64.0) for a in sc.raw[lo : lo + used : per].tolist()]
+        flags = [int(sc.fresh)] + [0] * (m - 1)
         sc.fresh = False
-        mm = np.round(body[:, _DIST]).astype(np.int64).reshape(m, per)
-        if atype == AnswerType.CAPSULED:
-            dq3 = np.where(mm > 0, np.round(body[:, _OFF] * 8).reshape(m, per), 0)
+        mm = sc.mm[lo : lo + used].reshape(m, per)
+        k0 = sc.next_k - sc.n_pending  # sample number of the oldest pending sample
+        if capsuled:
+            dq3 = np.where(mm > 0, np.rint(sc.off[lo : lo + used] * 8).reshape(m, per), 0)
             data = encode_capsules(start_q6, flags, mm, dq3)
-            ready = body[per - 1 :: per, _T]
+            ready_k = range(k0 + per - 1, k0 + used, per)  # a capsule's last sample
         else:
-            nxt = np.round(p[per : m * per + 1 : per, _DIST]).astype(np.int64)
-            data = encode_ultra_capsules(start_q6, flags, mm, nxt)
-            ready = p[per : m * per + 1 : per, _T]
-        size = len(data) // m
-        ready = (ready + self.record_delay).tolist()
-        self._out.extend((ready[i], data[i * size : (i + 1) * size], True) for i in range(m))
+            if m == 1:  # the usual: the capsule and the next sample are one row of the buffer
+                row = sc.mm[lo : lo + per + 1][None]
+                in_range = self._mm_in_range and self.min_range_m >= 0
+                data = encode_ultra_rows(start_q6, flags, row, in_range=in_range)
+            else:
+                nxt = sc.mm[lo + per : lo + used + 1 : per]
+                data = encode_ultra_capsules(start_q6, flags, mm, nxt)
+            ready_k = range(k0 + per, k0 + used + 1, per)  # the next capsule's first sample
+        t0, period, delay = sc.t_start, sc.mode.us_per_sample * 1e-6, self.record_delay
+        if m == 1:
+            self._out.append((t0 + period * ready_k[0] + delay, data, True))
+        else:
+            size = len(data) // m
+            self._out.extend(
+                (t0 + period * k + delay, data[i * size : (i + 1) * size], True)
+                for i, k in enumerate(ready_k)
+            )
         self.records_sent += m
-        sc.pending = [p[m * per :]] if len(p) > m * per else []
-        sc.n_pending = len(p) - m * per
+        sc.drop(used)
 
     def _measure(
         self, t_k: np.ndarray, raw_deg: np.ndarray, turns: np.ndarray, atype: int
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(distance mm, quality 0..63, bearing deg CW, offset deg) at raw angles `raw_deg`."""
         bins = raw_deg.astype(np.int64)  # 1° bins
-        off = self._offset_guess(bins, turns)
+        first, last = int(turns[0]), int(turns[-1])  # revolutions of the batch
+        off = self._offset_guess(bins, turns, first, last)
         if atype == AnswerType.CAPSULED:
             off = np.round(np.clip(off, 0.0, 63 / 8) * 8) / 8  # the dθ actually sent
         bearing = raw_deg - off
         d_m, quality = self.source.ranges(t_k, np.deg2rad(bearing))
         d_m = np.asarray(d_m, float)
-        noise = self._rng.standard_normal(d_m.shape)
-        noisy = d_m + noise * (self.range_noise_m + self.range_noise_rel * d_m)
-        ok = (d_m > 0) & (noisy >= self.min_range_m) & (noisy <= self._max_range_m)  # NaN: False
+        if self.range_noise_m or self.range_noise_rel:
+            noise = self._draw().standard_normal(d_m.shape)
+            noisy = d_m + noise * (self.range_noise_m + self.range_noise_rel * d_m)
+            ok = (d_m > 0) & (noisy >= self.min_range_m) & (noisy <= self._max_range_m)
+        elif self.min_range_m > 0:  # noise · 0 adds ±0, which changes no value that passes `ok`
+            self._owed_normals += d_m.size
+            noisy = d_m
+            ok = (d_m >= self.min_range_m) & (d_m <= self._max_range_m)  # implies d_m > 0
+        else:
+            self._owed_normals += d_m.size
+            noisy = d_m
+            ok = (d_m > 0) & (d_m <= self._max_range_m)  # NaN: False
         d_mm = np.where(ok, noisy * 1000.0, 0.0)
-        self._offset_learn(bins, turns, ok, d_mm)
+        self._offset_learn(bins, turns, first, last, ok, d_mm)
         if atype == AnswerType.MEASUREMENT:
             quality = np.where(ok, quality, 0)
         return d_mm, quality, bearing, off
 
-    def _offset_guess(self, bins: np.ndarray, turns: np.ndarray) -> np.ndarray:
+    def _offset_guess(
+        self, bins: np.ndarray, turns: np.ndarray, first: int, last: int
+    ) -> np.ndarray:
         """Offset to cast each ray with: what its bin saw up to two revolutions earlier.
 
         Samples of revolution r use the state after revolutions <= r-2 were measured, which is
         known before this batch whenever `transmit` runs at least once per revolution: the
         output then does not depend on how often `transmit` is called.
         """
-        first, last = int(turns[0]), int(turns[-1])
         if first == last:  # the usual batch: within one revolution
             return self._offset_state(first)[bins]
         out = np.empty(len(bins))
@@ -512,9 +570,14 @@ class RplidarA2:
         return snap
 
     def _offset_learn(
-        self, bins: np.ndarray, turns: np.ndarray, ok: np.ndarray, d_mm: np.ndarray
+        self,
+        bins: np.ndarray,
+        turns: np.ndarray,
+        first: int,
+        last: int,
+        ok: np.ndarray,
+        d_mm: np.ndarray,
     ) -> None:
-        first, last = int(turns[0]), int(turns[-1])
         for r in range(first, last + 1):
             if r > self._offset_turn:  # entering revolution r: keep the state after <= r-1
                 self._offset_snaps[r] = self._offset_live.copy()
@@ -524,11 +587,19 @@ class RplidarA2:
             seg = ok if first == last else (turns == r) & ok
             self._offset_live[bins[seg]] = _OFF_DEG_BY_MM[d_mm[seg].astype(np.int64)]
 
+    def _draw(self) -> np.random.Generator:
+        """The noise and fault generator, once the range-noise draws owed are made."""
+        while self._owed_normals:  # in bounded chunks: after an hour of scans it is 28 M draws
+            n = min(self._owed_normals, 1 << 16)
+            self._rng.standard_normal(n)
+            self._owed_normals -= n
+        return self._rng
+
     def _corrupt(self, data: bytes) -> bytes:
         if not (self.byte_error_rate or self.byte_drop_rate):
             return data
         arr = np.frombuffer(data, np.uint8).copy()
-        flip = self._rng.random(len(arr)) < self.byte_error_rate
+        flip = self._draw().random(len(arr)) < self.byte_error_rate
         arr[flip] ^= self._rng.integers(1, 256, int(flip.sum()), dtype=np.uint8)
         keep = self._rng.random(len(arr)) >= self.byte_drop_rate
         return arr[keep].tobytes()

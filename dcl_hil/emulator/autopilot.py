@@ -41,6 +41,10 @@ def set_speed_frames(left_rad_s: float, right_rad_s: float) -> bytes:
     )
 
 
+def _always() -> float:
+    return -math.inf
+
+
 class _HostFraming:
     """Where the host's byte stream is in the MD49 framing (sync, command, optional data byte)."""
 
@@ -80,7 +84,10 @@ class Autopilot:
     ) -> None:
         self.md49, self.command, self.radius, self.track = md49, command, radius, track
         self._host = _HostFraming()
-        self._next = 0.0
+        self.next_drive = 0.0  # no frame before this time (inf once a host has taken over)
+        # the board's `next_ready()` (when its queued answer is ready), or now-always (-inf) for
+        # boards that do not tell; bound once, as the bench asks every physics step
+        self.next_ready: Callable[[], float] = getattr(md49, "next_ready", _always)
         self.frames_sent = 0
 
     @property
@@ -101,19 +108,14 @@ class Autopilot:
     def set_dtr(self, level: bool, t: float) -> None:
         self.md49.set_dtr(level, t)
 
-    def next_ready(self) -> float:
-        """The board's `next_ready()`, or now-always (-inf) for boards that do not tell."""
-        next_ready = getattr(self.md49, "next_ready", None)
-        return -math.inf if next_ready is None else next_ready()
-
-    def wheel_speed_targets(self, t: float) -> tuple[float, float]:
-        return self.md49.wheel_speed_targets(t)
-
     def drive(self, t: float) -> None:
         """Send the profile's speeds if one autopilot period has passed and the host lets us."""
-        if self.host_in_control or t < self._next or self._host.state != "sync":
+        if t < self.next_drive or self._host.state != "sync":
             return
-        self._next = t + PERIOD
+        if self.host_in_control:
+            self.next_drive = math.inf
+            return
+        self.next_drive = t + PERIOD
         v, w = self.command(t)
         half = 0.5 * w * self.track
         self.md49.receive(set_speed_frames((v - half) / self.radius, (v + half) / self.radius), t)

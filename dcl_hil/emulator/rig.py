@@ -59,7 +59,15 @@ class Rig:
             self.autopilots[name] = Autopilot(
                 devs.md49, self._profile(name), robot.wheels.diameter / 2, robot.wheels.track
             )
+        # [the board's wheel_speed_targets, the robot's set_wheel_speeds, the targets last set]:
+        # a board answers with the same tuple while its speeds hold, and PyBullet hears of a
+        # target only when it changes (`RobotBody.set_wheel_speeds`)
+        self._motors = [
+            [pilot.md49.wheel_speed_targets, self.world.robots[name].set_wheel_speeds, None]
+            for name, pilot in self.autopilots.items()
+        ]
         self._apply_wheel_targets()
+        self.next_drive = 0.0  # no autopilot sends before this time
 
     def _profile(self, robot: str) -> Callable[[float], tuple[float, float]]:
         return lambda t: self.trial.command(robot, t)
@@ -67,20 +75,28 @@ class Rig:
     def advance(self, now: float) -> int:
         """Take every physics step due by `now`; return how many were taken."""
         taken = 0
-        while (self.world.steps + 1) * self.dt <= now + EPS:
-            self.world.step()
+        world, dt = self.world, self.dt
+        while (world.steps + 1) * dt <= now + EPS:
+            world.step()
             self._apply_wheel_targets()
             taken += 1
         return taken
 
     def drive(self, t: float) -> None:
+        """Let the autopilots send; a no-op before `next_drive` (callers may skip the call)."""
+        if t < self.next_drive:  # no autopilot is due
+            return
         for pilot in self.autopilots.values():
             pilot.drive(t)
+        self.next_drive = min(pilot.next_drive for pilot in self.autopilots.values())
 
     def _apply_wheel_targets(self) -> None:
-        t = self.world.now
-        for name, pilot in self.autopilots.items():
-            self.world.robots[name].set_wheel_speeds(*pilot.wheel_speed_targets(t))
+        t = self.world.steps * self.dt  # world.now
+        for motor in self._motors:
+            speeds = motor[0](t)
+            if speeds is not motor[2]:
+                motor[2] = speeds
+                motor[1](*speeds)
 
     def close(self) -> None:
         self.world.close()

@@ -137,7 +137,12 @@ class _Stream:
 
 
 class WheelSource:
-    """Counted wheel angles of robot `robot`: true joint angles plus random slip."""
+    """Counted wheel angles of robot `robot`: true joint angles plus random slip.
+
+    Counting is lazy: the steps since the last count are counted together (vectorized, the same
+    float operations in the same order as one step at a time, so the same values) when an
+    encoder asks, or when half of the world's history has passed unasked.
+    """
 
     def __init__(self, world: World, robot: str, rng: np.random.Generator) -> None:
         config = world.scenario.robot(robot)
@@ -146,31 +151,54 @@ class WheelSource:
         self._period = max(1, round(world.scenario.physics.rate_hz / config.encoders.rate_hz))
         n = world.history_steps
         self._counted = np.zeros((n, 2))
-        self._last = world.robots[robot].wheel_angles()
-        self._sum = self._last
-        self._counted[world.steps % n] = self._last
-        self._gain = (1.0, 1.0)
-        world.add_listener(self._on_step)
+        self._last = np.array(world.robots[robot].wheel_angles())  # joint angles at _done
+        self._sum = self._last.copy()  # counted angles at _done
+        self._counted[world.steps % n] = self._sum
+        self._gain = np.ones(2)  # slip gain of the encoder period _done is in
+        self._done = world.steps  # the last step counted
+        world.add_listener(self._on_step, every=n // 2)  # before the history forgets a step
 
     def _on_step(self, step: int) -> None:
-        if self._sigma > 0 and step % self._period == 1 % self._period:
-            self._gain = tuple(1.0 + self.rng.normal(0.0, self._sigma, 2))
-        (ql, qr), (gl, gr) = self.world.wheels_now[self.robot], self._gain
-        self._sum = (
-            self._sum[0] + (ql - self._last[0]) * gl,
-            self._sum[1] + (qr - self._last[1]) * gr,
-        )
-        self._counted[step % len(self._counted)] = self._sum
-        self._last = (ql, qr)
+        self._count()
+
+    def _count(self) -> None:
+        """Count every step since the last one counted: joint-angle increments times the gain
+        of their encoder period (a new gain is drawn at the first step of each period)."""
+        end, done = self.world.steps, self._done
+        if end == done:
+            return
+        q = np.concatenate([self._last[None, :], self.world.wheel_span(self.robot, done + 1, end)])
+        inc = np.subtract(q[1:], q[:-1])
+        if self._sigma > 0:  # (without slip every gain is 1.0, and x * 1.0 is x)
+            p = self._period
+            first_new = done + 1 + (1 % p - (done + 1)) % p  # first step of the next period
+            if first_new <= end:
+                fresh = self.rng.normal(0.0, self._sigma, 2 * ((end - first_new) // p + 1))
+                gains = np.concatenate([self._gain[None, :], (1.0 + fresh).reshape(-1, 2)])
+                # step s takes gain (s - first_new) // p + 1 from first_new on, the old one before
+                inc *= gains[np.arange(done + 1 - first_new + p, end + 1 - first_new + p) // p]
+                self._gain = gains[-1]
+            else:
+                inc *= self._gain
+        sums = np.cumsum(np.concatenate([self._sum[None, :], inc]), axis=0)
+        n = len(self._counted)
+        a, b = (done + 1) % n, end % n
+        if a <= b:
+            self._counted[a : b + 1] = sums[1:]
+        else:
+            self._counted[a:] = sums[1 : n - a + 1]
+            self._counted[: b + 1] = sums[n - a + 1 :]
+        self._sum, self._last = sums[-1], q[-1].copy()
+        self._done = end
 
     def wheel_angles(self, t: float) -> tuple[float, float]:
-        dt = self.world.dt
-        k = t / dt
-        k0, k1 = (
-            int(s) for s in self.world.clamp_steps(np.array([math.floor(k), math.floor(k) + 1]))
-        )
+        self._count()
+        world = self.world
+        k = t / world.dt
+        lo, hi = max(0, world.steps - world.history_steps + 1), world.steps  # `clamp_steps`
+        k0 = min(max(math.floor(k), lo), hi)
+        k1 = min(max(math.floor(k) + 1, lo), hi)
         n = len(self._counted)
-        a, b = self._counted[k0 % n], self._counted[k1 % n]
+        (a0, a1), (b0, b1) = self._counted[k0 % n].tolist(), self._counted[k1 % n].tolist()
         f = min(max(k - k0, 0.0), 1.0) if k1 > k0 else 0.0
-        left, right = a + (b - a) * f
-        return float(left), float(right)
+        return a0 + (b0 - a0) * f, a1 + (b1 - a1) * f

@@ -132,10 +132,10 @@ class World:
         self._pos = {n: np.zeros((n_hist, 3)) for n in names}
         self._quat = {n: np.zeros((n_hist, 4)) for n in names}
         self._wheels = {n: np.zeros((n_hist, 2)) for n in names}
-        self.wheels_now: dict[str, tuple[float, float]] = {}
         self.ground_truth = GroundTruth(names, scenario.physics.ground_truth_hz)
         self._gt_every = round(scenario.physics.rate_hz / scenario.physics.ground_truth_hz)
-        self._listeners: list[Callable[[int], None]] = []
+        self._listeners: list[tuple[Callable[[int], None], int]] = []
+        self._next_listen = 1 << 62  # the next step some listener is due at
         self._record()
 
     # -- time -------------------------------------------------------------------------------
@@ -146,16 +146,21 @@ class World:
     def time_of(self, step: int) -> float:
         return step * self.dt
 
-    def add_listener(self, fn: Callable[[int], None]) -> None:
-        """`fn(step)` after every physics step (sources keep their own state this way)."""
-        self._listeners.append(fn)
+    def add_listener(self, fn: Callable[[int], None], every: int = 1) -> None:
+        """`fn(step)` after every `every`-th physics step (sources keep their own state this
+        way; `every` < `history_steps` lets one catch up from the history)."""
+        self._listeners.append((fn, every))
+        self._next_listen = min(self._next_listen, self.steps + every - self.steps % every)
 
     def step(self) -> float:
         p.stepSimulation(physicsClientId=self.client)
         self.steps += 1
         self._record()
-        for fn in self._listeners:
-            fn(self.steps)
+        if self.steps >= self._next_listen:
+            for fn, every in self._listeners:
+                if self.steps % every == 0:
+                    fn(self.steps)
+            self._next_listen = min(self.steps + e - self.steps % e for _, e in self._listeners)
         return self.now
 
     def _record(self) -> None:
@@ -166,8 +171,7 @@ class World:
             pos, quat = body.base_pose()
             self._pos[name][k] = pos
             self._quat[name][k] = quat
-            self.wheels_now[name] = wheels = body.wheel_angles()
-            self._wheels[name][k] = wheels
+            self._wheels[name][k] = body.wheel_angles()
             if record_gt:
                 x, y, z, w = quat
                 poses[name] = (
@@ -191,6 +195,13 @@ class World:
         """(positions (n, 3), quaternions (n, 4)) of base_link at the given steps."""
         idx = steps % self.history_steps
         return self._pos[robot][idx], self._quat[robot][idx]
+
+    def wheel_span(self, robot: str, first: int, last: int) -> np.ndarray:
+        """Joint angles (last - first + 1, 2) [rad] of the kept steps first..last (a view of the
+        history when it does not wrap: copy what must outlive the next steps)."""
+        n, h = self.history_steps, self._wheels[robot]
+        a, b = first % n, last % n
+        return h[a : b + 1] if a <= b else np.concatenate([h[a:], h[: b + 1]])
 
     def wheel_history(self, robot: str, steps: np.ndarray) -> np.ndarray:
         """Joint angles (n, 2) [rad] at the given steps."""

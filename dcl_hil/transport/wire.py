@@ -54,8 +54,10 @@ class TimedWire:
     def __init__(self, baudrate: int, *, receiver_baudrate: int | None = None) -> None:
         self.baudrate = baudrate
         self.receiver_baudrate = baudrate if receiver_baudrate is None else receiver_baudrate
-        # chunks: (payload, time the first byte starts, seconds per delivered byte)
+        # chunks: (payload, time the first byte starts, seconds per delivered byte); `in_flight`
+        # is the same deque, for callers that only ask whether it is empty (every physics step)
         self._chunks: deque[tuple[bytes, float, float]] = deque()
+        self.in_flight = self._chunks
         self._head_taken = 0
         self._line_free = float("-inf")
         self.bytes_sent = 0
@@ -69,7 +71,10 @@ class TimedWire:
         duration = len(data) * byte_time(self.baudrate)
         self._line_free = start + duration
         self.bytes_sent += len(data)
-        delivered = resample(data, self.baudrate, self.receiver_baudrate)
+        if self.baudrate == self.receiver_baudrate:
+            delivered = bytes(data)  # (what `resample` returns for equal rates)
+        else:
+            delivered = resample(data, self.baudrate, self.receiver_baudrate)
         if delivered:
             self._chunks.append((delivered, start, duration / len(delivered)))
         return self._line_free
@@ -88,6 +93,8 @@ class TimedWire:
 
     def receive(self, now: float) -> bytes:
         """Every byte that has fully arrived by `now`, in order."""
+        if not self._chunks:
+            return b""
         out = bytearray()
         while self._chunks:
             data, start, per_byte = self._chunks[0]
@@ -174,6 +181,15 @@ class WirePort:
 
     def read(self, size: int = 1) -> bytes:
         """Up to `size` bytes; waits (advancing simulated time) at most `timeout` seconds."""
+        if not self._buffer:  # what arrived may be the answer as it is, without buffering
+            data = self.rx.receive(self.clock.now)
+            if data:
+                self._newest_arrival = self.rx.last_arrival
+                if len(data) == size or (self.timeout == 0 and len(data) < size):
+                    return data
+                self._buffer += data
+            elif self.timeout == 0:
+                return b""
         self._pull()
         if len(self._buffer) < size and self.timeout != 0:
             limit = 3600.0 if self.timeout is None else self.timeout

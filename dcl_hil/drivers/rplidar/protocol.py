@@ -597,14 +597,23 @@ def encode_nodes(
     return out.tobytes()
 
 
-def _capsule_header(body: np.ndarray, start_q6: np.ndarray, start_flag: np.ndarray) -> np.ndarray:
-    word = (np.asarray(start_q6, np.int64) % Q6_FULL) | (np.asarray(start_flag, np.int64) << 15)
-    body[:, 2] = word & 0xFF
-    body[:, 3] = word >> 8
-    chk = np.bitwise_xor.reduce(body[:, 2:], axis=1).astype(np.int64)
-    body[:, 0] = 0xA0 | (chk & 0xF)
-    body[:, 1] = 0x50 | (chk >> 4)
-    return body
+def _with_headers(payload: np.ndarray, start_q6: np.ndarray, start_flag: np.ndarray) -> bytes:
+    """Capsules from their (M, L) payloads: sync nibbles + checksum, start angle and S flag.
+
+    The checksum is the XOR of bytes 2.. of the capsule: of the payload (one reduction) and of
+    the angle word. A capsule or two per call (the mock's usual), so the headers are built in
+    Python.
+    """
+    chk = np.bitwise_xor.reduce(payload, axis=1).tolist()
+    raw, n = payload.tobytes(), payload.shape[1]
+    out = []
+    for i, (angle, s, c) in enumerate(zip(start_q6, start_flag, chk, strict=True)):
+        w = (int(angle) % Q6_FULL) | (int(s) << 15)  # int(): as astype(int64), truncating
+        lo, hi = w & 0xFF, (w >> 8) & 0xFF
+        c ^= lo ^ hi
+        out.append(bytes((0xA0 | (c & 0xF), 0x50 | (c >> 4), lo, hi)))
+        out.append(raw[i * n : (i + 1) * n])
+    return b"".join(out)
 
 
 def encode_capsules(
@@ -614,21 +623,43 @@ def encode_capsules(
     d = np.asarray(dist_mm, np.int64) & 0x3FFF
     dq = np.asarray(dtheta_q3, np.int64) & 0x3F
     m = d.shape[0]
-    body = np.zeros((m, CAPSULE_LEN), np.uint8)
-    cab = np.zeros((m, 16, 5), np.int64)
+    cab = np.zeros((m, 16, 5), np.uint8)
     w1 = (d[:, 0::2] << 2) | (dq[:, 0::2] >> 4)
     w2 = (d[:, 1::2] << 2) | (dq[:, 1::2] >> 4)
     cab[:, :, 0], cab[:, :, 1] = w1 & 0xFF, w1 >> 8
     cab[:, :, 2], cab[:, :, 3] = w2 & 0xFF, w2 >> 8
     cab[:, :, 4] = (dq[:, 0::2] & 0xF) | ((dq[:, 1::2] & 0xF) << 4)
-    body[:, 4:] = cab.reshape(m, 80)
-    return _capsule_header(body, start_q6, start_flag).tobytes()
+    return _with_headers(cab.reshape(m, 80), start_q6, start_flag)
 
 
-def _predict(s: np.ndarray, base: np.ndarray, level: np.ndarray) -> np.ndarray:
-    p = np.round((s - base) / (1 << level)).astype(np.int64)
-    ok = (s > 0) & (p >= -511) & (p <= 510)
-    return np.where(ok, p, 0x1FF)
+def _prediction_fields(delta: np.ndarray, level: int) -> np.ndarray:
+    """10-bit field of samples 1/2 at `delta` = distance − base mm: round(delta / 2**level),
+    or 0x1FF when that falls outside −511..510 (§5.6)."""
+    p = np.rint(delta / (1 << level)).astype(np.int64)
+    return np.where((p >= -511) & (p <= 510), p & 0x3FF, 0x1FF)
+
+
+# Ultra-capsule tables, indexed by distance mm clipped to [0, _ULTRA_CAP] (every distance from
+# 28656 mm on has major 4095; every sample from _ULTRA_CAP on predicts out of range from any
+# major, as a clipped one does): the major, and _ULTRA_KEY = where the major's level block
+# starts in the field tables, minus its base. A field table holds the 10-bit prediction field of
+# every level and every delta = sample − base in [-_ULTRA_HALF, _ULTRA_HALF), pre-shifted to its
+# place in the word; a sample of 0 (no return) reads as _ULTRA_NO_RETURN, whose deltas are
+# invalid at every level. So a prediction is one add and one lookup.
+_ULTRA_CAP = 40960  # > 28656 + 8184 (511.5 · 16: the widest valid delta)
+_ULTRA_HALF = 45056  # > 16384 + 28656: the most negative delta (a no-return sample)
+_ULTRA_NO_RETURN = -16384
+_ULTRA_MAJOR = vbs_encode(np.arange(_ULTRA_CAP + 1)).astype("<u4")  # (words are LE on the wire)
+_base, _level = vbs_decode(_ULTRA_MAJOR)
+_ULTRA_KEY = _ULTRA_HALF + _level * (2 * _ULTRA_HALF) - _base
+_ULTRA_SAMPLE = np.arange(_ULTRA_CAP + 1)
+_ULTRA_SAMPLE[0] = _ULTRA_NO_RETURN
+_fields = np.concatenate(
+    [_prediction_fields(np.arange(-_ULTRA_HALF, _ULTRA_HALF), lvl) for lvl in range(5)]
+).astype("<u4")
+_ULTRA_FIELD_1, _ULTRA_FIELD_2 = _fields << 12, _fields << 22
+del _base, _level, _fields
+_ZERO, _CAP = np.int64(0), np.int64(_ULTRA_CAP)  # numpy scalars: cheaper ufunc calls
 
 
 def encode_ultra_capsules(
@@ -636,17 +667,34 @@ def encode_ultra_capsules(
 ) -> bytes:
     """Ultra capsules (§5.6): (M, 96) distances; `next_major_mm[i]` is sample 0 of capsule i+1."""
     d = np.asarray(dist_mm, np.int64)
-    m = d.shape[0]
-    majors = vbs_encode(np.concatenate([d[:, 0::3], np.asarray(next_major_mm)[:, None]], axis=1))
-    b, lvl = vbs_decode(majors)
-    b0, l0, b1, l1 = b[:, :-1], lvl[:, :-1], b[:, 1:], lvl[:, 1:]
-    use_next = (b0 == 0) & (b1 != 0)
-    p1 = _predict(d[:, 1::3], np.where(use_next, b1, b0), np.where(use_next, l1, l0))
-    p2 = _predict(d[:, 2::3], b1, l1)
-    words = (majors[:, :-1] | (p1 & 0x3FF) << 12 | (p2 & 0x3FF) << 22).astype("<u4")
-    body = np.zeros((m, ULTRA_CAPSULE_LEN), np.uint8)
-    body[:, 4:] = words.view(np.uint8).reshape(m, 128)
-    return _capsule_header(body, start_q6, start_flag).tobytes()
+    rows = np.empty((d.shape[0], 97), np.int64)
+    rows[:, :96] = d
+    rows[:, 96] = next_major_mm
+    return encode_ultra_rows(start_q6, start_flag, rows)
+
+
+def encode_ultra_rows(
+    start_q6: np.ndarray, start_flag: np.ndarray, rows: np.ndarray, *, in_range: bool = False
+) -> bytes:
+    """Ultra capsules from (M, 97) rows: a capsule's 96 distances [mm], then the next one's first.
+
+    Each 32-bit word holds a major (sample 0 of a triple, VBS) and the predictions of samples 1
+    and 2 from it (sample 1 from the next major when this one is 0), 0x1FF when a prediction is
+    invalid or its sample is 0. A negative distance encodes as 0 (no return). `in_range`: the
+    caller guarantees 0 <= rows <= 40960 (a lidar's own range), so they need no clipping.
+    """
+    if in_range:
+        d = rows
+    else:
+        d = np.maximum(rows, _ZERO)  # (np.clip costs 3 times more on small arrays)
+        np.minimum(d, _CAP, out=d)
+    s = _ULTRA_SAMPLE[d]
+    major = d[:, 0::3]  # (M, 33): the 32 majors, then the next capsule's first
+    ref1 = np.where(major[:, :-1] == 0, major[:, 1:], major[:, :-1])
+    words = _ULTRA_MAJOR[major[:, :-1]]
+    words |= _ULTRA_FIELD_1[s[:, 1:96:3] + _ULTRA_KEY[ref1]]
+    words |= _ULTRA_FIELD_2[s[:, 2:96:3] + _ULTRA_KEY[major[:, 1:]]]
+    return _with_headers(words.view(np.uint8), start_q6, start_flag)  # words: "<u4"
 
 
 # --- measurement records, host role (§4, §5.2, §5.3) -----------------------------------------
@@ -1367,6 +1415,7 @@ __all__ = [
     "encode_response",
     "encode_stream_descriptor",
     "encode_ultra_capsules",
+    "encode_ultra_rows",
     "q6_to_q14",
     "vbs_decode",
     "vbs_encode",
