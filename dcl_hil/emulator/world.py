@@ -90,12 +90,21 @@ class GroundTruth:
 
     def downsampled(self, robot: str, rate_hz: float = 10.0) -> Track:
         """The track at `rate_hz` (dividing the recording rate), as the paper's evaluation uses."""
+        return self.track(robot).every(self._every(rate_hz))
+
+    def times(self, rate_hz: float = 10.0, start: int = 0) -> list[float]:
+        """The times of `downsampled(…, rate_hz)` from its `start`-th sample on, without
+        building a track (a trial in progress asks for the new ones often)."""
+        n = self._every(rate_hz)
+        return self._t[start * n :: n]
+
+    def _every(self, rate_hz: float) -> int:
         n = self.rate_hz / rate_hz
         if abs(n - round(n)) > 1e-9 or n < 1:
             raise ValueError(
                 f"rate_hz {rate_hz!r} must divide the ground-truth rate {self.rate_hz:g}"
             )
-        return self.track(robot).every(round(n))
+        return round(n)
 
 
 class World:

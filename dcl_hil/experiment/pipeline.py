@@ -38,7 +38,8 @@ from dcl_hil.scenario import Scenario
 RELEASE_HORIZON = 1.0  # s: an event older than this is final (samples arrive ≤ ~0.2 s late)
 BATCH_PERIOD = 0.25  # s of simulated time per batch sent to the worker
 
-Tick = tuple[float, list[tuple[int, NodeOutput]]]
+Tick = tuple[float, list[tuple[int, NodeOutput | None]]]  # None: the node produced nothing
+_NOTHING = NodeOutput()
 
 
 class _Scoring:
@@ -63,7 +64,7 @@ class _Scoring:
     def take(self, ticks: Sequence[Tick], times: Sequence[float]) -> None:
         for now, outputs in ticks:
             for rid, out in outputs:
-                self.perception.consume(rid, out, now)
+                self.perception.consume(rid, out or _NOTHING, now)
         fresh = self.perception.events[self._seen :]
         self._seen = len(self.perception.events)
         late = [e for e in fresh if e.t <= self._released_until]
@@ -195,14 +196,14 @@ def run_trial(
             def sink(rid: int, out: NodeOutput, now: float) -> None:
                 if not ticks or ticks[-1][0] != now:
                     ticks.append((now, []))
-                ticks[-1][1].append((rid, out))
+                ticks[-1][1].append((rid, out if out.odometry or out.scans else None))
 
             hosts = Hosts(bench, scenario, trial, sink)
             while bench.now < bench.duration - 1e-9:
                 bench.step()
                 if bench.now >= next_batch:
                     next_batch += BATCH_PERIOD
-                    times = _grid(bench, scenario)[sent_times:]
+                    times = bench.ground_truth.times(10.0, sent_times)
                     sent_times += len(times)
                     scoring.take(ticks, times)
                     ticks.clear()
@@ -218,8 +219,3 @@ def run_trial(
         scenario, trial, trial_seed, events, truth, hosts.scans, hosts.odometry, counts, wire
     )
     return TrialResult(record, eval_times, runs)
-
-
-def _grid(bench, scenario: Scenario):
-    """The evaluation grid so far: the first robot's 10 Hz ground-truth times."""
-    return bench.ground_truth.downsampled(scenario.robots[0].name, 10.0).t
