@@ -152,6 +152,7 @@ class _Scan:
 
 
 _PENDING_CAPACITY = 2048  # samples (≈ 0.26 s of Sensitivity); the buffers grow when needed
+_BLOCK = 4096  # samples whose angles are computed at once while the motor is settled (0.5 s)
 
 
 def _ready_time(chunk: tuple[float, bytes, bool]) -> float:
@@ -232,6 +233,7 @@ class RplidarA2:
         self._offset_live = np.full(_OFFSET_BINS + 1, 7.0)
         self._offset_turn = -(1 << 62)  # revolution of the newest sample in _offset_live
         self._offset_snaps: dict[int, np.ndarray] = {}
+        self._block: tuple | None = None  # the angles of a block of samples, see `_angles`
         self._max_range_m = min(m.max_distance_m for m in profile.modes)
         # measured distances [mm] lie in [0, max range] (0 = no return) while min_range_m >= 0
         self._mm_in_range = self._max_range_m <= 40.96
@@ -455,14 +457,12 @@ class RplidarA2:
                     return
         standard = sc.mode.answer_type == AnswerType.MEASUREMENT
         first = sc.next_k - 1 if standard else sc.next_k  # standard: one more for the S flag
-        t_all = sc.t_start + period * np.arange(first, k_last + 1)
-        ph = self._phase(t_all, sc.t_start + period * first)  # t_all[0], as numpy computes it
+        t_all, turns, raw_deg, bins = self._angles(sc, period, first, k_last)
         sc.next_k = k_last + 1
         if standard:
-            turns = np.floor(ph)
-            t_k, raw_deg = t_all[1:], (ph[1:] - turns[1:]) * 360.0  # (ph % 1.0, as below)
+            t_k, raw_deg = t_all[1:], raw_deg[1:]
             d_mm, quality, bearing, _ = self._measure(
-                t_k, raw_deg, turns[1:], AnswerType.MEASUREMENT
+                t_k, raw_deg, turns[1:], bins[1:], AnswerType.MEASUREMENT
             )
             ang = np.where(d_mm > 0, bearing % 360.0, raw_deg)  # device compensates valid only
             data = encode_nodes(turns[1:] > turns[:-1], quality, ang * 64 + 0.5, d_mm * 4 + 0.5)
@@ -470,10 +470,43 @@ class RplidarA2:
             self._out.extend((r, data[5 * i : 5 * i + 5], True) for i, r in enumerate(ready))
             self.records_sent += len(ready)
             return
+        d_mm, _, _, off = self._measure(t_all, raw_deg, turns, bins, sc.mode.answer_type)
+        sc.push(raw_deg, d_mm, off if sc.mode.answer_type == AnswerType.CAPSULED else None)
+
+    def _angles(
+        self, sc: _Scan, period: float, first: int, last: int
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(time, revolution, raw angle [deg], 1° bin) of samples `first..last` of the scan.
+
+        They depend only on the sample number and the motor segment, so they are computed for a
+        block of `_BLOCK` samples at once and each call slices them: the same element-wise
+        operations, hence the same values, as computing each batch on its own. `_phase` picks
+        its formula by the batch's first time, so a block serves only batches that pick its own.
+        """
+        key = (period, self._t0, self._phi0, self._w0, self._target)  # what the phase depends on
+        settled = (sc.t_start + period * first) - self._t0 > 40 * self.spin_up_tau  # as `_phase`
+        block = self._block
+        if (
+            block is None
+            or block[0] is not sc
+            or block[1] != key
+            or block[2] != settled
+            or not block[3] <= first <= last < block[4]
+        ):
+            end = max(last + 1, first + _BLOCK)
+            block = (sc, key, settled, first, end, *self._angles_of(sc, period, first, end))
+            self._block = block
+        a, b = first - block[3], last + 1 - block[3]
+        return block[5][a:b], block[6][a:b], block[7][a:b], block[8][a:b]
+
+    def _angles_of(
+        self, sc: _Scan, period: float, first: int, end: int
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        t = sc.t_start + period * np.arange(first, end)
+        ph = self._phase(t, sc.t_start + period * first)  # t[0], as numpy computes it
         turns = np.floor(ph)
         raw_deg = (ph - turns) * 360.0  # ph - floor(ph) is exact: ph % 1.0, 3 times faster
-        d_mm, _, _, off = self._measure(t_all, raw_deg, turns, sc.mode.answer_type)
-        sc.push(raw_deg, d_mm, off if sc.mode.answer_type == AnswerType.CAPSULED else None)
+        return t, turns, raw_deg, raw_deg.astype(np.int64)  # 1° bins
 
     def _assemble(self, sc: _Scan) -> None:
         """Turn complete capsules of the pending samples into records."""
@@ -516,10 +549,15 @@ class RplidarA2:
         sc.drop(used)
 
     def _measure(
-        self, t_k: np.ndarray, raw_deg: np.ndarray, turns: np.ndarray, atype: int
+        self,
+        t_k: np.ndarray,
+        raw_deg: np.ndarray,
+        turns: np.ndarray,
+        bins: np.ndarray,
+        atype: int,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(distance mm, quality 0..63, bearing deg CW, offset deg) at raw angles `raw_deg`."""
-        bins = raw_deg.astype(np.int64)  # 1° bins
+        """(distance mm, quality 0..63, bearing deg CW, offset deg) at raw angles `raw_deg`
+        (in 1° `bins`)."""
         first, last = int(turns[0]), int(turns[-1])  # revolutions of the batch
         off = self._offset_guess(bins, turns, first, last)
         if atype == AnswerType.CAPSULED:
