@@ -74,6 +74,7 @@ from firmware_mocks.device import RangeSource
 
 STALL_ERROR_CODE = 0x0002  # invented [INF]: A-series health codes are undocumented (§3.7)
 _OFFSET_BINS = 360
+_SPARE_BIN = _OFFSET_BINS + 1  # written by samples without a return, never read
 # optical offset per whole mm (< 16 m); float32 holds these k / 65536 exactly, in half the cache
 _OFF_DEG_BY_MM = angle_offset_deg(np.arange(20000)).astype(np.float32)
 
@@ -140,7 +141,7 @@ class _Scan:
             lo = self.lo = 0
         start, end = lo + n, lo + n + k
         self.raw[start:end] = raw_deg
-        self.mm[start:end] = np.rint(d_mm)
+        np.rint(d_mm, out=self.mm[start:end], casting="unsafe")  # integral floats: exact
         if off is not None:
             self.off[start:end] = off
         self.n_pending = n + k
@@ -230,7 +231,7 @@ class RplidarA2:
         self._target = self._target_hz()
         # optical offset [deg] last seen per 1° raw-angle bin (7° before the first return), and
         # its state at the start of recent revolutions (see `_offset_guess`)
-        self._offset_live = np.full(_OFFSET_BINS + 1, 7.0)
+        self._offset_live = np.full(_SPARE_BIN + 1, 7.0)
         self._offset_turn = -(1 << 62)  # revolution of the newest sample in _offset_live
         self._offset_snaps: dict[int, np.ndarray] = {}
         self._block: tuple | None = None  # the angles of a block of samples, see `_angles`
@@ -518,12 +519,15 @@ class RplidarA2:
         used = m * per
         # a capsule or two: Python's round() is numpy's rint (half to even), as are the products
         lo = sc.lo
-        start_q6 = [round(a * 64.0) for a in sc.raw[lo : lo + used : per].tolist()]
+        if m == 1:
+            start_q6 = [round(sc.raw.item(lo) * 64.0)]
+        else:
+            start_q6 = [round(a * 64.0) for a in sc.raw[lo : lo + used : per].tolist()]
         flags = [int(sc.fresh)] + [0] * (m - 1)
         sc.fresh = False
-        mm = sc.mm[lo : lo + used].reshape(m, per)
         k0 = sc.next_k - sc.n_pending  # sample number of the oldest pending sample
         if capsuled:
+            mm = sc.mm[lo : lo + used].reshape(m, per)
             dq3 = np.where(mm > 0, np.rint(sc.off[lo : lo + used] * 8).reshape(m, per), 0)
             data = encode_capsules(start_q6, flags, mm, dq3)
             ready_k = range(k0 + per - 1, k0 + used, per)  # a capsule's last sample
@@ -533,6 +537,7 @@ class RplidarA2:
                 in_range = self._mm_in_range and self.min_range_m >= 0
                 data = encode_ultra_rows(start_q6, flags, row, in_range=in_range)
             else:
+                mm = sc.mm[lo : lo + used].reshape(m, per)
                 nxt = sc.mm[lo + per : lo + used + 1 : per]
                 data = encode_ultra_capsules(start_q6, flags, mm, nxt)
             ready_k = range(k0 + per, k0 + used + 1, per)  # the next capsule's first sample
@@ -622,8 +627,12 @@ class RplidarA2:
                 self._offset_turn = r
                 for old in [k for k in self._offset_snaps if k < r - 2]:
                     del self._offset_snaps[old]
-            seg = ok if first == last else (turns == r) & ok
-            self._offset_live[bins[seg]] = _OFF_DEG_BY_MM[d_mm[seg].astype(np.int64)]
+            if first == last:  # the usual: no-return samples write the spare bin, in order
+                where = np.where(ok, bins, _SPARE_BIN)
+                self._offset_live[where] = _OFF_DEG_BY_MM[d_mm.astype(np.int64)]
+            else:
+                seg = (turns == r) & ok
+                self._offset_live[bins[seg]] = _OFF_DEG_BY_MM[d_mm[seg].astype(np.int64)]
 
     def _draw(self) -> np.random.Generator:
         """The noise and fault generator, once the range-noise draws owed are made."""
