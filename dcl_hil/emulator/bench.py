@@ -132,12 +132,14 @@ class Bench:
         rig.advance(now)
         if now >= rig.next_drive:
             rig.drive(now)
-        for link in self._md49_links:
-            if not link.idle(now):
+            for link in self._md49_links:  # an autopilot may have fed its board
+                link.refresh()
+        for link in self._md49_links:  # (`link.idle(now)`, its usual answer inline)
+            if now >= link.ready_at or (link.tx.in_flight and not link.idle(now)):
                 link.service(now)
         due = self.world.steps % self.lidar_every == 0
         for link in self._lidar_links:
-            if due or link.host_bytes_arrived(now):
+            if due or (link.tx.in_flight and link.host_bytes_arrived(now)):
                 link.service(now)
         for node, bus in self._can_nodes:
             for msg in node.transmit(now):

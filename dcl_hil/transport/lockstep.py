@@ -7,6 +7,7 @@ the tests and the benchmarks all wire their mocks through it.
 
 from __future__ import annotations
 
+import math
 import zlib
 
 from dcl_hil.transport.wire import SimClock, WirePort, wire_pair
@@ -35,6 +36,7 @@ class SerialLink:
         )
         self.crc = 0
         self._next_ready = getattr(device, "next_ready", None)
+        self.ready_at = -math.inf  # the device's `next_ready()` at the last service or `refresh`
 
     def host_bytes_arrived(self, now: float) -> bool:
         """Whether a host byte has fully arrived at the device by `now`."""
@@ -43,11 +45,16 @@ class SerialLink:
     def idle(self, now: float) -> bool:
         """True when `service(now)` would move nothing: no host byte arrived and, if the device
         tells when its next output is ready (`next_ready() -> float`), none is due by `now`.
-        Devices without `next_ready` are never idle."""
-        next_ready = self._next_ready
-        if next_ready is None or next_ready() <= now:
+        Devices without `next_ready` are never idle. The ready time is the one read at the last
+        `service` or `refresh`: whoever feeds the device outside `service` calls `refresh`."""
+        if self.ready_at <= now:
             return False
         return not self.tx.in_flight or self.tx.next_arrival() > now + 1e-9  # type: ignore[operator]
+
+    def refresh(self) -> None:
+        """Re-read when the device's next output is ready (it was fed outside `service`)."""
+        next_ready = self._next_ready
+        self.ready_at = -math.inf if next_ready is None else next_ready()
 
     def service(self, now: float) -> None:
         data = self.tx.receive(now)
@@ -56,6 +63,8 @@ class SerialLink:
         for t_ready, chunk in self.device.transmit(now):
             self.rx.send(chunk, t_ready)
             self.crc = zlib.crc32(chunk, self.crc)
+        if self._next_ready is not None:
+            self.ready_at = self._next_ready()
 
 
 def lockstep_port(
