@@ -600,19 +600,24 @@ def encode_nodes(
 def _with_headers(payload: np.ndarray, start_q6: np.ndarray, start_flag: np.ndarray) -> bytes:
     """Capsules from their (M, L) payloads: sync nibbles + checksum, start angle and S flag.
 
-    The checksum is the XOR of bytes 2.. of the capsule: of the payload (one reduction) and of
-    the angle word. A capsule or two per call (the mock's usual), so the headers are built in
-    Python.
+    The checksum is the XOR of bytes 2.. of the capsule: of the payload and of the angle word.
+    A capsule or two per call (the mock's usual), so the headers are built in Python, and a
+    payload's XOR folds its bytes as one integer (a few big-int shifts, no numpy call).
     """
-    chk = np.bitwise_xor.reduce(payload, axis=1).tolist()
     raw, n = payload.tobytes(), payload.shape[1]
+    top = 8 << max(n - 1, 0).bit_length()  # bits of the payload rounded up to a power of two
     out = []
-    for i, (angle, s, c) in enumerate(zip(start_q6, start_flag, chk, strict=True)):
+    for i, (angle, s) in enumerate(zip(start_q6, start_flag, strict=True)):
+        body = raw[i * n : (i + 1) * n]
+        c, bits = int.from_bytes(body, "little"), top
+        while bits > 8:  # fold halves: the low byte ends as the XOR of every byte
+            bits >>= 1
+            c ^= c >> bits
         w = (int(angle) % Q6_FULL) | (int(s) << 15)  # int(): as astype(int64), truncating
         lo, hi = w & 0xFF, (w >> 8) & 0xFF
-        c ^= lo ^ hi
+        c = (c ^ lo ^ hi) & 0xFF
         out.append(bytes((0xA0 | (c & 0xF), 0x50 | (c >> 4), lo, hi)))
-        out.append(raw[i * n : (i + 1) * n])
+        out.append(body)
     return b"".join(out)
 
 
