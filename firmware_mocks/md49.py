@@ -98,7 +98,8 @@ class MD49Board:
         self._targets_key: tuple | None = None
         self._targets_value = (0, 0)
         # quiet: settled with the regulator on, so until `_quiet_until` (the serial timeout) only
-        # the angles move, at `_quiet_omega`; any command, voltage or fault ends it
+        # the angles move, at `_quiet_omega`; a command (but a query or a speed it already has),
+        # a voltage or a fault ends it
         self._quiet_until = -math.inf
         self._quiet_omega = (0.0, 0.0)
         self._wheels_now: tuple[float, float] | None = None  # wheel_speed_targets of _omega
@@ -182,6 +183,7 @@ class MD49Board:
     # -- command handling -----------------------------------------------------------------------
     def _apply(self, command: p.Command, data: int | None) -> None:
         quiet = self._quiet_until > self._t
+        same_targets = quiet and not self._timed_out  # ... if no register changes
         self._quiet_until = -math.inf
         self._last_command = self._t
         self._timed_out = False
@@ -192,9 +194,13 @@ class MD49Board:
             if quiet:  # a query changes no register: still settled, until the new timeout
                 self._quiet_until = self._expiry()
         elif command is C.SET_SPEED_1:
+            if same_targets and data == self.speed1:  # the same speed again: as a query
+                self._quiet_until = self._expiry()
             self.speed1 = data  # type: ignore[assignment]
             self.speed_commands += 1
         elif command is C.SET_SPEED_2_TURN:
+            if same_targets and data == self.speed2:
+                self._quiet_until = self._expiry()
             self.speed2 = data  # type: ignore[assignment]
             self.speed_commands += 1
         elif command is C.SET_ACCELERATION:
