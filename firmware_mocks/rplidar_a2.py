@@ -533,7 +533,7 @@ class RplidarA2:
             ready_k = range(k0 + per - 1, k0 + used, per)  # a capsule's last sample
         else:
             if m == 1:  # the usual: the capsule and the next sample are one row of the buffer
-                row = sc.mm[lo : lo + per + 1][None]
+                row = sc.mm[lo : lo + per + 1]
                 in_range = self._mm_in_range and self.min_range_m >= 0
                 data = encode_ultra_rows(start_q6, flags, row, in_range=in_range)
             else:

@@ -598,13 +598,14 @@ def encode_nodes(
 
 
 def _with_headers(payload: np.ndarray, start_q6: np.ndarray, start_flag: np.ndarray) -> bytes:
-    """Capsules from their (M, L) payloads: sync nibbles + checksum, start angle and S flag.
+    """Capsules from their (M, L) payloads (or one (L,) payload): sync nibbles + checksum,
+    start angle and S flag.
 
     The checksum is the XOR of bytes 2.. of the capsule: of the payload and of the angle word.
     A capsule or two per call (the mock's usual), so the headers are built in Python, and a
     payload's XOR folds its bytes as one integer (a few big-int shifts, no numpy call).
     """
-    raw, n = payload.tobytes(), payload.shape[1]
+    raw, n = payload.tobytes(), payload.shape[-1]
     top = 8 << max(n - 1, 0).bit_length()  # bits of the payload rounded up to a power of two
     out = []
     for i, (angle, s) in enumerate(zip(start_q6, start_flag, strict=True)):
@@ -681,7 +682,8 @@ def encode_ultra_capsules(
 def encode_ultra_rows(
     start_q6: np.ndarray, start_flag: np.ndarray, rows: np.ndarray, *, in_range: bool = False
 ) -> bytes:
-    """Ultra capsules from (M, 97) rows: a capsule's 96 distances [mm], then the next one's first.
+    """Ultra capsules from (M, 97) rows: a capsule's 96 distances [mm], then the next one's first
+    (or from one (97,) row, the mock's usual: 1-D views and lookups cost less).
 
     Each 32-bit word holds a major (sample 0 of a triple, VBS) and the predictions of samples 1
     and 2 from it (sample 1 from the next major when this one is 0), 0x1FF when a prediction is
@@ -694,11 +696,12 @@ def encode_ultra_rows(
         d = np.maximum(rows, _ZERO)  # (np.clip costs 3 times more on small arrays)
         np.minimum(d, _CAP, out=d)
     s = _ULTRA_SAMPLE[d]
-    major = d[:, 0::3]  # (M, 33): the 32 majors, then the next capsule's first
-    ref1 = np.where(major[:, :-1] == 0, major[:, 1:], major[:, :-1])
-    words = _ULTRA_MAJOR[major[:, :-1]]
-    words |= _ULTRA_FIELD_1[s[:, 1:96:3] + _ULTRA_KEY[ref1]]
-    words |= _ULTRA_FIELD_2[s[:, 2:96:3] + _ULTRA_KEY[major[:, 1:]]]
+    major = d[..., 0::3]  # (M, 33): the 32 majors, then the next capsule's first
+    m0 = major[..., :-1]
+    ref1 = np.where(m0 == 0, major[..., 1:], m0)
+    words = _ULTRA_MAJOR[m0]
+    words |= _ULTRA_FIELD_1[s[..., 1:96:3] + _ULTRA_KEY[ref1]]
+    words |= _ULTRA_FIELD_2[s[..., 2:96:3] + _ULTRA_KEY[major[..., 1:]]]
     return _with_headers(words.view(np.uint8), start_q6, start_flag)  # words: "<u4"
 
 
