@@ -67,7 +67,6 @@ from dcl_hil.drivers.rplidar.protocol import (
     encode_nodes,
     encode_response,
     encode_stream_descriptor,
-    encode_ultra_capsules,
     encode_ultra_rows,
 )
 from firmware_mocks.device import RangeSource
@@ -532,14 +531,21 @@ class RplidarA2:
             data = encode_capsules(start_q6, flags, mm, dq3)
             ready_k = range(k0 + per - 1, k0 + used, per)  # a capsule's last sample
         else:
-            if m == 1:  # the usual: the capsule and the next sample are one row of the buffer
-                row = sc.mm[lo : lo + per + 1]
-                in_range = self._mm_in_range and self.min_range_m >= 0
-                data = encode_ultra_rows(start_q6, flags, row, in_range=in_range)
+            # a capsule and the next one's first sample are a row of the buffer (the usual one
+            # capsule: a slice; more: overlapping rows, a view per=96 samples apart)
+            buf = sc.mm
+            if m == 1:
+                rows = buf[lo : lo + per + 1]
             else:
-                mm = sc.mm[lo : lo + used].reshape(m, per)
-                nxt = sc.mm[lo + per : lo + used + 1 : per]
-                data = encode_ultra_capsules(start_q6, flags, mm, nxt)
+                rows = np.ndarray(
+                    (m, per + 1),
+                    buf.dtype,
+                    buf,
+                    lo * buf.itemsize,
+                    (per * buf.itemsize, buf.itemsize),
+                )
+            in_range = self._mm_in_range and self.min_range_m >= 0
+            data = encode_ultra_rows(start_q6, flags, rows, in_range=in_range)
             ready_k = range(k0 + per, k0 + used + 1, per)  # the next capsule's first sample
         t0, period, delay = sc.t_start, sc.mode.us_per_sample * 1e-6, self.record_delay
         if m == 1:
