@@ -57,7 +57,7 @@ class SerialLink:
         self.ready_at = -math.inf if next_ready is None else next_ready()
 
     def service(self, now: float) -> None:
-        data = self.tx.receive(now)
+        data = self.tx.receive(now) if self.tx.in_flight else b""
         if data:
             self.device.receive(data, self.tx.last_arrival)
         for t_ready, chunk in self.device.transmit(now):

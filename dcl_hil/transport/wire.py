@@ -182,7 +182,7 @@ class WirePort:
     def read(self, size: int = 1) -> bytes:
         """Up to `size` bytes; waits (advancing simulated time) at most `timeout` seconds."""
         if not self._buffer:  # what arrived may be the answer as it is, without buffering
-            data = self.rx.receive(self.clock.now)
+            data = self.rx.receive(self.clock.now) if self.rx.in_flight else b""
             if data:
                 self._newest_arrival = self.rx.last_arrival
                 if len(data) == size or (self.timeout == 0 and len(data) < size):
