@@ -67,13 +67,13 @@ from dcl_hil.drivers.rplidar.protocol import (
     encode_nodes,
     encode_response,
     encode_stream_descriptor,
-    encode_ultra_capsules,
     encode_ultra_rows,
 )
 from firmware_mocks.device import RangeSource
 
 STALL_ERROR_CODE = 0x0002  # invented [INF]: A-series health codes are undocumented (§3.7)
 _OFFSET_BINS = 360
+_SPARE_BIN = _OFFSET_BINS + 1  # written by samples without a return, never read
 # optical offset per whole mm (< 16 m); float32 holds these k / 65536 exactly, in half the cache
 _OFF_DEG_BY_MM = angle_offset_deg(np.arange(20000)).astype(np.float32)
 
@@ -140,7 +140,7 @@ class _Scan:
             lo = self.lo = 0
         start, end = lo + n, lo + n + k
         self.raw[start:end] = raw_deg
-        self.mm[start:end] = np.rint(d_mm)
+        np.rint(d_mm, out=self.mm[start:end], casting="unsafe")  # integral floats: exact
         if off is not None:
             self.off[start:end] = off
         self.n_pending = n + k
@@ -152,6 +152,7 @@ class _Scan:
 
 
 _PENDING_CAPACITY = 2048  # samples (≈ 0.26 s of Sensitivity); the buffers grow when needed
+_BLOCK = 4096  # samples whose angles are computed at once while the motor is settled (0.5 s)
 
 
 def _ready_time(chunk: tuple[float, bytes, bool]) -> float:
@@ -229,9 +230,10 @@ class RplidarA2:
         self._target = self._target_hz()
         # optical offset [deg] last seen per 1° raw-angle bin (7° before the first return), and
         # its state at the start of recent revolutions (see `_offset_guess`)
-        self._offset_live = np.full(_OFFSET_BINS + 1, 7.0)
+        self._offset_live = np.full(_SPARE_BIN + 1, 7.0)
         self._offset_turn = -(1 << 62)  # revolution of the newest sample in _offset_live
         self._offset_snaps: dict[int, np.ndarray] = {}
+        self._block: tuple | None = None  # the angles of a block of samples, see `_angles`
         self._max_range_m = min(m.max_distance_m for m in profile.modes)
         # measured distances [mm] lie in [0, max range] (0 = no return) while min_range_m >= 0
         self._mm_in_range = self._max_range_m <= 40.96
@@ -455,14 +457,12 @@ class RplidarA2:
                     return
         standard = sc.mode.answer_type == AnswerType.MEASUREMENT
         first = sc.next_k - 1 if standard else sc.next_k  # standard: one more for the S flag
-        t_all = sc.t_start + period * np.arange(first, k_last + 1)
-        ph = self._phase(t_all, sc.t_start + period * first)  # t_all[0], as numpy computes it
+        t_all, turns, raw_deg, bins = self._angles(sc, period, first, k_last)
         sc.next_k = k_last + 1
         if standard:
-            turns = np.floor(ph)
-            t_k, raw_deg = t_all[1:], (ph[1:] - turns[1:]) * 360.0  # (ph % 1.0, as below)
+            t_k, raw_deg = t_all[1:], raw_deg[1:]
             d_mm, quality, bearing, _ = self._measure(
-                t_k, raw_deg, turns[1:], AnswerType.MEASUREMENT
+                t_k, raw_deg, turns[1:], bins[1:], AnswerType.MEASUREMENT
             )
             ang = np.where(d_mm > 0, bearing % 360.0, raw_deg)  # device compensates valid only
             data = encode_nodes(turns[1:] > turns[:-1], quality, ang * 64 + 0.5, d_mm * 4 + 0.5)
@@ -470,10 +470,43 @@ class RplidarA2:
             self._out.extend((r, data[5 * i : 5 * i + 5], True) for i, r in enumerate(ready))
             self.records_sent += len(ready)
             return
+        d_mm, _, _, off = self._measure(t_all, raw_deg, turns, bins, sc.mode.answer_type)
+        sc.push(raw_deg, d_mm, off if sc.mode.answer_type == AnswerType.CAPSULED else None)
+
+    def _angles(
+        self, sc: _Scan, period: float, first: int, last: int
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(time, revolution, raw angle [deg], 1° bin) of samples `first..last` of the scan.
+
+        They depend only on the sample number and the motor segment, so they are computed for a
+        block of `_BLOCK` samples at once and each call slices them: the same element-wise
+        operations, hence the same values, as computing each batch on its own. `_phase` picks
+        its formula by the batch's first time, so a block serves only batches that pick its own.
+        """
+        key = (period, self._t0, self._phi0, self._w0, self._target)  # what the phase depends on
+        settled = (sc.t_start + period * first) - self._t0 > 40 * self.spin_up_tau  # as `_phase`
+        block = self._block
+        if (
+            block is None
+            or block[0] is not sc
+            or block[1] != key
+            or block[2] != settled
+            or not block[3] <= first <= last < block[4]
+        ):
+            end = max(last + 1, first + _BLOCK)
+            block = (sc, key, settled, first, end, *self._angles_of(sc, period, first, end))
+            self._block = block
+        a, b = first - block[3], last + 1 - block[3]
+        return block[5][a:b], block[6][a:b], block[7][a:b], block[8][a:b]
+
+    def _angles_of(
+        self, sc: _Scan, period: float, first: int, end: int
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        t = sc.t_start + period * np.arange(first, end)
+        ph = self._phase(t, sc.t_start + period * first)  # t[0], as numpy computes it
         turns = np.floor(ph)
         raw_deg = (ph - turns) * 360.0  # ph - floor(ph) is exact: ph % 1.0, 3 times faster
-        d_mm, _, _, off = self._measure(t_all, raw_deg, turns, sc.mode.answer_type)
-        sc.push(raw_deg, d_mm, off if sc.mode.answer_type == AnswerType.CAPSULED else None)
+        return t, turns, raw_deg, raw_deg.astype(np.int64)  # 1° bins
 
     def _assemble(self, sc: _Scan) -> None:
         """Turn complete capsules of the pending samples into records."""
@@ -485,23 +518,34 @@ class RplidarA2:
         used = m * per
         # a capsule or two: Python's round() is numpy's rint (half to even), as are the products
         lo = sc.lo
-        start_q6 = [round(a * 64.0) for a in sc.raw[lo : lo + used : per].tolist()]
+        if m == 1:
+            start_q6 = [round(sc.raw.item(lo) * 64.0)]
+        else:
+            start_q6 = [round(a * 64.0) for a in sc.raw[lo : lo + used : per].tolist()]
         flags = [int(sc.fresh)] + [0] * (m - 1)
         sc.fresh = False
-        mm = sc.mm[lo : lo + used].reshape(m, per)
         k0 = sc.next_k - sc.n_pending  # sample number of the oldest pending sample
         if capsuled:
+            mm = sc.mm[lo : lo + used].reshape(m, per)
             dq3 = np.where(mm > 0, np.rint(sc.off[lo : lo + used] * 8).reshape(m, per), 0)
             data = encode_capsules(start_q6, flags, mm, dq3)
             ready_k = range(k0 + per - 1, k0 + used, per)  # a capsule's last sample
         else:
-            if m == 1:  # the usual: the capsule and the next sample are one row of the buffer
-                row = sc.mm[lo : lo + per + 1][None]
-                in_range = self._mm_in_range and self.min_range_m >= 0
-                data = encode_ultra_rows(start_q6, flags, row, in_range=in_range)
+            # a capsule and the next one's first sample are a row of the buffer (the usual one
+            # capsule: a slice; more: overlapping rows, a view per=96 samples apart)
+            buf = sc.mm
+            if m == 1:
+                rows = buf[lo : lo + per + 1]
             else:
-                nxt = sc.mm[lo + per : lo + used + 1 : per]
-                data = encode_ultra_capsules(start_q6, flags, mm, nxt)
+                rows = np.ndarray(
+                    (m, per + 1),
+                    buf.dtype,
+                    buf,
+                    lo * buf.itemsize,
+                    (per * buf.itemsize, buf.itemsize),
+                )
+            in_range = self._mm_in_range and self.min_range_m >= 0
+            data = encode_ultra_rows(start_q6, flags, rows, in_range=in_range)
             ready_k = range(k0 + per, k0 + used + 1, per)  # the next capsule's first sample
         t0, period, delay = sc.t_start, sc.mode.us_per_sample * 1e-6, self.record_delay
         if m == 1:
@@ -516,10 +560,15 @@ class RplidarA2:
         sc.drop(used)
 
     def _measure(
-        self, t_k: np.ndarray, raw_deg: np.ndarray, turns: np.ndarray, atype: int
+        self,
+        t_k: np.ndarray,
+        raw_deg: np.ndarray,
+        turns: np.ndarray,
+        bins: np.ndarray,
+        atype: int,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(distance mm, quality 0..63, bearing deg CW, offset deg) at raw angles `raw_deg`."""
-        bins = raw_deg.astype(np.int64)  # 1° bins
+        """(distance mm, quality 0..63, bearing deg CW, offset deg) at raw angles `raw_deg`
+        (in 1° `bins`)."""
         first, last = int(turns[0]), int(turns[-1])  # revolutions of the batch
         off = self._offset_guess(bins, turns, first, last)
         if atype == AnswerType.CAPSULED:
@@ -584,8 +633,12 @@ class RplidarA2:
                 self._offset_turn = r
                 for old in [k for k in self._offset_snaps if k < r - 2]:
                     del self._offset_snaps[old]
-            seg = ok if first == last else (turns == r) & ok
-            self._offset_live[bins[seg]] = _OFF_DEG_BY_MM[d_mm[seg].astype(np.int64)]
+            if first == last:  # the usual: no-return samples write the spare bin, in order
+                where = np.where(ok, bins, _SPARE_BIN)
+                self._offset_live[where] = _OFF_DEG_BY_MM[d_mm.astype(np.int64)]
+            else:
+                seg = (turns == r) & ok
+                self._offset_live[bins[seg]] = _OFF_DEG_BY_MM[d_mm[seg].astype(np.int64)]
 
     def _draw(self) -> np.random.Generator:
         """The noise and fault generator, once the range-noise draws owed are made."""
