@@ -50,13 +50,12 @@ def from_ns(t_ns: int) -> float:
 
 def tri(P: np.ndarray) -> tuple[float, ...]:
     """Upper triangle of a symmetric 3×3, row major: P00 P01 P02 P11 P12 P22."""
-    return tuple(float(v) for v in np.asarray(P)[_TRI])
+    return tuple(np.asarray(P, dtype=float)[_TRI].tolist())
 
 
 def untri(values) -> np.ndarray:
-    P = np.zeros((3, 3))
-    P[_TRI] = values
-    return P + np.triu(P, 1).T
+    a, b, c, d, e, f = values
+    return np.array([[a, b, c], [b, d, e], [c, e, f]], dtype=float)
 
 
 @dataclass(frozen=True, slots=True)
