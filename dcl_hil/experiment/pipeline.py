@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import multiprocessing
 import traceback
+from collections import Counter
 from collections.abc import Sequence
 
 from dcl_hil.experiment.evaluate import FLUSH_AFTER, Evaluation, TrialResult
@@ -81,7 +82,7 @@ class _Scoring:
             self._released_until = ticks[-1][0] - RELEASE_HORIZON
             self.evaluation.feed(self._ordered.release(ticks[-1][0]))
 
-    def finish(self) -> tuple[list, object, dict]:
+    def finish(self) -> tuple[list, Counter, dict]:
         self.evaluation.feed(self._ordered.release(float("inf")))
         runs = self.evaluation.finish(self._last_time + FLUSH_AFTER)
         events = sorted(self.perception.events, key=lambda e: e.t)
