@@ -164,7 +164,7 @@ class _Local:
         pass
 
 
-def can_fork() -> bool:
+def _can_fork() -> bool:
     return "fork" in multiprocessing.get_all_start_methods()
 
 
@@ -187,7 +187,7 @@ def run_trial(
     trial_seed = scenario.trial(trial).seed if seed is None else seed
     args = (scenario, trial, methods, link, trial_seed if link_seed is None else link_seed,
             ccl_late)  # fmt: skip
-    scoring = _Remote(args) if parallel and can_fork() else _Local(args)
+    scoring = _Remote(args) if parallel and _can_fork() else _Local(args)
     try:
         with Bench(scenario, trial=trial, seed=trial_seed) as bench:
             ticks: list[Tick] = []
