@@ -68,6 +68,9 @@ def check_scan(scan) -> None:
 @pytest.mark.parametrize("endpoint", ["pty", "rfc2217"])
 def test_our_driver_in_real_time(served, endpoint):
     dev, endpoints = served
+    levels = []
+    set_dtr = dev.set_dtr
+    dev.set_dtr = lambda level, t: (levels.append(level), set_dtr(level, t))
     with RPLidar(endpoints[endpoint]) as lidar:
         assert lidar.info().model == 0x28
         assert lidar.typical_mode().name == "Sensitivity"
@@ -82,9 +85,10 @@ def test_our_driver_in_real_time(served, endpoint):
     assert len(scans[-1].t) == pytest.approx(per_rev, rel=0.05)
     if endpoint == "rfc2217":
         deadline = time.monotonic() + 1.0
-        while dev.dtr is not True and time.monotonic() < deadline:
+        while levels[-2:] != [True, False] and time.monotonic() < deadline:
             time.sleep(0.01)
-        assert dev.dtr is True  # stop_motor asserted DTR through RFC 2217
+        # stop_motor asserted DTR through RFC 2217; the client's leaving released it
+        assert levels[-2:] == [True, False] and dev.dtr is False
 
 
 @pytest.mark.parametrize("endpoint", ["pty", "rfc2217"])

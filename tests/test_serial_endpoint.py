@@ -76,7 +76,11 @@ def test_rfc2217_carries_dtr_to_the_device(served):
         port.dtr = True
         port.write(b"x")
         assert port.read(1) == b"y"  # the round trip orders us after the DTR requests
-    assert device.dtr_log[-2:] == [False, True]
+        assert device.dtr_log[-2:] == [False, True]
+    deadline = time.monotonic() + 2.0
+    while len(device.dtr_log) < 4 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert device.dtr_log[-3:] == [False, True, False]  # released when the client went
 
 
 @pytest.mark.parametrize("kind", ["pty", "rfc2217"])

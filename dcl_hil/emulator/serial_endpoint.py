@@ -8,16 +8,23 @@ absolute times on the monotonic clock (never accumulated relative sleeps).
 
 Line settings follow the client, as on hardware:
 - RFC 2217 carries baud rate and DTR in-band; `serial.rfc2217.PortManager` applies them to a
-  device-side port object here, and DTR changes reach `device.set_dtr`.
+  device-side port object (`rfc2217_session.PortLines`), and DTR changes reach `device.set_dtr`.
 - A pty has no modem lines; its baud rate is read from the master with TCGETS2 (the only reliable
   way: the Slamtec SDK sets every rate through BOTHER).
 - A client at another baud rate than the device reads what a mismatched UART decodes
   (`transport.uart.resample`), and the device reads garbage from it likewise.
+- Host bytes reach the device at most at the client's line rate (a FIFO's burst at once), so a
+  client flooding requests is held back by flow control instead of queueing work without bound.
+
+Every client is a stranger: `rfc2217_session` keeps pyserial's Telnet handling from raising on
+malformed input or writing to a socket whose peer has gone, and bounds every per-client buffer.
+When an RFC 2217 client goes, DTR returns to a closed port's level, so the next client of either
+endpoint finds the device as a freshly opened port would. `SerialEndpoint.stats()` counts it all.
 """
 
 from __future__ import annotations
 
-import contextlib
+import collections
 import errno
 import fcntl
 import json
@@ -30,8 +37,7 @@ import time
 import tty
 from collections.abc import Callable
 
-from serial import rfc2217
-
+from dcl_hil.emulator.rfc2217_session import READ_CHUNK, LineBudget, Rfc2217Session
 from dcl_hil.transport.uart import resample
 from dcl_hil.transport.wire import TimedWire
 from firmware_mocks.device import SerialDevice
@@ -40,7 +46,21 @@ from firmware_mocks.device import SerialDevice
 #                   speed_t c_ispeed, c_ospeed; }  -- 44 bytes on Linux.
 _TERMIOS2 = struct.Struct("4I B 19s 2I")
 _TCGETS2 = (2 << 30) | (_TERMIOS2.size << 16) | (ord("T") << 8) | 0x2A
-_READ_CHUNK = 4096
+LINE_BACKLOG_S = 1.0  # device output queued on a line beyond this is lost (counted), not stored
+STAT_KEYS = (
+    "pty_clients",  # times a client opened the pty
+    "pty_unsent_bytes",  # device bytes the pty client did not read in time (overrun)
+    "rfc2217_clients",  # RFC 2217 sessions accepted (probes included)
+    "rfc2217_clients_lost",  # sessions ended by a socket error (reset, broken pipe)
+    "rfc2217_accept_errors",  # accept() failures other than "nobody waiting"
+    "rfc2217_unsent_bytes",  # device bytes dropped: the client stopped reading
+    "rfc2217_discarded_input",  # host bytes a client left unsent to the device when it went
+    "telnet_malformed",  # malformed subnegotiations, IAC SE without IAC SB, oversized ones
+    "telnet_ignored",  # Telnet commands and options RFC 2217 does not use
+    "settings_rejected",  # line settings outside what the adapter takes (baud rate)
+    "lines_released",  # times DTR was left asserted by a client that went
+    "line_overrun_bytes",  # device output beyond what the line carries (LINE_BACKLOG_S)
+)
 
 
 def pty_baudrate(master_fd: int) -> int | None:
@@ -53,50 +73,14 @@ def pty_baudrate(master_fd: int) -> int | None:
     return _TERMIOS2.unpack(bytes(buf))[-1] or None
 
 
-class _PortSettings:
-    """The device-side serial object `PortManager` reads and writes for an RFC 2217 client."""
-
-    def __init__(self, baudrate: int, on_dtr: Callable[[bool], None]) -> None:
-        self.baudrate = baudrate
-        self.bytesize, self.parity, self.stopbits = 8, "N", 1
-        self.xonxoff = self.rtscts = self.break_condition = False
-        self.rts = True
-        self.cts = self.dsr = self.ri = self.cd = False
-        self._dtr = True
-        self._on_dtr = on_dtr
-        self.input_flushes = 0
-
-    @property
-    def dtr(self) -> bool:
-        return self._dtr
-
-    @dtr.setter
-    def dtr(self, level: bool) -> None:
-        self._dtr = bool(level)
-        self._on_dtr(self._dtr)
-
-    def reset_input_buffer(self) -> None:
-        self.input_flushes += 1
-
-    def reset_output_buffer(self) -> None:
-        """Bytes already handed to the socket cannot be recalled; nothing else is buffered."""
-
-
-class _Rfc2217Client:
-    """One connected RFC 2217 client: its socket, its PortManager and its line settings."""
-
-    def __init__(self, sock: socket.socket, settings: _PortSettings) -> None:
-        self.sock = sock
-        self.settings = settings
-        self.manager = rfc2217.PortManager(settings, self)
-
-    def write(self, data: bytes) -> None:  # PortManager's connection interface
-        with contextlib.suppress(BlockingIOError, InterruptedError):
-            self.sock.sendall(data)
-
-
 class SerialEndpoint:
-    """One `SerialDevice` served on a pty and/or RFC 2217 at `host` (loopback by default)."""
+    """One `SerialDevice` served on a pty and/or RFC 2217 at `host` (loopback by default).
+
+    One RFC 2217 client holds the port at a time; others wait in the listen queue, as for a
+    serial port already open. Whatever a client does (probe and close at once, send Telnet
+    garbage, stop reading, vanish mid-scan) costs only its own session; what went wrong is
+    counted in `stats`.
+    """
 
     def __init__(
         self,
@@ -112,9 +96,11 @@ class SerialEndpoint:
         self._wire_rfc = TimedWire(device.baudrate)
         self.bytes_to_host = 0
         self.bytes_from_host = 0
+        self.counters: collections.Counter[str] = collections.Counter()
         self.endpoints: dict[str, str] = {}
         self._master: int | None = None
         self._pty_connected = False
+        self._pty_budget = LineBudget(0.0)
         if pty:
             master, slave = os.openpty()
             tty.setraw(slave)
@@ -123,17 +109,30 @@ class SerialEndpoint:
             os.set_blocking(master, False)
             self._master = master
         self._listener: socket.socket | None = None
-        self._client: _Rfc2217Client | None = None
+        self._client: Rfc2217Session | None = None
         if rfc2217_port is not None:
             listener = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET)
             listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            listener.bind((host, rfc2217_port))
-            listener.listen(1)
+            try:
+                listener.bind((host, rfc2217_port))
+            except BaseException:
+                listener.close()
+                self.close()
+                raise
+            listener.listen(8)
             listener.setblocking(False)
             self._listener = listener
             bound = listener.getsockname()[1]
             shown = f"[{host}]" if ":" in host else host
             self.endpoints["rfc2217"] = f"rfc2217://{shown}:{bound}"
+
+    def stats(self) -> dict[str, int]:
+        """Traffic and what went wrong, by kind (every counter, zeros included)."""
+        out = dict.fromkeys(STAT_KEYS, 0)
+        out.update(self.counters)
+        out["bytes_to_host"] = self.bytes_to_host
+        out["bytes_from_host"] = self.bytes_from_host
+        return out
 
     # -- the real-time service ------------------------------------------------------------
     def service(self, now: float) -> None:
@@ -143,6 +142,10 @@ class SerialEndpoint:
         self._service_rfc2217_input(now)
         chunks = self.device.transmit(now)
         self._deliver(chunks, now)
+        if self._client is not None:
+            self._client.flush()
+            if not self._client.alive:
+                self._drop_rfc2217_client()
 
     def _deliver(self, chunks: list[tuple[float, bytes]], now: float) -> None:
         for wire, connected, target in (
@@ -153,6 +156,9 @@ class SerialEndpoint:
                 wire.clear()  # a device talking to an unplugged cable: the bytes are lost
                 continue
             for t_ready, data in chunks:
+                if wire.line_free_at - t_ready > LINE_BACKLOG_S:
+                    self.counters["line_overrun_bytes"] += len(data)  # more than the line carries
+                    continue
                 wire.send(data, t_ready)
             due = wire.receive(now)
             if due:
@@ -168,8 +174,13 @@ class SerialEndpoint:
     def _service_pty_input(self, now: float) -> None:
         if self._master is None:
             return
+        baud = pty_baudrate(self._master) or self.device.baudrate
+        self._wire_pty.receiver_baudrate = baud
+        wanted = self._pty_budget.take(READ_CHUNK, baud, now)
+        if wanted == 0:
+            return  # the client's line is still busy with bytes already taken
         try:
-            data = os.read(self._master, _READ_CHUNK)
+            data = os.read(self._master, wanted)
         except BlockingIOError:
             data = b""
             self._set_pty_connected(True)
@@ -180,14 +191,14 @@ class SerialEndpoint:
             return
         else:
             self._set_pty_connected(True)
-        baud = pty_baudrate(self._master) or self.device.baudrate
-        self._wire_pty.receiver_baudrate = baud
+        self._pty_budget.refund(wanted - len(data))
         if data:
             self._from_host(data, baud, now)
 
     def _set_pty_connected(self, connected: bool) -> None:
         if connected and not self._pty_connected:
             self._wire_pty.clear()
+            self.counters["pty_clients"] += 1
         self._pty_connected = connected
 
     def _write_pty(self, data: bytes) -> None:
@@ -195,13 +206,16 @@ class SerialEndpoint:
             return
         self.bytes_to_host += len(data)
         try:
-            os.write(self._master, data)
+            written = os.write(self._master, data)
         except BlockingIOError:
-            pass  # the client stopped reading and the pty is full: bytes overrun, as on a UART
+            written = 0  # the client stopped reading and the pty is full
         except OSError as exc:
             if exc.errno != errno.EIO:
                 raise
             self._pty_connected = False
+            return
+        if written < len(data):
+            self.counters["pty_unsent_bytes"] += len(data) - written  # overrun, as on a UART
 
     # -- RFC 2217 ---------------------------------------------------------------------------
     def _service_rfc2217_input(self, now: float) -> None:
@@ -210,28 +224,21 @@ class SerialEndpoint:
         if self._client is None:
             try:
                 sock, _ = self._listener.accept()
-            except BlockingIOError:
+            except (BlockingIOError, InterruptedError):
                 return
-            sock.setblocking(False)
-            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            settings = _PortSettings(self.device.baudrate, self._on_rfc2217_dtr)
+            except OSError:
+                self.counters["rfc2217_accept_errors"] += 1  # e.g. out of descriptors
+                return
             self._wire_rfc.clear()
-            self._client = _Rfc2217Client(sock, settings)
+            self._client = Rfc2217Session(
+                sock, self.device.baudrate, self._on_rfc2217_dtr, self.counters, now
+            )
+            self.counters["rfc2217_clients"] += 1
         client = self._client
-        try:
-            raw = client.sock.recv(_READ_CHUNK)
-        except BlockingIOError:
-            raw = None
-        except OSError:
-            raw = b""
-        if raw == b"":
-            self._drop_rfc2217_client()
-            return
-        if raw:
-            data = b"".join(client.manager.filter(raw))  # applies baud/DTR requests first
-            if data:
-                self._from_host(data, client.settings.baudrate, now)
-        self._wire_rfc.receiver_baudrate = client.settings.baudrate
+        data = client.receive(now)
+        if data:
+            self._from_host(data, client.lines.baudrate, now)
+        self._wire_rfc.receiver_baudrate = client.lines.baudrate
 
     def _on_rfc2217_dtr(self, level: bool) -> None:
         self.device.set_dtr(level, self._now)
@@ -240,18 +247,14 @@ class SerialEndpoint:
         if self._client is None:
             return
         self.bytes_to_host += len(data)
-        escaped = b"".join(self._client.manager.escape(data))
-        try:
-            self._client.sock.sendall(escaped)
-        except (BlockingIOError, InterruptedError):
-            pass  # socket buffer full: the client is not reading; drop like an overrun UART
-        except OSError:
-            self._drop_rfc2217_client()
+        self._client.send_data(data)
 
     def _drop_rfc2217_client(self) -> None:
+        """The client has gone: the device sees the lines of a port nobody holds."""
         if self._client is not None:
-            self._client.sock.close()
-            self._client = None
+            client, self._client = self._client, None
+            client.close()
+            self._wire_rfc.clear()
 
     def close(self) -> None:
         self._drop_rfc2217_client()
