@@ -8,7 +8,8 @@ answered `\\r` (OK) or `\\a` (error): `C` close, `O` open, `L` listen-only, `S0`
 for the FD data rate. Host frames `t`/`T`/`r`/`R` are acknowledged `z`/`Z` and returned by
 `service()` for the emulated bus; frames from the bus (`deliver`) go out as
 `t<id:3><dlc><data>\\r` / `T<id:8>…` while the channel is open. Anything else is an error (`\\a`)
-and counted. A client at another bitrate than the emulated bus sees no frames, as on a real bus.
+and counted; a line longer than any command (`MAX_LINE`) is not buffered, only counted. A client
+at another bitrate than the emulated bus sees no frames, as on a real bus.
 
 No threads: the caller runs `service(now)` from a real-time loop.
 """
@@ -33,6 +34,7 @@ BITRATES = {
     "S8": 1_000_000,
 }
 OK, ERROR = b"\r", b"\a"
+MAX_LINE = 64  # characters; the longest SLCAN command (`T` + 8 id + dlc + 16 data) has 26
 
 
 def frame_line(msg: can.Message) -> bytes:
@@ -79,7 +81,9 @@ class SlcanAdapter:
         self.is_open = False
         self.listen_only = False
         self._line = bytearray()
+        self._overlong = False
         self.errors = 0
+        self.overlong_lines = 0
         self.delivered = 0
         self.undelivered = 0
 
@@ -100,9 +104,17 @@ class SlcanAdapter:
         reply = bytearray()
         for byte in data:
             if byte != OK[0]:
-                self._line.append(byte)
+                if len(self._line) < MAX_LINE:
+                    self._line.append(byte)
+                else:
+                    self._overlong = True
                 continue
-            answer, frame = self._command(self._line.decode("ascii", "replace"))
+            if self._overlong:
+                self._overlong = False
+                self.overlong_lines += 1
+                answer, frame = self._error()
+            else:
+                answer, frame = self._command(self._line.decode("ascii", "replace"))
             self._line.clear()
             reply += answer
             if frame is not None:
@@ -119,6 +131,15 @@ class SlcanAdapter:
             return False
         self.delivered += 1
         return self._write(frame_line(msg))
+
+    def stats(self) -> dict[str, int]:
+        """Frames delivered or not, and what the client sent wrong."""
+        return {
+            "delivered": self.delivered,
+            "undelivered": self.undelivered,
+            "errors": self.errors,
+            "overlong_lines": self.overlong_lines,
+        }
 
     def close(self) -> None:
         if self._master is not None:
@@ -185,3 +206,4 @@ class SlcanAdapter:
         """EIO: no client holds the slave open; the next client starts a closed channel."""
         self.is_open = False
         self._line.clear()
+        self._overlong = False

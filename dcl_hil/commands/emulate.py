@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from dcl_hil.errors import ConfigError
+from dcl_hil.commands._serving import check_duration, print_stats
 from dcl_hil.scenario import DEFAULT_SCENARIO, load_scenario
 
 
@@ -32,17 +32,18 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.duration is not None and args.duration <= 0:
-        raise ConfigError("--duration", f"{args.duration!r} must be > 0 s")
+    check_duration(args.duration)
     scenario = load_scenario(args.scenario)
     scenario.trial(args.trial)  # a bad index is a one-line ConfigError before any port opens
     from dcl_hil.emulator.realtime import emulate  # pybullet loads only once the input is valid
 
-    emulate(
+    bench = emulate(
         scenario,
         trial=args.trial,
         seed=args.seed,
         duration=args.duration,
         ports_file=args.ports_file,
+        stop_on_sigterm=True,
     )
+    print_stats(bench.stats())
     return 0

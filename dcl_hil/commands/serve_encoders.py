@@ -9,8 +9,16 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 
-from dcl_hil.emulator.serial_endpoint import RealtimeLoop, SerialEndpoint, write_ports_file
+from dcl_hil.commands._serving import (
+    check_duration,
+    check_tcp_port,
+    open_endpoint,
+    print_stats,
+    stop_on_sigterm,
+)
+from dcl_hil.emulator.serial_endpoint import RealtimeLoop, write_ports_file
 from dcl_hil.errors import ConfigError
 from firmware_mocks.analytic_sources import AnalyticWheels
 from firmware_mocks.can_encoder_node import CanEncoderNode
@@ -36,7 +44,7 @@ def parse_speed(text: str) -> tuple[float, float]:
         left, right = (float(x) for x in text.split(","))
     except ValueError:
         raise ConfigError("--speed", f"expected L,R in m/s (e.g. 0.2,0.3), got {text!r}") from None
-    if max(abs(left), abs(right)) > 2.0:
+    if not (math.isfinite(left) and math.isfinite(right)) or max(abs(left), abs(right)) > 2.0:
         raise ConfigError("--speed", f"rim speeds beyond 2 m/s are not an EMG49, got {text!r}")
     return left, right
 
@@ -51,17 +59,24 @@ def serve(
     baudrate: int = 38400,
     rfc2217_port: int = 0,
     period: float = 0.0005,
+    on_sigterm: bool = False,
 ) -> dict[str, dict[str, str]]:
     """Serve until `duration` (or Ctrl-C); return the endpoint map that was published."""
+    check_duration(duration)
+    check_tcp_port(rfc2217_port)
+    if not period > 0:
+        raise ConfigError("--period", f"must be > 0 s, got {period!r}")
     wheels = AnalyticWheels.from_rim_speeds(*speed)
     loop = RealtimeLoop(period)
     endpoints: dict[str, dict[str, str]] = {}
     closers = []
+    stats = {}
     if md49:
         board = MD49Board(wheels, baudrate=baudrate)
-        endpoint = SerialEndpoint(board, pty=True, rfc2217_port=rfc2217_port)
+        endpoint = open_endpoint(board, rfc2217_port)
         closers.append(endpoint.close)
         endpoints["md49"] = dict(endpoint.endpoints)
+        stats["md49"] = endpoint.stats
 
         def serve_md49(now: float) -> None:
             endpoint.service(now)
@@ -74,6 +89,7 @@ def serve(
         adapter = SlcanAdapter()
         closers.append(adapter.close)
         endpoints["can"] = {"slcan": adapter.path}
+        stats["can"] = adapter.stats
 
         def serve_can(now: float) -> None:
             adapter.service(now)  # host frames have no listener on this bus
@@ -85,10 +101,13 @@ def serve(
         if ports_file:
             write_ports_file(ports_file, endpoints)
         print(json.dumps(endpoints), flush=True)
+        if on_sigterm:
+            stop_on_sigterm(loop)
         loop.run(duration)
     finally:
         for close in closers:
             close()
+    print_stats({name: counters() for name, counters in stats.items()})
     return endpoints
 
 
@@ -103,5 +122,6 @@ def run(args: argparse.Namespace) -> int:
         baudrate=args.baud,
         rfc2217_port=args.rfc2217_port,
         period=args.period,
+        on_sigterm=True,
     )
     return 0

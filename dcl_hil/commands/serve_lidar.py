@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 
-from dcl_hil.emulator.serial_endpoint import RealtimeLoop, SerialEndpoint, write_ports_file
+from dcl_hil.commands._serving import check_duration, open_endpoint, print_stats, stop_on_sigterm
+from dcl_hil.emulator.serial_endpoint import RealtimeLoop, write_ports_file
 from dcl_hil.errors import ConfigError
 from firmware_mocks.analytic_sources import RectangularRoom
 from firmware_mocks.rplidar_a2 import A2M8, A2M8_LEGACY, RplidarA2
@@ -51,16 +51,16 @@ def parse_pose(text: str | None, room: tuple[float, float]) -> tuple[float, floa
 def _serve(args: argparse.Namespace) -> int:
     room = parse_room(args.room)
     pose = parse_pose(args.pose, room)
-    if args.duration is not None and args.duration <= 0:
-        raise ConfigError("--duration", f"must be > 0 s, got {args.duration!r}")
+    check_duration(args.duration)
     device = RplidarA2(RectangularRoom(*room, pose), profile=PROFILES[args.profile], seed=args.seed)
     loop = RealtimeLoop(period=0.001)
-    with SerialEndpoint(device, rfc2217_port=args.rfc2217_port) as endpoint:
+    with open_endpoint(device, args.rfc2217_port) as endpoint:
         mapping = {"lidar": endpoint.endpoints}
         if args.ports_file:
             write_ports_file(args.ports_file, mapping)
         print(json.dumps(mapping), flush=True)
         loop.add(endpoint.service)
-        signal.signal(signal.SIGTERM, lambda *_: loop.stop())
+        stop_on_sigterm(loop)
         loop.run(args.duration)
+    print_stats({"lidar": endpoint.stats()})
     return 0

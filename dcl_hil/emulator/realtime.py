@@ -11,6 +11,7 @@ written as JSON: `{"robot1": {"lidar": {"pty": ..., "rfc2217": ...}, "md49": {..
 
 from __future__ import annotations
 
+import signal
 import sys
 from collections.abc import Callable
 from typing import TextIO
@@ -82,6 +83,13 @@ class RealtimeBench:
             parts.append(f"{name} ({x:5.2f},{y:5.2f},{th:+5.2f}) {who} {sent}")
         return " | ".join(parts)
 
+    def stats(self) -> dict[str, dict[str, dict[str, int]]]:
+        """`{robot: {device: counters}}`: traffic and what clients did wrong (see `ports`)."""
+        out = {r: {d: ep.stats() for d, ep in e.items()} for r, e in self.endpoints.items()}
+        for name, (_, adapter) in self.slcan.items():
+            out[name]["can"] = adapter.stats()
+        return out
+
     def close(self) -> None:
         for _, adapter in self.slcan.values():
             adapter.close()
@@ -101,8 +109,10 @@ def emulate(
     devices: DeviceFactory = mock_devices,
     out: TextIO = sys.stderr,
     on_ready: Callable[[RealtimeBench], None] | None = None,
+    stop_on_sigterm: bool = False,
 ) -> RealtimeBench:
-    """Serve the scenario's devices in real time until `duration` (None: until Ctrl-C)."""
+    """Serve the scenario's devices in real time until `duration` (None: until Ctrl-C or, with
+    `stop_on_sigterm` (main thread only), SIGTERM); the returned bench keeps its `stats()`."""
     bench = RealtimeBench(scenario, trial, seed, devices=devices)
     try:
         ports = bench.ports()
@@ -126,6 +136,8 @@ def emulate(
                 out.flush()
 
         loop.add(status)
+        if stop_on_sigterm:
+            signal.signal(signal.SIGTERM, lambda *_: loop.stop())
         loop.run(duration)
         print(("\r" if tty else "") + bench.status(), file=out)
     finally:

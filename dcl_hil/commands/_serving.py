@@ -1,0 +1,47 @@
+"""What every serving command shares: its options checked before any port opens, its endpoints
+opened with a one-line error, and the counters printed when it stops."""
+
+from __future__ import annotations
+
+import json
+import signal
+import sys
+from typing import TextIO
+
+from dcl_hil.emulator.serial_endpoint import RealtimeLoop, SerialEndpoint
+from dcl_hil.errors import ConfigError
+from firmware_mocks.device import SerialDevice
+
+
+def check_duration(duration: float | None) -> None:
+    """`--duration` is a number of seconds > 0 (inf: forever), or absent (serve until stopped)."""
+    if duration is not None and not duration > 0:  # NaN too
+        raise ConfigError("--duration", f"must be > 0 s, got {duration!r}")
+
+
+def check_tcp_port(port: int | None, field: str = "--rfc2217-port") -> None:
+    if port is not None and not 0 <= port <= 65535:
+        raise ConfigError(field, f"must be a TCP port 0..65535 (0: any free), got {port!r}")
+
+
+def open_endpoint(
+    device: SerialDevice, rfc2217_port: int | None, field: str = "--rfc2217-port"
+) -> SerialEndpoint:
+    """A `SerialEndpoint` on 127.0.0.1; a port in use or forbidden is a `ConfigError`."""
+    check_tcp_port(rfc2217_port, field)
+    try:
+        return SerialEndpoint(device, rfc2217_port=rfc2217_port)
+    except OSError as exc:
+        raise ConfigError(
+            field, f"cannot listen on 127.0.0.1:{rfc2217_port}: {exc.strerror or exc}"
+        ) from None
+
+
+def stop_on_sigterm(loop: RealtimeLoop) -> None:
+    """SIGTERM ends the loop like Ctrl-C, so the endpoints close and the counters are printed."""
+    signal.signal(signal.SIGTERM, lambda *_: loop.stop())
+
+
+def print_stats(stats: dict, out: TextIO = sys.stderr) -> None:
+    """The counters as one JSON line `{"stats": …}` (what clients did wrong, what was dropped)."""
+    print(json.dumps({"stats": stats}, sort_keys=True), file=out, flush=True)
