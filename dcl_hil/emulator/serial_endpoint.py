@@ -46,6 +46,7 @@ from firmware_mocks.device import SerialDevice
 #                   speed_t c_ispeed, c_ospeed; }  -- 44 bytes on Linux.
 _TERMIOS2 = struct.Struct("4I B 19s 2I")
 _TCGETS2 = (2 << 30) | (_TERMIOS2.size << 16) | (ord("T") << 8) | 0x2A
+LISTEN_BACKLOG = 64  # clients waiting for a busy port (beyond it, their SYNs are retried)
 LINE_BACKLOG_S = 1.0  # device output queued on a line beyond this is lost (counted), not stored
 STAT_KEYS = (
     "pty_clients",  # times a client opened the pty
@@ -119,7 +120,7 @@ class SerialEndpoint:
                 listener.close()
                 self.close()
                 raise
-            listener.listen(8)
+            listener.listen(LISTEN_BACKLOG)
             listener.setblocking(False)
             self._listener = listener
             bound = listener.getsockname()[1]
