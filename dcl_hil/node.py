@@ -6,7 +6,9 @@ through an `MD49` board or a `CanWheelEncoder`), turns their bytes into timestam
 motors through the MD49 as a robot's controller would, following a velocity profile. It never
 reads the wall clock itself: `step(t)` is called with the host time, by the lockstep bench or
 by the real-time loop of `dcl-hil node`. Only the URLs (or port objects) differ between the
-bench and a robot.
+bench and a robot. A velocity command that gives a non-finite wheel speed (NaN, ±inf) stops both
+motors and is counted (`counts["bad_commands"]`): skipping it would leave the board at its last
+speed until its 2 s serial timeout.
 
 `Observer` turns detections into estimator events. Detections are classified against the known
 static landmarks first (Mahalanobis gate on the predicted landmark position from the node's own
@@ -28,6 +30,7 @@ import numpy as np
 from dcl_hil.drivers.encoder import md49_protocol
 from dcl_hil.drivers.encoder.can import CanWheelEncoder
 from dcl_hil.drivers.encoder.emg49 import Emg49Geometry, Odometer
+from dcl_hil.drivers.encoder.errors import EncoderUsageError
 from dcl_hil.drivers.encoder.md49 import MD49
 from dcl_hil.drivers.rplidar.driver import RPLidar
 from dcl_hil.estimator.events import LandmarkObservation, OdometryInput, RobotObservation
@@ -129,7 +132,12 @@ class RobotNode:
         half = 0.5 * w * self.geometry.track_width
         radius = 0.5 * self.geometry.wheel_diameter
         left, right = (v - half) / radius, (v + half) / radius
-        self.md49.set_speeds(md49_protocol.speed_units(left), md49_protocol.speed_units(right))
+        try:
+            units = md49_protocol.speed_units(left), md49_protocol.speed_units(right)
+        except EncoderUsageError:  # NaN/inf: no speed at all; stopping is the safe reading
+            self.counts["bad_commands"] += 1
+            units = (0, 0)  # stop in mode 1, which `start` sets
+        self.md49.set_speeds(*units)
 
     def close(self) -> None:
         for device in (self.lidar, self.md49):

@@ -12,7 +12,8 @@ import struct
 
 import numpy as np
 
-from dcl_hil.emulator.autopilot import RAD_S_PER_UNIT, STOP_MODE0
+from dcl_hil.drivers.encoder.md49_protocol import RAD_S_PER_UNIT
+from dcl_hil.emulator.autopilot import STOP_MODE0
 from dcl_hil.emulator.devices import DeviceContext, RobotDevices
 
 

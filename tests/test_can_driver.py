@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import math
 
 import can
 import pytest
@@ -12,6 +13,8 @@ from hypothesis import strategies as st
 from dcl_hil.drivers.encoder import can_codec
 from dcl_hil.drivers.encoder.can import CanWheelEncoder
 from dcl_hil.drivers.encoder.emg49 import DISCONTINUITY, count_delta
+from dcl_hil.drivers.encoder.errors import EncoderTimeout
+from dcl_hil.errors import ConfigError
 from dcl_hil.transport import SimClock
 from firmware_mocks.analytic_sources import AnalyticWheels
 from firmware_mocks.can_encoder_node import CanEncoderNode
@@ -203,12 +206,70 @@ def test_random_frames_never_escape_and_every_frame_is_accounted(frames):
         for arb, data, error, extended in frames
         if arb == 0x121 and len(data) == 8 and not error and not extended
     )
+    assert driver.status_frames == statuses
     accounted = (
         driver.samples_out
         + driver.duplicates
-        + driver.rejected
+        + driver.rejected_total
         + driver.ignored
         + driver.error_frames
-        + statuses
+        + driver.status_frames
     )
     assert accounted == driver.frames == len(frames)
+
+
+def ticks(left, seq, t, latch_age=0.5e-3):
+    return can_codec.encode_ticks(left, left, seq, latch_age, timestamp=t)
+
+
+def test_a_nan_timestamp_is_rejected_and_the_next_jump_is_still_flagged():
+    driver = CanWheelEncoder(bus=None)  # type: ignore[arg-type]
+    assert driver.feed(ticks(0, 0, 1.0)) is not None
+    assert driver.feed(ticks(100, 1, math.nan)) is None  # counted, never a sample
+    assert driver.rejected == {"timestamp": 1}
+    jumped = driver.feed(ticks(5_000_000, 2, 1.0 + 2 / 6))
+    assert jumped is not None and math.isfinite(jumped.device_time)
+    assert jumped.flags & DISCONTINUITY and driver.discontinuities == 1
+    assert driver.feed(ticks(5_000_010, 3, math.inf)) is None
+    assert driver.rejected == {"timestamp": 2}
+
+
+def test_stamps_too_far_apart_to_subtract_re_baseline_instead_of_raising():
+    driver = CanWheelEncoder(bus=None)  # type: ignore[arg-type]
+    driver.feed(ticks(0, 0, -1.7e308))
+    far = driver.feed(ticks(10, 1, 1.7e308))
+    assert far is not None and far.flags & DISCONTINUITY
+
+
+def test_bad_driver_settings_name_the_field():
+    with pytest.raises(ConfigError, match="t_bus"):
+        CanWheelEncoder(bus=None, t_bus=math.nan)  # type: ignore[arg-type]
+
+
+class _NamelessBus(can.BusABC):
+    """A bus that sets no channel_info (python-can's slcan does not either)."""
+
+    def __init__(self, frames):
+        super().__init__(channel=None)
+        self._frames = list(frames)
+
+    def send(self, msg, timeout=None):
+        raise NotImplementedError
+
+    def _recv_internal(self, timeout):
+        return (self._frames.pop(0) if self._frames else None), False
+
+
+def test_the_timeout_says_what_was_expected_what_arrived_and_what_to_check():
+    other = can.Message(arbitration_id=0x7FF, data=bytes(8), is_extended_id=False)
+    status = can_codec.encode_status(1000, 0, 24.0, 0)
+    driver = CanWheelEncoder(_NamelessBus([other, other, status]), timeout=0.05)
+    with pytest.raises(EncoderTimeout) as info:
+        driver.read()
+    text = str(info.value)
+    assert "unknown" not in text and text.startswith("CAN _NamelessBus bus: expected a new")
+    assert "received 1 WHEEL_STATUS, 2 frames with other IDs." in text
+    assert "powered" in text and "bitrate" in text
+    with pytest.raises(EncoderTimeout, match="received no frame at all"):
+        driver.read(0.01)
+    driver.bus.shutdown()

@@ -11,7 +11,7 @@ from dcl_hil.drivers.encoder.emg49 import (
     Emg49Geometry,
     Odometer,
     count_delta,
-    integrate_arc,
+    odometry_step,
 )
 from dcl_hil.drivers.encoder.md49 import MD49
 from dcl_hil.errors import ConfigError
@@ -103,7 +103,7 @@ def test_spin_in_place_turns_without_moving():
 
 def test_small_turns_fall_back_to_the_midpoint_rule_continuously():
     th, ds, dth = 0.3, 0.1, 0.9e-6
-    x, y, _ = integrate_arc(0.0, 0.0, th, ds, dth)  # midpoint branch
+    x, y, _ = odometry_step(0.0, 0.0, th, ds, dth)  # midpoint branch
     r = ds / dth
     exact = (r * (math.sin(th + dth) - math.sin(th)), -r * (math.cos(th + dth) - math.cos(th)))
     assert x == pytest.approx(exact[0], abs=1e-10) and y == pytest.approx(exact[1], abs=1e-10)
@@ -111,7 +111,7 @@ def test_small_turns_fall_back_to_the_midpoint_rule_continuously():
 
 def test_midpoint_error_is_bounded_by_dtheta_squared_over_24():
     ds, dth = 0.1, 0.2
-    exact = integrate_arc(0.0, 0.0, 0.0, ds, dth)
+    exact = odometry_step(0.0, 0.0, 0.0, ds, dth)
     mid = (ds * math.cos(dth / 2), ds * math.sin(dth / 2))
     chord = math.hypot(*exact[:2])
     assert abs(math.hypot(*mid) - chord) / chord == pytest.approx(dth**2 / 24, rel=0.01)

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from dcl_hil.emulator.autopilot import RAD_S_PER_UNIT
+from dcl_hil.drivers.encoder.md49_protocol import RAD_S_PER_UNIT
 from dcl_hil.emulator.bench import Bench
 from dcl_hil.scenario import Scenario, load_scenario
 from tests.emulator_fakes import decode_fake_lidar, fake_devices

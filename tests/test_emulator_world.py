@@ -8,7 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from dcl_hil.emulator.autopilot import RAD_S_PER_UNIT, set_speed_frames, speed_byte
+from dcl_hil.drivers.encoder.md49_protocol import RAD_S_PER_UNIT
+from dcl_hil.emulator.autopilot import mode0_speed_byte, set_speed_frames
 from dcl_hil.emulator.bench import Bench
 from dcl_hil.emulator.geometry import POST_SIDES
 from dcl_hil.scenario import Scenario, load_scenario
@@ -186,9 +187,10 @@ def test_ground_truth_rates() -> None:
 
 
 def test_speed_bytes() -> None:
-    assert speed_byte(0.0) == 128
-    assert speed_byte(10 * RAD_S_PER_UNIT) == 138 and speed_byte(-10 * RAD_S_PER_UNIT) == 118
-    assert speed_byte(1e3) == 255 and speed_byte(-1e3) == 0
+    assert mode0_speed_byte(0.0) == 128
+    assert mode0_speed_byte(10 * RAD_S_PER_UNIT) == 138
+    assert mode0_speed_byte(-10 * RAD_S_PER_UNIT) == 118
+    assert mode0_speed_byte(1e3) == 255 and mode0_speed_byte(-1e3) == 0
     assert set_speed_frames(0, 0) == bytes.fromhex("003180003280")
 
 

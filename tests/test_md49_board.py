@@ -170,7 +170,7 @@ def test_unknown_commands_do_not_refresh_the_timeout():
     board.receive(b"\x00\x31\xff", 0.0)
     board.receive(b"\x00\x7f", 1.5)
     assert board.wheel_speed_targets(2.01) == (0.0, 0.0)
-    assert board.parser.unknown == 1
+    assert board.parser.rejected == {"unknown_command": 2}
 
 
 def test_undervoltage_and_latched_faults_set_error_bits_and_stop_outputs():

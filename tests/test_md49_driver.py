@@ -208,3 +208,33 @@ def test_random_replies_never_escape_the_driver_loop_and_every_byte_is_accounted
     clock.advance(0.1)
     md49.reader.discard(port.in_waiting)
     assert decoded + md49.reader.rejected_bytes == board.sent
+
+
+def test_a_nan_velocity_command_stops_the_motors_and_is_counted():
+    from dcl_hil.drivers.encoder.emg49 import Emg49Geometry
+    from dcl_hil.node import RobotNode
+
+    board = MD49Board(StaticWheels())
+    clock, _port, md49 = driver_for(board)
+    wanted = iter([(0.3, 0.0), (math.nan, 0.0), (0.2, math.inf)])
+    node = RobotNode(1, Emg49Geometry(track_width=0.34), md49=md49, command=lambda t: next(wanted))
+    node.start(clock.now)
+    speeds = []
+    for _ in range(3):
+        node.step(clock.now)
+        clock.advance(node.command_period)
+        speeds.append((board.speed1, board.speed2))
+    assert speeds[0] == (48, 48)  # 0.3 m/s on a 62.5 mm radius: 4.8 rad/s, 0.1006 rad/s a unit
+    assert speeds[1:] == [(0, 0), (0, 0)]  # stop in mode 1, not the last speed kept
+    assert node.counts["bad_commands"] == 2
+
+
+@pytest.mark.parametrize(
+    ("flag", "value"), [("--samples", "0"), ("--samples", "-2"), ("--rate", "nan")]
+)
+def test_encoders_read_refuses_values_that_would_print_nothing(flag, value, capsys):
+    from dcl_hil.cli import main
+
+    assert main(["encoders", "read", "--md49", "loop://", flag, value]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"dcl-hil: error: {flag}: must be") and "\n" not in err

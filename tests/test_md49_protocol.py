@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import math
 import struct
 
 import pytest
@@ -10,6 +11,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from dcl_hil.drivers.encoder import md49_protocol as p
+from dcl_hil.drivers.encoder.errors import EncoderUsageError
 from dcl_hil.drivers.encoder.md49_protocol import Command as C
 
 
@@ -90,15 +92,15 @@ def test_parser_takes_0x00_as_data_inside_a_frame():
         (C.SET_SPEED_2_TURN, 0),
         (C.GET_ENCODERS, None),
     ]
-    assert parser.dropped == 0
+    assert (parser.rejected_bytes, parser.bytes_decoded) == (0, 8)
 
 
 def test_parser_tolerates_repeated_sync_and_counts_junk_and_unknown_commands():
     parser = p.CommandParser()
     events = parser.feed(b"\x55\xaa\x00\x00\x00\x26\x00\x7f\x00\x2d")
     assert [e.command for e in events] == [C.GET_VOLTS, C.GET_ERROR]
-    assert parser.dropped == 2
-    assert parser.unknown == 1
+    assert parser.rejected == {"hunt": 2, "repeated_sync": 2, "unknown_command": 2}
+    assert parser.bytes_decoded == 4
 
 
 @given(st.binary(max_size=80), st.lists(st.integers(0, 80), max_size=10))
@@ -146,3 +148,54 @@ def test_random_bytes_into_the_host_reader_are_decoded_or_counted(chunks):
             decoded += 8
     reader.abandon()
     assert decoded + reader.rejected_bytes == total
+
+
+def test_a_sync_before_an_unknown_command_and_repeated_syncs_are_counted():
+    parser = p.CommandParser()
+    events = parser.feed(bytes.fromhex("00AD00000025"))  # 3 of these 6 bytes went uncounted
+    assert [e.command for e in events] == [C.GET_ENCODERS]
+    assert parser.rejected == {"unknown_command": 2, "repeated_sync": 2}
+    assert (parser.bytes_fed, parser.bytes_decoded, parser.buffered) == (6, 2, 0)
+    parser.feed(b"\x00\x31")  # an open frame is buffered, not lost
+    assert parser.buffered == 2 and parser.bytes_fed == 8
+    assert parser.bytes_fed == parser.bytes_decoded + parser.buffered + parser.rejected_bytes
+
+
+@pytest.mark.parametrize("speed", [math.nan, math.inf, -math.inf])
+def test_a_non_finite_wheel_speed_is_a_typed_error_naming_the_value(speed):
+    with pytest.raises(EncoderUsageError, match="not a number"):
+        p.speed_units(speed)
+
+
+def test_huge_finite_wheel_speeds_saturate_instead_of_overflowing():
+    assert (p.speed_units(1e308), p.speed_units(-1e308)) == (127, -128)
+    assert [p.speed_units(k * p.RAD_S_PER_UNIT) for k in (-200, -128, -3, 0, 3, 127, 200)] == [
+        -128, -128, -3, 0, 3, 127, 127,
+    ]  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("call", "args"),
+    [
+        (p.encode, (C.SET_SPEED_1, 3.5)),
+        (p.encode, (0x7F,)),
+        (p.speed_byte, (2.5, 1)),
+        (p.speed_byte, (math.nan, 0)),
+        (p.decode_reply, (C.SET_MODE, b"\x00")),
+    ],
+)
+def test_values_the_protocol_cannot_carry_raise_the_typed_error(call, args):
+    with pytest.raises(EncoderUsageError):
+        call(*args)
+
+
+def test_the_reply_buffer_never_holds_more_than_the_pending_reply():
+    reader = p.ReplyReader()
+    reader.request(C.GET_VOLTS, 0.0)
+    reader.receive_data(b"\x18" + bytes(100_000), 0.01)
+    assert reader.buffered == 1
+    assert reader.rejected == {"excess": 100_000}
+    assert reader.next_reply().value == 0x18  # type: ignore[union-attr]
+    reader.discard(extra=5)  # flushed from the port unread: received, so fed, and rejected
+    assert reader.rejected["flushed"] == 5
+    assert reader.bytes_fed == reader.bytes_decoded + reader.buffered + reader.rejected_bytes

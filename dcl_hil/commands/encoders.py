@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 
 from dcl_hil.drivers.encoder.emg49 import Emg49Geometry
 from dcl_hil.drivers.encoder.reader import open_samples, with_odometry
+from dcl_hil.errors import ConfigError
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -26,7 +28,22 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     read.set_defaults(func=run_read)
 
 
+def _check(args: argparse.Namespace) -> None:
+    """Refuse values that would print nothing or run wrongly, before any port is opened."""
+    if args.samples is not None and args.samples < 1:
+        raise ConfigError(
+            "--samples", f"must be at least 1 (omit it to read forever), got {args.samples}"
+        )
+    for flag, value in (("--rate", args.rate), ("--track-width", args.track_width)):
+        if not (math.isfinite(value) and value > 0):
+            raise ConfigError(flag, f"must be a finite number > 0, got {value!r}")
+    for flag, value in (("--cpr", args.cpr), ("--bitrate", args.bitrate)):
+        if value < 1:
+            raise ConfigError(flag, f"must be a positive integer, got {value}")
+
+
 def run_read(args: argparse.Namespace) -> int:
+    _check(args)
     geometry = Emg49Geometry(track_width=args.track_width, counts_per_rev=args.cpr)
     with open_samples(
         md49=args.md49,

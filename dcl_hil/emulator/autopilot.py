@@ -22,22 +22,18 @@ from dcl_hil.emulator.devices import MotorBoard
 
 SET_SPEED = (md49.Command.SET_SPEED_1, md49.Command.SET_SPEED_2_TURN)
 STOP_MODE0 = md49.stop_byte(0)
-FULL_UNITS = 127
-FULL_SPEED_RPM = 122.0  # EMG49 rated speed = the MD49 regulator's target at full command
-RAD_S_PER_UNIT = FULL_SPEED_RPM * 2.0 * math.pi / 60.0 / FULL_UNITS
 PERIOD = 0.05  # s between autopilot commands
 
 
-def speed_byte(wheel_rad_s: float) -> int:
-    """Mode-0 speed byte commanding an output-shaft speed (rounded, saturated at full speed)."""
-    units = max(-128, min(FULL_UNITS, round(wheel_rad_s / RAD_S_PER_UNIT)))
-    return md49.speed_byte(STOP_MODE0 + units, 0)
+def mode0_speed_byte(wheel_rad_s: float) -> int:
+    """Mode-0 speed byte commanding an output-shaft speed (the host's `speed_units` scale)."""
+    return md49.speed_byte(STOP_MODE0 + md49.speed_units(wheel_rad_s), 0)
 
 
 def set_speed_frames(left_rad_s: float, right_rad_s: float) -> bytes:
     """SET SPEED 1 (left motor) and SET SPEED 2 (right motor) frames, mode 0."""
-    return md49.encode(SET_SPEED[0], speed_byte(left_rad_s)) + md49.encode(
-        SET_SPEED[1], speed_byte(right_rad_s)
+    return md49.encode(SET_SPEED[0], mode0_speed_byte(left_rad_s)) + md49.encode(
+        SET_SPEED[1], mode0_speed_byte(right_rad_s)
     )
 
 

@@ -15,20 +15,27 @@ WHEEL_TICKS. `poll()` drains what the bus has now without blocking (lockstep); `
 - Time: `stamp` is the frame's receive timestamp (whatever clock the bus stamps with: `time.time()`
   for slcan/virtual/socketcan, simulated time for `firmware_mocks.sim_can_bus`); `device_time`
   = stamp − latch_age − `t_bus` (one 8-byte frame at 500 kbit/s ≈ 0.25 ms).
-- Error frames are counted (`error_frames`, `bus_off` for class 0x040); malformed frames with our
-  IDs are counted in `rejected`; other IDs are someone else's traffic (`ignored`).
+- Every frame is accounted once: `frames == samples_out + duplicates + status_frames + ignored +
+  error_frames + rejected_total`. Error frames are counted (`error_frames`, `bus_off` for class
+  0x040); other IDs, extended and remote frames are someone else's traffic (`ignored`); frames with
+  our IDs that cannot be used are `rejected` by reason: `malformed` (payload not 8 bytes) and
+  `timestamp` (a WHEEL_TICKS whose receive time is NaN or ±inf: it would make `device_time`
+  non-finite and blind every later gap and jump check).
 """
 
 from __future__ import annotations
 
+import math
 import time
+from collections import Counter
 from collections.abc import Iterator
 
 import can
 
 from dcl_hil.drivers.encoder import can_codec
 from dcl_hil.drivers.encoder.emg49 import DISCONTINUITY, count_delta
-from dcl_hil.drivers.encoder.errors import EncoderDisconnected, EncoderTimeout
+from dcl_hil.drivers.encoder.errors import EncoderDisconnected, EncoderTimeout, MalformedFrame
+from dcl_hil.errors import ConfigError
 from dcl_hil.samples import WheelTicks
 
 CAN_ERR_BUSOFF = 0x040
@@ -47,8 +54,16 @@ class CanWheelEncoder:
         margin: float = 2.0,
         t_bus: float = 0.25e-3,
         timeout: float = 1.0,
+        name: str | None = None,
     ) -> None:
+        for field, value in (("max_count_rate", max_count_rate), ("margin", margin)):
+            if not (math.isfinite(value) and value > 0):
+                raise ConfigError(field, f"must be a finite number > 0, got {value!r}")
+        for field, value in (("t_bus", t_bus), ("timeout", timeout)):
+            if not (math.isfinite(value) and value >= 0):
+                raise ConfigError(field, f"must be a finite number of seconds >= 0, got {value!r}")
         self.bus = bus
+        self.name = name or _bus_name(bus)
         self.max_count_rate = max_count_rate
         self.margin = margin
         self.t_bus = t_bus
@@ -62,7 +77,8 @@ class CanWheelEncoder:
         self.lost = 0
         self.duplicates = 0
         self.discontinuities = 0
-        self.rejected = 0
+        self.status_frames = 0
+        self.rejected: Counter[str] = Counter()
         self.ignored = 0
         self.error_frames = 0
         self.bus_off = 0
@@ -81,16 +97,24 @@ class CanWheelEncoder:
             return None
         try:
             frame = can_codec.decode(msg.arbitration_id, msg.data)
-        except (ValueError, KeyError):  # wrong length or undecodable payload
-            self.rejected += 1
+        except MalformedFrame:
+            self.rejected["malformed"] += 1
             return None
         if frame is None:
             self.ignored += 1
             return None
         if isinstance(frame, can_codec.StatusFrame):
+            self.status_frames += 1
             self._on_status(frame)
             return None
+        if not math.isfinite(msg.timestamp):
+            self.rejected["timestamp"] += 1
+            return None
         return self._on_ticks(frame, msg.timestamp)
+
+    @property
+    def rejected_total(self) -> int:
+        return sum(self.rejected.values())
 
     def _on_status(self, status: can_codec.StatusFrame) -> None:
         last = self.status
@@ -111,19 +135,20 @@ class CanWheelEncoder:
         flags = self.status.flags & 0x0F if self.status is not None else 0
         last = self._last
         if last is not None and not self._rebaseline:
-            gap = (frame.seq - last.seq) % 256  # type: ignore[operator]
             dt = latch - last.device_time  # type: ignore[operator]
-            if dt > SEQ_ALIAS_TIME:
-                gap = max(gap, round(dt / TICKS_PERIOD))
+            gap = self._gap(frame.seq - last.seq, dt)  # type: ignore[operator]
             if gap == 0:
                 self.duplicates += 1
                 return None
-            self.lost += gap - 1
-            allowed = self.margin * self.max_count_rate * max(dt, gap * TICKS_PERIOD)
-            dl = count_delta(frame.left, last.left, 24)
-            dr = count_delta(frame.right, last.right, 24)
-            if max(abs(dl), abs(dr)) > allowed:
+            if gap is None:  # stamps so far apart that their distance overflows
                 self._rebaseline = True
+            else:
+                self.lost += gap - 1
+                allowed = self.margin * self.max_count_rate * max(dt, gap * TICKS_PERIOD)
+                dl = count_delta(frame.left, last.left, 24)
+                dr = count_delta(frame.right, last.right, 24)
+                if max(abs(dl), abs(dr)) > allowed:
+                    self._rebaseline = True
         if self._rebaseline:
             flags |= DISCONTINUITY
             if last is not None:
@@ -144,13 +169,22 @@ class CanWheelEncoder:
         self.samples_out += 1
         return ticks
 
+    @staticmethod
+    def _gap(dseq: int, dt: float) -> int | None:
+        """Frames from the last sample to this one (0: a duplicate); None if `dt` overflowed."""
+        periods = dt / TICKS_PERIOD
+        if not math.isfinite(periods):
+            return None
+        gap = dseq % 256
+        return max(gap, round(periods)) if dt > SEQ_ALIAS_TIME else gap
+
     # -- I/O ----------------------------------------------------------------------------------
     def _recv(self, timeout: float | None) -> can.Message | None:
         try:
             return self.bus.recv(timeout)
         except can.CanError as exc:
             raise EncoderDisconnected(
-                f"CAN bus {self.bus.channel_info}: {exc}; check the interface is up, the bitrate "
+                f"CAN {self.name}: {exc}; check the interface is up, the bitrate "
                 f"(500 kbit/s assumed), termination and the adapter cable"
             ) from exc
 
@@ -166,15 +200,33 @@ class CanWheelEncoder:
     def read(self, timeout: float | None = None) -> WheelTicks:
         """The next sample, waiting up to `timeout` (default: the driver's) wall-clock seconds."""
         limit = self.timeout if timeout is None else timeout
+        before = self._tally()
         deadline = time.monotonic() + limit
         while (remaining := deadline - time.monotonic()) > 0:
             msg = self._recv(remaining)
             if msg is not None and (ticks := self.feed(msg)) is not None:
                 return ticks
+        arrived = self._tally() - before
+        seen = ", ".join(f"{n} {what}" for what, n in arrived.items()) or "no frame at all"
         raise EncoderTimeout(
-            f"CAN bus {self.bus.channel_info}: no WHEEL_TICKS (0x120) within {limit} s "
-            f"({self.error_frames} error frames, {self.bus_off} bus-off); check the node's power, "
-            f"the bitrate and the bus state (ip -details link show)"
+            f"CAN {self.name}: expected a new WHEEL_TICKS frame (ID 0x120, 8 bytes, 6 per second) "
+            f"within {limit} s; received {seen}. Check that the wheel-tick node is powered and "
+            f"on this bus, that the bitrate matches the node's (500 kbit/s), and the bus state "
+            f"(ip -details link show)"
+        )
+
+    def _tally(self) -> Counter[str]:
+        """Frames seen so far by what they were, for the timeout message."""
+        return Counter(
+            {
+                "duplicate WHEEL_TICKS": self.duplicates,
+                "WHEEL_STATUS": self.status_frames,
+                "frames with other IDs": self.ignored,
+                "error frames": self.error_frames - self.bus_off,
+                "bus-off error frames": self.bus_off,
+                "malformed WHEEL_TICKS/STATUS": self.rejected["malformed"],
+                "WHEEL_TICKS with a NaN/inf timestamp": self.rejected["timestamp"],
+            }
         )
 
     def samples(self, count: int | None = None) -> Iterator[WheelTicks]:
@@ -182,3 +234,9 @@ class CanWheelEncoder:
         while count is None or n < count:
             yield self.read()
             n += 1
+
+
+def _bus_name(bus: can.BusABC) -> str:
+    """How messages name `bus`: its channel_info when the interface sets one, else its class."""
+    info = getattr(bus, "channel_info", "unknown")
+    return repr(info) if info != "unknown" else f"{type(bus).__name__} bus"

@@ -15,6 +15,8 @@ from dataclasses import dataclass
 import can
 import cantools
 
+from dcl_hil.drivers.encoder.errors import MalformedFrame
+
 DBC_PATH = pathlib.Path(__file__).with_name("wheel_ticks.dbc")
 TICKS_ID = 0x120
 STATUS_ID = 0x121
@@ -98,11 +100,15 @@ def encode_status(
 
 
 def decode(arbitration_id: int, data: bytes) -> TicksFrame | StatusFrame | None:
-    """Decode one of our frames; None for other IDs. Raises ValueError for a malformed payload."""
+    """Decode one of our frames; None for other IDs. Raises MalformedFrame (a ValueError) for a
+    payload that is not 8 bytes (any 8 bytes decode: every signal takes all its raw values)."""
     if arbitration_id not in (TICKS_ID, STATUS_ID):
         return None
     if len(data) != 8:
-        raise ValueError(f"frame 0x{arbitration_id:03X} needs 8 data bytes, got {len(data)}")
+        raise MalformedFrame(
+            f"frame 0x{arbitration_id:03X} needs 8 data bytes, got {len(data)}: "
+            f"{bytes(data).hex(' ')!r}"
+        )
     s = database().get_message_by_frame_id(arbitration_id).decode(bytes(data))
     if arbitration_id == TICKS_ID:
         return TicksFrame(s["left_count"], s["right_count"], s["seq"], s["latch_age"] * 1e-3)

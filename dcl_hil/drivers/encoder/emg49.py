@@ -39,10 +39,15 @@ def count_delta(new: int, old: int, bits: int) -> int:
     return ((new - old + half) % (1 << bits)) - half
 
 
-def integrate_arc(
+def odometry_step(
     x: float, y: float, theta: float, ds: float, dtheta: float
 ) -> tuple[float, float, float]:
-    """Pose after moving `ds` along a constant-curvature arc turning by `dtheta`."""
+    """Pose after the wheels rolled `ds` along a constant-curvature arc turning by `dtheta`.
+
+    ROS 2's odometry rule (midpoint below |dθ| = 1e-6), on plain floats. Not the estimator's
+    `sync.integrate_arc`, which moves a pose array at (v, ω) for a signed time with its own
+    midpoint threshold: sharing one would change the bytes of either.
+    """
     if abs(dtheta) < EXACT_ARC_MIN_DTHETA:
         heading = theta + 0.5 * dtheta
         return x + ds * math.cos(heading), y + ds * math.sin(heading), theta + dtheta
@@ -52,6 +57,11 @@ def integrate_arc(
         y - r * (math.cos(theta + dtheta) - math.cos(theta)),
         theta + dtheta,
     )
+
+
+def _positive_length(value: object) -> bool:
+    number = isinstance(value, (int, float)) and not isinstance(value, bool)
+    return number and math.isfinite(value) and value > 0  # type: ignore[arg-type, operator]
 
 
 @dataclass(frozen=True, slots=True)
@@ -73,9 +83,10 @@ class Emg49Geometry:
     def __post_init__(self) -> None:
         for name in ("track_width", "wheel_diameter", "left_diameter", "right_diameter"):
             value = getattr(self, name)
-            if value is not None and not (isinstance(value, (int, float)) and value > 0):
+            if value is not None and not _positive_length(value):
                 raise ConfigError(name, f"must be a positive length in metres, got {value!r}")
-        if not isinstance(self.counts_per_rev, int) or self.counts_per_rev <= 0:
+        cpr = self.counts_per_rev
+        if not isinstance(cpr, int) or isinstance(cpr, bool) or cpr <= 0:
             raise ConfigError(
                 "counts_per_rev",
                 f"must be a positive integer (980 for the EMG49), got {self.counts_per_rev!r}",
@@ -145,7 +156,7 @@ class Odometer:
         cl, cr = self._per_count
         ds = 0.5 * (cr * dr + cl * dl)
         dtheta = (cr * dr - cl * dl) / self.geometry.track_width
-        self.x, self.y, self.theta = integrate_arc(self.x, self.y, self.theta, ds, dtheta)
+        self.x, self.y, self.theta = odometry_step(self.x, self.y, self.theta, ds, dtheta)
         self._last = ticks
         t = ticks.device_time if ticks.device_time is not None else ticks.stamp
         return Odometry(t=t, dt=dt, v=ds / dt, w=dtheta / dt, x=self.x, y=self.y, theta=self.theta)

@@ -2,6 +2,11 @@
 
 DeviceError (dcl_hil.errors)
 └── EncoderError            an encoder source misbehaves
+    ├── EncoderUsageError   the codec was asked for what the protocol cannot express (a speed
+    │                       outside the mode or not finite, a data byte on a data-less command);
+    │                       also a ValueError
+    ├── MalformedFrame      a CAN frame with one of our IDs whose payload does not fit the DBC;
+    │                       also a ValueError (the driver counts it, never raises it)
     ├── EncoderTimeout      no (complete) reply or frame in time: check power, port, baud/bitrate
     └── EncoderDisconnected the port or bus is gone and reopening failed
 """
@@ -13,6 +18,14 @@ from dcl_hil.errors import DeviceError
 
 class EncoderError(DeviceError):
     """An encoder source did not behave; the message says what to check."""
+
+
+class EncoderUsageError(EncoderError, ValueError):
+    """The caller asked the codec for a command or value the protocol cannot carry."""
+
+
+class MalformedFrame(EncoderError, ValueError):
+    """A frame with a WHEEL_TICKS / WHEEL_STATUS ID whose payload cannot be decoded."""
 
 
 class EncoderTimeout(EncoderError, TimeoutError):

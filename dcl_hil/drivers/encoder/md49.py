@@ -21,6 +21,7 @@ the command byte completes). Two ways to use it:
 from __future__ import annotations
 
 import contextlib
+import math
 import time
 from collections.abc import Callable, Iterator
 from typing import Any
@@ -29,7 +30,8 @@ import serial
 
 from dcl_hil.drivers.encoder import md49_protocol as p
 from dcl_hil.drivers.encoder.emg49 import DISCONTINUITY
-from dcl_hil.drivers.encoder.errors import EncoderDisconnected, EncoderTimeout
+from dcl_hil.drivers.encoder.errors import EncoderDisconnected, EncoderTimeout, EncoderUsageError
+from dcl_hil.errors import ConfigError
 from dcl_hil.samples import WheelTicks
 from dcl_hil.transport.uart import byte_time
 
@@ -52,8 +54,8 @@ class MD49:
         clock: Callable[[], float] = time.monotonic,
         sleep: Callable[[float], None] = time.sleep,
     ) -> None:
-        if rate_hz <= 0:
-            raise ValueError(f"rate_hz must be > 0, got {rate_hz!r}")
+        if not (math.isfinite(rate_hz) and rate_hz > 0):
+            raise ConfigError("rate_hz", f"must be a finite poll rate > 0 Hz, got {rate_hz!r}")
         self.url = port if isinstance(port, str) else getattr(port, "name", repr(port))
         self.baudrate = baudrate
         self.timeout = timeout
@@ -173,13 +175,13 @@ class MD49:
 
     def set_mode(self, mode: int) -> None:
         if mode not in (0, 1, 2, 3):
-            raise ValueError(f"MD49 mode must be 0..3, got {mode!r}")
+            raise EncoderUsageError(f"MD49 mode must be 0..3, got {mode!r}")
         self._write(p.encode(p.Command.SET_MODE, mode))
         self.mode = mode
 
     def set_acceleration(self, accel: int) -> None:
-        if not 1 <= accel <= 10:
-            raise ValueError(f"MD49 acceleration must be 1..10, got {accel!r}")
+        if accel not in range(1, 11):
+            raise EncoderUsageError(f"MD49 acceleration must be 1..10, got {accel!r}")
         self._write(p.encode(p.Command.SET_ACCELERATION, accel))
 
     def reset_encoders(self) -> None:

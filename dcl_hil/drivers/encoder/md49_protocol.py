@@ -6,18 +6,26 @@ has is the reply length of the command it sent: that table (`REPLY_LENGTH`) live
 else. Counters are int32 big-endian and wrap modulo 2**32.
 
 - `CommandParser` (board side) turns host bytes into `CommandEvent`s. It never resynchronises on
-  0x00 inside a frame (0x00 is a legal data byte) and counts every byte it drops.
+  0x00 inside a frame (0x00 is a legal data byte).
 - `ReplyReader` (host side) pairs the bytes that come back with the one outstanding request; bytes
   with no request outstanding, and the partial reply of an abandoned request, are counted, never
   decoded.
+
+Both account for every byte as the lidar decoder does: `bytes_fed == bytes_decoded + buffered +
+rejected_bytes` after every call, with `rejected` saying why (a `Counter` keyed by reason). Values
+the protocol cannot carry raise `EncoderUsageError` (a `ValueError`) naming the value.
 """
 
 from __future__ import annotations
 
 import enum
 import math
+import operator
 import struct
+from collections import Counter
 from dataclasses import dataclass
+
+from dcl_hil.drivers.encoder.errors import EncoderUsageError
 
 SYNC = 0x00
 INT32_MOD = 1 << 32
@@ -87,23 +95,42 @@ def request_length(command: Command) -> int:
     return 3 if command in WITH_DATA else 2
 
 
+def command_of(value: int) -> Command:
+    """`value` as a `Command`; EncoderUsageError (listing the table) for any other byte."""
+    try:
+        return Command(value)
+    except ValueError:
+        known = ", ".join(f"0x{c:02X}" for c in Command)
+        raise EncoderUsageError(f"{value!r} is not an MD49 command; known: {known}") from None
+
+
+def _integer(value: object, what: str) -> int:
+    """`value` as an int (bool and numpy ints included); floats and the rest are refused."""
+    try:
+        return operator.index(value)  # type: ignore[arg-type]
+    except TypeError:
+        raise EncoderUsageError(f"{what} must be an integer, got {value!r}") from None
+
+
 def encode(command: Command, data: int | None = None) -> bytes:
     """The bytes a host sends for `command` (`data` only for the four SETs that take a byte)."""
-    command = Command(command)
+    command = command_of(command)
     if command in WITH_DATA:
-        if data is None or not 0 <= data <= 0xFF:
-            raise ValueError(f"{command.name} needs one data byte 0..255, got {data!r}")
-        return bytes((SYNC, command, data))
+        byte = None if data is None else _integer(data, f"{command.name} data")
+        if byte is None or not 0 <= byte <= 0xFF:
+            raise EncoderUsageError(f"{command.name} needs one data byte 0..255, got {data!r}")
+        return bytes((SYNC, command, byte))
     if data is not None:
-        raise ValueError(f"{command.name} takes no data byte, got {data!r}")
+        raise EncoderUsageError(f"{command.name} takes no data byte, got {data!r}")
     return bytes((SYNC, command))
 
 
 def speed_byte(value: int, mode: int) -> int:
     """Wire byte of a speed/turn `value` in `mode` (0/2: 0..255 with 128 stop; 1/3: -128..127)."""
+    value = _integer(value, "MD49 speed")
     low, high = (-128, 127) if mode in SIGNED_MODES else (0, 255)
     if not low <= value <= high:
-        raise ValueError(f"speed {value!r} outside {low}..{high} for mode {mode}")
+        raise EncoderUsageError(f"speed {value!r} outside {low}..{high} for mode {mode}")
     return value & 0xFF
 
 
@@ -115,8 +142,22 @@ RAD_S_PER_UNIT = RATED_RPM * 2.0 * math.pi / 60.0 / FULL_COMMAND
 
 
 def speed_units(wheel_rad_s: float) -> int:
-    """Signed speed command (mode 1 value, stop = 0) for an output-shaft speed, saturated."""
-    return max(-128, min(FULL_COMMAND, round(wheel_rad_s / RAD_S_PER_UNIT)))
+    """Signed speed command (mode 1 value, stop = 0) for an output-shaft speed, saturated.
+
+    A finite speed beyond full (1e300 included) saturates; NaN or ±inf is no speed at all and
+    raises `EncoderUsageError`, so the caller decides (the node stops the motors and counts it).
+    """
+    if not math.isfinite(wheel_rad_s):
+        raise EncoderUsageError(
+            f"MD49 speed command: wheel speed {wheel_rad_s!r} rad/s is not a number; check the "
+            f"velocity command (v, w) and the wheel radius / track width that convert it"
+        )
+    units = wheel_rad_s / RAD_S_PER_UNIT  # may overflow to ±inf: saturate before rounding
+    if units >= FULL_COMMAND:
+        return FULL_COMMAND
+    if units <= -128:
+        return -128
+    return round(units)
 
 
 def speed_value(byte: int, mode: int) -> int:
@@ -141,7 +182,7 @@ def wrap_int32(count: int) -> int:
 
 def encode_reply(command: Command, value: int | tuple[int, ...]) -> bytes:
     """Board side: the reply bytes for a GET `command` (counts wrap to int32 here)."""
-    command = Command(command)
+    command = command_of(command)
     if command is Command.GET_ENCODERS:
         left, right = value  # type: ignore[misc]
         return struct.pack(">ii", wrap_int32(left), wrap_int32(right))
@@ -150,7 +191,7 @@ def encode_reply(command: Command, value: int | tuple[int, ...]) -> bytes:
     if command is Command.GET_VI:
         return bytes(int(v) & 0xFF for v in value)  # type: ignore[union-attr]
     if command not in REPLY_LENGTH:
-        raise ValueError(f"{command.name} has no reply")
+        raise EncoderUsageError(f"{command.name} has no reply")
     return bytes((int(value) & 0xFF,))  # type: ignore[arg-type]
 
 
@@ -160,9 +201,12 @@ def decode_reply(command: Command, data: bytes) -> int | tuple[int, ...]:
     Counts are decoded as signed big-endian int32 (980 is `00 00 03 D4`, never -44); GET VI gives
     (volts, current 1, current 2); every other GET gives its one raw byte.
     """
-    expected = REPLY_LENGTH[command]
+    command = command_of(command)
+    expected = REPLY_LENGTH.get(command)
+    if expected is None:
+        raise EncoderUsageError(f"{command.name} gets no reply; nothing to decode")
     if len(data) != expected:
-        raise ValueError(f"{command.name} reply needs {expected} bytes, got {len(data)}")
+        raise EncoderUsageError(f"{command.name} reply needs {expected} bytes, got {len(data)}")
     if command is Command.GET_ENCODERS:
         return struct.unpack(">ii", data)
     if command in (Command.GET_ENCODER_1, Command.GET_ENCODER_2):
@@ -170,6 +214,24 @@ def decode_reply(command: Command, data: bytes) -> int | tuple[int, ...]:
     if command is Command.GET_VI:
         return tuple(data)
     return data[0]
+
+
+# -- accounting shared by both roles ----------------------------------------------------------
+
+
+class _Accounting:
+    """Byte accounting: `bytes_fed == bytes_decoded + buffered + rejected_bytes` at all times."""
+
+    def __init__(self) -> None:
+        self.bytes_fed = 0
+        self.bytes_decoded = 0
+        self.rejected_bytes = 0
+        self.rejected: Counter[str] = Counter()
+
+    def _reject(self, reason: str, n: int) -> None:
+        if n:
+            self.rejected[reason] += n
+            self.rejected_bytes += n
 
 
 # -- board side ---------------------------------------------------------------------------------
@@ -184,53 +246,63 @@ class CommandEvent:
     index: int
 
 
-class CommandParser:
+class CommandParser(_Accounting):
     """Host bytes → commands, by the state machine WAIT_SYNC → WAIT_CMD → (WAIT_DATA).
 
-    Counters: `dropped` bytes outside a frame (not a sync), `unknown` command bytes (dropped with
-    their frame), `commands` complete commands.
+    `commands` counts complete commands. Rejection reasons: `hunt` (a byte between frames that is
+    not a sync), `repeated_sync` (a sync followed by another sync: the later one opens the frame),
+    `unknown_command` (an unknown command byte and the sync before it). `buffered` is the open
+    frame (sync, command byte): at most 2 bytes.
     """
 
-    _WAIT_SYNC, _WAIT_CMD, _WAIT_DATA = range(3)
+    _WAIT_SYNC, _WAIT_CMD, _WAIT_DATA = range(3)  # numbered by the bytes of the open frame
 
     def __init__(self) -> None:
+        super().__init__()
         self._state = self._WAIT_SYNC
         self._pending: Command | None = None
-        self.dropped = 0
-        self.unknown = 0
         self.commands = 0
 
+    @property
+    def buffered(self) -> int:
+        return self._state
+
     def feed(self, data: bytes) -> list[CommandEvent]:
+        self.bytes_fed += len(data)
         events: list[CommandEvent] = []
         for index, byte in enumerate(data):
             if self._state == self._WAIT_SYNC:
                 if byte == SYNC:
                     self._state = self._WAIT_CMD
                 else:
-                    self.dropped += 1
+                    self._reject("hunt", 1)
             elif self._state == self._WAIT_CMD:
                 if byte == SYNC:
-                    continue  # repeated sync
-                try:
-                    command = Command(byte)
-                except ValueError:
-                    self.unknown += 1
-                    self._state = self._WAIT_SYNC
+                    self._reject("repeated_sync", 1)  # the new sync opens the frame
                     continue
-                if command in WITH_DATA:
+                command = _COMMANDS.get(byte)
+                if command is None:
+                    self._reject("unknown_command", 2)
+                    self._state = self._WAIT_SYNC
+                elif command in WITH_DATA:
                     self._pending = command
                     self._state = self._WAIT_DATA
                 else:
                     events.append(CommandEvent(command, None, index))
-                    self.commands += 1
-                    self._state = self._WAIT_SYNC
+                    self._complete(2)
             else:  # WAIT_DATA: any byte, 0x00 included, is the data byte
-                assert self._pending is not None
-                events.append(CommandEvent(self._pending, byte, index))
-                self.commands += 1
+                events.append(CommandEvent(self._pending, byte, index))  # type: ignore[arg-type]
                 self._pending = None
-                self._state = self._WAIT_SYNC
+                self._complete(3)
         return events
+
+    def _complete(self, size: int) -> None:
+        self.commands += 1
+        self.bytes_decoded += size
+        self._state = self._WAIT_SYNC
+
+
+_COMMANDS: dict[int, Command] = {int(c): c for c in Command}
 
 
 # -- host side ----------------------------------------------------------------------------------
@@ -246,46 +318,59 @@ class Reply:
     t_arrival: float
 
 
-class ReplyReader:
+class ReplyReader(_Accounting):
     """Host side: match reply bytes to the single outstanding request (the MD49 cannot pipeline).
 
     `request(command, t)` returns the bytes to write; `receive_data(data, t)` takes what the port
     delivered (`t` = arrival of its last byte); `next_reply()` returns the reply once all its bytes
     are in. `abandon()` gives up on the outstanding request (a timeout): its partial bytes are
     counted as rejected and later bytes, arriving with no request outstanding, are rejected too.
-    Counters: `replies`, `misses`, `rejected_bytes`.
+    The buffer never holds more than the pending reply's length.
+
+    Counters: `replies`, `misses`; rejection reasons: `no_request` (nothing outstanding), `excess`
+    (past the reply's length: no sync, so they cannot belong to anything), `abandoned` (partial
+    reply of a timed-out request), `flushed` (stale bytes dropped from the port unread; they are
+    counted in `bytes_fed` too, as the port did receive them).
     """
 
     def __init__(self) -> None:
+        super().__init__()
         self._pending: tuple[Command, float] | None = None
         self._buffer = bytearray()
         self._t_last = float("nan")
         self.replies = 0
         self.misses = 0
-        self.rejected_bytes = 0
 
     @property
     def pending(self) -> Command | None:
         return None if self._pending is None else self._pending[0]
 
+    @property
+    def buffered(self) -> int:
+        return len(self._buffer)
+
     def request(self, command: Command, t: float) -> bytes:
         if self._pending is not None:
             raise RuntimeError(f"{self._pending[0].name} is still outstanding; abandon() it first")
-        command = Command(command)
+        command = command_of(command)
         if command not in REPLY_LENGTH:
-            raise ValueError(f"{command.name} gets no reply; use encode()")
+            raise EncoderUsageError(f"{command.name} gets no reply; use encode()")
         self.discard()
         self._pending = (command, t)
         return encode(command)
 
     def receive_data(self, data: bytes, t: float) -> None:
+        self.bytes_fed += len(data)
         if not data:
             return
         if self._pending is None:
-            self.rejected_bytes += len(data)
+            self._reject("no_request", len(data))
             return
-        self._buffer += data
-        self._t_last = t
+        room = REPLY_LENGTH[self._pending[0]] - len(self._buffer)
+        if room > 0:
+            self._buffer += data[:room]
+            self._t_last = t
+        self._reject("excess", len(data) - min(room, len(data)))
 
     def next_reply(self) -> Reply | None:
         if self._pending is None:
@@ -294,11 +379,11 @@ class ReplyReader:
         size = REPLY_LENGTH[command]
         if len(self._buffer) < size:
             return None
-        raw = bytes(self._buffer[:size])
-        self.rejected_bytes += len(self._buffer) - size  # extra bytes cannot belong to anything
+        raw = bytes(self._buffer)
         self._buffer.clear()
         self._pending = None
         self.replies += 1
+        self.bytes_decoded += size
         return Reply(command, decode_reply(command, raw), t_request, self._t_last)
 
     def abandon(self) -> None:
@@ -306,9 +391,11 @@ class ReplyReader:
         if self._pending is not None:
             self.misses += 1
             self._pending = None
-        self.discard()
+        self._reject("abandoned", len(self._buffer))
+        self._buffer.clear()
 
     def discard(self, extra: int = 0) -> None:
         """Reject buffered bytes plus `extra` bytes flushed from the port unread."""
-        self.rejected_bytes += len(self._buffer) + extra
+        self.bytes_fed += extra
+        self._reject("flushed", len(self._buffer) + extra)
         self._buffer.clear()

@@ -44,15 +44,11 @@ def open_samples(
     if (md49 is None) == (can_spec is None):
         raise ConfigError("--md49/--can", "give exactly one encoder source")
     if md49 is not None:
-        try:
-            driver = MD49(md49, baudrate=baudrate, rate_hz=rate_hz)
-        except (OSError, ValueError) as exc:
-            raise EncoderDisconnected(f"MD49: cannot open {md49!r}: {exc}") from exc
-        with driver:
+        with MD49(md49, baudrate=baudrate, rate_hz=rate_hz) as driver:  # open failures: typed
             yield driver.samples(count)
         return
     with open_can_bus(can_spec, bitrate) as bus:  # type: ignore[arg-type]
-        yield CanWheelEncoder(bus).samples(count)
+        yield CanWheelEncoder(bus, name=can_spec).samples(count)
 
 
 def open_can_bus(can_spec: str, bitrate: int = 500_000) -> can.BusABC:
@@ -64,7 +60,10 @@ def open_can_bus(can_spec: str, bitrate: int = 500_000) -> can.BusABC:
     try:
         return can.Bus(**kwargs)
     except (can.CanError, OSError, ValueError, ImportError) as exc:
-        raise EncoderDisconnected(f"CAN {interface}:{channel}: cannot open the bus: {exc}") from exc
+        raise EncoderDisconnected(
+            f"CAN {interface}:{channel}: cannot open the bus: {exc}; check the interface name "
+            f"(socketcan, slcan, virtual), the channel and that the adapter is plugged in"
+        ) from exc
 
 
 def with_odometry(
