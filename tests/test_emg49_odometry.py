@@ -180,6 +180,10 @@ def test_odometry_across_the_int32_wrap():
         ({"track_width": 0.3, "counts_per_rev": 0}, "counts_per_rev"),
         ({"track_width": 0.3, "left_sign": 2}, "left_sign"),
         ({"track_width": 0.3, "wheel_diametre": 0.1}, "wheel_diametre"),
+        ({"track_width": float("inf")}, "track_width"),  # every dθ would be 0
+        ({"track_width": True}, "track_width"),
+        ({"track_width": 0.3, "wheel_diameter": float("nan")}, "wheel_diameter"),
+        ({"track_width": 0.3, "counts_per_rev": True}, "counts_per_rev"),
     ],
 )
 def test_bad_geometry_config_names_the_field(config, field):
