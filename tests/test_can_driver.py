@@ -13,9 +13,9 @@ from dcl_hil.drivers.encoder import can_codec
 from dcl_hil.drivers.encoder.can import CanWheelEncoder
 from dcl_hil.drivers.encoder.emg49 import DISCONTINUITY, count_delta
 from dcl_hil.transport import SimClock
+from dcl_hil.transport.can_bus import SimCanNetwork
 from firmware_mocks.analytic_sources import AnalyticWheels
 from firmware_mocks.can_encoder_node import CanEncoderNode
-from firmware_mocks.sim_can_bus import SimCanNetwork
 
 RATE = 2336 * 2 * 3.141592653589793 / 980 * 0.5  # half full speed [rad/s]
 

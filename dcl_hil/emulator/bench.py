@@ -37,9 +37,9 @@ from dcl_hil.emulator.devices import DeviceFactory, TickNode, mock_devices
 from dcl_hil.emulator.rig import EPS, Rig
 from dcl_hil.emulator.world import GroundTruth
 from dcl_hil.scenario import Scenario
+from dcl_hil.transport.can_bus import SimCanNetwork
 from dcl_hil.transport.lockstep import SerialLink
 from dcl_hil.transport.wire import SimClock, WirePort
-from firmware_mocks.sim_can_bus import SimCanNetwork
 
 CAN_FRAME_BITS = 125  # an 8-byte standard frame with typical bit stuffing
 LIDAR_SERVICE_HZ = 60.0  # RPLIDAR link services per second (6 per 10 Hz revolution)

@@ -13,7 +13,7 @@ WHEEL_TICKS. `poll()` drains what the bus has now without blocking (lockstep); `
   status-reported event already caught by the jump check since the previous status is not flagged
   twice. A reboot restarts seq, so the frames it seems to skip are counted in `lost` once [INF].
 - Time: `stamp` is the frame's receive timestamp (whatever clock the bus stamps with: `time.time()`
-  for slcan/virtual/socketcan, simulated time for `firmware_mocks.sim_can_bus`); `device_time`
+  for slcan/virtual/socketcan, simulated time for `dcl_hil.transport.can_bus`); `device_time`
   = stamp − latch_age − `t_bus` (one 8-byte frame at 500 kbit/s ≈ 0.25 ms).
 - Error frames are counted (`error_frames`, `bus_off` for class 0x040); malformed frames with our
   IDs are counted in `rejected`; other IDs are someone else's traffic (`ignored`).

@@ -1,4 +1,5 @@
-"""A python-can bus in simulated time, for lockstep runs: no threads, no wall clock.
+"""A python-can bus in simulated time, for lockstep runs: no threads, no wall clock (the CAN
+counterpart of the timed serial wire in `wire.py`).
 
 `SimCanNetwork(clock)` is one CAN segment; `network.bus()` makes a `BusABC` on it. A frame sent at
 simulated time t (its `timestamp`, or `clock()` when it has none) reaches the other buses at
