@@ -90,7 +90,7 @@ def test_slip_sigma_is_wheel_rotation_the_body_did_not_make() -> None:
         q_prev = c_prev = None
         for _ in bench:
             if bench.world.steps % 40 == 0:  # one encoder period at 240 Hz
-                q = bench.world.wheel_history("robot1", np.array([bench.world.steps]))[0]
+                q = bench.world.wheel_span("robot1", bench.world.steps, bench.world.steps)[0].copy()
                 c = np.array(src.wheel_angles(bench.now))
                 if q_prev is not None and np.all(np.abs(q - q_prev) > 0.5):
                     ratios.extend((c - c_prev) / (q - q_prev))

@@ -33,7 +33,6 @@ class Rig:
         devices: DeviceFactory = mock_devices,
     ) -> None:
         self.scenario = scenario
-        self.trial_index = trial
         self.trial = scenario.trial(trial)
         self.seed = self.trial.seed if seed is None else seed
         self.world = World(scenario, self.trial)

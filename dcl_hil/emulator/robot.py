@@ -19,7 +19,7 @@ import math
 from dcl_hil.emulator.bullet import pybullet as p
 from dcl_hil.scenario import Pose2D, Robot
 
-LEFT, RIGHT, CASTER_FRONT, CASTER_REAR, TARGET = 0, 1, 2, 3, 4
+LEFT, RIGHT, CASTER_FRONT, CASTER_REAR = 0, 1, 2, 3  # link indices (4: the cylinder)
 GROUND_CLEARANCE = 0.03  # chassis bottom above the floor [m]
 CASTER_RADIUS = 0.02
 CASTER_GAP = 0.0005  # casters hover so the wheels carry the weight; the chassis rocks ≤ 0.2°

@@ -69,7 +69,6 @@ class LidarSource:
         self._range_noise = _Stream(lambda n: rng_range.normal(0.0, sensor.range_sigma, n))
         self._dropout_draw = _Stream(drop.random)
         self._last_angle: float | None = None
-        self.rays_cast = 0
 
     def ranges(self, t: np.ndarray, angle_cw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         t = np.asarray(t, float)
@@ -92,7 +91,6 @@ class LidarSource:
         direction = r[:, :, 0] * c[:, None] + r[:, :, 1] * s[:, None]
         length = self.sensor.max_range + CAST_MARGIN
         fraction = self.world.cast(origin, origin + direction * length, self._group)
-        self.rays_cast += n
         hit = fraction < 1.0
         dist = fraction * length
         if self.sensor.range_sigma > 0:

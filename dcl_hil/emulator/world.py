@@ -152,9 +152,6 @@ class World:
     def now(self) -> float:
         return self.steps * self.dt
 
-    def time_of(self, step: int) -> float:
-        return step * self.dt
-
     def add_listener(self, fn: Callable[[int], None], every: int = 1) -> None:
         """`fn(step)` after every `every`-th physics step (sources keep their own state this
         way; `every` < `history_steps` lets one catch up from the history)."""
@@ -211,10 +208,6 @@ class World:
         n, h = self.history_steps, self._wheels[robot]
         a, b = first % n, last % n
         return h[a : b + 1] if a <= b else np.concatenate([h[a:], h[: b + 1]])
-
-    def wheel_history(self, robot: str, steps: np.ndarray) -> np.ndarray:
-        """Joint angles (n, 2) [rad] at the given steps."""
-        return self._wheels[robot][steps % self.history_steps]
 
     def pose(self, robot: str) -> tuple[float, float, float]:
         """Current (x, y, theta) of the robot's base_link."""

@@ -268,10 +268,6 @@ class OdometryBuffer:
         self.counts[result.value] += 1
         return result
 
-    @property
-    def latest_time(self) -> float | None:
-        return self._t[-1] if self._t else None
-
     def _extrapolated(self, t: float) -> InputSegment:
         """Input over [t_E, t] past the newest sample t_E."""
         last = self._samples[-1]
