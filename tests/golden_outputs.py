@@ -212,10 +212,10 @@ def trial_record() -> dict[str, np.ndarray]:
 # --- front end on the benchmark's scans --------------------------------------------------------
 def frontend_record() -> dict[str, np.ndarray]:
     from dcl_hil.estimator.frontend import CylinderClass, CylinderDetector, FrontEndConfig
-    from dcl_hil.estimator.frontend.synthetic import World, synthetic_scan
+    from tests.synthetic_scans import Floorplan, synthetic_scan
 
     rng = np.random.default_rng(0)
-    world = World.room(
+    world = Floorplan.room(
         6,
         7,
         [(4.5, 3.9, 0.06), (3.8, 2.6, 0.05), (5.0, 4.7, 0.1), (1.0, 1.0, 0.05), (5.85, 2.0, 0.06)],

@@ -25,8 +25,8 @@ from dcl_hil.estimator.frontend.circle import (
     line_rms,
 )
 from dcl_hil.estimator.frontend.points import scan_points
-from dcl_hil.estimator.frontend.synthetic import World, synthetic_scan
 from dcl_hil.samples import Scan
+from tests.synthetic_scans import Floorplan, synthetic_scan
 
 STEP_BOOST = math.radians(360.0 / 787)  # 8 k samples/s at 10 Hz (reference rplidar §2)
 STEP_EXPRESS = math.radians(360.0 / 394)  # 4 k samples/s
@@ -70,7 +70,7 @@ def test_abd_printed_paper_formula_would_never_split():
 
 def test_segments_join_across_the_seam_and_break_at_dropouts():
     rng = np.random.default_rng(0)
-    world = World.room(6.0, 7.0)
+    world = Floorplan.room(6.0, 7.0)
     scan = synthetic_scan(world, (3.0, 3.5, 0.0), rng, sigma_r=0.005)
     seg = segment(scan_points(scan, 0.15, 12.0), math.radians(10), 0.01)
     assert len(seg.start) == 1 and seg.length[0] == 787  # one closed ring, seam joined
@@ -111,7 +111,7 @@ def monte_carlo(ranges, trials, *, step=STEP_BOOST, config=None, seed=1, **noise
         for _ in range(trials):
             b = rng.uniform(-math.pi, math.pi)
             c = d * np.array([math.cos(b), math.sin(b)])
-            world = World.room(10.0, 10.0, [(*(sensor + c), ROBOT_R)])
+            world = Floorplan.room(10.0, 10.0, [(*(sensor + c), ROBOT_R)])
             scan = synthetic_scan(world, (*sensor, 0.0), rng, step=step, **noise)
             found = [x for x in det.detect(scan).detections if x.fusable]
             near = [x for x in found if np.hypot(*(x.centre - c)) < 0.15]
@@ -194,7 +194,7 @@ def near_wall_trials(gap, trials, seed):
     for _ in range(trials):
         y = rng.uniform(2.5, 4.5)
         truth = np.array([2.0 - gap, y - 3.5])
-        scan = synthetic_scan(World.room(6, 7, [(6 - gap, y, ROBOT_R)]), (4, 3.5, 0), rng)
+        scan = synthetic_scan(Floorplan.room(6, 7, [(6 - gap, y, ROBOT_R)]), (4, 3.5, 0), rng)
         dets = det.detect(scan).detections
         near = [d for d in dets if np.hypot(*(d.centre - truth)) < 0.1]
         tally["false"] += len(dets) - len(near)
@@ -222,7 +222,7 @@ def test_cylinder_clear_of_walls_is_fused():
 def test_occluded_arc_is_flagged_and_inflate_policy_fuses_it():
     # a post at 1.3 m partly hidden behind robot 2's cylinder at 0.7 m
     rng = np.random.default_rng(11)
-    world = World.room(6, 7, [(3.7, 3.5, ROBOT_R), (4.3, 3.37, ROBOT_R)])
+    world = Floorplan.room(6, 7, [(3.7, 3.5, ROBOT_R), (4.3, 3.37, ROBOT_R)])
     statuses = {"reject": [], "inflate": []}
     covs = {"reject": [], "inflate": []}
     for policy in statuses:
@@ -240,7 +240,7 @@ def test_occluded_arc_is_flagged_and_inflate_policy_fuses_it():
 
 def test_mount_transform_moves_detections_into_base_link():
     rng = np.random.default_rng(12)
-    world = World.room(6, 7, [(4.0, 4.5, ROBOT_R)])
+    world = Floorplan.room(6, 7, [(4.0, 4.5, ROBOT_R)])
     mount = (0.1, 0.0, math.pi)  # laser 10 cm ahead, mounted backwards (rplidar_ros yaw π)
     det = CylinderDetector(FrontEndConfig(mount=mount))
     # sensor pose in the world: base_link at (3, 3.5, 0) -> laser at (3.1, 3.5, π)
@@ -270,7 +270,7 @@ def scene():
         )
     )
     truth = {"robot2": (1.5, 0.4), "L1": (0.8, -0.9), "L2": (2.0, 1.2)}
-    world = World.room(
+    world = Floorplan.room(
         6, 7, [(3 + 1.5, 3.5 + 0.4, 0.06), (3 + 0.8, 3.5 - 0.9, 0.05), (3 + 2.0, 3.5 + 1.2, 0.10)]
     )
     return cfg, truth, world

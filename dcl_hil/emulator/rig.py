@@ -14,7 +14,7 @@ import numpy as np
 
 from dcl_hil.emulator.autopilot import Autopilot
 from dcl_hil.emulator.devices import DeviceContext, DeviceFactory, RobotDevices, mock_devices
-from dcl_hil.emulator.sources import LidarSource, WheelSource
+from dcl_hil.emulator.sources import EncoderSource, LidarSource
 from dcl_hil.emulator.world import World
 from dcl_hil.scenario import Scenario
 
@@ -40,7 +40,7 @@ class Rig:
         # Two noise streams per robot (lidar, wheels), independent of physics and of each other.
         streams = np.random.SeedSequence(self.seed).spawn(2 * len(scenario.robots))
         self.lidar_sources: dict[str, LidarSource] = {}
-        self.wheel_sources: dict[str, WheelSource] = {}
+        self.wheel_sources: dict[str, EncoderSource] = {}
         self.devices: dict[str, RobotDevices] = {}
         self.autopilots: dict[str, Autopilot] = {}
         for i, robot in enumerate(scenario.robots):
@@ -51,7 +51,7 @@ class Rig:
                     self.world, name, scenario.lidar, np.random.default_rng(streams[2 * i])
                 )
                 self.lidar_sources[name] = lidar_src
-            wheel_src = WheelSource(self.world, name, np.random.default_rng(streams[2 * i + 1]))
+            wheel_src = EncoderSource(self.world, name, np.random.default_rng(streams[2 * i + 1]))
             self.wheel_sources[name] = wheel_src
             devs = devices(DeviceContext(scenario, robot, lidar_src, wheel_src, self.seed + i))
             self.devices[name] = devs

@@ -21,7 +21,7 @@ call, so a ray is at most one service period old: on the bench (`lidar_service_h
 other robot has moved at most 1/60 s × 0.3 m/s = 5 mm since, well inside σ_d = 2 cm. The lidar's
 own pose is exact per sample (the world keeps a pose history).
 
-`WheelSource` is a `WheelSource`: the unwrapped joint angles of the true wheels, linearly
+`EncoderSource` is a `WheelSource`: the unwrapped joint angles of the true wheels, linearly
 interpolated between physics steps, plus the scenario's random slip (wheel rotation that did not
 move the body, `Traction.slip_sigma`, drawn per encoder period). Diameter and track errors need no
 code here: the world's wheels are built at their true sizes.
@@ -134,7 +134,7 @@ class _Stream:
         return out
 
 
-class WheelSource:
+class EncoderSource:
     """Counted wheel angles of robot `robot`: true joint angles plus random slip.
 
     Counting is lazy: the steps since the last count are counted together (vectorized, the same

@@ -1,4 +1,5 @@
-"""Analytic lidar scans of a polygonal room with cylinders, for tests, calibration and benchmarks.
+"""Analytic lidar scans of a polygonal room with cylinders: a fixture of the front-end tests, the
+golden outputs and the front-end benchmark.
 
 Ray casting is exact (ray–segment and ray–circle intersections, vectorized over beams). Noise
 model: Gaussian range noise σ_r per beam, optional per-beam angle jitter, optional common
@@ -17,14 +18,15 @@ from dcl_hil.samples import Scan
 
 
 @dataclass(frozen=True, slots=True)
-class World:
-    """Walls as segments (k, 4) = x0, y0, x1, y1 and cylinders (m, 3) = cx, cy, radius."""
+class Floorplan:
+    """A 2-D map to cast rays in: walls as segments (k, 4) = x0, y0, x1, y1 and cylinders (m, 3) =
+    cx, cy, radius (the PyBullet `emulator.world.World` is the bench's 3-D one)."""
 
     walls: np.ndarray
     cylinders: np.ndarray
 
     @staticmethod
-    def room(width: float, height: float, cylinders=()) -> World:
+    def room(width: float, height: float, cylinders=()) -> Floorplan:
         """Axis-aligned room [0, width] × [0, height]."""
         c = [
             (0, 0, width, 0),
@@ -33,16 +35,16 @@ class World:
             (0, height, 0, 0),
         ]
         cyl = np.asarray(cylinders, dtype=float).reshape(-1, 3)
-        return World(np.asarray(c, dtype=float), cyl)
+        return Floorplan(np.asarray(c, dtype=float), cyl)
 
 
-def cast(world: World, origin: np.ndarray, directions: np.ndarray) -> np.ndarray:
+def cast(plan: Floorplan, origin: np.ndarray, directions: np.ndarray) -> np.ndarray:
     """Distance along unit `directions` (n, 2) from `origin` to the first surface (inf if none)."""
     ox, oy = origin
     dx, dy = directions[:, 0:1], directions[:, 1:2]
     best = np.full(len(directions), np.inf)
-    if len(world.walls):
-        x0, y0, x1, y1 = (world.walls[:, i][None, :] for i in range(4))
+    if len(plan.walls):
+        x0, y0, x1, y1 = (plan.walls[:, i][None, :] for i in range(4))
         ex, ey = x1 - x0, y1 - y0
         den = dx * ey - dy * ex
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -50,8 +52,8 @@ def cast(world: World, origin: np.ndarray, directions: np.ndarray) -> np.ndarray
             u = ((x0 - ox) * dy - (y0 - oy) * dx) / den
         hit = (np.abs(den) > 1e-12) & (t > 1e-9) & (u >= 0.0) & (u <= 1.0)
         best = np.minimum(best, np.where(hit, t, np.inf).min(axis=1))
-    if len(world.cylinders):
-        cx, cy, r = (world.cylinders[:, i][None, :] for i in range(3))
+    if len(plan.cylinders):
+        cx, cy, r = (plan.cylinders[:, i][None, :] for i in range(3))
         fx, fy = ox - cx, oy - cy
         b = dx * fx + dy * fy
         disc = b * b - (fx * fx + fy * fy - r * r)
@@ -63,7 +65,7 @@ def cast(world: World, origin: np.ndarray, directions: np.ndarray) -> np.ndarray
 
 
 def synthetic_scan(
-    world: World,
+    plan: Floorplan,
     pose: tuple[float, float, float],
     rng: np.random.Generator,
     *,
@@ -83,7 +85,7 @@ def synthetic_scan(
     true = reported + offset + (rng.normal(0.0, beam_angle_sigma, n) if beam_angle_sigma else 0.0)
     x, y, yaw = pose
     d = np.stack([np.cos(true + yaw), np.sin(true + yaw)], -1)
-    r = cast(world, np.array([x, y]), d) + rng.normal(0.0, sigma_r, n)
+    r = cast(plan, np.array([x, y]), d) + rng.normal(0.0, sigma_r, n)
     r = np.where(np.isfinite(r) & (r > 0.0) & (r <= range_max), r, 0.0)
     t = t0 + period * np.arange(n) / n
     reported = (reported + np.pi) % (2.0 * np.pi) - np.pi
