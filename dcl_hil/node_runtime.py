@@ -1,12 +1,12 @@
 """One robot's node in real time on real ports: what `dcl-hil node` runs, on the bench or a robot.
 
-`NodeRuntime` wires the pieces the lockstep runner also uses (`dcl_hil.experiment.trial`): the
-drivers opened by URL inside a `RobotNode`, the front end, the `Observer` (on the robot carrying
-the lidar) and this robot's own DCL(-LM) agent (`DCL(initial={id: …}, local={id}, link=…)`),
-which reaches the other robots only through a `ZenohLink`. Its loop runs at `HOST_RATE_HZ`: it
-services the ports, feeds the agent this robot's events in stamp order once they are
-`REORDER_DELAY` old (an encoder sample latched inside a scan arrives after that scan's
-detections), and polls the link.
+`NodeRuntime` wires the pieces the lockstep runner also uses (`dcl_hil.experiment.trial`), set
+up from the scenario by `dcl_hil.node_config`: the drivers opened by URL inside a `RobotNode`, and
+a `Perception` (front end and `Observer` on the robot carrying the lidar) whose belief is this
+robot's own DCL(-LM) agent (`DCL(initial={id: …}, local={id}, link=…)`), which reaches the other
+robots only through a `ZenohLink`. Its loop runs at `HOST_RATE_HZ`: it services the ports, lets
+the perception feed the agent this robot's events in stamp order once they are `REORDER_DELAY`
+old, and polls the link.
 
 Clock. Every time in the node — driver stamps, events, the DCL agent, the link's arrival times —
 is `NodeClock`: `time.monotonic()` minus an epoch (default: the node's start). DCL messages carry
@@ -55,21 +55,19 @@ from dcl_hil.drivers.rplidar.driver import RPLidar
 from dcl_hil.drivers.rplidar.errors import DeviceTimeout
 from dcl_hil.errors import ConfigError, DclHilError
 from dcl_hil.estimator import create
-from dcl_hil.estimator.events import OdometryInput, RobotObservation
-from dcl_hil.estimator.frontend import CylinderDetector
-from dcl_hil.experiment.trial import (
+from dcl_hil.estimator.events import Event, OdometryInput, RobotObservation
+from dcl_hil.estimator.perception import Perception
+from dcl_hil.link import link_config
+from dcl_hil.link.zenoh_link import DEFAULT_BASE_PORT, ZenohLink, loopback_endpoints
+from dcl_hil.node import NodeOutput, RobotNode
+from dcl_hil.node_config import (
     HOST_RATE_HZ,
-    REORDER_DELAY,
     filter_config,
-    front_end,
     initial_beliefs,
-    landmark_classes,
+    observer_for,
     robot_ids,
     wheel_geometry,
 )
-from dcl_hil.link import link_config
-from dcl_hil.link.zenoh_link import DEFAULT_BASE_PORT, ZenohLink, loopback_endpoints
-from dcl_hil.node import NodeOutput, Observer, ReorderBuffer, RobotNode, odometry_event
 from dcl_hil.scenario import Scenario
 
 METHODS = ("DCL", "DCL-LM")
@@ -171,14 +169,14 @@ class NodeRuntime:
         self.endpoints = {"listen": listen, "connect": connect}
         self._stack = ExitStack()
         try:
-            self._open(scenario, ids)
+            self._open(scenario)
         except BaseException:
             self._stack.close()
             raise
-        self.ordered = ReorderBuffer(REORDER_DELAY)
+        self._estimates: list[dict] = []
         self.counts = {"odometry": 0, "scans": 0, "robot_observations": 0}
 
-    def _open(self, scenario: Scenario, ids: dict[str, int]) -> None:
+    def _open(self, scenario: Scenario) -> None:
         spec, robot = self.spec, self.robot
         try:
             self.link = ZenohLink(
@@ -203,22 +201,18 @@ class NodeRuntime:
             spec.method, {self.rid: initial[self.rid]}, 0.0, config, link=self.link,
             local={self.rid},
         )  # fmt: skip
-        md49 = can = lidar = detector = None
+        md49 = can = lidar = None
         if spec.md49 is not None:
             md49 = MD49(spec.md49, baudrate=robot.encoders.md49_baudrate, clock=self.clock)
             self._stack.callback(md49.close)
         else:
             can = self._open_can()
-        self.observer = None
+        detector = observer = None
         if spec.lidar is not None:
             lidar = RPLidar(spec.lidar, baudrate=robot.lidar.baudrate, clock=self.clock)
             self._stack.callback(lidar.close)
-            detector = CylinderDetector(front_end(scenario, robot.lidar))
-            target = next((ids[r.name] for r in scenario.robots if r.target is not None), None)
-            if target is not None and target != self.rid:
-                self.observer = Observer(
-                    self.rid, target, config.landmarks, landmark_classes=landmark_classes(scenario)
-                )
+            detector, observer = observer_for(scenario, self.rid) or (None, None)
+        self.perception = Perception(self.rid, self.dcl, observer, detector, on_fused=self._fused)
         trial = scenario.trials[spec.trial]
         self.node = RobotNode(
             self.rid,
@@ -226,7 +220,6 @@ class NodeRuntime:
             md49=md49,
             can=can,
             lidar=lidar,
-            detector=detector,
             command=(lambda t: trial.command(robot.name, t)) if md49 is not None else None,
             lidar_mode=scenario.lidar.mode,
             poll_period=1.0 / robot.encoders.rate_hz,
@@ -245,32 +238,24 @@ class NodeRuntime:
 
     def step(self, now: float) -> list[dict]:
         """One host-loop iteration at `now`; returns the estimates produced (one per odometry)."""
-        self._consume(self.node.step(now))
-        estimates = self._release(now)
+        self._consume(self.node.step(now), now)
+        estimates, self._estimates = self._estimates, []
         while self.dcl.poll(now):
             pass
         self._watchdog(now)
         return estimates
 
-    def _consume(self, out: NodeOutput) -> None:
-        for odo in out.odometry:
-            if self.counts["odometry"] == 0 and self.spec.predict_gap:
-                for event in self._profile_inputs(odo.t - odo.dt):  # older than anything pending
-                    self.dcl.process(event)
-            self.ordered.push([odometry_event(self.rid, odo)])
-            self.counts["odometry"] += 1
+    def _consume(self, out: NodeOutput, now: float) -> None:
+        if out.odometry and self.counts["odometry"] == 0 and self.spec.predict_gap:
+            first = out.odometry[0]
+            for event in self._profile_inputs(first.t - first.dt):  # older than anything pending
+                self.dcl.process(event)
+        if out.odometry:
+            self.counts["odometry"] += len(out.odometry)
             self._last_odometry = self.clock()
+        events = self.perception.step(out.odometry, out.scans, now)
         self.counts["scans"] += len(out.scans)
-        if self.observer is None:
-            return
-        for found in out.detections:
-            t_det = min((d.t for d in found.detections), default=found.stamp)
-            x, P = self.dcl.estimate(self.rid, t_det)
-            events = self.observer.events(found, x, P)
-            self.counts["robot_observations"] += sum(
-                isinstance(e, RobotObservation) for e in events
-            )
-            self.ordered.push(events)
+        self.counts["robot_observations"] += sum(isinstance(e, RobotObservation) for e in events)
 
     def _profile_inputs(self, until: float) -> list[OdometryInput]:
         """The commanded profile from t = 0 to the first encoder baseline, as interval inputs
@@ -285,14 +270,10 @@ class NodeRuntime:
             out.append(OdometryInput(self.rid, until, 0.0, 0.0))
         return out
 
-    def _release(self, now: float) -> list[dict]:
-        """Feed the agent, in stamp order, the events the reorder buffer lets go at `now`."""
-        out = []
-        for event in self.ordered.release(now):
-            self.dcl.process(event)
-            if isinstance(event, OdometryInput):
-                out.append(self.estimate(event.t))
-        return out
+    def _fused(self, event: Event) -> None:
+        """The agent has taken `event`: one estimate per odometry input, as the agent is now."""
+        if isinstance(event, OdometryInput):
+            self._estimates.append(self.estimate(event.t))
 
     def _watchdog(self, now: float) -> None:
         lidar = self.node.lidar

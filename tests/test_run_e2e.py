@@ -176,7 +176,7 @@ def test_can_encoders_feed_the_same_pipeline():
 
     from dcl_hil.estimator import create
     from dcl_hil.eval.replay import replay
-    from dcl_hil.experiment.trial import filter_config, initial_beliefs
+    from dcl_hil.node_config import filter_config, initial_beliefs
 
     scenario = load_scenario("paper-experiment")
     r1, r2 = scenario.robots

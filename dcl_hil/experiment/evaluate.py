@@ -23,8 +23,9 @@ from dcl_hil.estimator import create
 from dcl_hil.estimator.events import Event
 from dcl_hil.eval.replay import Replay
 from dcl_hil.eval.trajectory import Trajectory
-from dcl_hil.experiment.trial import TrialRecord, filter_config, initial_beliefs
+from dcl_hil.experiment.trial import TrialRecord
 from dcl_hil.link import InMemoryLink, LinkConfig
+from dcl_hil.node_config import filter_config, initial_beliefs
 from dcl_hil.scenario import Scenario
 
 LINKED_METHODS = frozenset({"DCL", "DCL-LM"})

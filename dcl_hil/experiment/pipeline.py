@@ -1,10 +1,10 @@
 """One trial recorded and scored at once: the bench here, the estimators on the other core.
 
 The hosts' samples flow one way. The device side of each node (drivers → `Scan`, `Odometry`)
-runs in lockstep with the world; what is made of the samples (`Perception`: front end,
+runs in lockstep with the world; what is made of the samples (`TeamPerception`: front end,
 association, the observer's own filter; then `Evaluation`: every method) never feeds back into
 the world — the motors follow the velocity profile — so it can run in a worker process while the
-physics steps. The worker applies the same `Perception` and `Evaluation` as `record_trial` +
+physics steps. The worker applies the same `TeamPerception` and `Evaluation` as `record_trial` +
 `evaluate`, to the same samples, in the same order, and `run_trial` returns the same
 `TrialResult` (a test compares them).
 
@@ -24,16 +24,11 @@ import traceback
 from collections import Counter
 from collections.abc import Sequence
 
+from dcl_hil.estimator.perception import ReorderBuffer
 from dcl_hil.experiment.evaluate import FLUSH_AFTER, Evaluation, TrialResult
-from dcl_hil.experiment.trial import (
-    Hosts,
-    Perception,
-    TrialRecord,
-    truth_rows,
-    wire_bytes,
-)
+from dcl_hil.experiment.trial import Hosts, TeamPerception, TrialRecord, truth_rows, wire_bytes
 from dcl_hil.link import LinkConfig
-from dcl_hil.node import NodeOutput, ReorderBuffer
+from dcl_hil.node import NodeOutput
 from dcl_hil.scenario import Scenario
 
 RELEASE_HORIZON = 1.0  # s: an event older than this is final (samples arrive ≤ ~0.2 s late)
@@ -55,7 +50,7 @@ class _Scoring:
         link_seed: int,
         ccl_late: str,
     ) -> None:
-        self.perception = Perception(scenario, trial)
+        self.perception = TeamPerception(scenario, trial)
         self.evaluation = Evaluation(scenario, trial, methods, link, link_seed, ccl_late)
         self._ordered = ReorderBuffer(RELEASE_HORIZON)
         self._seen = 0  # perception events handed to the reorder buffer

@@ -7,10 +7,10 @@ scans. All methods of a trial then replay the same `TrialRecord`, so they are co
 identical data.
 
 Association needs a pose belief at the detection time. The observing node keeps its own
-landmark-only filter (SL) — what robot 1 knows on its own, without any message — fed its
-odometry and landmark fixes in stamp order through a reorder buffer (`REORDER_DELAY`), and
-predicted to each scan's detection time before the scan's detections are gated. Initial poses are
-known, as in the paper (motion capture at t = 0); see `initial_beliefs`.
+landmark-only filter (SL) — what robot 1 knows on its own, without any message — as the belief of
+its `Perception` (`dcl_hil.estimator.perception`, the same class the real-time node runs with its
+DCL agent as the belief). Initial poses are known, as in the paper (motion capture at t = 0); see
+`dcl_hil.node_config.initial_beliefs`.
 """
 
 from __future__ import annotations
@@ -23,86 +23,25 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from dcl_hil.drivers.encoder.can import CanWheelEncoder
-from dcl_hil.drivers.encoder.emg49 import Emg49Geometry
 from dcl_hil.drivers.encoder.md49 import MD49
 from dcl_hil.drivers.rplidar.driver import RPLidar
 from dcl_hil.estimator import create
-from dcl_hil.estimator.events import Event, FilterConfig
-from dcl_hil.estimator.frontend import CylinderClass, CylinderDetector, FrontEndConfig
-from dcl_hil.node import NodeOutput, Observer, ReorderBuffer, RobotNode, odometry_event
+from dcl_hil.estimator.events import Event
+from dcl_hil.estimator.perception import Perception
+from dcl_hil.node import NodeOutput, RobotNode
+from dcl_hil.node_config import (
+    HOST_RATE_HZ,
+    filter_config,
+    initial_beliefs,
+    observer_for,
+    robot_ids,
+    wheel_geometry,
+)
 from dcl_hil.samples import Scan
 from dcl_hil.scenario import Scenario
 
 if TYPE_CHECKING:  # the bench (PyBullet) loads only to record a trial; a robot's node never does
     from dcl_hil.emulator.bench import Bench
-
-ROBOT_CLASS = "robot"
-HOST_RATE_HZ = 100.0  # how often each node's loop services its ports (a driver spin rate)
-# The node's own filter takes its samples in stamp order once every source has passed them: an
-# encoder sample latched inside a scan arrives after that scan's detections.
-REORDER_DELAY = 0.3
-LANDMARK_CLASS = "landmark"
-
-
-def robot_ids(scenario: Scenario) -> dict[str, int]:
-    """Scenario robot names → the integer ids the estimators use (1, 2, … in file order)."""
-    return {robot.name: k + 1 for k, robot in enumerate(scenario.robots)}
-
-
-def wheel_geometry(robot) -> Emg49Geometry:
-    """The nominal drive geometry a robot's host uses (the world runs the true sizes)."""
-    return Emg49Geometry(
-        track_width=robot.wheels.track,
-        counts_per_rev=robot.encoders.counts_per_rev,
-        wheel_diameter=robot.wheels.diameter,
-    )
-
-
-def landmark_map(scenario: Scenario) -> dict[int, tuple[float, float]]:
-    return {lm.id: (lm.x, lm.y) for lm in scenario.landmarks}
-
-
-def filter_config(scenario: Scenario) -> FilterConfig:
-    """The estimator settings every method of a run shares: encoder odometry, the map."""
-    return FilterConfig(input_mode="interval", landmarks=landmark_map(scenario))
-
-
-def initial_beliefs(
-    scenario: Scenario, trial: int, sigma_xy: float = 0.01, sigma_theta: float = 0.01
-) -> dict[int, tuple[np.ndarray, np.ndarray]]:
-    """Known initial poses (the paper's motion capture), with a small prior covariance."""
-    ids = robot_ids(scenario)
-    P0 = np.diag([sigma_xy**2, sigma_xy**2, sigma_theta**2])
-    out = {}
-    for name, pose in scenario.trials[trial].initial.items():
-        out[ids[name]] = (np.array([pose.x, pose.y, pose.theta]), P0.copy())
-    return out
-
-
-def landmark_classes(scenario: Scenario) -> dict[int, str]:
-    """Landmark id → the front-end class of its radius (see `front_end`)."""
-    radii = sorted({lm.diameter / 2 for lm in scenario.landmarks})
-    name = {r: LANDMARK_CLASS if i == 0 else f"{LANDMARK_CLASS}{i}" for i, r in enumerate(radii)}
-    return {lm.id: name[lm.diameter / 2] for lm in scenario.landmarks}
-
-
-def front_end(scenario: Scenario, mount) -> FrontEndConfig:
-    """Cylinder classes from the scenario: robot 2's target and the landmark cylinders."""
-    classes = []
-    for robot in scenario.robots:
-        if robot.target is not None:
-            classes.append(CylinderClass(ROBOT_CLASS, robot.target.diameter / 2))
-            break
-    names = landmark_classes(scenario)
-    radii = {names[lm.id]: lm.diameter / 2 for lm in scenario.landmarks}
-    classes += [CylinderClass(name, r) for name, r in sorted(radii.items())]
-    return FrontEndConfig(
-        cylinders=tuple(classes),
-        range_min=scenario.lidar.min_range,
-        range_max=scenario.lidar.max_range,
-        sigma_r=scenario.lidar.range_sigma,
-        mount=(mount.x, mount.y, mount.yaw),
-    )
 
 
 @dataclass
@@ -124,56 +63,33 @@ class TrialRecord:
         return self.scenario.protocol.duration
 
 
-class Perception:
-    """What the robots' hosts make of their samples: front end, association, the observer's own
-    filter. `consume` is called once per host-loop iteration and robot, in loop order."""
+class TeamPerception:
+    """Every robot's `Perception`, their events collected for the methods; the observer's belief
+    is its own landmark-only filter (SL). `consume` is called once per host-loop iteration and
+    robot, in loop order."""
 
     def __init__(self, scenario: Scenario, trial: int) -> None:
-        self.ids = robot_ids(scenario)
-        self.detectors: dict[int, CylinderDetector] = {}
-        self.observers: dict[int, Observer] = {}
-        self.local: dict[int, object] = {}
         config = filter_config(scenario)
         initial = initial_beliefs(scenario, trial)
-        target_robot = next(
-            (self.ids[r.name] for r in scenario.robots if r.target is not None), None
-        )
-        for robot in scenario.robots:
-            rid = self.ids[robot.name]
-            if robot.lidar is None:
-                continue
-            self.detectors[rid] = CylinderDetector(front_end(scenario, robot.lidar))
-            if target_robot is not None and target_robot != rid:
-                self.observers[rid] = Observer(
-                    rid, target_robot, config.landmarks, landmark_classes=landmark_classes(scenario)
-                )
-                self.local[rid] = create("SL", {rid: initial[rid]}, 0.0, config)
+        self.robots: dict[int, Perception] = {}
+        for rid in robot_ids(scenario).values():
+            observing = observer_for(scenario, rid)
+            if observing is None:
+                self.robots[rid] = Perception(rid)
+            else:
+                detector, observer = observing
+                belief = create("SL", {rid: initial[rid]}, 0.0, config)
+                self.robots[rid] = Perception(rid, belief, observer, detector)
         self.events: list[Event] = []
-        self._ordered = {rid: ReorderBuffer(REORDER_DELAY) for rid in self.local}
 
     def consume(self, rid: int, out: NodeOutput, now: float) -> None:
-        for odo in out.odometry:
-            event = odometry_event(rid, odo)
-            self.events.append(event)
-            if rid in self.local:
-                self._ordered[rid].push([event])
-        if rid not in self.observers:
-            return
-        local = self.local[rid]
-        for scan in out.scans:
-            found = self.detectors[rid].detect(scan)
-            t_det = min((d.t for d in found.detections), default=found.stamp)
-            x, P = local.estimate(rid, t_det)
-            observations = self.observers[rid].events(found, x, P)
-            self.events.extend(observations)
-            self._ordered[rid].push(observations)
-        for event in self._ordered[rid].release(now):
-            local.process(event)
+        self.events.extend(self.robots[rid].step(out.odometry, out.scans, now))
 
     def counts(self) -> Counter:
         out: Counter = Counter()
-        for rid, observer in self.observers.items():
-            out.update({f"robot{rid}_{k}": v for k, v in observer.counts.items()})
+        for rid, perception in self.robots.items():
+            if perception.observer is not None:
+                out.update({f"robot{rid}_{k}": v for k, v in perception.observer.counts.items()})
         return out
 
 
@@ -267,7 +183,7 @@ def record_trial(scenario: Scenario, trial: int, seed: int | None = None) -> Tri
     from dcl_hil.emulator.bench import Bench
 
     with Bench(scenario, trial=trial, seed=seed) as bench:
-        perception = Perception(scenario, trial)
+        perception = TeamPerception(scenario, trial)
         hosts = Hosts(bench, scenario, trial, perception.consume)
         bench.run()
         truth, wire = truth_rows(bench, scenario), wire_bytes(bench)

@@ -1,0 +1,93 @@
+"""A robot's host configured from the scenario: ids, drive geometry, filter settings, initial
+beliefs, front end and observer — the same for the lockstep runner (`experiment.trial`) and the
+real-time node (`node_runtime`), so both run one robot's host the same way.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dcl_hil.drivers.encoder.emg49 import Emg49Geometry
+from dcl_hil.estimator.events import FilterConfig
+from dcl_hil.estimator.frontend import CylinderClass, CylinderDetector, FrontEndConfig
+from dcl_hil.estimator.frontend.observer import Observer
+from dcl_hil.scenario import Scenario
+
+HOST_RATE_HZ = 100.0  # how often each node's loop services its ports (a driver spin rate)
+ROBOT_CLASS = "robot"
+LANDMARK_CLASS = "landmark"
+
+
+def robot_ids(scenario: Scenario) -> dict[str, int]:
+    """Scenario robot names → the integer ids the estimators use (1, 2, … in file order)."""
+    return {robot.name: k + 1 for k, robot in enumerate(scenario.robots)}
+
+
+def wheel_geometry(robot) -> Emg49Geometry:
+    """The nominal drive geometry a robot's host uses (the world runs the true sizes)."""
+    return Emg49Geometry(
+        track_width=robot.wheels.track,
+        counts_per_rev=robot.encoders.counts_per_rev,
+        wheel_diameter=robot.wheels.diameter,
+    )
+
+
+def landmark_map(scenario: Scenario) -> dict[int, tuple[float, float]]:
+    return {lm.id: (lm.x, lm.y) for lm in scenario.landmarks}
+
+
+def filter_config(scenario: Scenario) -> FilterConfig:
+    """The estimator settings every method of a run shares: encoder odometry, the map."""
+    return FilterConfig(input_mode="interval", landmarks=landmark_map(scenario))
+
+
+def initial_beliefs(
+    scenario: Scenario, trial: int, sigma_xy: float = 0.01, sigma_theta: float = 0.01
+) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """Known initial poses (the paper's motion capture), with a small prior covariance."""
+    ids = robot_ids(scenario)
+    P0 = np.diag([sigma_xy**2, sigma_xy**2, sigma_theta**2])
+    out = {}
+    for name, pose in scenario.trials[trial].initial.items():
+        out[ids[name]] = (np.array([pose.x, pose.y, pose.theta]), P0.copy())
+    return out
+
+
+def landmark_classes(scenario: Scenario) -> dict[int, str]:
+    """Landmark id → the front-end class of its radius (see `front_end`)."""
+    radii = sorted({lm.diameter / 2 for lm in scenario.landmarks})
+    name = {r: LANDMARK_CLASS if i == 0 else f"{LANDMARK_CLASS}{i}" for i, r in enumerate(radii)}
+    return {lm.id: name[lm.diameter / 2] for lm in scenario.landmarks}
+
+
+def front_end(scenario: Scenario, mount) -> FrontEndConfig:
+    """Cylinder classes from the scenario: robot 2's target and the landmark cylinders."""
+    classes = []
+    for robot in scenario.robots:
+        if robot.target is not None:
+            classes.append(CylinderClass(ROBOT_CLASS, robot.target.diameter / 2))
+            break
+    names = landmark_classes(scenario)
+    radii = {names[lm.id]: lm.diameter / 2 for lm in scenario.landmarks}
+    classes += [CylinderClass(name, r) for name, r in sorted(radii.items())]
+    return FrontEndConfig(
+        cylinders=tuple(classes),
+        range_min=scenario.lidar.min_range,
+        range_max=scenario.lidar.max_range,
+        sigma_r=scenario.lidar.range_sigma,
+        mount=(mount.x, mount.y, mount.yaw),
+    )
+
+
+def observer_for(scenario: Scenario, robot: int) -> tuple[CylinderDetector, Observer] | None:
+    """Robot `robot`'s front end and association policy if it observes — it carries a lidar and
+    another robot carries the target cylinder — else None."""
+    ids = robot_ids(scenario)
+    config = next(r for r in scenario.robots if ids[r.name] == robot)
+    target = next((ids[r.name] for r in scenario.robots if r.target is not None), None)
+    if config.lidar is None or target is None or target == robot:
+        return None
+    observer = Observer(
+        robot, target, landmark_map(scenario), landmark_classes=landmark_classes(scenario)
+    )
+    return CylinderDetector(front_end(scenario, config.lidar)), observer
