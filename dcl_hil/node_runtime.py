@@ -37,6 +37,7 @@ import dataclasses
 import json
 import math
 import os
+import pathlib
 import signal
 import sys
 import time
@@ -73,6 +74,7 @@ from dcl_hil.scenario import Scenario
 METHODS = ("DCL", "DCL-LM")
 LIDAR_SILENCE_S = 3.0  # no lidar byte for this long after start: the device is dead
 ENCODER_SILENCE_S = 2.0  # no encoder sample for this long: the board or bus is dead
+PORTS_FILE_WAIT_S = 10.0  # the emulator writes its ports file once its world is built
 
 
 CLOCKS: dict[str, Callable[[], float]] = {"monotonic": time.monotonic, "realtime": time.time}
@@ -97,6 +99,31 @@ def epoch_from_ports_file(path: str | os.PathLike[str]) -> float:
     from the file's modification time: lets bench nodes share the emulator's time origin."""
     age = time.time() - os.stat(path).st_mtime
     return time.monotonic() - age
+
+
+def devices_from_ports_file(
+    path: str | os.PathLike[str], scenario: Scenario, robot: int
+) -> dict[str, str]:
+    """Robot `robot`'s device URLs in the ports file `dcl-hil emulate` wrote: its lidar and MD49
+    over RFC 2217 or, where its CAN tick node is served (encoders.transport can), the SLCAN pty
+    instead of the MD49 (the emulator's autopilot then drives the motors)."""
+    names = {rid: name for name, rid in robot_ids(scenario).items()}
+    if robot not in names:
+        raise ConfigError("--robot", f"{robot!r} is not in {scenario.name} ({sorted(names)})")
+    try:
+        served = json.loads(pathlib.Path(path).read_text())[names[robot]]
+        urls = {"lidar": served["lidar"]["rfc2217"]} if "lidar" in served else {}
+        if "can" in served:
+            urls["can"] = f"slcan:{served['can']['slcan']}"
+        else:
+            urls["md49"] = served["md49"]["rfc2217"]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ConfigError(
+            "--ports-file",
+            f"{str(path)!r} has no endpoints for {names[robot]} ({type(exc).__name__}: {exc}); "
+            "give the file `dcl-hil emulate --ports-file` writes",
+        ) from None
+    return urls
 
 
 class _CanOnNodeClock:
@@ -135,6 +162,30 @@ class NodeSpec:
     clock: str = "monotonic"  # the epoch's time base (`NodeClock`)
     seed: int = 0
     predict_gap: bool = True  # predict along the profile until the first encoder baseline
+
+
+def with_ports_file(spec: NodeSpec, path: str | os.PathLike[str]) -> NodeSpec:
+    """`spec` with the devices and the epoch `dcl-hil emulate` wrote to its ports file, where
+    `spec` gives none (an explicit --md49/--can replaces the file's encoder source). A node
+    started right after `dcl-hil emulate …&` waits for the file, saying so."""
+    path = pathlib.Path(path)
+    if not path.exists():
+        print(
+            f"waiting up to {PORTS_FILE_WAIT_S:g} s for {path} (dcl-hil emulate)", file=sys.stderr
+        )
+        deadline = time.monotonic() + PORTS_FILE_WAIT_S
+        while not path.exists() and time.monotonic() < deadline:
+            time.sleep(0.05)
+    served = devices_from_ports_file(path, spec.scenario, spec.robot)
+    if spec.md49 or spec.can:
+        served = {k: v for k, v in served.items() if k == "lidar"}
+    return dataclasses.replace(
+        spec,
+        lidar=spec.lidar or served.get("lidar"),
+        md49=spec.md49 or served.get("md49"),
+        can=spec.can or served.get("can"),
+        epoch=epoch_from_ports_file(path) if spec.epoch is None else spec.epoch,
+    )
 
 
 class NodeRuntime:
@@ -305,7 +356,7 @@ class NodeRuntime:
             "cov": [float(v) for v in np.diag(P)],
             "sent": int(comm["messages"]),
             "received": self._received(),
-            "exchanges": int(comm["exchanges"]),
+            "exchanges": self.dcl.agents[self.rid].exchanges,
             "timeouts": int(comm["timeouts"]),
             "fused": {k: v.get("fused", 0) for k, v in fused.items()},
             "robot_observations": self.counts["robot_observations"],

@@ -10,17 +10,16 @@ import json
 import os
 import pathlib
 import re
+import shlex
 import signal
 import socket
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
 import yaml
 
-from dcl_hil.node_runtime import epoch_from_ports_file
 from dcl_hil.scenario import SCENARIO_DIR
 from tests.conftest import REPO
 
@@ -39,6 +38,29 @@ def _free_ports(n: int) -> list[int]:
     for s in socks:
         s.close()
     return ports
+
+
+def _free_base_port() -> int:
+    """A base port B with B+1 and B+2 free: the nodes' default endpoints are B + robot id."""
+    for _ in range(50):
+        (port,) = _free_ports(1)
+        try:
+            with socket.socket() as s:
+                s.bind(("127.0.0.1", port + 1))
+        except OSError:
+            continue
+        return port - 1
+    raise RuntimeError("no two consecutive free ports on 127.0.0.1")
+
+
+def readme_recipe() -> list[list[str]]:
+    """The `dcl-hil` commands of the README's bench recipe for two nodes, as argument lists."""
+    text = (REPO / "README.md").read_text()
+    section = text[text.index("## The node, on the bench and on a robot") :]
+    start = section.index("```bash") + len("```bash")
+    block = section[start : section.index("```", start)]
+    lines = [line.rstrip(" &") for line in block.splitlines() if line.startswith("dcl-hil ")]
+    return [shlex.split(line)[1:] for line in lines]
 
 
 def _cli(*args: str, **kwargs) -> subprocess.Popen:
@@ -64,45 +86,37 @@ def _truth(emulator_out: str) -> dict[float, dict[int, tuple[float, float]]]:
 
 
 @pytest.mark.parametrize("encoders2", ["md49", "can"])
-def test_two_nodes_against_the_emulator_exchange_dcl_messages_and_track(
+def test_the_readme_recipe_runs_two_nodes_that_exchange_dcl_messages_and_track(
     tmp_path, encoders2: str
 ) -> None:
-    """Robot 1: lidar + MD49 over RFC 2217; robot 2: MD49 on its pty, or its CAN tick node
-    behind the emulator's SLCAN adapter (then the emulator's autopilot drives it). Robot 2's
-    node runs without --duration and is stopped with SIGTERM once robot 1's has finished."""
-    scenario = "paper-experiment"
+    """The README's commands as they stand (ports file, no URL or epoch to fill in), with a
+    duration, JSON output and free Zenoh ports added. Robot 1: lidar + MD49 over RFC 2217;
+    robot 2: its MD49, or its CAN tick node behind the emulator's SLCAN adapter (then the
+    emulator's autopilot drives it). Robot 2's node runs without --duration and is stopped with
+    SIGTERM once robot 1's has finished."""
+    emulate, node1, node2 = readme_recipe()
+    assert emulate[0] == "emulate" and node1[0] == node2[0] == "node"
+    assert "--trial" in emulate and emulate[emulate.index("--trial") + 1] == str(TRIAL)
+    ports_file = tmp_path / "ports.json"
+
+    def local(args: list[str]) -> list[str]:
+        return [str(ports_file) if a == "ports.json" else a for a in args]
+
+    emulate, node1, node2 = local(emulate), local(node1), local(node2)
     if encoders2 == "can":
         data = yaml.safe_load((SCENARIO_DIR / "paper-experiment.yaml").read_text())
         data["robots"][1]["encoders"]["transport"] = "can"
         scenario = str(tmp_path / "paper-can.yaml")
         pathlib.Path(scenario).write_text(yaml.safe_dump(data))
-    ports_file = tmp_path / "ports.json"
-    emulator = _cli(
-        "emulate", scenario, "--trial", str(TRIAL), "--duration", "16",
-        "--ports-file", str(ports_file),
-    )  # fmt: skip
+        emulate = [scenario if a == "paper-experiment" else a for a in emulate]
+        node1, node2 = [*node1, "--scenario", scenario], [*node2, "--scenario", scenario]
+    emulator = _cli(*emulate, "--duration", "16")
     nodes = []
     try:
-        deadline = time.monotonic() + 20
-        while not ports_file.exists():
-            assert emulator.poll() is None, emulator.communicate()[1]
-            assert time.monotonic() < deadline, "the emulator wrote no ports file"
-            time.sleep(0.02)
-        ports = json.loads(ports_file.read_text())
-        epoch = f"{epoch_from_ports_file(ports_file):.6f}"
-        p1, p2 = _free_ports(2)
-        common = ["--scenario", scenario, "--trial", str(TRIAL), "--epoch", epoch, "--json"]
-        robot1 = ["--lidar", ports["robot1"]["lidar"]["rfc2217"]]
-        robot1 += ["--md49", ports["robot1"]["md49"]["rfc2217"]]
-        robot1 += ["--listen", f"tcp/127.0.0.1:{p1}", "--connect", f"tcp/127.0.0.1:{p2}"]
-        if encoders2 == "can":
-            robot2 = ["--can", f"slcan:{ports['robot2']['can']['slcan']}"]
-        else:
-            robot2 = ["--md49", ports["robot2"]["md49"]["pty"]]
-        robot2 += ["--listen", f"tcp/127.0.0.1:{p2}", "--connect", f"tcp/127.0.0.1:{p1}"]
-        nodes.append(_cli("node", "--robot", "1", *robot1, *common, "--duration", "5"))
-        nodes.append(_cli("node", "--robot", "2", *robot2, *common))
-        results = [nodes[0].communicate(timeout=30)]
+        common = ["--base-port", str(_free_base_port()), "--json"]
+        nodes.append(_cli(*node1, *common, "--duration", "5"))
+        nodes.append(_cli(*node2, *common))
+        results = [nodes[0].communicate(timeout=40)]
         nodes[1].send_signal(signal.SIGTERM)
         results.append(nodes[1].communicate(timeout=20))
         emulator.send_signal(signal.SIGINT)  # the nodes are done: end the bench early
@@ -112,6 +126,8 @@ def test_two_nodes_against_the_emulator_exchange_dcl_messages_and_track(
             if proc.poll() is None:
                 proc.kill()
                 proc.communicate()
+    ports = json.loads(ports_file.read_text())
+    assert ("can" in ports["robot2"]) == (encoders2 == "can")
     for node, (_, err) in zip(nodes, results, strict=True):
         assert node.returncode == 0, err
     est = {
@@ -141,6 +157,10 @@ def test_two_nodes_against_the_emulator_exchange_dcl_messages_and_track(
     assert last1["exchanges"] >= 1 and last1["fused"].get("robot", 0) >= 1
     assert last1["received"] >= 1 and last2["received"] >= 1 and last2["sent"] >= 1
     assert last2["received"] >= last1["exchanges"]  # a notice and a reply per exchange
+    # robot 2 counts the exchanges it answered and took the reply of (none lost on this link,
+    # but one may still have been open when robot 1's node ended)
+    assert 1 <= last2["exchanges"] <= last1["exchanges"]
+    assert last1["exchanges"] - last2["exchanges"] <= 1
     assert last1["fused"].get("landmark", 0) >= 1
 
 

@@ -2,17 +2,20 @@
 
 from __future__ import annotations
 
+import json
 import socket
+import time
 
 import numpy as np
 import pytest
 
+from dcl_hil import node_runtime
 from dcl_hil.errors import ConfigError
 from dcl_hil.estimator.dcl import DCLLM, settle
 from dcl_hil.estimator.events import FilterConfig, RobotObservation
 from dcl_hil.estimator.models import ProcessNoise
 from dcl_hil.link import InMemoryLink, LinkConfig, LinkHub
-from dcl_hil.node_runtime import NodeClock, NodeRuntime, NodeSpec
+from dcl_hil.node_runtime import NodeClock, NodeRuntime, NodeSpec, with_ports_file
 from dcl_hil.scenario import load_scenario
 from tests.estimator_sim import simulate
 
@@ -75,6 +78,11 @@ def test_a_node_survives_a_link_outage_and_recovers() -> None:
     # robot 2 (odometry only) drifts during the blackout and is pulled back after it
     assert trace2_at[after_outage] > 2.0 * trace2_at[before]
     assert trace2_at[end] < 0.5 * trace2_at[after_outage]
+    # each agent counts the exchanges it took part in: robot 2 those it answered and took the
+    # reply of, robot 1 those it completed (the replies lost in the outage it never took)
+    assert nodes[1].agents[1].exchanges == nodes[1].comm["exchanges"] == fused_at[end]
+    assert fused_at[end] - 2 <= nodes[2].agents[2].exchanges <= nodes[1].agents[1].exchanges
+    assert nodes[2].comm["exchanges"] == 0  # the team's figure stays the observer's count
     x2, P2 = nodes[2].estimate(2)
     err = x2[:2] - sim.truth[2][-1][:2]
     assert float(err @ np.linalg.solve(P2[:2, :2], err)) < 13.8  # χ²(2) at 99.9 %
@@ -128,3 +136,58 @@ def test_node_clock_and_config_errors() -> None:
         NodeRuntime(NodeSpec(scenario, robot=1))
     with pytest.raises(ConfigError, match=r"link\.preset"):
         NodeRuntime(NodeSpec(scenario, robot=1, md49="loop://", impairment="carrier-pigeon"))
+
+
+def test_the_ports_file_gives_each_robot_its_devices_and_the_team_epoch(
+    tmp_path, monkeypatch
+) -> None:
+    """What `dcl-hil node --ports-file` reads from the file `dcl-hil emulate` writes."""
+    scenario = load_scenario("paper-experiment")
+    served = {
+        "robot1": {
+            "lidar": {"pty": "/dev/pts/7", "rfc2217": "rfc2217://127.0.0.1:5001"},
+            "md49": {"pty": "/dev/pts/8", "rfc2217": "rfc2217://127.0.0.1:5002"},
+        },
+        "robot2": {
+            "md49": {"pty": "/dev/pts/9", "rfc2217": "rfc2217://127.0.0.1:5003"},
+            "can": {"slcan": "/dev/pts/10"},
+        },
+    }
+    path = tmp_path / "ports.json"
+    path.write_text(json.dumps(served))
+    written = time.monotonic()
+    one = with_ports_file(NodeSpec(scenario, robot=1), path)
+    assert (one.lidar, one.md49, one.can) == (
+        "rfc2217://127.0.0.1:5001", "rfc2217://127.0.0.1:5002", None,
+    )  # fmt: skip
+    assert abs(one.epoch - written) < 1.0  # the file's time on CLOCK_MONOTONIC
+    two = with_ports_file(NodeSpec(scenario, robot=2, epoch=12.5), path)
+    assert (two.lidar, two.md49, two.can, two.epoch) == (None, None, "slcan:/dev/pts/10", 12.5)
+    # an explicit encoder source replaces the file's, and an explicit lidar wins
+    mine = with_ports_file(NodeSpec(scenario, robot=1, lidar="/dev/ttyUSB0", can="virtual:x"), path)
+    assert (mine.lidar, mine.md49, mine.can) == ("/dev/ttyUSB0", None, "virtual:x")
+    with pytest.raises(ConfigError, match="--robot"):
+        with_ports_file(NodeSpec(scenario, robot=3), path)
+    path.write_text(json.dumps({"robot1": served["robot1"]}))
+    with pytest.raises(ConfigError, match=r"--ports-file.*robot2"):
+        with_ports_file(NodeSpec(scenario, robot=2), path)
+    monkeypatch.setattr(node_runtime, "PORTS_FILE_WAIT_S", 0.2)
+    with pytest.raises(ConfigError, match="--ports-file"):
+        with_ports_file(NodeSpec(scenario, robot=1), tmp_path / "missing.json")
+
+
+def test_the_readme_node_recipe_has_nothing_to_fill_in() -> None:
+    """Copy-pasteable: every placeholder is gone, and the commands parse as the CLI takes them
+    (tests/test_node_realtime.py runs them)."""
+    from dcl_hil.cli import build_parser
+    from tests.test_node_realtime import readme_recipe
+
+    emulate, *nodes = readme_recipe()
+    assert len(nodes) == 2
+    parser = build_parser()
+    ports = parser.parse_args(emulate).ports_file
+    for k, args in enumerate(nodes, 1):
+        assert not any(a.startswith("$") or "/dev/pts" in a for a in args), args
+        parsed = parser.parse_args(args)
+        assert parsed.robot == k and parsed.ports_file == ports
+        assert (parsed.lidar, parsed.md49, parsed.can, parsed.epoch) == (None,) * 4

@@ -1,4 +1,5 @@
-"""`dcl-hil node --robot ID [--lidar URL] (--md49 URL | --can IF:CH) …`: one robot's node, live."""
+"""`dcl-hil node --robot ID [--lidar URL] (--md49 URL | --can IF:CH | --ports-file F) …`: one
+robot's node, live."""
 
 from __future__ import annotations
 
@@ -20,10 +21,16 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--robot", type=int, required=True, metavar="ID", help="robot id (1, 2, …)")
     p.add_argument("--lidar", metavar="URL", help="RPLIDAR pyserial URL or device path")
-    enc = p.add_mutually_exclusive_group(required=True)
+    enc = p.add_mutually_exclusive_group()
     enc.add_argument("--md49", metavar="URL", help="MD49 board pyserial URL or device path")
     enc.add_argument(
         "--can", metavar="IF:CH", help="python-can bus, e.g. socketcan:can0 or slcan:/dev/pts/5"
+    )
+    p.add_argument(
+        "--ports-file",
+        metavar="F",
+        help="take the device URLs (and the epoch, unless --epoch) from the ports file of "
+        "`dcl-hil emulate`; --lidar/--md49/--can override its entries",
     )
     p.add_argument(
         "--scenario",
@@ -72,7 +79,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dcl_hil.node_runtime import NodeSpec, run_node
+    from dcl_hil.node_runtime import NodeSpec, run_node, with_ports_file
 
     spec = NodeSpec(
         scenario=load_scenario(args.scenario),
@@ -89,5 +96,7 @@ def run(args: argparse.Namespace) -> int:
         epoch=args.epoch,
         clock=args.clock,
     )
+    if args.ports_file:
+        spec = with_ports_file(spec, args.ports_file)
     run_node(spec, duration=args.duration, json_lines=args.json)
     return 0

@@ -174,6 +174,7 @@ class Agent:
         # (t, kind, event, landmark, state before the event): lets the agent answer a notice
         # about a time it has already passed (link latency). Cleared when an exchange completes.
         self.history: list[tuple] = []
+        self.exchanges = 0  # completed exchanges this robot took part in, observer or observed
 
     # -- state snapshot for replay ---------------------------------------------------------------
     def checkpoint(self) -> dict:
@@ -525,6 +526,7 @@ class DCL(TeamMethod):
         i.invalid.discard(j)
         self.accounting.count("robot", "fused")
         self.comm["exchanges"] += 1
+        i.exchanges += 1
         return True, x[3:], post[3:, 3:]
 
     def _on_reply(self, j: Agent, msg: JointReply, now: float) -> None:
@@ -545,6 +547,7 @@ class DCL(TeamMethod):
         j.invalid.discard(msg.src)
         self._replay(j, live_log)
         j.history.clear()
+        j.exchanges += 1
 
     def cross_covariance(self, a: int, b: int) -> np.ndarray:
         """Σ_ab = σ_ab σ_baᵀ as the two agents would rebuild it (both hosted here; tests)."""
