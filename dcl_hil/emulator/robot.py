@@ -31,40 +31,12 @@ class RobotBody:
 
     def __init__(self, client: int, robot: Robot, pose: Pose2D, group: int) -> None:
         self.client, self.config, self.group = client, robot, group
-        w, ch = robot.wheels, robot.chassis
-        r_l, r_r = w.true_radius("left"), w.true_radius("right")
-        self.axle_height = 0.5 * (r_l + r_r)
-        z_chassis = GROUND_CLEARANCE + ch.height / 2 - self.axle_height
-        shape = dict(physicsClientId=client)
-        base = p.createCollisionShape(
-            p.GEOM_BOX,
-            halfExtents=[ch.length / 2, ch.width / 2, ch.height / 2],
-            collisionFramePosition=[0, 0, z_chassis],
-            **shape,
-        )
-        wheel_l = p.createCollisionShape(p.GEOM_CYLINDER, radius=r_l, height=w.width, **shape)
-        wheel_r = p.createCollisionShape(p.GEOM_CYLINDER, radius=r_r, height=w.width, **shape)
-        caster = p.createCollisionShape(p.GEOM_SPHERE, radius=CASTER_RADIUS, **shape)
-        wheel_rot = p.getQuaternionFromEuler([-math.pi / 2, 0, 0])
-        caster_z = CASTER_RADIUS + CASTER_GAP - self.axle_height
-        caster_x = ch.length / 2 - CASTER_RADIUS - 0.01
-        half_track = w.true_track / 2
-        links = [  # (mass, shape, position, orientation, joint type)
-            (WHEEL_MASS, wheel_l, [0, half_track, 0], wheel_rot, p.JOINT_REVOLUTE),
-            (WHEEL_MASS, wheel_r, [0, -half_track, 0], wheel_rot, p.JOINT_REVOLUTE),
-            (0.05, caster, [caster_x, 0, caster_z], [0, 0, 0, 1], p.JOINT_FIXED),
-            (0.05, caster, [-caster_x, 0, caster_z], [0, 0, 0, 1], p.JOINT_FIXED),
-        ]
-        if robot.target is not None:
-            tg = robot.target
-            cyl = p.createCollisionShape(
-                p.GEOM_CYLINDER, radius=tg.diameter / 2, height=tg.height, **shape
-            )
-            z = GROUND_CLEARANCE + ch.height + tg.height / 2 - self.axle_height
-            links.append((0.2, cyl, [tg.x, tg.y, z], [0, 0, 0, 1], p.JOINT_FIXED))
+        w = robot.wheels
+        self.axle_height = 0.5 * (w.true_radius("left") + w.true_radius("right"))
+        base, links = self._shapes(robot)
         c, s = math.cos(pose.theta / 2), math.sin(pose.theta / 2)
         self.body = p.createMultiBody(
-            baseMass=ch.mass,
+            baseMass=robot.chassis.mass,
             baseCollisionShapeIndex=base,
             basePosition=[pose.x, pose.y, self.axle_height],
             baseOrientation=[0, 0, s, c],
@@ -78,8 +50,49 @@ class RobotBody:
             linkParentIndices=[0] * len(links),
             linkJointTypes=[jt for *_, jt in links],
             linkJointAxis=[[0, 0, 1]] * len(links),
+            physicsClientId=client,
+        )
+        self._dynamics(robot, len(links))
+        self._targets: tuple[float, float] | None = None
+        self.set_wheel_speeds(0.0, 0.0)
+
+    def _shapes(self, robot: Robot) -> tuple[int, list[tuple]]:
+        """The chassis shape and the links: (mass, shape, position, orientation, joint type)."""
+        w, ch = robot.wheels, robot.chassis
+        r_l, r_r = w.true_radius("left"), w.true_radius("right")
+        z_chassis = GROUND_CLEARANCE + ch.height / 2 - self.axle_height
+        shape = dict(physicsClientId=self.client)
+        base = p.createCollisionShape(
+            p.GEOM_BOX,
+            halfExtents=[ch.length / 2, ch.width / 2, ch.height / 2],
+            collisionFramePosition=[0, 0, z_chassis],
             **shape,
         )
+        wheel_l = p.createCollisionShape(p.GEOM_CYLINDER, radius=r_l, height=w.width, **shape)
+        wheel_r = p.createCollisionShape(p.GEOM_CYLINDER, radius=r_r, height=w.width, **shape)
+        caster = p.createCollisionShape(p.GEOM_SPHERE, radius=CASTER_RADIUS, **shape)
+        wheel_rot = p.getQuaternionFromEuler([-math.pi / 2, 0, 0])
+        caster_z = CASTER_RADIUS + CASTER_GAP - self.axle_height
+        caster_x = ch.length / 2 - CASTER_RADIUS - 0.01
+        half_track = w.true_track / 2
+        links = [
+            (WHEEL_MASS, wheel_l, [0, half_track, 0], wheel_rot, p.JOINT_REVOLUTE),
+            (WHEEL_MASS, wheel_r, [0, -half_track, 0], wheel_rot, p.JOINT_REVOLUTE),
+            (0.05, caster, [caster_x, 0, caster_z], [0, 0, 0, 1], p.JOINT_FIXED),
+            (0.05, caster, [-caster_x, 0, caster_z], [0, 0, 0, 1], p.JOINT_FIXED),
+        ]
+        if robot.target is not None:
+            tg = robot.target
+            cyl = p.createCollisionShape(
+                p.GEOM_CYLINDER, radius=tg.diameter / 2, height=tg.height, **shape
+            )
+            z = GROUND_CLEARANCE + ch.height + tg.height / 2 - self.axle_height
+            links.append((0.2, cyl, [tg.x, tg.y, z], [0, 0, 0, 1], p.JOINT_FIXED))
+        return base, links
+
+    def _dynamics(self, robot: Robot, n_links: int) -> None:
+        """Wheel traction, frictionless casters, never asleep, every link in `group`."""
+        shape = dict(physicsClientId=self.client)
         tr = robot.traction
         for link in (LEFT, RIGHT):
             p.changeDynamics(
@@ -103,10 +116,8 @@ class RobotBody:
         p.changeDynamics(
             self.body, -1, activationState=p.ACTIVATION_STATE_DISABLE_SLEEPING, **shape
         )
-        for link in range(-1, len(links)):
-            p.setCollisionFilterGroupMask(self.body, link, group, 0xFFFF, **shape)
-        self._targets: tuple[float, float] | None = None
-        self.set_wheel_speeds(0.0, 0.0)
+        for link in range(-1, n_links):
+            p.setCollisionFilterGroupMask(self.body, link, self.group, 0xFFFF, **shape)
 
     def set_wheel_speeds(self, left: float, right: float) -> None:
         """Output-shaft velocity targets [rad/s]; the motors use at most `traction.max_torque`."""

@@ -89,17 +89,8 @@ def run_mrclam(
     t0, t1 = data.common_span
     if window is not None:
         t0, t1 = t0 + window[0], min(t1, t0 + window[1])
-    calibration = {}
     split = t0 + 0.5 * (t1 - t0) if noise == "holdout" else None
-    if noise in ("calibrated", "holdout"):
-        calibration = {k: calibrate(data, k, until=split).inflated() for k in ("landmark", "robot")}
-        R_landmark, R_robot = calibration["landmark"].R, calibration["robot"].R
-    else:
-
-        def R_landmark(rho: float) -> np.ndarray:
-            return np.diag([(proto.sigma_r + proto.sigma_r_per_m * rho) ** 2, proto.sigma_b**2])
-
-        R_robot = R_landmark
+    calibration, R_landmark, R_robot = _noise_model(data, proto, noise, split)
     events = mrclam.events(data, t0, t1, R_landmark, R_robot, proto.stale_after)
     config = FilterConfig(
         noise=ProcessNoise(proto.sigma_v**2, proto.sigma_w**2, proto.sigma_theta_rw**2),
@@ -130,28 +121,38 @@ def run_mrclam(
         report["methods"][key] = method_metrics(estimates, scored)
         report["nis"][key] = {k: nis_summary(v) for k, v in method.accounting.nis.items()}
         report["counts"][key] = method.accounting.as_dict()
-        comm = dict(method.comm_stats())
-        if "bytes" in comm:  # DCL: event-triggered exchange vs continuous broadcast
-            rate = comm["bytes"] / duration
-            size = StateBroadcast.size()
-            comm["bytes_per_s"] = rate
-            comm["broadcast_bytes_per_s"] = len(data.robots) * proto.broadcast_hz * size
-            comm["reduction_vs_broadcast"] = bandwidth_reduction(
-                rate, len(data.robots), proto.broadcast_hz, size
-            )
+        comm = _comm(method, len(data.robots), duration, proto)
         if comm:
             report["comm"][key] = comm
         if plot_dir is not None:
             tracks[key] = {r: Trajectory(grid, xs, Ps) for r, (xs, Ps) in estimates.items()}
     if plot_dir is not None:
         _plot(pathlib.Path(plot_dir), data, t0, t1, tracks)
-    report["dataset"] = {
+    report["dataset"] = _dataset_report(
+        data, regime, noise, proto, t0, duration, len(events), split, calibration
+    )
+    return report
+
+
+def _dataset_report(
+    data: mrclam.MrclamDataset,
+    regime: str,
+    noise: str,
+    proto: MrclamProtocol,
+    t0: float,
+    duration: float,
+    n_events: int,
+    split,
+    calibration: dict,
+) -> dict:
+    """What was run on what: the dataset, span, protocol, noise model and bounds."""
+    return {
         "path": str(data.path),
         "regime": regime,
         "span_s": duration,
         "t0": t0,
         "eval_dt": proto.eval_dt,
-        "events": len(events),
+        "events": n_events,
         "loader_counts": data.counts,
         "protocol": proto.__dict__,
         "noise": noise,
@@ -163,7 +164,32 @@ def run_mrclam(
         "robot-robot measurements only, the -LM variants add landmarks (REGIMES).",
         "calibration": {k: v.__dict__ for k, v in calibration.items()},
     }
-    return report
+
+
+def _noise_model(data: mrclam.MrclamDataset, proto: MrclamProtocol, noise: str, split):
+    """(calibration, R_landmark(ρ), R_robot(ρ)): the protocol's R, or R calibrated on the data
+    (up to `split` for the holdout)."""
+    if noise in ("calibrated", "holdout"):
+        calibration = {k: calibrate(data, k, until=split).inflated() for k in ("landmark", "robot")}
+        return calibration, calibration["landmark"].R, calibration["robot"].R
+
+    def R(rho: float) -> np.ndarray:
+        return np.diag([(proto.sigma_r + proto.sigma_r_per_m * rho) ** 2, proto.sigma_b**2])
+
+    return {}, R, R
+
+
+def _comm(method, robots: int, duration: float, proto: MrclamProtocol) -> dict:
+    """The method's link figures; for DCL also its event-triggered exchange against a continuous
+    broadcast of every robot's belief."""
+    comm = dict(method.comm_stats())
+    if "bytes" in comm:
+        rate = comm["bytes"] / duration
+        size = StateBroadcast.size()
+        comm["bytes_per_s"] = rate
+        comm["broadcast_bytes_per_s"] = robots * proto.broadcast_hz * size
+        comm["reduction_vs_broadcast"] = bandwidth_reduction(rate, robots, proto.broadcast_hz, size)
+    return comm
 
 
 def _plot(out: pathlib.Path, data: mrclam.MrclamDataset, t0: float, t1: float, tracks) -> None:
