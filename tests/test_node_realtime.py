@@ -15,6 +15,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 
 import numpy as np
 import pytest
@@ -65,15 +66,19 @@ def readme_recipe() -> list[list[str]]:
 
 def _cli(*args: str, **kwargs) -> subprocess.Popen:
     env = dict(os.environ, PYTHONPATH=str(REPO))
+    options = {"stdout": subprocess.PIPE, "stderr": subprocess.PIPE, **kwargs}
     return subprocess.Popen(
-        [sys.executable, "-m", "dcl_hil", *args],
-        cwd=REPO,
-        env=env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        **kwargs,
+        [sys.executable, "-m", "dcl_hil", *args], cwd=REPO, env=env, text=True, **options
     )
+
+
+def _first_line(proc: subprocess.Popen, timeout: float) -> str:
+    """The first stdout line of `proc` (its loop is running: SIGTERM now ends it cleanly)."""
+    box: list[str] = []
+    reader = threading.Thread(target=lambda: box.append(proc.stdout.readline()), daemon=True)
+    reader.start()
+    reader.join(timeout)
+    return box[0] if box else ""
 
 
 def _truth(emulator_out: str) -> dict[float, dict[int, tuple[float, float]]]:
@@ -115,10 +120,12 @@ def test_the_readme_recipe_runs_two_nodes_that_exchange_dcl_messages_and_track(
     try:
         common = ["--base-port", str(_free_base_port()), "--json"]
         nodes.append(_cli(*node1, *common, "--duration", "5"))
-        nodes.append(_cli(*node2, *common))
+        nodes.append(_cli(*node2, *common, stderr=(tmp_path / "node2.err").open("w")))
+        first2 = _first_line(nodes[1], 40)  # on a loaded machine a node may start slowly
         results = [nodes[0].communicate(timeout=40)]
         nodes[1].send_signal(signal.SIGTERM)
-        results.append(nodes[1].communicate(timeout=20))
+        out2, _ = nodes[1].communicate(timeout=20)
+        results.append((first2 + out2, (tmp_path / "node2.err").read_text()))
         emulator.send_signal(signal.SIGINT)  # the nodes are done: end the bench early
         emu_out, emu_err = emulator.communicate(timeout=20)
     finally:
