@@ -16,6 +16,7 @@ import socket
 import subprocess
 import sys
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -27,6 +28,7 @@ from tests.conftest import REPO
 pytestmark = pytest.mark.realtime
 
 TRIAL = 3
+NODE1_S = 8  # robot 1's node runs this long [s]
 _XY = r"\(\s*([-\d.]+),\s*([-\d.]+),[^)]*\)"
 STATUS = re.compile(rf"t=\s*([\d.]+) s \| robot1 {_XY}.*?\| robot2 {_XY}")
 
@@ -115,14 +117,20 @@ def test_the_readme_recipe_runs_two_nodes_that_exchange_dcl_messages_and_track(
         pathlib.Path(scenario).write_text(yaml.safe_dump(data))
         emulate = [scenario if a == "paper-experiment" else a for a in emulate]
         node1, node2 = [*node1, "--scenario", scenario], [*node2, "--scenario", scenario]
-    emulator = _cli(*emulate, "--duration", "16")
+    # the bench is ended early (SIGINT) once the nodes are done; its duration only bounds a hang,
+    # and must outlast slow node start-ups on a loaded machine
+    emulator = _cli(*emulate, "--duration", "60")
     nodes = []
     try:
         common = ["--base-port", str(_free_base_port()), "--json"]
-        nodes.append(_cli(*node1, *common, "--duration", "5"))
+        # 8 s: robot 1's estimates always span one of the emulator's 5 s status times
+        nodes.append(_cli(*node1, *common, "--duration", str(NODE1_S)))
         nodes.append(_cli(*node2, *common, stderr=(tmp_path / "node2.err").open("w")))
         first2 = _first_line(nodes[1], 40)  # on a loaded machine a node may start slowly
+        started2 = time.monotonic()
         results = [nodes[0].communicate(timeout=40)]
+        # robot 2 ran at least as long as robot 1, however late it started
+        time.sleep(max(0.0, NODE1_S + 0.5 - (time.monotonic() - started2)))
         nodes[1].send_signal(signal.SIGTERM)
         out2, _ = nodes[1].communicate(timeout=20)
         results.append((first2 + out2, (tmp_path / "node2.err").read_text()))
@@ -143,7 +151,7 @@ def test_the_readme_recipe_runs_two_nodes_that_exchange_dcl_messages_and_track(
 
     truth = _truth(emu_out + emu_err)
     for rid, rows in est.items():
-        assert len(rows) >= 20  # ~6 Hz odometry for ~5 s
+        assert len(rows) >= 4 * NODE1_S  # ~6 Hz odometry
         assert all(r["robot"] == rid for r in rows)
         t = np.array([r["t"] for r in rows])
         xy = np.array([[r["x"], r["y"]] for r in rows])
@@ -164,10 +172,11 @@ def test_the_readme_recipe_runs_two_nodes_that_exchange_dcl_messages_and_track(
     assert last1["exchanges"] >= 1 and last1["fused"].get("robot", 0) >= 1
     assert last1["received"] >= 1 and last2["received"] >= 1 and last2["sent"] >= 1
     assert last2["received"] >= last1["exchanges"]  # a notice and a reply per exchange
-    # robot 2 counts the exchanges it answered and took the reply of (none lost on this link,
-    # but one may still have been open when robot 1's node ended)
-    assert 1 <= last2["exchanges"] <= last1["exchanges"]
-    assert last1["exchanges"] - last2["exchanges"] <= 1
+    # robot 2 counts the exchanges it answered and took the reply of (none lost on this link;
+    # one may still have been open when robot 1's node ended, or completed after robot 1's last
+    # printed estimate)
+    assert last2["exchanges"] >= 1
+    assert abs(last1["exchanges"] - last2["exchanges"]) <= 1
     assert last1["fused"].get("landmark", 0) >= 1
 
 
