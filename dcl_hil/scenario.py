@@ -1,7 +1,9 @@
 """The scenario file: room, landmarks, robots, sensors, motion, trial protocol and link model.
 
-A scenario is YAML read with `yaml.safe_load` and turned into frozen dataclasses. Every field is
-checked once, here: an unknown key or a bad value raises `ConfigError(field, message)` whose
+A scenario is YAML read with a safe loader that refuses repeated keys (`_scenario_yaml`) and
+turned into frozen dataclasses. Every field is checked once, here: an unknown key, a bad value,
+a size or count beyond the `MAX_*` limits, or a start pose overlapping a wall, obstacle,
+landmark or another robot (`_scenario_placement`) raises `ConfigError(field, message)` whose
 field is the dotted path (`robots[1].wheels.diameter`) and whose message quotes the value and
 says what is allowed, so the CLI prints one line and exits 2.
 
@@ -17,14 +19,18 @@ actual motion, as on the real robot.
 
 from __future__ import annotations
 
-import math
 import pathlib
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, Literal
 
-import yaml
-
+from dcl_hil._scenario_fields import Node as _Node
+from dcl_hil._scenario_fields import number as _number
+from dcl_hil._scenario_fields import show as _show
+from dcl_hil._scenario_fields import triple as _triple
+from dcl_hil._scenario_placement import check_start_poses
+from dcl_hil._scenario_yaml import read_yaml
 from dcl_hil.errors import ConfigError
 
 SCENARIO_DIR = pathlib.Path(__file__).resolve().parent / "scenarios"
@@ -296,109 +302,39 @@ class Scenario:
         return self.trials[k]
 
 
-# -- validation helpers ---------------------------------------------------------------------------
-class _Node:
-    """One mapping of the YAML tree with its dotted path; every key must be taken exactly once."""
-
-    def __init__(self, data: Any, path: str) -> None:
-        if not isinstance(data, dict):
-            raise ConfigError(path or "<file>", f"expected a mapping, got {_show(data)}")
-        self.data, self.path, self._taken = data, path, set()
-
-    def at(self, key: str) -> str:
-        return f"{self.path}.{key}" if self.path else key
-
-    def raw(self, key: str, default: Any = ...) -> Any:
-        self._taken.add(key)
-        if key in self.data:
-            return self.data[key]
-        if default is ...:
-            raise ConfigError(self.at(key), "is required")
-        return default
-
-    def num(
-        self,
-        key: str,
-        default: Any = ...,
-        *,
-        lo: float | None = None,
-        hi: float | None = None,
-        lo_open: bool = False,
-    ) -> float:
-        return _number(self.raw(key, default), self.at(key), lo=lo, hi=hi, lo_open=lo_open)
-
-    def integer(self, key: str, default: Any = ..., *, lo: int | None = None) -> int:
-        value = self.raw(key, default)
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(self.at(key), f"{_show(value)} is not an integer")
-        if lo is not None and value < lo:
-            raise ConfigError(self.at(key), f"{value!r} is below the minimum {lo}")
-        return value
-
-    def text(self, key: str, default: Any = ..., *, choices: tuple[str, ...] | None = None) -> str:
-        value = self.raw(key, default)
-        if not isinstance(value, str):
-            raise ConfigError(self.at(key), f"{_show(value)} is not a string")
-        if choices is not None and value not in choices:
-            raise ConfigError(self.at(key), f"{value!r} is not one of {', '.join(choices)}")
-        return value
-
-    def child(self, key: str, default: Any = ...) -> _Node:
-        return _Node(self.raw(key, default), self.at(key))
-
-    def items(self, key: str, default: Any = ...) -> list[tuple[str, Any]]:
-        value = self.raw(key, default)
-        if not isinstance(value, list):
-            raise ConfigError(self.at(key), f"expected a list, got {_show(value)}")
-        return [(f"{self.at(key)}[{i}]", v) for i, v in enumerate(value)]
-
-    def done(self) -> None:
-        unknown = sorted(set(map(str, self.data)) - self._taken)
-        if unknown:
-            allowed = ", ".join(sorted(self._taken))
-            raise ConfigError(self.at(unknown[0]), f"unknown key; allowed here: {allowed}")
-
-
-def _show(value: Any) -> str:
-    return f"{value!r} ({type(value).__name__})"
-
-
-def _number(
-    value: Any,
-    field: str,
-    *,
-    lo: float | None = None,
-    hi: float | None = None,
-    lo_open: bool = False,
-) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(field, f"{_show(value)} is not a number")
-    x = float(value)
-    if not math.isfinite(x):
-        raise ConfigError(field, f"{value!r} is not finite")
-    if lo is not None and (x <= lo if lo_open else x < lo):
-        raise ConfigError(field, f"{value!r} must be {'>' if lo_open else '>='} {lo:g}")
-    if hi is not None and x > hi:
-        raise ConfigError(field, f"{value!r} must be <= {hi:g}")
-    return x
-
-
-def _triple(value: Any, field: str, names: str) -> tuple[float, float, float]:
-    if not isinstance(value, list) or len(value) != 3:
-        raise ConfigError(field, f"{_show(value)} must be a list [{names}]")
-    a, b, c = (_number(v, f"{field}[{i}]") for i, v in enumerate(value))
-    return a, b, c
+# -- limits: a file beyond these is a mistake, refused before any work ------------------------
+MAX_ROBOTS = 14  # one PyBullet collision-group bit each (4 << i within the 16-bit mask)
+MAX_LANDMARKS = 1000
+MAX_OBSTACLES = 1000
+MAX_TRIALS = 1000
+MAX_STEPS = 100_000
+MAX_TRIAL_S = 3600.0  # simulated seconds per trial (steps × step)
+MAX_SEGMENTS = 10_000  # motion segments per robot and trial
+MAX_OUTAGES = 10_000
+MAX_LANDMARK_ID = 0xFFFF  # a DetectionUpload carries it as uint16
+MAX_SEED = 2**63 - 1  # fits every int64 it meets
+_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")  # names become file and topic names
 
 
 # -- sections -----------------------------------------------------------------------------------
+def _name(n: _Node, key: str) -> str:
+    value = n.text(key)
+    if not _NAME.fullmatch(value):
+        raise ConfigError(
+            n.at(key), f"{value[:64]!r} must be 1–64 letters, digits, '.', '_' or '-'"
+        )
+    return value
+
+
 def _physics(n: _Node) -> Physics:
     p = Physics(
         rate_hz=n.num("rate_hz", 240.0, lo=60.0, hi=2000.0),
-        solver_iterations=n.integer("solver_iterations", 50, lo=1),
-        ground_truth_hz=n.num("ground_truth_hz", 120.0, lo=0.0, lo_open=True),
+        solver_iterations=n.integer("solver_iterations", 50, lo=1, hi=1000),
+        ground_truth_hz=n.num("ground_truth_hz", 120.0, lo=1.0, hi=2000.0),
     )
     n.done()
-    if abs(p.rate_hz / p.ground_truth_hz - round(p.rate_hz / p.ground_truth_hz)) > 1e-9:
+    ratio = p.rate_hz / p.ground_truth_hz
+    if ratio < 1.0 or abs(ratio - round(ratio)) > 1e-9:
         raise ConfigError(
             n.at("ground_truth_hz"), f"{p.ground_truth_hz!r} must divide rate_hz {p.rate_hz:g}"
         )
@@ -410,10 +346,10 @@ def _box(field: str, data: Any) -> Box:
     box = Box(
         x=n.num("x"),
         y=n.num("y"),
-        size_x=n.num("size_x", lo=0.0, lo_open=True),
-        size_y=n.num("size_y", lo=0.0, lo_open=True),
+        size_x=n.num("size_x", lo=0.0, lo_open=True, hi=100.0),
+        size_y=n.num("size_y", lo=0.0, lo_open=True, hi=100.0),
         yaw=n.num("yaw", 0.0),
-        height=n.num("height", 1.0, lo=0.0, lo_open=True),
+        height=n.num("height", 1.0, lo=0.0, lo_open=True, hi=100.0),
     )
     n.done()
     return box
@@ -423,9 +359,9 @@ def _room(n: _Node) -> Room:
     room = Room(
         width=n.num("width", lo=0.5, hi=100.0),
         length=n.num("length", lo=0.5, hi=100.0),
-        wall_height=n.num("wall_height", 1.0, lo=0.0, lo_open=True),
-        wall_thickness=n.num("wall_thickness", 0.1, lo=0.0, lo_open=True),
-        obstacles=tuple(_box(f, d) for f, d in n.items("obstacles", [])),
+        wall_height=n.num("wall_height", 1.0, lo=0.0, lo_open=True, hi=100.0),
+        wall_thickness=n.num("wall_thickness", 0.1, lo=0.0, lo_open=True, hi=10.0),
+        obstacles=tuple(_box(f, d) for f, d in n.items("obstacles", [], most=MAX_OBSTACLES)),
     )
     n.done()
     for i, b in enumerate(room.obstacles):
@@ -443,11 +379,11 @@ def _landmarks(items: list[tuple[str, Any]], room: Room) -> tuple[Landmark, ...]
     for field, data in items:
         n = _Node(data, field)
         lm = Landmark(
-            id=n.integer("id", lo=0),
+            id=n.integer("id", lo=0, hi=MAX_LANDMARK_ID),
             x=n.num("x", lo=0.0, hi=room.width),
             y=n.num("y", lo=0.0, hi=room.length),
-            diameter=n.num("diameter", lo=0.0, lo_open=True),
-            height=n.num("height", 1.0, lo=0.0, lo_open=True),
+            diameter=n.num("diameter", lo=0.0, lo_open=True, hi=10.0),
+            height=n.num("height", 1.0, lo=0.0, lo_open=True, hi=100.0),
         )
         n.done()
         if lm.id in seen:
@@ -457,22 +393,22 @@ def _landmarks(items: list[tuple[str, Any]], room: Room) -> tuple[Landmark, ...]
     return tuple(out)
 
 
-def _robot(field: str, data: Any, lidar_default_baud: int) -> Robot:
-    n = _Node(data, field)
-    name = n.text("name")
-    c = n.child("chassis", {})
+def _chassis(c: _Node) -> Chassis:
     chassis = Chassis(
-        length=c.num("length", 0.36, lo=0.05),
-        width=c.num("width", 0.24, lo=0.05),
-        height=c.num("height", 0.10, lo=0.01),
-        mass=c.num("mass", 6.0, lo=0.1),
+        length=c.num("length", 0.36, lo=0.05, hi=2.0),
+        width=c.num("width", 0.24, lo=0.05, hi=2.0),
+        height=c.num("height", 0.10, lo=0.01, hi=1.0),
+        mass=c.num("mass", 6.0, lo=0.1, hi=1000.0),
     )
     c.done()
-    w = n.child("wheels", {})
+    return chassis
+
+
+def _wheels(w: _Node, chassis: Chassis) -> Wheels:
     wheels = Wheels(
         diameter=w.num("diameter", 0.125, lo=0.01, hi=1.0),
         track=w.num("track", 0.34, lo=0.05, hi=2.0),
-        width=w.num("width", 0.028, lo=0.005),
+        width=w.num("width", 0.028, lo=0.005, hi=0.5),
         left_scale=w.num("left_scale", 1.0, lo=0.9, hi=1.1),
         right_scale=w.num("right_scale", 1.0, lo=0.9, hi=1.1),
         track_scale=w.num("track_scale", 1.0, lo=0.9, hi=1.1),
@@ -488,21 +424,27 @@ def _robot(field: str, data: Any, lidar_default_baud: int) -> Robot:
             f"{wheels.track!r} puts the wheels inside the "
             f"{chassis.width:g} m chassis; need track - width >= chassis.width",
         )
-    t = n.child("traction", {})
+    return wheels
+
+
+def _traction(t: _Node) -> Traction:
     traction = Traction(
-        lateral_friction=t.num("lateral_friction", 1.0, lo=0.0, lo_open=True),
-        rolling_friction=t.num("rolling_friction", 0.0, lo=0.0),
-        spinning_friction=t.num("spinning_friction", 0.0, lo=0.0),
-        max_torque=t.num("max_torque", 1.57, lo=0.0, lo_open=True),
+        lateral_friction=t.num("lateral_friction", 1.0, lo=0.0, lo_open=True, hi=10.0),
+        rolling_friction=t.num("rolling_friction", 0.0, lo=0.0, hi=10.0),
+        spinning_friction=t.num("spinning_friction", 0.0, lo=0.0, hi=10.0),
+        max_torque=t.num("max_torque", 1.57, lo=0.0, lo_open=True, hi=1000.0),
         slip_sigma=t.num("slip_sigma", 0.0, lo=0.0, hi=0.5),
     )
     t.done()
-    e = n.child("encoders", {})
+    return traction
+
+
+def _encoders(e: _Node) -> Encoders:
     encoders = Encoders(
         transport=e.text("transport", "md49", choices=ENCODER_TRANSPORTS),  # type: ignore[arg-type]
-        counts_per_rev=e.integer("counts_per_rev", 980, lo=1),
+        counts_per_rev=e.integer("counts_per_rev", 980, lo=1, hi=1_000_000),
         md49_baudrate=int(e.num("md49_baudrate", 38400)),
-        can_bitrate=e.integer("can_bitrate", 500000, lo=10000),
+        can_bitrate=e.integer("can_bitrate", 500000, lo=10000, hi=1_000_000),
         rate_hz=e.num("rate_hz", 6.0, lo=0.0, lo_open=True, hi=100.0),
     )
     if encoders.md49_baudrate not in (9600, 38400):
@@ -511,31 +453,47 @@ def _robot(field: str, data: Any, lidar_default_baud: int) -> Robot:
             f"{encoders.md49_baudrate!r} is not 9600 or 38400 (the MD49 jumper)",
         )
     e.done()
+    return encoders
+
+
+def _lidar_mount(m: _Node, chassis: Chassis, default_baud: int) -> LidarMount:
+    lidar = LidarMount(
+        x=m.num("x", 0.0, lo=-2.0, hi=2.0),
+        y=m.num("y", 0.0, lo=-2.0, hi=2.0),
+        z=m.num("z", lo=0.0, lo_open=True, hi=5.0),
+        yaw=m.num("yaw", 0.0),
+        baudrate=m.integer("baudrate", default_baud, lo=9600, hi=4_000_000),
+    )
+    m.done()
+    if lidar.z <= chassis.height:
+        raise ConfigError(
+            m.at("z"), f"{lidar.z!r} must be above the chassis top {chassis.height:g} m"
+        )
+    return lidar
+
+
+def _target(m: _Node) -> CylinderTarget:
+    target = CylinderTarget(
+        diameter=m.num("diameter", lo=0.0, lo_open=True, hi=2.0),
+        height=m.num("height", 0.4, lo=0.0, lo_open=True, hi=5.0),
+        x=m.num("x", 0.0, lo=-2.0, hi=2.0),
+        y=m.num("y", 0.0, lo=-2.0, hi=2.0),
+    )
+    m.done()
+    return target
+
+
+def _robot(field: str, data: Any, lidar_default_baud: int) -> Robot:
+    n = _Node(data, field)
+    name = _name(n, "name")
+    chassis = _chassis(n.child("chassis", {}))
+    wheels = _wheels(n.child("wheels", {}), chassis)
+    traction = _traction(n.child("traction", {}))
+    encoders = _encoders(n.child("encoders", {}))
     lidar = None
     if n.raw("lidar", None) is not None:
-        m = n.child("lidar")
-        lidar = LidarMount(
-            x=m.num("x", 0.0),
-            y=m.num("y", 0.0),
-            z=m.num("z", lo=0.0, lo_open=True),
-            yaw=m.num("yaw", 0.0),
-            baudrate=m.integer("baudrate", lidar_default_baud, lo=9600),
-        )
-        m.done()
-        if lidar.z <= chassis.height:
-            raise ConfigError(
-                m.at("z"), f"{lidar.z!r} must be above the chassis top {chassis.height:g} m"
-            )
-    target = None
-    if n.raw("target", None) is not None:
-        m = n.child("target")
-        target = CylinderTarget(
-            diameter=m.num("diameter", lo=0.0, lo_open=True),
-            height=m.num("height", 0.4, lo=0.0, lo_open=True),
-            x=m.num("x", 0.0),
-            y=m.num("y", 0.0),
-        )
-        m.done()
+        lidar = _lidar_mount(n.child("lidar"), chassis, lidar_default_baud)
+    target = _target(n.child("target")) if n.raw("target", None) is not None else None
     n.done()
     return Robot(name, chassis, wheels, traction, encoders, lidar, target)
 
@@ -544,10 +502,10 @@ def _lidar(n: _Node) -> LidarSensor:
     s = LidarSensor(
         mode=n.text("mode", "Sensitivity", choices=LIDAR_MODES),
         scan_hz=n.num("scan_hz", 10.0, lo=5.0, hi=15.0),
-        range_sigma=n.num("range_sigma", 0.02, lo=0.0),
+        range_sigma=n.num("range_sigma", 0.02, lo=0.0, hi=1.0),
         angle_sigma_deg=n.num("angle_sigma_deg", 2.0, lo=0.0, hi=10.0),
         beam_angle_sigma_deg=n.num("beam_angle_sigma_deg", 0.0, lo=0.0, hi=10.0),
-        min_range=n.num("min_range", 0.15, lo=0.0),
+        min_range=n.num("min_range", 0.15, lo=0.0, hi=16.0),
         max_range=n.num("max_range", 12.0, lo=0.0, lo_open=True, hi=16.0),
         dropout=n.num("dropout", 0.0, lo=0.0, hi=1.0),
     )
@@ -561,13 +519,33 @@ def _lidar(n: _Node) -> LidarSensor:
 
 def _protocol(n: _Node) -> Protocol:
     p = Protocol(
-        trials=n.integer("trials", lo=1),
-        steps=n.integer("steps", lo=1),
-        step=n.num("step", lo=0.0, lo_open=True),
-        seed=n.integer("seed", 0, lo=0),
+        trials=n.integer("trials", lo=1, hi=MAX_TRIALS),
+        steps=n.integer("steps", lo=1, hi=MAX_STEPS),
+        step=n.num("step", lo=0.0, lo_open=True, hi=60.0),
+        seed=n.integer("seed", 0, lo=0, hi=MAX_SEED - MAX_TRIALS),
     )
     n.done()
+    if p.duration > MAX_TRIAL_S:
+        raise ConfigError(
+            n.at("steps"),
+            f"{p.steps} × step {p.step:g} s is {p.duration:g} s per trial; "
+            f"at most {MAX_TRIAL_S:g} s allowed",
+        )
     return p
+
+
+def _segments(items: list[tuple[str, Any]]) -> tuple[Segment, ...]:
+    segs = []
+    for f, d in items:
+        dur, v, w = _triple(d, f, "duration, v, w")
+        if not 0 < dur <= MAX_TRIAL_S:
+            raise ConfigError(f"{f}[0]", f"duration {dur!r} must be > 0 and <= {MAX_TRIAL_S:g}")
+        if abs(v) > 0.8:
+            raise ConfigError(f"{f}[1]", f"v {v!r} exceeds the EMG49's 0.8 m/s at 122 rpm")
+        if abs(w) > 4.0:
+            raise ConfigError(f"{f}[2]", f"w {w!r} must be within ±4 rad/s")
+        segs.append(Segment(dur, v, w))
+    return tuple(segs)
 
 
 def _trial(
@@ -575,7 +553,7 @@ def _trial(
 ) -> Trial:
     n = _Node(data, field)
     names = [r.name for r in robots]
-    seed = n.integer("seed", scenario_seed + index, lo=0)
+    seed = n.integer("seed", scenario_seed + index, lo=0, hi=MAX_SEED)
     init = n.child("initial")
     initial = {}
     for name in names:
@@ -588,19 +566,7 @@ def _trial(
         initial[name] = Pose2D(x, y, th)
     init.done()
     mot = n.child("motion", {})
-    motion = {}
-    for name in names:
-        segs = []
-        for f, d in mot.items(name, []):
-            dur, v, w = _triple(d, f, "duration, v, w")
-            if dur <= 0:
-                raise ConfigError(f"{f}[0]", f"duration {dur!r} must be > 0")
-            if abs(v) > 0.8:
-                raise ConfigError(f"{f}[1]", f"v {v!r} exceeds the EMG49's 0.8 m/s at 122 rpm")
-            if abs(w) > 4.0:
-                raise ConfigError(f"{f}[2]", f"w {w!r} must be within ±4 rad/s")
-            segs.append(Segment(dur, v, w))
-        motion[name] = tuple(segs)
+    motion = {name: _segments(mot.items(name, [], most=MAX_SEGMENTS)) for name in names}
     mot.done()
     n.done()
     return Trial(seed=seed, initial=initial, motion=motion)
@@ -615,35 +581,28 @@ def _link(n: _Node) -> LinkModel:
     )
     b.done()
     outages = []
-    for f, d in n.items("outages", []):
+    for f, d in n.items("outages", [], most=MAX_OUTAGES):
         if not isinstance(d, list) or len(d) != 2:
             raise ConfigError(f, f"{_show(d)} must be [start, end]")
-        t0, t1 = _number(d[0], f"{f}[0]", lo=0.0), _number(d[1], f"{f}[1]", lo=0.0)
+        t0 = _number(d[0], f"{f}[0]", lo=0.0, hi=MAX_TRIAL_S)
+        t1 = _number(d[1], f"{f}[1]", lo=0.0, hi=MAX_TRIAL_S)
         if t1 <= t0:
             raise ConfigError(f, f"end {t1!r} must be after start {t0!r}")
         outages.append((t0, t1))
     link = LinkModel(
-        latency=n.num("latency", 0.0, lo=0.0),
-        jitter=n.num("jitter", 0.0, lo=0.0),
+        latency=n.num("latency", 0.0, lo=0.0, hi=60.0),
+        jitter=n.num("jitter", 0.0, lo=0.0, hi=60.0),
         loss=n.num("loss", 0.0, lo=0.0, hi=1.0),
         burst=burst,
-        bandwidth=n.num("bandwidth", 0.0, lo=0.0),
+        bandwidth=n.num("bandwidth", 0.0, lo=0.0, hi=1e12),
         outages=tuple(outages),
     )
     n.done()
     return link
 
 
-def parse_scenario(data: Any, *, source: str = "") -> Scenario:
-    """Validate a `yaml.safe_load` result into a `Scenario` (raises `ConfigError`)."""
-    n = _Node(data, "")
-    name = n.text("name")
-    description = n.text("description", "")
-    physics = _physics(n.child("physics", {}))
-    room = _room(n.child("room"))
-    landmarks = _landmarks(n.items("landmarks", []), room)
-    lidar = _lidar(n.child("lidar", {}))
-    robots = tuple(_robot(f, d, 115200) for f, d in n.items("robots"))
+def _robots(items: list[tuple[str, Any]]) -> tuple[Robot, ...]:
+    robots = tuple(_robot(f, d, 115200) for f, d in items)
     if not robots:
         raise ConfigError("robots", "needs at least one robot")
     seen: set[str] = set()
@@ -651,8 +610,21 @@ def parse_scenario(data: Any, *, source: str = "") -> Scenario:
         if r.name in seen:
             raise ConfigError(f"robots[{i}].name", f"{r.name!r} is used by another robot")
         seen.add(r.name)
+    return robots
+
+
+def parse_scenario(data: Any, *, source: str = "") -> Scenario:
+    """Validate plain YAML data into a `Scenario` (raises `ConfigError`)."""
+    n = _Node(data, "")
+    name = _name(n, "name")
+    description = n.text("description", "")
+    physics = _physics(n.child("physics", {}))
+    room = _room(n.child("room"))
+    landmarks = _landmarks(n.items("landmarks", [], most=MAX_LANDMARKS), room)
+    lidar = _lidar(n.child("lidar", {}))
+    robots = _robots(n.items("robots", most=MAX_ROBOTS))
     protocol = _protocol(n.child("protocol"))
-    trial_items = n.items("trials")
+    trial_items = n.items("trials", most=MAX_TRIALS)
     if len(trial_items) != protocol.trials:
         raise ConfigError(
             "trials", f"has {len(trial_items)} entries but protocol.trials is {protocol.trials}"
@@ -660,6 +632,8 @@ def parse_scenario(data: Any, *, source: str = "") -> Scenario:
     trials = tuple(
         _trial(f, d, i, protocol.seed, robots, room) for i, (f, d) in enumerate(trial_items)
     )
+    for (field, _), trial in zip(trial_items, trials, strict=True):
+        check_start_poses(f"{field}.initial", trial.initial, robots, room, landmarks)
     link = _link(n.child("link", {}))
     n.done()
     return Scenario(
@@ -684,18 +658,7 @@ def load_scenario(name_or_path: str | pathlib.Path = DEFAULT_SCENARIO) -> Scenar
                 f"{text!r} is neither a file nor a packaged scenario "
                 f"({', '.join(packaged_scenarios())})",
             )
-    try:
-        raw = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError("scenario", f"cannot read {str(path)!r}: {exc.strerror}") from exc
-    try:
-        data = yaml.safe_load(raw)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}" if mark is not None else ""
-        raise ConfigError(
-            "scenario", f"{str(path)!r} is not valid YAML{where}: {getattr(exc, 'problem', exc)}"
-        ) from exc
+    data = read_yaml(path)
     return parse_scenario(data, source=str(path))
 
 

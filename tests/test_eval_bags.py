@@ -65,7 +65,7 @@ def run_bag(tmp_path):
                 estimates={
                     m: _traj(t_est, 0.02 * i) for i, m in enumerate(["DCL", "DCL-LM", "CCL"])
                 },
-                laser_mount=(0.1, 0.0, math.pi) if r == 1 else (0.0, 0.0, 0.0),
+                laser_mount=(0.1, 0.0, math.pi) if r == 1 else None,  # robot 2: no lidar
             )
         )
     path = tmp_path / "run"
@@ -97,7 +97,6 @@ def test_topics_counts_types_and_stamps(run_bag) -> None:
     assert {c.message_encoding for c in summary.channels.values()} == {"cdr"}
     expected = {
         "/robot1/scan": 3,
-        "/robot2/scan": 0,
         "/robot1/odom": 7,
         "/robot2/odom": 7,
         "/robot1/ground_truth": 12,
@@ -163,7 +162,24 @@ def test_frames_covariance_and_pose_values(run_bag) -> None:
     m1 = mounts[("robot1/base_link", "robot1/laser")]
     assert m1.translation.x == pytest.approx(0.1)
     assert abs(m1.rotation.z) == pytest.approx(1.0)  # yaw π
-    assert ("robot2/base_link", "robot2/laser") in mounts
+    assert list(mounts) == [("robot1/base_link", "robot1/laser")]
+
+
+def test_only_a_robot_with_a_lidar_has_a_scan_topic_and_laser_frame(run_bag, tmp_path) -> None:
+    """Robot 2 has no lidar: no empty /robot2/scan channel, no robot2/laser in /tf_static."""
+    path, _, counts = run_bag
+    _, summary, msgs = _read(path)
+    topics = {c.topic for c in summary.channels.values()}
+    assert "/robot1/scan" in topics and "/robot2/scan" not in topics
+    assert "/robot2/scan" not in counts
+    frames = {tf.child_frame_id for _, m, _ in msgs["/tf_static"] for tf in m.transforms}
+    assert frames == {"robot1/laser"}
+    # no robot with a lidar: no static transform at all; scans without a mount are refused
+    rec = RobotRecord(robot=1, ground_truth=_traj(np.array([0.0, 1.0]), 0.0, with_cov=False))
+    counts = write_run_bag(tmp_path / "blind", [rec])
+    assert "/tf_static" not in counts and counts["/robot1/ground_truth"] == 2
+    with pytest.raises(ValueError, match="no laser_mount"):
+        write_run_bag(tmp_path / "bad", [RobotRecord(robot=1, scans=[_scan(1.0, 0)])])
 
 
 def test_map_to_odom_composes_to_the_chosen_estimate(run_bag) -> None:

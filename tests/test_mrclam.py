@@ -93,7 +93,7 @@ def test_cli_writes_json(tmp_path, d6):
     env = dict(os.environ, PYTHONPATH=str(REPO))
     out = tmp_path / "m.json"
     proc = subprocess.run(
-        [sys.executable, "-m", "dcl_hil", "mrclam", str(d6), "--methods", "DR", "SL",
+        [sys.executable, "-m", "dcl_hil", "mrclam", str(d6), "--methods", "DR,SL",
          "--json", str(out), "--eval-dt", "1.0"],
         cwd=REPO, env=env, capture_output=True, text=True, timeout=120,
     )  # fmt: skip

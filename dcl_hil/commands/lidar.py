@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import pathlib
+import sys
 import time
 
 import numpy as np
@@ -12,6 +13,8 @@ import numpy as np
 from dcl_hil.drivers.rplidar import RPLidar
 from dcl_hil.errors import ConfigError
 from dcl_hil.samples import Scan
+
+MAX_WAIT_S = 600.0
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> None:
@@ -76,20 +79,45 @@ def summarize(scan: Scan) -> dict:
     }
 
 
-def resolve_port(args: argparse.Namespace) -> str:
-    """`--port`, or the lidar's RFC 2217 URL from `--ports-file` once the server wrote it."""
+def _lidar_url(path: pathlib.Path) -> str:
+    return json.loads(path.read_text())["lidar"]["rfc2217"]
+
+
+def resolve_port(args: argparse.Namespace, *, poll_s: float = 0.05) -> str:
+    """`--port`, or the lidar's RFC 2217 URL from `--ports-file` once the server wrote it.
+
+    A missing (or still half-written) file is waited for, up to `--wait` seconds, saying so on
+    stderr, since the server may still be starting."""
     if args.port:
         return args.port
+    if not 0 <= args.wait <= MAX_WAIT_S:
+        raise ConfigError("--wait", f"{args.wait!r} must be within 0..{MAX_WAIT_S:g} s")
     path = pathlib.Path(args.ports_file)
     deadline = time.monotonic() + args.wait
-    while not path.exists() and time.monotonic() < deadline:
-        time.sleep(0.05)
-    try:
-        return json.loads(path.read_text())["lidar"]["rfc2217"]
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise ConfigError(
-            "--ports-file", f"{str(path)!r} has no lidar.rfc2217 endpoint ({exc})"
-        ) from None
+    told = False
+    while True:
+        try:
+            return _lidar_url(path)
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            if time.monotonic() >= deadline:
+                if not path.exists():
+                    raise ConfigError(
+                        "--ports-file",
+                        f"{str(path)!r} did not appear within {args.wait:g} s; start "
+                        f"`dcl-hil serve lidar --ports-file {path}` first, or raise --wait",
+                    ) from None
+                raise ConfigError(
+                    "--ports-file", f"{str(path)!r} has no lidar.rfc2217 endpoint ({exc})"
+                ) from None
+        if not told:
+            told = True
+            print(
+                f"dcl-hil: waiting up to {args.wait:g} s for the lidar endpoint in {str(path)!r} "
+                "(written by `dcl-hil serve lidar --ports-file`)",
+                file=sys.stderr,
+                flush=True,
+            )
+        time.sleep(poll_s)
 
 
 def _info(args: argparse.Namespace) -> int:

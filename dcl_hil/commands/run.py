@@ -10,8 +10,8 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from dcl_hil.commands.options import add_methods, check_seed, parse_methods
 from dcl_hil.errors import ConfigError
-from dcl_hil.estimator import METHODS
 from dcl_hil.estimator.deployed_ccl import LATE_POLICIES
 from dcl_hil.link import PRESETS, LinkConfig
 from dcl_hil.scenario import load_scenario
@@ -20,10 +20,12 @@ from dcl_hil.scenario import load_scenario
 def add_parser(commands: argparse._SubParsersAction) -> None:
     p = commands.add_parser("run", help="run the paper's experiment through the byte path")
     p.add_argument("scenario", nargs="?", default="paper-experiment", help="name or YAML path")
-    p.add_argument("--trials", type=int, help="number of trials (default: the scenario's)")
+    p.add_argument(
+        "--trials", type=int, help="run the first N of the scenario's trials (default: all)"
+    )
     p.add_argument("--seed", type=int, help="base seed (trial k uses seed + k)")
     p.add_argument("--out", type=Path, help="output dir (default ./results/<scenario>-<time>)")
-    p.add_argument("--methods", help=f"comma list of {','.join(METHODS)} (default: all)")
+    add_methods(p)
     p.add_argument("--link", help=f"link preset {sorted(PRESETS)} (default: the scenario's link)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON, no table")
     p.add_argument(
@@ -40,16 +42,6 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     p.set_defaults(func=main)
 
 
-def parse_methods(text: str | None) -> tuple[str, ...]:
-    if not text:
-        return tuple(METHODS)
-    names = tuple(m.strip().upper() for m in text.split(",") if m.strip())
-    unknown = [m for m in names if m not in METHODS]
-    if unknown:
-        raise ConfigError("--methods", f"unknown {unknown}; choose from {','.join(METHODS)}")
-    return names
-
-
 def resolve_link(preset: str | None, scenario) -> tuple[LinkConfig, str]:
     if preset is None:
         return LinkConfig.from_scenario(scenario.link), "scenario"
@@ -58,30 +50,44 @@ def resolve_link(preset: str | None, scenario) -> tuple[LinkConfig, str]:
     return PRESETS[preset], preset
 
 
+class WriteProgress:
+    """The second progress bar: which output is being written, one step per output."""
+
+    def __init__(self, disable: bool) -> None:
+        self.disable, self.bar = disable, None
+
+    def __call__(self, done: int, total: int, name: str) -> None:
+        if self.bar is None:
+            self.bar = tqdm(total=total, unit="output", disable=self.disable, file=sys.stderr)
+        self.bar.update(done - self.bar.n)
+        self.bar.set_description(f"writing {name}" if name else "written")
+        if done == total:
+            self.bar.close()
+
+
 def main(args: argparse.Namespace) -> int:
+    scenario = load_scenario(args.scenario)  # mistakes first, before importing PyBullet
+    methods = parse_methods(args.methods)
+    link, link_name = resolve_link(args.link, scenario)
+    seed = check_seed(args.seed)
+
     from dcl_hil.eval.report import report_text
     from dcl_hil.experiment.run import run_experiment  # PyBullet: only when running
 
-    if args.trials is not None and args.trials < 1:
-        raise ConfigError("--trials", f"{args.trials!r} must be ≥ 1")
-    scenario = load_scenario(args.scenario)
-    methods = parse_methods(args.methods)
-    link, link_name = resolve_link(args.link, scenario)
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
     out = args.out or Path("results") / f"{scenario.name}-{stamp}"
-    if out.exists() and any(out.iterdir()):
-        raise ConfigError("--out", f"{str(out)!r} exists and is not empty; choose another")
     count = scenario.protocol.trials if args.trials is None else args.trials
     with tqdm(total=count, unit="trial", disable=args.json, file=sys.stderr) as bar:
         metrics = run_experiment(
             scenario,
             trials=count,
-            seed=args.seed,
+            seed=seed,
             methods=methods,
             link=link,
             link_name=link_name,
             out=out,
             progress=lambda k: bar.update(1),
+            write_progress=WriteProgress(disable=args.json),
             ccl_late=args.ccl_late,
             parallel=not args.serial,
         )

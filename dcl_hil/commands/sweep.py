@@ -9,10 +9,14 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from dcl_hil.commands.run import parse_methods, resolve_link
+from dcl_hil.commands.options import add_methods, check_seed, parse_methods
+from dcl_hil.commands.run import WriteProgress, resolve_link
 from dcl_hil.errors import ConfigError
 from dcl_hil.estimator.deployed_ccl import LATE_POLICIES
+from dcl_hil.experiment.outdir import StagedOutput
 from dcl_hil.scenario import load_scenario
+
+MAX_CELLS = 400  # grid cells: each replays every trial with every method
 
 
 def _floats(field: str, text: str, lo: float, hi: float) -> list[float]:
@@ -31,9 +35,9 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     p.add_argument("scenario", nargs="?", default="paper-experiment")
     p.add_argument("--latency", default="0,0.05,0.2,0.5", help="seconds, comma list")
     p.add_argument("--loss", default="0,0.1,0.3", help="probabilities, comma list")
-    p.add_argument("--trials", type=int, default=2)
+    p.add_argument("--trials", type=int, help="the first N trials (default 2, or all if fewer)")
     p.add_argument("--seed", type=int)
-    p.add_argument("--methods", default="CCL,DCL", help="comma list (default CCL,DCL)")
+    add_methods(p, "CCL,DCL")
     p.add_argument("--link", help="base link preset (default: the scenario's link)")
     p.add_argument("--out", type=Path, help="output dir (default ./results/sweep-<time>)")
     p.add_argument(
@@ -50,20 +54,25 @@ def main(args: argparse.Namespace) -> int:
 
     latencies = _floats("--latency", args.latency, 0.0, 10.0)
     losses = _floats("--loss", args.loss, 0.0, 1.0)
-    if args.trials < 1:
-        raise ConfigError("--trials", f"{args.trials!r} must be ≥ 1")
+    if len(latencies) * len(losses) > MAX_CELLS:
+        raise ConfigError(
+            "--latency",
+            f"{len(latencies)} latencies × {len(losses)} losses is more than {MAX_CELLS} cells",
+        )
     scenario = load_scenario(args.scenario)
     methods = parse_methods(args.methods)
     base, _ = resolve_link(args.link, scenario)
+    trials = min(2, len(scenario.trials)) if args.trials is None else args.trials
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
     out = args.out or Path("results") / f"sweep-{scenario.name}-{stamp}"
-    total = args.trials + len(latencies) * len(losses)
-    with tqdm(total=total, unit="step", file=sys.stderr) as bar:
-        result = sweep.sweep(
-            scenario, latencies, losses, base=base, methods=methods, trials=args.trials,
-            seed=args.seed, progress=lambda: bar.update(1), ccl_late=args.ccl_late,
-        )  # fmt: skip
-    sweep.write(result, out)
+    with StagedOutput(out) as stage:
+        total = trials + len(latencies) * len(losses)
+        with tqdm(total=total, unit="step", file=sys.stderr) as bar:
+            result = sweep.sweep(
+                scenario, latencies, losses, base=base, methods=methods, trials=trials,
+                seed=check_seed(args.seed), progress=lambda: bar.update(1), ccl_late=args.ccl_late,
+            )  # fmt: skip
+        stage.commit(sweep.output_writers(result), WriteProgress(disable=False))
     print(sweep.table(result, markdown=False))
     print(f"\nwrote {out}/ (sweep.json, sweep.md, sweep.png)")
     return 0

@@ -1,9 +1,9 @@
 """A run as a ROS 2 bag (MCAP, rosbag2 layout) written with `rosbags`, no ROS installation needed.
 
 Topics and frames follow ros-outputs.md §5 and REP 105 (one shared `map`, per-robot `robotN/odom`,
-`robotN/base_link`, `robotN/laser`):
+`robotN/base_link`, and `robotN/laser` for a robot that has a lidar):
 
-    /robotN/scan            sensor_msgs/msg/LaserScan        robotN/laser
+    /robotN/scan            sensor_msgs/msg/LaserScan        robotN/laser (robots with a lidar)
     /robotN/odom            nav_msgs/msg/Odometry            robotN/odom → robotN/base_link
     /robotN/pose/<method>   geometry_msgs/msg/PoseWithCovarianceStamped   map
     /robotN/ground_truth    nav_msgs/msg/Odometry            map → robotN/base_link
@@ -87,14 +87,14 @@ class BagExistsError(OutputExistsError):
 class RobotRecord:
     """Everything recorded for one robot; `estimates` maps method name → trajectory in `map`,
     `odom` is the encoder dead reckoning in robotN/odom, `laser_mount` the base_link → laser
-    (x, y, yaw) transform."""
+    (x, y, yaw) transform, None for a robot without a lidar (no scan topic, no laser frame)."""
 
     robot: int
     scans: Sequence[Scan] = ()
     odom: Trajectory | None = None
     ground_truth: Trajectory | None = None
     estimates: Mapping[str, Trajectory] = field(default_factory=dict)
-    laser_mount: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    laser_mount: tuple[float, float, float] | None = None
 
 
 def pose_topic(robot: int, method: str) -> str:
@@ -201,7 +201,8 @@ def map_to_odom(pose_map: np.ndarray, pose_odom: np.ndarray) -> tuple[float, flo
 
 class RunBagWriter:
     """Streaming writer: every connection is added on open; `/tf_static` (one base_link → laser
-    per robot) is written with the stamp of the first message. Use as a context manager.
+    per robot in `laser_mounts`, the robots with a lidar) is written with the stamp of the first
+    message. Use as a context manager.
     With `record_link`, one /link topic per ordered robot pair carries the raw payloads
     (log time = send time), so the inter-robot traffic can be replayed or plotted."""
 
@@ -220,7 +221,9 @@ class RunBagWriter:
         self.record_link = record_link
         self.robots = tuple(robots)
         self.methods = tuple(methods)
-        self.laser_mounts = {r: (0.0, 0.0, 0.0) for r in self.robots} | dict(laser_mounts or {})
+        self.laser_mounts = dict(laser_mounts or {})
+        if set(self.laser_mounts) - set(self.robots):
+            raise ValueError(f"laser mounts {sorted(self.laser_mounts)} for robots not in {robots}")
         self.range_min, self.range_max = range_min, range_max
         self.counts: dict[str, int] = {}
         self._writer: Writer | None = None
@@ -237,13 +240,17 @@ class RunBagWriter:
         self._writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
         self._writer.open()
         for r in self.robots:
-            self._add(f"/robot{r}/scan", LaserScan)
+            if r in self.laser_mounts:
+                self._add(f"/robot{r}/scan", LaserScan)
             self._add(f"/robot{r}/odom", Odometry)
             self._add(f"/robot{r}/ground_truth", Odometry)
             for m in self.methods:
                 self._add(pose_topic(r, m), PoseWithCovarianceStamped)
         self._add("/tf", TFMessage)
-        self._add("/tf_static", TFMessage, qos=(TF_STATIC_QOS,))
+        if self.laser_mounts:
+            self._add("/tf_static", TFMessage, qos=(TF_STATIC_QOS,))
+        else:
+            self._static_written = True  # no static transform to publish
         if self.record_link:
             for s in self.robots:
                 for d in self.robots:
@@ -268,8 +275,8 @@ class RunBagWriter:
         if not self._static_written and topic != "/tf_static":
             self._static_written = True
             self._write("/tf_static", ns, TFMessage(transforms=[
-                _transform(ns, frames(r)["base_link"], frames(r)["laser"], *self.laser_mounts[r])
-                for r in self.robots
+                _transform(ns, frames(r)["base_link"], frames(r)["laser"], *mount)
+                for r, mount in sorted(self.laser_mounts.items())
             ]))  # fmt: skip
         if topic not in self._conn:
             raise KeyError(f"topic {topic!r} was not declared; known: {sorted(self._conn)}")
@@ -379,7 +386,7 @@ def write_run_bag(
         path,
         [rec.robot for rec in records],
         methods,
-        laser_mounts={rec.robot: rec.laser_mount for rec in records},
+        laser_mounts={r.robot: r.laser_mount for r in records if r.laser_mount is not None},
         range_min=range_min,
         range_max=range_max,
         record_link=link_packets is not None,
@@ -388,6 +395,8 @@ def write_run_bag(
             add(t, 5, bag.link_packet, t, src, dst, payload)
         for rec in records:
             r = rec.robot
+            if rec.scans and rec.laser_mount is None:
+                raise ValueError(f"robot {r} has scans but no laser_mount (no lidar)")
             for s in rec.scans:
                 add(float(np.min(s.t)) if len(s.t) else s.stamp, 0, bag.scan, r, s)
             if rec.ground_truth is not None:

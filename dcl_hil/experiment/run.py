@@ -11,6 +11,7 @@ Outputs of the first trial (plots, bag, TUM files) show one run in full.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 from collections import Counter
@@ -19,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dcl_hil.errors import ConfigError
 from dcl_hil.estimator import METHODS
 from dcl_hil.estimator.messages import StateBroadcast
 from dcl_hil.eval import plots
@@ -28,6 +30,7 @@ from dcl_hil.eval.report import comm_section, write_table_md
 from dcl_hil.eval.trajectory import Trajectory
 from dcl_hil.eval.tum import write_tum_set
 from dcl_hil.experiment.evaluate import TrialResult
+from dcl_hil.experiment.outdir import Progress, StagedOutput, Writer
 from dcl_hil.experiment.pipeline import run_trial
 from dcl_hil.link import LinkConfig
 from dcl_hil.scenario import Scenario
@@ -143,22 +146,8 @@ def _sum_accounting(results: Sequence[TrialResult], method: str) -> dict:
     return {k: dict(v) for k, v in total.items()}
 
 
-def write_outputs(out: Path, scenario: Scenario, results: Sequence[TrialResult], metrics: dict):
-    """metrics.json, table.md, plots, run.mcap bag and TUM files (first trial) in `out`."""
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2, sort_keys=True) + "\n")
-    write_table_md(out / "table.md", metrics)
-    first = results[0]
-    truth, estimates = first.trajectories()
-    room = scenario.room
-    plots.save_all(
-        out,
-        truth,
-        estimates,
-        room=(0.0, 0.0, room.width, room.length),
-        obstacles=[(b.x, b.y, b.size_x, b.size_y) for b in room.obstacles],
-        landmarks=[(lm.x, lm.y) for lm in scenario.landmarks],
-    )
+def _robot_records(scenario: Scenario, first: TrialResult, truth, estimates) -> list[RobotRecord]:
+    """One bag record per robot of the first trial; a laser mount only where there is a lidar."""
     records = []
     for k, robot in enumerate(scenario.robots):
         rid = k + 1
@@ -178,22 +167,46 @@ def write_outputs(out: Path, scenario: Scenario, results: Sequence[TrialResult],
                 odom=odom,
                 ground_truth=truth[rid],
                 estimates={m: e[rid] for m, e in estimates.items()},
-                laser_mount=(mount.x, mount.y, mount.yaw) if mount else (0.0, 0.0, 0.0),
+                laser_mount=(mount.x, mount.y, mount.yaw) if mount else None,
             )
         )
+    return records
+
+
+def output_writers(
+    scenario: Scenario, results: Sequence[TrialResult], metrics: dict
+) -> list[Writer]:
+    """metrics.json, table.md, plots, run.mcap bag and TUM files (first trial), in this order:
+    the results first, so a late failure (see `outdir`) costs the least."""
+    first = results[0]
+    truth, estimates = first.trajectories()
+    room = scenario.room
     tf_method = "DCL" if "DCL" in estimates else next(iter(estimates))
-    write_run_bag(
-        out / "run",
-        records,
-        tf_method=tf_method,
-        range_min=scenario.lidar.min_range,
-        range_max=scenario.lidar.max_range,
-    )
     tum = {(r, "gt"): (tr.t, tr.pose) for r, tr in truth.items()}
     for m, per_robot in estimates.items():
         for r, tr in per_robot.items():
             tum[(r, m)] = (tr.t, tr.pose)
-    write_tum_set(out / "tum", tum)
+    text = json.dumps(metrics, indent=2, sort_keys=True) + "\n"
+    return [
+        ("metrics.json", lambda d: (d / "metrics.json").write_text(text)),
+        ("table.md", lambda d: write_table_md(d / "table.md", metrics)),
+        ("plots", lambda d: plots.save_all(
+            d,
+            truth,
+            estimates,
+            room=(0.0, 0.0, room.width, room.length),
+            obstacles=[(b.x, b.y, b.size_x, b.size_y) for b in room.obstacles],
+            landmarks=[(lm.x, lm.y) for lm in scenario.landmarks],
+        )),
+        ("run/run.mcap", lambda d: write_run_bag(
+            d / "run",
+            _robot_records(scenario, first, truth, estimates),
+            tf_method=tf_method,
+            range_min=scenario.lidar.min_range,
+            range_max=scenario.lidar.max_range,
+        )),
+        ("tum/", lambda d: write_tum_set(d / "tum", tum)),
+    ]  # fmt: skip
 
 
 def _cpu_seconds() -> float:
@@ -212,27 +225,38 @@ def run_experiment(
     link_name: str = "scenario",
     out: Path | None = None,
     progress: Callable[[int], None] | None = None,
+    write_progress: Progress | None = None,
     ccl_late: str = "drop",
     parallel: bool = True,
 ) -> dict:
-    """Run the first `trials` trials (default: the scenario's protocol) and return the metrics.
+    """Run the first `trials` trials (default: all of the scenario's) and return the metrics.
 
-    With `parallel`, each trial's estimators run in a worker process beside the bench
-    (`experiment.pipeline`); the results are the same either way."""
+    `out` is claimed before the first trial (`outdir.StagedOutput`: a bad folder is a
+    `ConfigError` at once) and filled only when every trial has run. With `parallel`, each
+    trial's estimators run in a worker process beside the bench (`experiment.pipeline`); the
+    results are the same either way."""
     count = scenario.protocol.trials if trials is None else trials
-    results = []
-    started = _cpu_seconds()
-    for k in range(count):
-        trial_seed = None if seed is None else seed + k
-        results.append(
-            run_trial(scenario, k % len(scenario.trials), methods, link, seed=trial_seed,
-                      ccl_late=ccl_late, parallel=parallel)
-        )  # fmt: skip
-        if progress is not None:
-            progress(k + 1)
-    metrics = build_metrics(scenario, results, link, link_name)
-    metrics["ccl_late"] = ccl_late
-    metrics["cpu_s"] = _cpu_seconds() - started
-    if out is not None:
-        write_outputs(out, scenario, results, metrics)
+    if not 1 <= count <= len(scenario.trials):
+        raise ConfigError(
+            "--trials",
+            f"{count!r} is not within 1..{len(scenario.trials)}, the trials {scenario.name!r} "
+            "defines (each trial is its own start poses and motion)",
+        )
+    with contextlib.ExitStack() as stack:
+        stage = None if out is None else stack.enter_context(StagedOutput(out))
+        results = []
+        started = _cpu_seconds()
+        for k in range(count):
+            trial_seed = None if seed is None else seed + k
+            results.append(
+                run_trial(scenario, k, methods, link, seed=trial_seed, ccl_late=ccl_late,
+                          parallel=parallel)
+            )  # fmt: skip
+            if progress is not None:
+                progress(k + 1)
+        metrics = build_metrics(scenario, results, link, link_name)
+        metrics["ccl_late"] = ccl_late
+        metrics["cpu_s"] = _cpu_seconds() - started
+        if stage is not None:
+            stage.commit(output_writers(scenario, results, metrics), write_progress)
     return metrics

@@ -18,7 +18,9 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
+from dcl_hil.errors import ConfigError
 from dcl_hil.experiment.evaluate import TrialResult, evaluate
+from dcl_hil.experiment.outdir import Writer
 from dcl_hil.experiment.run import pooled_metrics
 from dcl_hil.experiment.trial import TrialRecord, record_trial
 from dcl_hil.link import LinkConfig
@@ -45,11 +47,15 @@ def sweep(
     ccl_late: str = "drop",
 ) -> dict:
     """{"cells": [{latency, loss, methods: {M: {team rmse_pos, mean_nees, ...}}}], ...}."""
+    if not 1 <= trials <= len(scenario.trials):
+        raise ConfigError(
+            "--trials",
+            f"{trials!r} is not within 1..{len(scenario.trials)}, the trials {scenario.name!r} "
+            "defines",
+        )
     records: list[TrialRecord] = []
     for k in range(trials):
-        records.append(
-            record_trial(scenario, k % len(scenario.trials), None if seed is None else seed + k)
-        )
+        records.append(record_trial(scenario, k, None if seed is None else seed + k))
         if progress:
             progress()
     cells = []
@@ -139,8 +145,11 @@ def plot(result: dict, path: Path) -> Path:
     return path
 
 
-def write(result: dict, out: Path) -> None:
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "sweep.json").write_text(json.dumps(result, indent=2, sort_keys=True) + "\n")
-    (out / "sweep.md").write_text(table(result) + "\n")
-    plot(result, out / "sweep.png")
+def output_writers(result: dict) -> list[Writer]:
+    """sweep.json, sweep.md and sweep.png, for `outdir.StagedOutput.commit`."""
+    text = json.dumps(result, indent=2, sort_keys=True) + "\n"
+    return [
+        ("sweep.json", lambda d: (d / "sweep.json").write_text(text)),
+        ("sweep.md", lambda d: (d / "sweep.md").write_text(table(result) + "\n")),
+        ("sweep.png", lambda d: plot(result, d / "sweep.png")),
+    ]
