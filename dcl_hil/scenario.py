@@ -301,6 +301,16 @@ class Scenario:
             )
         return self.trials[k]
 
+    def trial_count(self, wanted: int | None, field: str = "--trials") -> int:
+        """`wanted` of the first trials (None: all); never more than defined (each its own run)."""
+        count = len(self.trials) if wanted is None else wanted
+        if not 1 <= count <= len(self.trials):
+            raise ConfigError(
+                field,
+                f"{count!r} is not within 1..{len(self.trials)}, the trials {self.name!r} has",
+            )
+        return count
+
 
 # -- limits: a file beyond these is a mistake, refused before any work ------------------------
 MAX_ROBOTS = 14  # one PyBullet collision-group bit each (4 << i within the 16-bit mask)

@@ -39,7 +39,7 @@ def run_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("run") / "out"
     done = cli("run", "--trials", "2", "--out", str(out))
     assert done.returncode == 0, done.stderr[-3000:]
-    return out, done.stdout
+    return out, done.stdout, done.stderr
 
 
 @pytest.fixture(scope="module")
@@ -49,7 +49,7 @@ def trial0():
 
 
 def test_metrics_complete_for_every_method_and_robot(run_dir):
-    out, stdout = run_dir
+    out, stdout, _ = run_dir
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["trials"] == 2
     assert set(metrics["methods"]) == set(METHODS)
@@ -64,13 +64,23 @@ def test_metrics_complete_for_every_method_and_robot(run_dir):
     assert (out / "table.md").read_text().count("|") > 50
 
 
+def test_writing_shows_progress_and_leaves_only_the_output_folder(run_dir):
+    out, _, stderr = run_dir
+    for name in ("metrics.json", "plots", "run/run.mcap", "tum/"):
+        assert f"writing {name}" in stderr, name
+    assert "5/5" in stderr  # the second bar: one step per output
+    assert [p.name for p in out.parent.iterdir()] == ["out"]  # the staging folder moved in
+
+
 def test_bag_reads_back_with_independent_readers(run_dir):
-    out, _ = run_dir
+    out, *_ = run_dir
     counts: Counter = Counter()
     stamps_ok = True
     with open(out / "run" / "run.mcap", "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         assert reader.get_header().profile == "ros2"
+        channels = {c.topic for c in reader.get_summary().channels.values()}
+        assert "/robot2/scan" not in channels  # robot 2 has no lidar
         for _, channel, message, decoded in reader.iter_decoded_messages():
             counts[channel.topic] += 1
             header = getattr(decoded, "header", None)
@@ -88,7 +98,7 @@ def test_bag_reads_back_with_independent_readers(run_dir):
 
 
 def test_plots_and_tum_files_exist(run_dir):
-    out, _ = run_dir
+    out, *_ = run_dir
     for name in ("trajectories.png", "errors_robot1.png", "errors_robot2.png", "nees.png"):
         assert (out / name).stat().st_size > 10_000, name
     tum = sorted(p.name for p in (out / "tum").iterdir())
@@ -98,7 +108,7 @@ def test_plots_and_tum_files_exist(run_dir):
 
 
 def test_existing_output_directory_is_a_config_error(run_dir):
-    out, _ = run_dir
+    out, *_ = run_dir
     done = cli("run", "--trials", "1", "--out", str(out))
     assert done.returncode == 2
     assert "--out" in done.stderr and "Traceback" not in done.stderr

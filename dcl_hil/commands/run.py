@@ -13,6 +13,7 @@ from tqdm import tqdm
 from dcl_hil.commands.options import add_methods, check_seed, parse_methods
 from dcl_hil.errors import ConfigError
 from dcl_hil.estimator.deployed_ccl import LATE_POLICIES
+from dcl_hil.experiment.outdir import StagedOutput
 from dcl_hil.link import PRESETS, LinkConfig
 from dcl_hil.scenario import load_scenario
 
@@ -70,30 +71,31 @@ def main(args: argparse.Namespace) -> int:
     methods = parse_methods(args.methods)
     link, link_name = resolve_link(args.link, scenario)
     seed = check_seed(args.seed)
-
-    from dcl_hil.eval.report import report_text
-    from dcl_hil.experiment.run import run_experiment  # PyBullet: only when running
-
+    count = scenario.trial_count(args.trials)
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
     out = args.out or Path("results") / f"{scenario.name}-{stamp}"
-    count = scenario.protocol.trials if args.trials is None else args.trials
-    with tqdm(total=count, unit="trial", disable=args.json, file=sys.stderr) as bar:
-        metrics = run_experiment(
-            scenario,
-            trials=count,
-            seed=seed,
-            methods=methods,
-            link=link,
-            link_name=link_name,
-            out=out,
-            progress=lambda k: bar.update(1),
-            write_progress=WriteProgress(disable=args.json),
-            ccl_late=args.ccl_late,
-            parallel=not args.serial,
-        )
+    with StagedOutput(out) as stage:  # refused here, before any work
+        from dcl_hil.experiment.run import run_experiment  # PyBullet: only when running
+
+        with tqdm(total=count, unit="trial", disable=args.json, file=sys.stderr) as bar:
+            metrics = run_experiment(
+                scenario,
+                trials=count,
+                seed=seed,
+                methods=methods,
+                link=link,
+                link_name=link_name,
+                out=stage,
+                progress=lambda k: bar.update(1),
+                write_progress=WriteProgress(disable=args.json),
+                ccl_late=args.ccl_late,
+                parallel=not args.serial,
+            )
     if args.json:
         print(json.dumps(metrics, sort_keys=True))
     else:
+        from dcl_hil.eval.report import report_text
+
         print(report_text(metrics))
         print(f"\nwrote {out}/ (metrics.json, table.md, *.png, run/run.mcap, tum/)")
     return 0

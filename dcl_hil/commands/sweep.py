@@ -50,8 +50,6 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from dcl_hil.experiment import sweep  # PyBullet: only when running
-
     latencies = _floats("--latency", args.latency, 0.0, 10.0)
     losses = _floats("--loss", args.loss, 0.0, 1.0)
     if len(latencies) * len(losses) > MAX_CELLS:
@@ -62,15 +60,19 @@ def main(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario)
     methods = parse_methods(args.methods)
     base, _ = resolve_link(args.link, scenario)
-    trials = min(2, len(scenario.trials)) if args.trials is None else args.trials
+    default_trials = min(2, len(scenario.trials))
+    trials = scenario.trial_count(default_trials if args.trials is None else args.trials)
+    seed = check_seed(args.seed)
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
     out = args.out or Path("results") / f"sweep-{scenario.name}-{stamp}"
-    with StagedOutput(out) as stage:
+    with StagedOutput(out) as stage:  # refused here, before any work
+        from dcl_hil.experiment import sweep  # PyBullet: only when running
+
         total = trials + len(latencies) * len(losses)
         with tqdm(total=total, unit="step", file=sys.stderr) as bar:
             result = sweep.sweep(
                 scenario, latencies, losses, base=base, methods=methods, trials=trials,
-                seed=check_seed(args.seed), progress=lambda: bar.update(1), ccl_late=args.ccl_late,
+                seed=seed, progress=lambda: bar.update(1), ccl_late=args.ccl_late,
             )  # fmt: skip
         stage.commit(sweep.output_writers(result), WriteProgress(disable=False))
     print(sweep.table(result, markdown=False))

@@ -112,8 +112,9 @@ class StagedOutput:
         return self
 
     def __exit__(self, exc_type: object, exc: BaseException | None, tb: object) -> None:
-        if self._committed:
+        if self._committed:  # (also when the caller and `run_experiment` both hold it)
             return
+        self._committed = True
         if any(self.path.iterdir()):  # a writer failed in an unforeseen way: keep what it wrote
             if exc is not None:
                 exc.add_note(f"dcl-hil: the outputs written so far are in {self.path}/")

@@ -20,7 +20,6 @@ from pathlib import Path
 
 import numpy as np
 
-from dcl_hil.errors import ConfigError
 from dcl_hil.estimator import METHODS
 from dcl_hil.estimator.messages import StateBroadcast
 from dcl_hil.eval import plots
@@ -223,7 +222,7 @@ def run_experiment(
     methods: Sequence[str] = DEFAULT_METHODS,
     link: LinkConfig,
     link_name: str = "scenario",
-    out: Path | None = None,
+    out: Path | StagedOutput | None = None,
     progress: Callable[[int], None] | None = None,
     write_progress: Progress | None = None,
     ccl_late: str = "drop",
@@ -231,19 +230,16 @@ def run_experiment(
 ) -> dict:
     """Run the first `trials` trials (default: all of the scenario's) and return the metrics.
 
-    `out` is claimed before the first trial (`outdir.StagedOutput`: a bad folder is a
-    `ConfigError` at once) and filled only when every trial has run. With `parallel`, each
+    `out` (a folder, or one the caller claimed already) is claimed before the first trial
+    (`outdir.StagedOutput`: a bad folder is a `ConfigError` at once) and filled only when every
+    trial has run. With `parallel`, each
     trial's estimators run in a worker process beside the bench (`experiment.pipeline`); the
     results are the same either way."""
-    count = scenario.protocol.trials if trials is None else trials
-    if not 1 <= count <= len(scenario.trials):
-        raise ConfigError(
-            "--trials",
-            f"{count!r} is not within 1..{len(scenario.trials)}, the trials {scenario.name!r} "
-            "defines (each trial is its own start poses and motion)",
-        )
+    count = scenario.trial_count(trials)
     with contextlib.ExitStack() as stack:
-        stage = None if out is None else stack.enter_context(StagedOutput(out))
+        if isinstance(out, Path):
+            out = StagedOutput(out)
+        stage = None if out is None else stack.enter_context(out)
         results = []
         started = _cpu_seconds()
         for k in range(count):

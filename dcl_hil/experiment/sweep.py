@@ -18,7 +18,6 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
-from dcl_hil.errors import ConfigError
 from dcl_hil.experiment.evaluate import TrialResult, evaluate
 from dcl_hil.experiment.outdir import Writer
 from dcl_hil.experiment.run import pooled_metrics
@@ -47,12 +46,7 @@ def sweep(
     ccl_late: str = "drop",
 ) -> dict:
     """{"cells": [{latency, loss, methods: {M: {team rmse_pos, mean_nees, ...}}}], ...}."""
-    if not 1 <= trials <= len(scenario.trials):
-        raise ConfigError(
-            "--trials",
-            f"{trials!r} is not within 1..{len(scenario.trials)}, the trials {scenario.name!r} "
-            "defines",
-        )
+    scenario.trial_count(trials)
     records: list[TrialRecord] = []
     for k in range(trials):
         records.append(record_trial(scenario, k, None if seed is None else seed + k))
