@@ -9,6 +9,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from dcl_hil.drivers.rplidar import _decoder
 from dcl_hil.drivers.rplidar import protocol as P
 
 FAST = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -162,9 +163,9 @@ def test_node_decoder_matches_the_rplidar_package_on_valid_nodes(records):
 
 
 def _decode_with(data: bytes, cuts: list[int], small: int, monkeypatch) -> tuple:
-    """Everything a capsule stream decodes to, with batches of up to `small` capsules taking the
-    Python check and lazy decode (`protocol._SMALL_BATCH`)."""
-    monkeypatch.setattr(P, "_SMALL_BATCH", small)
+    """Everything a capsule stream decodes to, with batches of up to `small` capsules decoded
+    lazily (`_decoder._SMALL_BATCH`) and larger ones at once."""
+    monkeypatch.setattr(_decoder, "_SMALL_BATCH", small)
     dec, asm = P.Decoder(), P.ScanAssembler("x", min_points=1)
     batches, scans = [], []
     bounds = sorted({0, len(data), *(c % (len(data) + 1) for c in cuts)})
@@ -198,8 +199,8 @@ def _decode_with(data: bytes, cuts: list[int], small: int, monkeypatch) -> tuple
     st.lists(st.integers(0, 4000), max_size=12),
 )
 def test_small_and_large_capsule_batches_decode_alike(kind, n, seed, mutations, cuts):
-    """The per-capsule Python check with lazy decoding (small feeds) and the vectorized check
-    with eager decoding give the same batches, times, scans and counters, bit for bit."""
+    """Lazy decoding (small batches, decoded per revolution in `materialize`) and eager
+    decoding give the same batches, times, scans and counters, bit for bit."""
     data = bytearray(_valid_stream(kind, n, seed))  # random S flags: restarts included
     for pos, value, op in mutations:
         p = pos % (len(data) + 1)
