@@ -43,7 +43,7 @@ def _feed_all(data: bytes, cuts: list[int]) -> P.Decoder:
     for i, (a, b) in enumerate(itertools.pairwise(bounds)):
         events = dec.feed(data[a:b], float(i))
         for ev in events:
-            assert isinstance(ev, P.Descriptor | P.Response | P.Nodes | P.RawRecords)
+            assert isinstance(ev, P.Descriptor | P.Response | P.Nodes)
         assert dec.bytes_fed == dec.bytes_decoded + dec.rejected_total + dec.buffered
     return dec
 

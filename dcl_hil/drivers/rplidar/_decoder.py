@@ -14,24 +14,18 @@ import numpy as np
 
 from dcl_hil.drivers.rplidar._constants import (
     DESCRIPTOR_LEN,
-    MAX_SINGLE_RESPONSE,
     NODE_LEN,
     SEND_MODE_MULTI,
     SEND_MODE_SINGLE,
-    SYNC,
 )
+from dcl_hil.drivers.rplidar._hunt import DescriptorHunt, capsule_segments, node_runs
 from dcl_hil.drivers.rplidar._nodes import Nodes, decode_run
-from dcl_hil.drivers.rplidar._records import (
-    NODE_DTYPE,
-    capsule_starts,
-    capsules_ok,
-    decode_nodes,
-    node_ok,
-)
-from dcl_hil.drivers.rplidar._responses import stream_kind, typed_value
-from dcl_hil.drivers.rplidar._values import Descriptor, RawRecords, Response
+from dcl_hil.drivers.rplidar._records import NODE_DTYPE, capsule_starts, decode_nodes
+from dcl_hil.drivers.rplidar._responses import PROBLEM_SKIP, PROBLEMS, stream_kind, typed_value
+from dcl_hil.drivers.rplidar._values import Descriptor, Response
 
-Event = Descriptor | Response | Nodes | RawRecords
+Event = Descriptor | Response | Nodes
+_SLICE = 32768  # bytes decoded per step of a long feed: bounds the buffer
 _RAMP = np.arange(1, 1 << 16, dtype=np.float64)
 _SMALL_BATCH = 4  # at most this many capsules per batch: decoded lazily (see `Nodes`)
 
@@ -40,7 +34,7 @@ _SMALL_BATCH = 4  # at most this many capsules per batch: decoded lazily (see `N
 class _Stream:
     answer_type: int
     record_len: int
-    kind: str = "raw"  # "nodes", "capsules" or "raw" (undecoded records)
+    kind: str  # "nodes" or "capsules"
     prev: np.ndarray | None = None  # last capsule (1, size), waiting for its successor
     prev_t: float = 0.0
     before_t: float | None = None  # arrival of the capsule before `prev`, if contiguous
@@ -56,7 +50,9 @@ class Decoder:
     buffered is counted as "discarded" and the decoder hunts for a descriptor again.
 
     Rejection reasons: descriptor_hunt, descriptor_mode (reserved send mode), zero_length
-    (descriptor of length 0), oversize (single response too long), node_check (S/!S, C or angle),
+    (descriptor of length 0), oversize (single response too long), descriptor_type (a single
+    response no request asks for), descriptor_stream (a scan stream no A2 mode sends),
+    node_check (S/!S, C or angle),
     capsule_sync (sync nibbles), capsule_checksum, discarded. On a capsule checksum failure only
     the first byte is dropped and the hunt restarts at the next byte (the SDK drops the whole
     capsule, which can skip past a good capsule start after a lost byte).
@@ -76,6 +72,8 @@ class Decoder:
         self._seq = 0  # capsule batches emitted
         self._t_prev = float("-inf")
         self._timing = (0.0, 0, 0.0)  # (t, buffer end, t_first) of the current feed
+        self._spread = float("-inf")  # end of the last capsule's sample times
+        self.peak_buffered = 0  # the most bytes the buffer held at once
 
     @property
     def buffered(self) -> int:
@@ -102,60 +100,61 @@ class Decoder:
             self._rejected_since += n
 
     def feed(self, data: bytes, t: float) -> list[Event]:
+        """Events completed by `data`, whose last byte arrived at `t`.
+
+        Long inputs are worked through in slices of `_SLICE` bytes, so the buffer never holds
+        more than a slice and one partial response (`peak_buffered` ≤ 64 KiB).
+        """
         self.bytes_fed += len(data)
-        end = len(self._buf) + len(data)
-        self._buf += data
         t_first = max(t - (len(data) - 1) * self.byte_time, self._t_prev)
-        self._t_prev = t
-        self._timing = (t, end, t_first)
-        when = self._when
+        self._t_prev = max(t, self._t_prev)
         events: list[Event] = []
-        pos = 0
-        buf = self._buf
+        view = memoryview(data)
+        for a in range(0, max(len(data), 1), _SLICE):
+            piece = view[a : a + _SLICE]
+            self._buf += piece
+            self.peak_buffered = max(self.peak_buffered, len(self._buf))
+            # offsets count from the buffer start; `end` is where the whole of `data` ends
+            self._timing = (t, len(self._buf) + len(data) - a - len(piece), t_first)
+            pos = self._decode(events)
+            del self._buf[:pos]
+        return events
+
+    def _decode(self, events: list[Event]) -> int:
+        """Decode the buffer from its start; return how many bytes were used up."""
+        pos, buf, hunt = 0, self._buf, None
         while pos < len(buf):
             if self._stream is not None:
-                pos = self._decode_stream(pos, when, events)
+                return self._decode_stream(pos, events)
+            if hunt is None:  # classified once per slice: linear however many descriptors
+                hunt = DescriptorHunt(np.frombuffer(bytes(buf), np.uint8), pos)
+            rejected, pos, code = hunt.advance(pos)
+            for reason, n in rejected.items():
+                self._reject(reason, n)
+            if code is None:
                 break
-            j = buf.find(b"\xa5\x5a", pos)
-            if j < 0:
-                keep = 1 if buf[-1] == SYNC else 0
-                self._reject("descriptor_hunt", len(buf) - pos - keep)
-                pos = len(buf) - keep
-                break
-            self._reject("descriptor_hunt", j - pos)
-            pos = j
-            if len(buf) - pos < DESCRIPTOR_LEN:
-                break
+            if code:
+                self._reject(PROBLEMS[code], PROBLEM_SKIP[code])
+                pos += PROBLEM_SKIP[code]
+                continue
             word, dtype = struct.unpack_from("<IB", buf, pos + 2)
             length, mode = word & 0x3FFFFFFF, word >> 30
-            if mode > SEND_MODE_MULTI:
-                self._reject("descriptor_mode", 1)
-                pos += 1
-                continue
-            if length == 0:
-                self._reject("zero_length", DESCRIPTOR_LEN)
-                pos += DESCRIPTOR_LEN
-                continue
-            if mode == SEND_MODE_SINGLE and length > MAX_SINGLE_RESPONSE:
-                self._reject("oversize", 1)
-                pos += 1
-                continue
             if mode == SEND_MODE_SINGLE and len(buf) - pos < DESCRIPTOR_LEN + length:
                 break
             d_end = pos + DESCRIPTOR_LEN
-            events.append(Descriptor(length, mode, dtype, float(when(d_end))))
+            events.append(Descriptor(length, mode, dtype, float(self._when(d_end))))
             self.bytes_decoded += DESCRIPTOR_LEN
             if mode == SEND_MODE_MULTI:
-                self._stream = _Stream(dtype, length, stream_kind(dtype, length))
+                self._stream = _Stream(dtype, length, stream_kind(dtype))
                 self._chain += 1
                 pos = d_end
                 continue
             payload = bytes(buf[d_end : d_end + length])
             pos = d_end + length
             self.bytes_decoded += length
-            events.append(Response(dtype, payload, float(when(pos)), typed_value(dtype, payload)))
-        del buf[:pos]
-        return events
+            value = typed_value(dtype, payload)
+            events.append(Response(dtype, payload, float(self._when(pos)), value))
+        return pos
 
     def _when(self, pos_end):
         """Arrival time of the record ending at buffer offset(s) `pos_end` (exclusive)."""
@@ -163,21 +162,13 @@ class Decoder:
         return np.maximum(t - (end - np.asarray(pos_end)) * self.byte_time, t_first)
 
     # -- multiple-response streams ----------------------------------------------------------
-    def _decode_stream(self, pos: int, when, events: list[Event]) -> int:
+    def _decode_stream(self, pos: int, events: list[Event]) -> int:
         st = self._stream
         assert st is not None
-        if st.kind == "capsules":
-            return self._decode_capsule_stream(pos, when, events)
         arr = np.frombuffer(bytes(self._buf), np.uint8)
-        if st.kind == "nodes":
-            return self._decode_nodes_stream(arr, pos, events)
-        n = (len(arr) - pos) // st.record_len * st.record_len
-        if n:
-            events.append(
-                RawRecords(st.answer_type, arr[pos : pos + n].tobytes(), float(when(pos + n)))
-            )
-            self.bytes_decoded += n
-        return pos + n
+        if st.kind == "capsules":
+            return self._decode_capsule_stream(arr, pos, events)
+        return self._decode_nodes_stream(arr, pos, events)
 
     def _emit(
         self, events: list[Event], cols: tuple[np.ndarray, ...], t: np.ndarray, records: np.ndarray
@@ -200,99 +191,60 @@ class Decoder:
     def _decode_nodes_stream(self, arr: np.ndarray, pos: int, events: list[Event]) -> int:
         st = self._stream
         assert st is not None
-        ok: np.ndarray | None = None  # every-position check, only needed to resync
-        chunks: list[tuple[np.ndarray, ...]] = []
-        ends: list[np.ndarray] = []  # per-record arrival times
-        recs: list[np.ndarray] = []
-        while pos + NODE_LEN <= len(arr):
-            if st.resync:
-                ok = node_ok(arr) if ok is None else ok
-                found = self._node_resync(ok, pos, len(arr))
-                self._reject("node_check", found[0] - pos)
-                pos = found[0]
-                if not found[1]:
-                    break
-                st.resync = False
-            n = (len(arr) - pos) // NODE_LEN
-            rec = arr[pos : pos + n * NODE_LEN].view(NODE_DTYPE)
-            cols = decode_nodes(rec)
-            if cols[0].max() < 2 and cols[2].min() >= 0:
-                good = n
-            else:
-                good = int(np.argmin((cols[0] < 2) & (cols[2] >= 0)))
-            if good:
-                chunks.append(tuple(c[:good] for c in cols) if good < n else cols)
-                recs.append(rec[:good])
-                ends.append(self._record_times(pos, good))
-                pos += good * NODE_LEN
-            if good < n:
-                self._reject("node_check", 1)
-                pos += 1
-                st.resync = True
-        if chunks:
-            if len(chunks) == 1:
-                cols, times, records = chunks[0], ends[0], recs[0]
-            else:
-                cols = tuple(np.concatenate(c) for c in zip(*chunks, strict=True))
-                times, records = np.concatenate(ends), np.concatenate(recs)
-            self.bytes_decoded += len(times) * NODE_LEN
-            self._emit(events, cols, times, records)
+        runs, rejected, pos, st.resync = node_runs(arr, pos, st.resync)
+        self._reject("node_check", rejected)
+        if not runs:
+            return pos
+        if len(runs) == 1:
+            (start, count), at = runs[0], None
+            records = arr[start : start + count * NODE_LEN].view(NODE_DTYPE)
+        else:
+            starts = np.array([r[0] for r in runs])
+            counts = np.array([r[1] for r in runs])
+            first = np.repeat(np.cumsum(counts) - counts, counts)
+            at = np.repeat(starts, counts) + NODE_LEN * (np.arange(len(first)) - first)
+            rows = arr[at[:, None] + np.arange(NODE_LEN)]
+            records = np.ascontiguousarray(rows).view(NODE_DTYPE).ravel()
+        times = self._record_times(runs, at)
+        self.bytes_decoded += len(times) * NODE_LEN
+        self._emit(events, decode_nodes(records), times, records)
         return pos
 
-    def _record_times(self, pos: int, count: int) -> np.ndarray:
-        """Arrival times of `count` back-to-back nodes starting at buffer offset `pos`."""
+    def _record_times(self, runs: list[tuple[int, int]], at: np.ndarray | None) -> np.ndarray:
+        """Arrival times of the nodes of `runs` (each (start offset, count), back to back)."""
         t, end, t_first = self._timing
         per = NODE_LEN * self.byte_time
-        base = t - (end - pos) * self.byte_time
-        ramp = _RAMP[:count] if count <= len(_RAMP) else np.arange(1.0, count + 1)
-        times = base + per * ramp
-        if base + per < t_first:
-            np.maximum(times, t_first, out=times)
-        return times
+        if at is None:
+            ((pos, count),) = runs
+            ramp = _RAMP[:count] if count <= len(_RAMP) else np.arange(1.0, count + 1)
+            times = (t - (end - pos) * self.byte_time) + per * ramp
+        else:
+            counts = np.array([r[1] for r in runs])
+            bases = t - (end - np.array([r[0] for r in runs])) * self.byte_time
+            first = np.repeat(np.cumsum(counts) - counts, counts)
+            ramp = (np.arange(len(first)) - first + 1).astype(np.float64)
+            times = np.repeat(bases, counts) + per * ramp
+        return np.maximum(times, t_first, out=times)
 
-    @staticmethod
-    def _node_resync(ok: np.ndarray, pos: int, n: int) -> tuple[int, bool]:
-        """(position, accepted): the first position whose record and next two records check.
-
-        Not accepted means more data is needed; bytes before the position are rejected.
-        """
-        for p in np.flatnonzero(ok[pos:]) + pos:
-            p = int(p)
-            if p + 3 * NODE_LEN > n:
-                return p, False
-            if ok[p + NODE_LEN] and ok[p + 2 * NODE_LEN]:
-                return p, True
-        return max(pos, n - NODE_LEN + 1), False
-
-    def _decode_capsule_stream(self, pos: int, when, events: list[Event]) -> int:
+    def _decode_capsule_stream(self, arr: np.ndarray, pos: int, events: list[Event]) -> int:
         """Validate every complete capsule (resynchronizing on bad ones), then pair them."""
         st = self._stream
         assert st is not None
         size = st.record_len
-        buf = self._buf
+        segments, rejected, pos = capsule_segments(arr, pos, size)
+        for reason, n in rejected.items():
+            self._reject(reason, n)
         # valid blocks (capsules, arrival times, S = 1 rows); None = a gap
         items: list[tuple[np.ndarray, list[float], list[int]] | None] = []
-        while pos + size <= len(buf):
-            n = (len(buf) - pos) // size
-            block = np.frombuffer(bytes(buf[pos : pos + n * size]), np.uint8).reshape(n, size)
-            sync_ok, sum_ok = capsules_ok(block)
-            bad = np.flatnonzero(~(sync_ok & sum_ok))
-            good = n if len(bad) == 0 else int(bad[0])
-            if good:
-                block = block[:good]
-                times = when(pos + size * np.arange(1, good + 1)).tolist()
-                items.append((block, times, np.flatnonzero(block[:, 3] & 0x80).tolist()))
-            self.bytes_decoded += good * size
-            pos += good * size
-            if good < n:
-                self._reject("capsule_checksum" if sync_ok[good] else "capsule_sync", 1)
-                pos += 1
-                rest = np.frombuffer(bytes(buf[pos:]), np.uint8)
-                hit = np.flatnonzero(((rest[:-1] >> 4) == 0xA) & ((rest[1:] >> 4) == 0x5))
-                skip = int(hit[0]) if len(hit) else max(0, len(rest) - 1)
-                self._reject("capsule_sync", skip)
-                pos += skip
+        for seg in segments:
+            if seg is None:
                 items.append(None)
+                continue
+            a, b = seg
+            block = arr[a:b].reshape(-1, size)
+            times = self._when(np.arange(a + size, b + 1, size)).tolist()
+            items.append((block, times, np.flatnonzero(block[:, 3] & 0x80).tolist()))
+            self.bytes_decoded += b - a
         if items:
             self._pair(items, events)
         return pos
@@ -313,9 +265,11 @@ class Decoder:
                 return
             caps = run[0] if len(run) == 1 else np.concatenate(run)
             if len(run_t) >= 2:
-                first = 2 * run_t[0] - run_t[1] if before is None else before
+                # a chain's first capsule has no predecessor: assume the next one's spacing,
+                # but never reach back before the samples already spread (a gap may follow)
+                first = max(2 * run_t[0] - run_t[1], self._spread) if before is None else before
                 self._emit_capsules(events, caps, [first, *run_t[:-2]], run_t[:-1])
-                before = run_t[-2]
+                before = self._spread = run_t[-2]
             run[:] = [caps[-1:]]
             del run_t[:-1]
 

@@ -214,14 +214,13 @@ def capsule_starts(caps: np.ndarray) -> list[int]:
     ).tolist()
 
 
-def capsules_ok(block: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(sync ok, checksum ok) of each row of an (M, 84 | 132) block of capsule candidates:
-    sync nibbles A/5, XOR of bytes 2.. equal to the split checksum nibbles (§5.1)."""
-    sync_ok = ((block[:, 0] >> 4) == 0xA) & ((block[:, 1] >> 4) == 0x5)
-    chk = (block[:, 0] & 0xF) | ((block[:, 1] & 0xF) << 4)
-    starts = np.arange(len(block)) * block.shape[1]
-    sums = xor_spans(block.ravel(), starts + 2, starts + block.shape[1])
-    return sync_ok, sums == chk
+def capsules_ok(arr: np.ndarray, at: np.ndarray, size: int) -> np.ndarray:
+    """Whether a capsule of `size` bytes starting at each offset `at` of `arr` checks: sync
+    nibbles A/5, XOR of bytes 2.. equal to the split checksum nibbles (§5.1)."""
+    b0, b1 = arr[at], arr[at + 1]
+    sync_ok = ((b0 >> 4) == 0xA) & ((b1 >> 4) == 0x5)
+    chk = (b0 & 0xF) | ((b1 & 0xF) << 4)
+    return sync_ok & (xor_spans(arr, at + 2, at + size) == chk)
 
 
 def _hq(angle_q6: np.ndarray, newrev: np.ndarray, dist_q2: np.ndarray) -> tuple[np.ndarray, ...]:

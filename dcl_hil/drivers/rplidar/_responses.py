@@ -8,15 +8,16 @@ from __future__ import annotations
 
 import struct
 
+import numpy as np
+
 from dcl_hil.drivers.rplidar._constants import (
-    CAPSULE_LEN,
-    NODE_LEN,
+    DESCRIPTOR_LEN,
+    MAX_SINGLE_RESPONSE,
     RECORD_LEN,
     SEND_MODE_MULTI,
     SEND_MODE_SINGLE,
     SYNC,
     SYNC2,
-    ULTRA_CAPSULE_LEN,
     AnswerType,
 )
 from dcl_hil.drivers.rplidar._values import ConfReply, DeviceInfo, Health, SampleRate
@@ -44,15 +45,54 @@ def encode_conf_reply(conf_type: int, value: bytes) -> bytes:
     return encode_response(AnswerType.LIDAR_CONF, struct.pack("<I", conf_type) + bytes(value))
 
 
-def stream_kind(dtype: int, length: int) -> str:
-    if dtype == AnswerType.MEASUREMENT and length == NODE_LEN:
-        return "nodes"
-    if (dtype, length) in (
-        (AnswerType.CAPSULED, CAPSULE_LEN),
-        (AnswerType.ULTRA_CAPSULED, ULTRA_CAPSULE_LEN),
-    ):
-        return "capsules"
-    return "raw"
+# what an A2 can answer (§3): single-response types, and the record length of each scan stream
+_SINGLE_OK = np.zeros(256, bool)
+_SINGLE_OK[
+    [
+        AnswerType.DEVINFO,
+        AnswerType.DEVHEALTH,
+        AnswerType.SAMPLE_RATE,
+        AnswerType.LIDAR_CONF,
+        AnswerType.ACC_BOARD_FLAG,
+    ]
+] = True
+_STREAM_LEN = np.full(256, -1, np.int64)
+_STREAM_LEN[list(RECORD_LEN)] = list(RECORD_LEN.values())
+# rejection reason of a descriptor by problem code (0: an A2 can send it), and bytes it loses
+PROBLEMS = (
+    None,
+    "descriptor_mode",
+    "zero_length",
+    "oversize",
+    "descriptor_type",
+    "descriptor_stream",
+)
+PROBLEM_SKIP = (0, 1, DESCRIPTOR_LEN, 1, 1, 1)
+
+
+def descriptor_problems(descriptors: np.ndarray) -> np.ndarray:
+    """Problem code (index into `PROBLEMS`) of each row of an (M, 7) array of descriptors.
+
+    Hunting a descriptor in noise finds `A5 5A` anywhere; a descriptor only noise can produce
+    (say a 447 MB stream of type 0xA5) must not take the decoder out of the hunt.
+    """
+    d = descriptors.astype(np.int64)
+    word = d[:, 2] | d[:, 3] << 8 | d[:, 4] << 16 | d[:, 5] << 24
+    length, mode, dtype = word & 0x3FFFFFFF, word >> 30, d[:, 6]
+    single = mode == SEND_MODE_SINGLE
+    conditions = [
+        mode > SEND_MODE_MULTI,
+        length == 0,
+        single & (length > MAX_SINGLE_RESPONSE),
+        single & ~_SINGLE_OK[dtype],
+        ~single & (_STREAM_LEN[dtype] != length),
+    ]
+    return np.select(conditions, [1, 2, 3, 4, 5], 0)
+
+
+def stream_kind(dtype: int) -> str:
+    """How to decode the records of an accepted stream descriptor: "nodes" or "capsules"."""
+    return "nodes" if dtype == AnswerType.MEASUREMENT else "capsules"
 
 
 def typed_value(

@@ -1,7 +1,7 @@
 """Values and events of the RPLIDAR codec: frozen dataclasses, checked where they are built.
 
 Readings (`DeviceInfo`, `Health`, `SampleRate`, `ConfReply`, `ScanMode`, `HQNode`) and the events
-the decoders return (`Request`, `Descriptor`, `Response`, `RawRecords`); measurement batches are
+the decoders return (`Request`, `Descriptor`, `Response`); measurement batches are
 `Nodes` (`_nodes.py`), which decode on demand.
 """
 
@@ -97,10 +97,6 @@ class ScanMode:
     max_distance_m: float
     answer_type: int
 
-    @property
-    def sample_period_s(self) -> float:
-        return self.us_per_sample * 1e-6
-
 
 @dataclass(frozen=True, slots=True)
 class Request:
@@ -143,15 +139,6 @@ class ConfReply:
 
     def as_name(self) -> str:
         return self.data.split(b"\0", 1)[0].decode("ascii", "replace")
-
-
-@dataclass(frozen=True, slots=True, eq=False)
-class RawRecords:
-    """Records of a multiple-response stream of a type this codec does not decode."""
-
-    data_type: int
-    data: bytes
-    t: float
 
 
 @dataclass(frozen=True, slots=True)
