@@ -6,6 +6,7 @@ from dcl_hil.drivers.rplidar.errors import (
     DeviceProtocolError,
     DeviceTimeout,
     LocalProtocolError,
+    NoValidData,
     RplidarError,
 )
 from dcl_hil.drivers.rplidar.protocol import Decoder, ScanAssembler, ScanMode, decode_express
@@ -16,6 +17,7 @@ __all__ = [
     "DeviceProtocolError",
     "DeviceTimeout",
     "LocalProtocolError",
+    "NoValidData",
     "RPLidar",
     "RplidarError",
     "ScanAssembler",

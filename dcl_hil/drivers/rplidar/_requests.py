@@ -66,6 +66,13 @@ class RequestDecoder:
         self._buf = bytearray()
         self._started = 0.0
         self.rejected: Counter[str] = Counter()
+        self.bytes_fed = 0
+        self.bytes_decoded = 0  # bytes of the requests returned
+
+    @property
+    def buffered(self) -> int:
+        """Bytes of a partial request (at most 3 + 255 + 1: one frame)."""
+        return len(self._buf)
 
     def reset(self) -> None:
         if self._buf:
@@ -78,33 +85,35 @@ class RequestDecoder:
             self._buf.clear()
         if not self._buf:
             self._started = t
+        self.bytes_fed += len(data)
         self._buf += data
         out: list[Request] = []
-        buf = self._buf
-        while buf:
-            if buf[0] != SYNC:
-                skip = buf.find(SYNC)
+        buf, pos = self._buf, 0
+        while pos < len(buf):
+            if buf[pos] != SYNC:
+                skip = buf.find(SYNC, pos)
                 skip = len(buf) if skip < 0 else skip
-                self.rejected["request_hunt"] += skip
-                del buf[:skip]
-                self._started = t
+                self.rejected["request_hunt"] += skip - pos
+                pos = skip
                 continue
-            if len(buf) < 2:
+            if len(buf) - pos < 2:
                 break
-            cmd = buf[1]
+            cmd = buf[pos + 1]
             if not cmd & 0x80:
                 out.append(Request(cmd, b"", t))
-                del buf[:2]
-                self._started = t
+                self.bytes_decoded += 2
+                pos += 2
                 continue
-            if len(buf) < 3 or len(buf) < 4 + buf[2]:
+            if len(buf) - pos < 3 or len(buf) - pos < 4 + buf[pos + 2]:
                 break
-            n = buf[2]
-            frame = bytes(buf[: 4 + n])
-            del buf[: 4 + n]
-            self._started = t
+            frame = bytes(buf[pos : pos + 4 + buf[pos + 2]])
+            pos += len(frame)
             if checksum(frame[:-1]) != frame[-1]:
                 self.rejected["request_checksum"] += len(frame)
                 continue
             out.append(Request(cmd, frame[3:-1], t))
+            self.bytes_decoded += len(frame)
+        if pos:
+            del buf[:pos]
+            self._started = t  # a partial request left now started arriving in this feed
         return out

@@ -40,6 +40,7 @@ from dcl_hil.drivers.rplidar.errors import (
     DeviceProtocolError,
     DeviceTimeout,
     LocalProtocolError,
+    NoValidData,
     RplidarError,
 )
 from dcl_hil.samples import Scan
@@ -131,7 +132,9 @@ class RPLidar:
         if self._assembler is not None:
             self.stop()
         self._send(frame)
+        fed, rejected = self.decoder.bytes_fed, Counter(self.decoder.rejected)
         deadline = self._now() + self.timeout
+        others: list[str] = []  # replies of another kind, as they arrived
         while True:
             for ev in self._read(block=True):
                 if isinstance(ev, P.Response) and ev.data_type == answer:
@@ -140,11 +143,23 @@ class RPLidar:
                             f"{what} reply of {len(ev.data)} bytes is malformed: {ev.data!r}"
                         )
                     return ev
+                if isinstance(ev, P.Descriptor) and (
+                    ev.data_type != answer or ev.send_mode != P.SEND_MODE_SINGLE
+                ):
+                    others.append(_describe(ev))
             if self._now() >= deadline:
-                raise DeviceTimeout(
-                    f"no {what} reply within {self.timeout} s on {self._name}: "
-                    + _CHECK.format(baud=self.baudrate)
-                )
+                break
+        want = f"a {_kind(answer)} reply (type 0x{answer:02X})"
+        if others:
+            raise DeviceProtocolError(
+                f"{what} on {self._name} was answered with {', then '.join(others[:3])} instead "
+                f"of {want}: is this an RPLIDAR A2, and is another program using the port?"
+            )
+        seen = _seen(self.decoder.bytes_fed - fed, self.decoder.rejected - rejected)
+        raise DeviceTimeout(
+            f"no {what} reply within {self.timeout} s on {self._name} ({seen}): "
+            + _CHECK.format(baud=self.baudrate)
+        )
 
     @property
     def _name(self) -> str:
@@ -320,25 +335,41 @@ class RPLidar:
     def iter_scans(self, max_scans: int | None = None) -> Iterator[Scan]:
         """Yield full revolutions as they complete (blocking); `max_scans` ends the iteration.
 
-        Raises `DeviceTimeout` if no byte arrives for `data_timeout` seconds.
+        Raises `DeviceTimeout` if no byte arrives for `data_timeout` seconds, and its subclass
+        `NoValidData` if bytes arrive but none of them decodes for that long.
         """
         if self._assembler is None:
             self.start_scan()
         count = 0
-        last = self._now()
+        dec = self.decoder
+        last_byte = last_valid = self._now()
+        fed, rejected = dec.bytes_fed, Counter(dec.rejected)
         while max_scans is None or count < max_scans:
-            before = self.decoder.bytes_fed
+            before, decoded = dec.bytes_fed, dec.bytes_decoded
             for scan in self._scans(self._read(block=True)):
                 yield scan
                 count += 1
                 if max_scans is not None and count >= max_scans:
                     return
-            if self.decoder.bytes_fed > before:
-                last = self._now()
-            elif self._now() - last > self.data_timeout:
+            now = self._now()
+            if dec.bytes_decoded > decoded:
+                last_byte = last_valid = now
+                fed, rejected = dec.bytes_fed, Counter(dec.rejected)
+            elif dec.bytes_fed > before:
+                last_byte = now
+            if now - last_byte > self.data_timeout:
                 raise DeviceTimeout(
                     f"no scan data for {self.data_timeout} s on {self._name}: check that the "
                     "motor spins (PWM), the health status and " + _CHECK.format(baud=self.baudrate)
+                )
+            if now - last_valid > self.data_timeout:
+                got = dec.rejected - rejected
+                raise NoValidData(
+                    f"no valid scan data for {self.data_timeout} s on {self._name} "
+                    f"({_seen(dec.bytes_fed - fed, got)}): another device or the wrong baud "
+                    "rate? " + _CHECK.format(baud=self.baudrate),
+                    dec.bytes_fed - fed,
+                    dict(got),
                 )
 
     def stop(self) -> None:
@@ -396,3 +427,25 @@ class RPLidar:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _kind(answer_type: int) -> str:
+    try:
+        return P.AnswerType(answer_type).name
+    except ValueError:
+        return f"unknown (0x{answer_type:02X})"
+
+
+def _describe(ev: P.Descriptor) -> str:
+    """A descriptor as a user reads it: 'a DEVHEALTH reply (type 0x06, 3 bytes)'."""
+    if ev.send_mode == P.SEND_MODE_MULTI:
+        return f"a scan stream of {_kind(ev.data_type)} records (type 0x{ev.data_type:02X})"
+    return f"a {_kind(ev.data_type)} reply (type 0x{ev.data_type:02X}, {ev.length} bytes)"
+
+
+def _seen(received: int, rejected: Counter[str]) -> str:
+    """What arrived meanwhile: 'received 0 bytes' or 'received 812 bytes, rejected ...'."""
+    if not rejected:
+        return f"received {received} bytes"
+    reasons = ", ".join(f"{reason} {n}" for reason, n in rejected.most_common())
+    return f"received {received} bytes, rejected {reasons}"

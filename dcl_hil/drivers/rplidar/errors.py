@@ -5,6 +5,7 @@
         ├── LocalProtocolError       we misused the codec (bad PWM, payload on a payload-less cmd)
         ├── DeviceProtocolError      the device answered something that does not fit the request
         ├── DeviceTimeout            no (complete) answer in time; also a TimeoutError
+        │   └── NoValidData          bytes keep coming but none decode (carries what it saw)
         └── DeviceHealthError        the device reports Warning/Error health; carries the code
 
 Messages say what to check: the port, the baud rate (115200 for an A2M8), power/USB cable, the
@@ -30,6 +31,19 @@ class DeviceProtocolError(RplidarError):
 
 class DeviceTimeout(RplidarError, TimeoutError):
     """The device did not answer (completely) in time."""
+
+
+class NoValidData(DeviceTimeout):
+    """Bytes arrive but none decode: the wrong baud rate, another device, or line noise.
+
+    `bytes_received` counts the bytes read in that time, `rejected` the decoder's rejections by
+    reason since the last valid record.
+    """
+
+    def __init__(self, message: str, bytes_received: int, rejected: dict[str, int]) -> None:
+        super().__init__(message)
+        self.bytes_received = bytes_received
+        self.rejected = rejected
 
 
 class DeviceHealthError(RplidarError):
