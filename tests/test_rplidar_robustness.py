@@ -8,7 +8,7 @@ import pytest
 
 from dcl_hil.drivers.rplidar import DeviceProtocolError, DeviceTimeout, RPLidar
 from dcl_hil.drivers.rplidar import protocol as P
-from dcl_hil.drivers.rplidar.errors import NoValidData
+from dcl_hil.drivers.rplidar.errors import LocalProtocolError, NoValidData
 
 KIB = 1024
 
@@ -201,3 +201,25 @@ def test_a_query_timeout_says_what_arrived():
     lidar = RPLidar(port, timeout=0.2)
     with pytest.raises(DeviceTimeout, match="received 80 bytes, rejected descriptor_hunt 80"):
         lidar.info()
+
+
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda: P.encode_express_scan(300),
+        lambda: P.encode_express_scan(3, working_flags=-1),
+        lambda: P.encode_lidar_conf(-1),
+        lambda: P.encode_lidar_conf(0x71, mode_id=70000),
+    ],
+)
+def test_request_fields_out_of_range_are_local_protocol_errors(make):
+    """These raised a bare `struct.error` from the packer."""
+    with pytest.raises(LocalProtocolError, match="do not fit"):
+        make()
+
+
+def test_reset_keeps_a_bounded_banner():
+    port = ScriptedPort(lambda f: b"", tail=lambda: b"\x00" * 1000)
+    port.scanning = True  # the device floods the line whatever is asked
+    lidar = RPLidar(port)
+    assert len(lidar.reset(boot_time=1.0)) <= 4096

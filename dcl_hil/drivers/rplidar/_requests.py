@@ -27,18 +27,25 @@ def encode_request(cmd: int, payload: bytes | None = None) -> bytes:
     return bytes([SYNC, cmd])
 
 
+def _pack(what: str, fmt: str, *values: int) -> bytes:
+    """`struct.pack`, with a field out of range reported as the caller's mistake."""
+    try:
+        return struct.pack(fmt, *values)
+    except struct.error as exc:
+        raise LocalProtocolError(f"{what} {values!r} do not fit the request ({exc})") from exc
+
+
 def encode_express_scan(working_mode: int, working_flags: int = 0, param: int = 0) -> bytes:
     """EXPRESS_SCAN with its mandatory 5-byte payload (§3.5)."""
-    return encode_request(
-        Command.EXPRESS_SCAN, struct.pack("<BHH", working_mode, working_flags, param)
-    )
+    fields = _pack("EXPRESS_SCAN mode, flags, param", "<BHH", working_mode, working_flags, param)
+    return encode_request(Command.EXPRESS_SCAN, fields)
 
 
 def encode_lidar_conf(conf_type: int, mode_id: int | None = None) -> bytes:
     """GET_LIDAR_CONF: u32 type, plus u16 mode id for the per-mode sub-types (§3.9)."""
-    payload = struct.pack("<I", conf_type)
-    if mode_id is not None:
-        payload += struct.pack("<H", mode_id)
+    if mode_id is None:
+        return encode_request(Command.GET_LIDAR_CONF, _pack("GET_LIDAR_CONF type", "<I", conf_type))
+    payload = _pack("GET_LIDAR_CONF type, mode id", "<IH", conf_type, mode_id)
     return encode_request(Command.GET_LIDAR_CONF, payload)
 
 
@@ -46,7 +53,7 @@ def encode_motor_pwm(pwm: int) -> bytes:
     """SET_MOTOR_PWM, duty 0..1023 (§3.10)."""
     if not 0 <= int(pwm) <= MAX_MOTOR_PWM:
         raise LocalProtocolError(f"motor PWM must be 0..{MAX_MOTOR_PWM}, got {pwm!r}")
-    return encode_request(Command.SET_MOTOR_PWM, struct.pack("<H", int(pwm)))
+    return encode_request(Command.SET_MOTOR_PWM, _pack("motor PWM", "<H", int(pwm)))
 
 
 def encode_acc_board_flag() -> bytes:

@@ -46,6 +46,7 @@ from dcl_hil.drivers.rplidar.errors import (
 from dcl_hil.samples import Scan
 
 _POLL_S = 0.02  # read granularity of blocking calls
+_BANNER_MAX = 4096  # bytes of the boot banner kept by `reset()`
 _CONF_FW = 0x0118  # firmware 1.24: GET_LIDAR_CONF and ultra modes (§3.1)
 _CHECK = "check the port, the baud rate ({baud}; an A2M8 uses 115200), power and the USB cable"
 
@@ -143,8 +144,10 @@ class RPLidar:
                             f"{what} reply of {len(ev.data)} bytes is malformed: {ev.data!r}"
                         )
                     return ev
-                if isinstance(ev, P.Descriptor) and (
-                    ev.data_type != answer or ev.send_mode != P.SEND_MODE_SINGLE
+                if (
+                    len(others) < 3
+                    and isinstance(ev, P.Descriptor)
+                    and (ev.data_type != answer or ev.send_mode != P.SEND_MODE_SINGLE)
                 ):
                     others.append(_describe(ev))
             if self._now() >= deadline:
@@ -152,7 +155,7 @@ class RPLidar:
         want = f"a {_kind(answer)} reply (type 0x{answer:02X})"
         if others:
             raise DeviceProtocolError(
-                f"{what} on {self._name} was answered with {', then '.join(others[:3])} instead "
+                f"{what} on {self._name} was answered with {', then '.join(others)} instead "
                 f"of {want}: is this an RPLIDAR A2, and is another program using the port?"
             )
         seen = _seen(self.decoder.bytes_fed - fed, self.decoder.rejected - rejected)
@@ -401,7 +404,7 @@ class RPLidar:
         while self._now() - start < boot_time:
             data = self.port.read(max(self.port.in_waiting, 1))
             if data:
-                banner += data
+                banner += data[: _BANNER_MAX - len(banner)]  # a boot banner is ~60 bytes
                 last = self._now()
             elif banner and self._now() - last > 0.05:
                 break
