@@ -191,6 +191,15 @@ class Decoder:
     def _decode_nodes_stream(self, arr: np.ndarray, pos: int, events: list[Event]) -> int:
         st = self._stream
         assert st is not None
+        count = (len(arr) - pos) // NODE_LEN
+        if not st.resync and count:  # in sync, the usual case: decode, and see all checked
+            records = arr[pos : pos + count * NODE_LEN].view(NODE_DTYPE)
+            cols = decode_nodes(records)  # invalid records decode to sync 255 or angle -1
+            if cols[0].max() < 2 and cols[2].min() >= 0:
+                times = self._record_times([(pos, count)], None)
+                self.bytes_decoded += count * NODE_LEN
+                self._emit(events, cols, times, records)
+                return pos + count * NODE_LEN
         runs, rejected, pos, st.resync = node_runs(arr, pos, st.resync)
         self._reject("node_check", rejected)
         if not runs:

@@ -115,7 +115,7 @@ def node_runs(
     the end.
     """
     n = len(arr)
-    ok = node_ok(arr)  # ok[p]: the record at p checks (p <= n - 5)
+    ok = node_ok(arr, np.arange(max(n - NODE_LEN + 1, 0)))  # ok[p]: the record at p checks
     if len(ok) == 0:
         return [], 0, pos, resync
     rows = -(-len(ok) // NODE_LEN) + 1

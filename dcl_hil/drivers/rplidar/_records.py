@@ -165,13 +165,11 @@ _Q_OF_B0 = (_B & 0xFC).astype(np.uint8)  # quality << 2, the SDK's HQ quality
 _Q14_OF_W = np.where(_W_OK, Q14_OF_Q6[(_W >> 1) % Q6_FULL], -1).astype(np.int32)
 
 
-def node_ok(buf: np.ndarray) -> np.ndarray:
-    """Node check bits (S != !S, C = 1, angle < 360°) for a record starting at every position."""
-    n = len(buf) - NODE_LEN + 1
-    if n <= 0:
-        return np.zeros(0, bool)
-    w = buf[1 : n + 1].astype(np.uint16) | (buf[2 : n + 2].astype(np.uint16) << 8)
-    return _B0_OK[buf[:n]] & _W_OK[w]
+def node_ok(arr: np.ndarray, at: np.ndarray) -> np.ndarray:
+    """Whether the standard node starting at each offset `at` of `arr` checks (S != !S, C = 1,
+    angle < 360°)."""
+    w = arr[at + 1].astype(np.uint16) | (arr[at + 2].astype(np.uint16) << 8)
+    return _B0_OK[arr[at]] & _W_OK[w]
 
 
 def decode_nodes(records: np.ndarray) -> tuple[np.ndarray, ...]:
