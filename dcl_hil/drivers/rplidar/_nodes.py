@@ -27,6 +27,11 @@ class Nodes:
     stream decoder only finds where revolutions start, and the columns are decoded on first
     access, for all the pending batches of one capsule chain in one vectorized call (the
     assembler does that once per revolution). Treat a batch as read-only.
+
+    Why not a frozen value decoded at once: `benchmarks/bench_lidar_decode.py` figure
+    `lidar_lazy_nodes_speedup_polled_100hz` (a 100 Hz poll loop, lazy against reading every
+    batch as it arrives) measured 1.56, 2.27 and 3.13 in three runs on the shared 2-core
+    machine: the lazy decode pays for itself; re-measure before changing it.
     """
 
     __slots__ = (
