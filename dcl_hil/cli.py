@@ -24,6 +24,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "dcl_hil.commands.mrclam",
     "dcl_hil.commands.emulate",
     "dcl_hil.commands.node",
+    "dcl_hil.commands.conformance",
 )
 
 # `dcl-hil serve TARGET`: modules that register one serve target each.

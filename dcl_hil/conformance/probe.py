@@ -1,0 +1,199 @@
+"""The sans-I/O core of a conformance run: probes that say what to send and judge what came back.
+
+A probe is a generator. It yields `Exchange`s (bytes to write, how long to listen, when the reply
+is complete) and is sent back a `Capture` of each (every chunk that arrived, with its arrival time
+on the link's clock); from those it records `CheckResult`s in the `Context`. The probe never
+touches a port or a clock, so the same probe runs over a pyserial port in real time and over a
+lockstep `WirePort` in simulated time, and can be fed captured bytes in a test. `drive` is the
+loop in between; `links.SerialLink.exchange` is the I/O half.
+
+A device that does not answer must not make a run hang or fail with a traceback: after
+`DEAD_EXCHANGES` consecutive exchanges that expected a reply and got no byte, or when a probe calls
+`Context.abort`, the remaining probes do not run and each of their checks fails with the reason.
+"""
+
+from __future__ import annotations
+
+import bisect
+from collections.abc import Callable, Generator, Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from dcl_hil.conformance.report import CheckResult
+
+DEAD_EXCHANGES = 3
+
+
+class LinkLost(Exception):
+    """The port or bus failed while in use (unplugged, the server went away)."""
+
+
+@dataclass(frozen=True, slots=True)
+class Exchange:
+    """Write `send` (after discarding stale input if `flush`), then collect for up to `timeout` s;
+    once `done(received)` holds, listen `grace` s more (to see bytes that should not be there)."""
+
+    send: bytes = b""
+    timeout: float = 1.0
+    done: Callable[[bytes], bool] | None = None
+    grace: float = 0.0
+    flush: bool = True
+
+
+@dataclass(frozen=True, slots=True)
+class Capture:
+    """What arrived after `t_write`, as (arrival time, bytes) chunks; listening ended at `t_end`."""
+
+    t_write: float
+    chunks: tuple[tuple[float, bytes], ...]
+    t_end: float
+
+    @property
+    def data(self) -> bytes:
+        return b"".join(c for _, c in self.chunks)
+
+    def arrival(self, n: int) -> float | None:
+        """When the first `n` bytes had all arrived (None if fewer came)."""
+        total = 0
+        for t, chunk in self.chunks:
+            total += len(chunk)
+            if total >= n:
+                return t
+        return None
+
+    def last_arrival(self) -> float | None:
+        return self.chunks[-1][0] if self.chunks else None
+
+
+Step = Generator[Exchange, Capture, None]
+
+
+@dataclass(frozen=True, slots=True)
+class Probe:
+    """A probe and the checks it records (a function of the context: e.g. one per scan mode)."""
+
+    checks: Callable[[Context], Iterable[str]]
+    run: Callable[[Context], Step]
+    always: bool = False  # runs even after an abort (cleanup: leave the device stopped)
+
+
+@dataclass(slots=True)
+class Context:
+    """What the probes of one run share: results, the line's byte time, and `quick` mode."""
+
+    byte_time: float
+    quick: bool = False
+    results: dict[str, CheckResult] = field(default_factory=dict)
+    aborted: str | None = None
+    dead: int = 0  # consecutive exchanges that expected a reply and got no byte
+    identity: dict[str, object] = field(default_factory=dict)
+
+    def record(
+        self, name: str, passed: bool, measured: str, expected: str, detail: str = ""
+    ) -> None:
+        if not passed and not detail:
+            detail = measured
+        self.results[name] = CheckResult(name, bool(passed), measured, expected, detail)
+
+    def abort(self, reason: str) -> None:
+        """Stop the run here: every check not yet recorded fails with `reason`."""
+        if self.aborted is None:
+            self.aborted = reason
+
+
+def drive(
+    probes: Iterable[Probe],
+    exchange: Callable[[Exchange], Capture],
+    ctx: Context,
+    *,
+    silent_reason: str,
+    describe: Callable[[str], str] = lambda name: "-",
+) -> list[CheckResult]:
+    """Run `probes` in order through `exchange`; return every declared check's result in order.
+
+    `silent_reason` is the failure detail once `DEAD_EXCHANGES` expected replies in a row never
+    came (it should say what to check: port, baud rate, power); `describe(name)` is the expected
+    text of a check that could not run.
+    """
+    order: list[str] = []
+    for probe in probes:
+        if ctx.aborted is None or probe.always:
+            _run_one(probe, exchange, ctx, silent_reason)
+        names = list(probe.checks(ctx))
+        for name in names:
+            if name not in ctx.results:
+                reason = ctx.aborted or "the probe ended without measuring this"
+                ctx.record(name, False, "not measured", describe(name), f"not run: {reason}")
+        order += [n for n in names if n not in order]
+    return [ctx.results[n] for n in order]
+
+
+def _run_one(probe: Probe, exchange: Callable[[Exchange], Capture], ctx: Context, silent: str):
+    gen = probe.run(ctx)
+    try:
+        step = next(gen)
+        while True:
+            if ctx.aborted is not None and not probe.always:
+                gen.close()
+                return
+            try:
+                capture = exchange(step)
+            except LinkLost as exc:
+                gen.close()
+                ctx.abort(f"the link failed: {exc}; check the cable, the adapter and the port")
+                return
+            if step.done is not None:
+                ctx.dead = 0 if capture.chunks else ctx.dead + 1
+                if ctx.dead >= DEAD_EXCHANGES:
+                    ctx.abort(silent)
+            step = gen.send(capture)
+    except StopIteration:
+        return
+
+
+def window_rate(chunks: list[tuple[float, int]], window: float) -> float:
+    """Highest byte rate over any span of at least `window` s between two chunk arrivals.
+
+    The bytes of chunk i were already in when chunk i was read, so a span (t_i, t_j] counts chunks
+    i+1..j: a host that reads late sees a paced stream slower, never faster.
+    """
+    if len(chunks) < 2:
+        return 0.0
+    times = [t for t, _ in chunks]
+    cum = [0]
+    for _, n in chunks:
+        cum.append(cum[-1] + n)
+    best = 0.0
+    for i, t_i in enumerate(times):
+        j = bisect.bisect_left(times, t_i + window, i + 1)
+        if j >= len(times):
+            break
+        best = max(best, (cum[j + 1] - cum[i + 1]) / (times[j] - t_i))
+    if best == 0.0 and times[-1] > times[0]:  # shorter than one window: the whole capture
+        best = (cum[-1] - cum[1]) / (times[-1] - times[0])
+    return best
+
+
+def envelope_rate(points: list[tuple[float, int]]) -> float | None:
+    """Rate of a count that grows steadily, from (arrival time, count so far) points.
+
+    A host that reads late sees a count later than it was reached, never earlier, so the points
+    lie on or to the right of the true line: the slope of the upper envelope is the rate (the
+    line through the least-delayed point of each half, refined from the least-squares slope).
+    None if there are too few points or no time span.
+    """
+    if len(points) < 4 or points[-1][0] <= points[0][0]:
+        return None
+    t = np.array([x for x, _ in points], float)
+    c = np.array([y for _, y in points], float)
+    rate = float(np.polyfit(t, c, 1)[0])
+    half = len(points) // 2
+    for _ in range(3):
+        resid = c - rate * t
+        i = int(np.argmax(resid[:half]))
+        j = half + int(np.argmax(resid[half:]))
+        if t[j] <= t[i]:
+            break
+        rate = (c[j] - c[i]) / (t[j] - t[i])
+    return float(rate)
