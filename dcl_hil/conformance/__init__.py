@@ -7,15 +7,15 @@ lockstep `WirePort` or a python-can bus. Check names are stable identifiers, lis
 they check and the reference section in each module's `CHECKS` and in docs/testing.md.
 """
 
-from dcl_hil.conformance.links import CanLink, SerialLink
+from dcl_hil.conformance.links import BusLink, PortLink
 from dcl_hil.conformance.report import CheckResult, Report
 from dcl_hil.conformance.run import check_can, check_lidar, check_md49
 
 __all__ = [
-    "CanLink",
+    "BusLink",
     "CheckResult",
+    "PortLink",
     "Report",
-    "SerialLink",
     "check_can",
     "check_lidar",
     "check_md49",

@@ -1,13 +1,13 @@
 """The I/O half of a conformance run: carry out `Exchange`s on a serial port, listen on a CAN bus.
 
-`SerialLink` works over anything with the pyserial surface (`read`, `write`, `in_waiting`,
+`PortLink` works over anything with the pyserial surface (`read`, `write`, `in_waiting`,
 `reset_input_buffer`, a fixed `timeout`): a port from `serial.serial_for_url` (a device path, a
 pty, `rfc2217://`, `socket://`) on the monotonic clock, or a lockstep `WirePort` on its simulated
 clock, where a read that waits advances simulated time. The port's timeout is set once, at open:
 changing it on an RFC 2217 port renegotiates the line settings with the server every time, and
 stale input is discarded by reading it, as `reset_input_buffer` there waits for the server.
 
-`CanLink` collects frames from any python-can bus for a while; in lockstep, where `recv` never
+`BusLink` collects frames from any python-can bus for a while; in lockstep, where `recv` never
 blocks, an `advance(dt)` callable moves the simulated clock instead.
 """
 
@@ -22,11 +22,12 @@ import can
 import serial
 
 from dcl_hil.conformance.probe import Capture, Exchange, LinkLost
+from dcl_hil.transport.wire import WirePort
 
 POLL = 0.005  # s: the port's read timeout, so a listen ends within this of its deadline
 
 
-class SerialLink:
+class PortLink:
     """Exchanges over an open port (see module docstring)."""
 
     def __init__(
@@ -41,7 +42,7 @@ class SerialLink:
         self._arrival = arrival or clock
 
     @classmethod
-    def open(cls, url: str, baudrate: int) -> SerialLink:
+    def open(cls, url: str, baudrate: int) -> PortLink:
         """Open `url` at `baudrate` (8N1) and clear DTR, as the Slamtec SDK does on open.
 
         A pty has no modem lines (errno 25), an A2 ignores DTR, and an A1-style adapter needs it
@@ -52,6 +53,11 @@ class SerialLink:
         with contextlib.suppress(OSError, serial.SerialException):
             port.dtr = False
         return cls(port)
+
+    @classmethod
+    def wire(cls, port: WirePort) -> PortLink:
+        """Over a lockstep `WirePort`: its simulated clock, and each byte's exact arrival time."""
+        return cls(port, clock=lambda: port.clock.now, arrival=port.last_arrival_time)
 
     def exchange(self, ex: Exchange) -> Capture:
         port = self.port
@@ -84,7 +90,7 @@ class SerialLink:
             self.port.close()
 
 
-class CanLink:
+class BusLink:
     """Frames received on `bus` (their own timestamps where the bus sets them)."""
 
     def __init__(

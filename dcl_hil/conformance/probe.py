@@ -5,7 +5,7 @@ is complete) and is sent back a `Capture` of each (every chunk that arrived, wit
 on the link's clock); from those it records `CheckResult`s in the `Context`. The probe never
 touches a port or a clock, so the same probe runs over a pyserial port in real time and over a
 lockstep `WirePort` in simulated time, and can be fed captured bytes in a test. `drive` is the
-loop in between; `links.SerialLink.exchange` is the I/O half.
+loop in between; `links.PortLink.exchange` is the I/O half.
 
 A device that does not answer must not make a run hang or fail with a traceback: after
 `DEAD_EXCHANGES` consecutive exchanges that expected a reply and got no byte, or when a probe calls

@@ -1,8 +1,8 @@
 """Run a conformance check against a device on a port or a bus: open, drive the probes, report.
 
 `check_lidar` / `check_md49` take a pyserial URL (a device path, a pty, `rfc2217://…`) or an
-already made `SerialLink` (e.g. over a lockstep `WirePort`); `check_can` takes a python-can spec
-`INTERFACE:CHANNEL` (as `dcl-hil encoders read --can` does) or a `CanLink`. A malformed URL or
+already made `PortLink` (e.g. over a lockstep `WirePort`); `check_can` takes a python-can spec
+`INTERFACE:CHANNEL` (as `dcl-hil encoders read --can` does) or a `BusLink`. A malformed URL or
 spec is a `ConfigError` (the CLI's exit 2); a port that cannot be opened is a run in which every
 check fails saying so, so a CI job still gets its report.
 """
@@ -13,7 +13,7 @@ import serial
 
 from dcl_hil.conformance import can as can_checks
 from dcl_hil.conformance import lidar, md49
-from dcl_hil.conformance.links import CanLink, SerialLink
+from dcl_hil.conformance.links import BusLink, PortLink
 from dcl_hil.conformance.probe import Capture, Context, Exchange, LinkLost, Probe, drive
 from dcl_hil.conformance.report import CheckResult, Report
 from dcl_hil.drivers.encoder.errors import EncoderDisconnected
@@ -26,7 +26,7 @@ _CANNOT_OPEN = (
 
 
 def check_lidar(
-    port: str | SerialLink, *, baudrate: int = lidar.BAUDRATE, quick: bool = False
+    port: str | PortLink, *, baudrate: int = lidar.BAUDRATE, quick: bool = False
 ) -> Report:
     """Every `lidar.*` check of an RPLIDAR A2 on `port`."""
     ctx = lidar.LidarContext(byte_time=10.0 / baudrate, quick=quick)
@@ -34,7 +34,7 @@ def check_lidar(
 
 
 def check_md49(
-    port: str | SerialLink,
+    port: str | PortLink,
     *,
     baudrate: int = md49.BAUDRATE,
     counts_per_rev: int = 980,
@@ -46,7 +46,7 @@ def check_md49(
 
 
 def check_can(
-    bus: str | CanLink,
+    bus: str | BusLink,
     *,
     bitrate: int = 500_000,
     quick: bool = False,
@@ -62,7 +62,7 @@ def check_can(
             opened = open_can_bus(bus, bitrate)
         except EncoderDisconnected as exc:
             return Report(device, _all_failed(can_checks.CHECKS, f"{exc}; {_CANNOT_OPEN}"))
-        link = CanLink(opened)
+        link = BusLink(opened)
     else:
         link, opened = bus, None
     start = link.clock()
@@ -79,7 +79,7 @@ def check_can(
 
 def _serial(
     kind: str,
-    port: str | SerialLink,
+    port: str | PortLink,
     baudrate: int,
     ctx: Context,
     probes: tuple[Probe, ...],
@@ -92,11 +92,11 @@ def _serial(
 
     device: dict[str, object] = {"kind": kind, "port": port if isinstance(port, str) else "link"}
     device["baudrate"] = baudrate
-    if isinstance(port, SerialLink):
+    if isinstance(port, PortLink):
         link, owned = port, False
     else:
         try:
-            link, owned = SerialLink.open(port, baudrate), True
+            link, owned = PortLink.open(port, baudrate), True
         except ValueError as exc:
             raise ConfigError("--port", f"{port!r}: {exc}") from None
         except (OSError, serial.SerialException) as exc:
