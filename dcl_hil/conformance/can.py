@@ -43,7 +43,8 @@ CHECKS: dict[str, tuple[str, str]] = {
         "§4",
     ),
     "can.wheel_ticks.counts": (
-        "count deltas (modulo 2²⁴) no larger than an EMG49 turns (2336 counts/s × 1.5)",
+        "count deltas (modulo 2²⁴) no larger than an EMG49 turns in the time between the "
+        "frames (2336 counts/s × 1.5)",
         "§1, §4",
     ),
     "can.wheel_status.frames": (
@@ -167,6 +168,8 @@ def _period_and_seq(record: Record, prefix: str, decoded: list, period: float) -
 
 
 def _ticks_checks(record: Record, decoded: list, period: float, problems: list[str]) -> None:
+    if not decoded:
+        problems.append("no decoded frame to check")
     saturated = sum(1 for _, d, _ in decoded if d["latch_age"] >= can_codec.LATCH_AGE_MAX_MS)
     if saturated:
         problems.append(f"latch_age saturated (≥ 127.5 ms) in {saturated} frames")
@@ -175,8 +178,8 @@ def _ticks_checks(record: Record, decoded: list, period: float, problems: list[s
     record("can.wheel_ticks.signals", problems, measured)
     jumps, largest = [], 0
     for (ta, a, _), (tb, b, _) in itertools.pairwise(decoded):
-        gap = max(1, (b["seq"] - a["seq"]) % 256)
-        allowed = COUNT_MARGIN * MAX_COUNT_RATE * max(tb - ta, gap * period) + 2
+        # the physical bound is the time that passed, whatever seq claims (a reboot resets it)
+        allowed = COUNT_MARGIN * MAX_COUNT_RATE * max(tb - ta, period) + 2
         for side in ("left_count", "right_count"):
             delta = count_delta(b[side], a[side], 24)
             largest = max(largest, abs(delta))
@@ -189,6 +192,8 @@ def _ticks_checks(record: Record, decoded: list, period: float, problems: list[s
 
 
 def _status_checks(record: Record, decoded: list, period: float, problems: list[str]) -> None:
+    if not decoded:
+        problems.append("no decoded frame to check")
     for _, _, raw in decoded:
         if raw[4] & 0xF0 or raw[7]:
             problems.append(f"flag byte 0x{raw[4]:02X}, reserved byte 0x{raw[7]:02X}")
@@ -210,4 +215,5 @@ def _status_checks(record: Record, decoded: list, period: float, problems: list[
     for _, _, raw in decoded:
         seen |= raw[4] & 0x0F
     named = [text for bit, text in _FLAGS.items() if seen & bit]
-    record("can.wheel_status.flags", [", ".join(named)] if named else [], f"flags 0x{seen:X}")
+    problems = [", ".join(named)] if named else [] if decoded else ["no decoded frame to check"]
+    record("can.wheel_status.flags", problems, f"flags 0x{seen:X}")

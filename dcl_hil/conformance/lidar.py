@@ -28,7 +28,7 @@ from dcl_hil.conformance.probe import (
     Exchange,
     Probe,
     envelope_rate,
-    window_rate,
+    line_share,
 )
 from dcl_hil.drivers.rplidar.protocol import (
     DEFAULT_MOTOR_PWM,
@@ -64,10 +64,10 @@ SAMPLE_RATE_TOL = 0.05
 SCAN_RATE_HZ, SCAN_RATE_TOL = 10.0, 0.15  # at PWM 660 (§6.4: 660 ≈ 10 Hz, datasheet typical)
 LOW_PWM = 500
 STOP_LIMIT = 0.1  # s from STOP to the last byte (the SDK waits 100 ms, §7.1)
-LINE_SPAN, LINE_TOL = 0.5, 1.05  # stream rate over spans of ≥ 0.5 s, at most 5 % over the line
+LINE_TOL = 1.01  # a stream's bytes since its request over what the line carried (clock rounding)
 REPLY_WIRE_TOL = 0.95
 BANNER_TIMEOUT = 2.5  # s (A1M8: 0.67 s, §7.2)
-WINDOW, QUICK_WINDOW = 1.0, 0.6  # s of steady stream measured per mode
+WINDOW, QUICK_WINDOW = 1.0, 0.8  # s of steady stream measured per mode
 SPIN_UP_TIMEOUT, START_TIMEOUT = 3.0, 2.0
 MIN_REVOLUTIONS = 2
 _MAX_SINGLE = 1024  # a longer single-response descriptor is noise (as the decoder treats it)
@@ -138,7 +138,7 @@ CHECKS: dict[str, tuple[str, str]] = {
     ),
     "lidar.line_rate": (
         "no faster than the line: every reply takes at least its bytes' wire time after the "
-        "request; streams ≤ 105 % of the line capacity over any 0.5 s span",
+        "request, and no stream delivers more bytes than the line carries since its request",
         "§1, §13",
     ),
     "lidar.reply_latency": (
@@ -147,10 +147,11 @@ CHECKS: dict[str, tuple[str, str]] = {
     ),
 }
 
-SILENT = (
-    "no reply to GET_INFO within 1 s: check the port, the baud rate (115200 for an A2M8), the "
-    "USB adapter cable and the 5 V supply"
+_CHECK = (
+    "check the port, the baud rate (115200 for an A2M8), the USB adapter cable and the 5 V supply"
 )
+SILENT = f"no reply to GET_INFO within 1 s: {_CHECK}"
+STOPPED = f"the device stopped answering (GET_HEALTH too): {_CHECK}"
 
 
 @dataclass(slots=True)
@@ -163,7 +164,7 @@ class LidarContext(Context):
     typical: ScanMode | None = None
     legacy: bool = False  # no GET_LIDAR_CONF: Standard via SCAN, Express via working mode 0
     replies: list[tuple[str, int, float]] = field(default_factory=list)  # what, bytes, seconds
-    streams: list[Capture] = field(default_factory=list)
+    line_shares: list[tuple[str, float]] = field(default_factory=list)  # stream, share used
     scan_rate_hz: float | None = None
 
 
@@ -523,6 +524,7 @@ class StreamResult:
     scans: list[Scan] = field(default_factory=list)
     window: list[Scan] = field(default_factory=list)  # revolutions begun in the steady window
     counts: list[tuple[float, int]] = field(default_factory=list)  # (arrival, nodes) in window
+    line_share: float = 0.0  # most of the line used since the request (see `line_share`)
 
     def rates(self) -> tuple[float, float, int] | None:
         """(samples/s, revolutions/s, median samples per revolution) of the steady window.
@@ -538,7 +540,8 @@ class StreamResult:
 
 
 def analyze_stream(caps: list[Capture], byte_time: float, t_window: float) -> StreamResult:
-    """Decode the captures of one stream with the project's decoder (from the descriptor on)."""
+    """Decode the captures of one stream with the project's decoder (from the descriptor on:
+    stale bytes before it were on the line before the request; `caps[0]` is the request's)."""
     res = StreamResult()
     chunks = [c for cap in caps for c in cap.chunks]
     data = b"".join(c for _, c in chunks)
@@ -549,11 +552,13 @@ def analyze_stream(caps: list[Capture], byte_time: float, t_window: float) -> St
     res.data_bytes = max(0, len(data) - skip - 7)
     decoder = Decoder(byte_time=byte_time)
     assembler = ScanAssembler()
+    sizes = []
     for t, chunk in chunks:
         if skip >= len(chunk):
             skip -= len(chunk)
             continue
         chunk, skip = chunk[skip:], 0
+        sizes.append((t, len(chunk)))
         before = res.nodes
         for ev in decoder.feed(chunk, t):
             if isinstance(ev, Nodes):
@@ -566,6 +571,7 @@ def analyze_stream(caps: list[Capture], byte_time: float, t_window: float) -> St
         if res.nodes > before and t >= t_window:
             res.counts.append((t, res.nodes))
     res.rejected.update(decoder.rejected)
+    res.line_share = line_share(caps[0].t_write, sizes, byte_time)
     res.window = [s for s in res.scans if len(s.t) and s.t[0] >= t_window]
     return res
 
@@ -585,12 +591,13 @@ def _stream(
         else None
     )
     if first is not None:
-        body = yield Exchange(timeout=window, flush=False)
-        ctx.streams.append(body)
-        caps.append(body)
+        caps.append((yield Exchange(timeout=window, flush=False)))
     caps.append((yield Exchange(encode_request(Command.STOP), timeout=0.06, flush=False)))
     waited = float("inf") if first is None else first - start.t_write
-    return analyze_stream(caps, ctx.byte_time, t_window), waited
+    res = analyze_stream(caps, ctx.byte_time, t_window)
+    if res.descriptor:
+        ctx.line_shares.append((_hex(request), res.line_share))
+    return res, waited
 
 
 def _stream_problems(res: StreamResult, answer_type: int, waited: float, timeout: float) -> list:
@@ -778,22 +785,21 @@ def _reset(ctx: LidarContext) -> Generator[Exchange, Capture, None]:
 
 # -- over everything captured ---------------------------------------------------------------
 def _timing(ctx: LidarContext) -> Generator[Exchange, Capture, None]:
-    capacity = 1.0 / ctx.byte_time
     too_fast = [
         f"{what}: {n} bytes in {t * 1000:.2f} ms (wire {n * ctx.byte_time * 1000:.2f} ms)"
         for what, n, t in ctx.replies
         if t < REPLY_WIRE_TOL * n * ctx.byte_time
     ]
-    peak = max(
-        (window_rate([(t, len(c)) for t, c in cap.chunks], LINE_SPAN) for cap in ctx.streams),
-        default=0.0,
-    )
     problems = too_fast[:3]
-    if peak > LINE_TOL * capacity:
-        problems.append(f"stream at {peak:.0f} B/s over a {LINE_SPAN:g} s span")
+    problems += [
+        f"stream {what}: {share:.0%} of the line since its request"
+        for what, share in ctx.line_shares
+        if share > LINE_TOL
+    ]
+    peak = max((share for _, share in ctx.line_shares), default=0.0)
     fastest = min(ctx.replies, key=lambda r: r[2] / r[1], default=None)
     reply_text = "-" if fastest is None else f"{fastest[2] * 1000:.2f} ms for {fastest[1]} B"
-    measured = f"fastest reply {reply_text}; stream peak {peak:.0f} of {capacity:.0f} B/s"
+    measured = f"fastest reply {reply_text}; streams ≤ {peak:.0%} of the line"
     ctx.record(
         "lidar.line_rate", not problems, measured, CHECKS["lidar.line_rate"][0], "; ".join(problems)
     )
@@ -819,6 +825,7 @@ def _fixed(*names: str) -> Callable[[Context], tuple[str, ...]]:
     return lambda ctx: names
 
 
+PING = Exchange(encode_request(Command.GET_HEALTH), timeout=REPLY_TIMEOUT, done=_reply_done)
 PROBES: tuple[Probe, ...] = (
     Probe(
         _fixed(

@@ -97,10 +97,12 @@ CHECKS: dict[str, tuple[str, str]] = {
     ),
 }
 
-SILENT = (
-    "no reply to GET VERSION (00 29) within 0.25 s: check the 24 V supply (the board is not "
-    "powered over USB), the TX/RX wiring, the baud jumper (38400 fitted, 9600 removed) and the port"
+_CHECK = (
+    "check the 24 V supply (the board is not powered over USB), the TX/RX wiring, the baud "
+    "jumper (38400 fitted, 9600 removed) and the port"
 )
+SILENT = f"no reply to GET VERSION (00 29) within {REPLY_TIMEOUT:g} s: {_CHECK}"
+STOPPED = f"the board stopped answering (GET VERSION too): {_CHECK}"
 
 
 @dataclass(slots=True)
@@ -396,6 +398,7 @@ def _fixed(*names: str) -> Callable[[Context], tuple[str, ...]]:
     return lambda ctx: names
 
 
+PING = Exchange(p.encode(p.Command.GET_VERSION), timeout=REPLY_TIMEOUT, done=bool)
 PROBES: tuple[Probe, ...] = (
     Probe(_fixed(*(_name(c) for c in _GETS)), _queries),
     Probe(

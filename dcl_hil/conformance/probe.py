@@ -7,14 +7,15 @@ touches a port or a clock, so the same probe runs over a pyserial port in real t
 lockstep `WirePort` in simulated time, and can be fed captured bytes in a test. `drive` is the
 loop in between; `links.PortLink.exchange` is the I/O half.
 
-A device that does not answer must not make a run hang or fail with a traceback: after
-`DEAD_EXCHANGES` consecutive exchanges that expected a reply and got no byte, or when a probe calls
-`Context.abort`, the remaining probes do not run and each of their checks fails with the reason.
+A device that does not answer must not make a run hang or fail with a traceback. After
+`DEAD_EXCHANGES` consecutive exchanges that expected a reply and got no byte, `drive` sends the
+device's `ping` (a query it must always answer: a device in Protection Stop ignores scans, not
+queries); if that goes unanswered too, or when a probe calls `Context.abort`, the remaining
+probes do not run and each of their checks fails with the reason.
 """
 
 from __future__ import annotations
 
-import bisect
 from collections.abc import Callable, Generator, Iterable
 from dataclasses import dataclass, field
 
@@ -107,19 +108,20 @@ def drive(
     exchange: Callable[[Exchange], Capture],
     ctx: Context,
     *,
+    ping: Exchange,
     silent_reason: str,
     describe: Callable[[str], str] = lambda name: "-",
 ) -> list[CheckResult]:
     """Run `probes` in order through `exchange`; return every declared check's result in order.
 
-    `silent_reason` is the failure detail once `DEAD_EXCHANGES` expected replies in a row never
-    came (it should say what to check: port, baud rate, power); `describe(name)` is the expected
-    text of a check that could not run.
+    `silent_reason` is the failure detail when the device stops answering, `ping` included (it
+    should say what to check: port, baud rate, power); `describe(name)` is the expected text of
+    a check that could not run.
     """
     order: list[str] = []
     for probe in probes:
         if ctx.aborted is None or probe.always:
-            _run_one(probe, exchange, ctx, silent_reason)
+            _run_one(probe, exchange, ctx, ping, silent_reason)
         names = list(probe.checks(ctx))
         for name in names:
             if name not in ctx.results:
@@ -129,7 +131,13 @@ def drive(
     return [ctx.results[n] for n in order]
 
 
-def _run_one(probe: Probe, exchange: Callable[[Exchange], Capture], ctx: Context, silent: str):
+def _run_one(
+    probe: Probe,
+    exchange: Callable[[Exchange], Capture],
+    ctx: Context,
+    ping: Exchange,
+    silent: str,
+) -> None:
     gen = probe.run(ctx)
     try:
         step = next(gen)
@@ -146,33 +154,29 @@ def _run_one(probe: Probe, exchange: Callable[[Exchange], Capture], ctx: Context
             if step.done is not None:
                 ctx.dead = 0 if capture.chunks else ctx.dead + 1
                 if ctx.dead >= DEAD_EXCHANGES:
-                    ctx.abort(silent)
+                    ctx.dead = 0
+                    if not exchange(ping).chunks:
+                        ctx.abort(silent)
             step = gen.send(capture)
     except StopIteration:
         return
 
 
-def window_rate(chunks: list[tuple[float, int]], window: float) -> float:
-    """Highest byte rate over any span of at least `window` s between two chunk arrivals.
+def line_share(t_write: float, chunks: list[tuple[float, int]], byte_time: float) -> float:
+    """The most of the line a stream used since its request: max over arrivals of bytes so far
+    over the bytes the line could carry by then (> 1: faster than the line).
 
-    The bytes of chunk i were already in when chunk i was read, so a span (t_i, t_j] counts chunks
-    i+1..j: a host that reads late sees a paced stream slower, never faster.
+    Only this bound is safe from the host's timing: a host that reads late (USB latency timers,
+    scheduling), or an emulator that catches up after a stall, delivers in bursts that a
+    windowed rate would take for a device sending too fast; no delay can put more bytes through
+    than the line carries after the request left.
     """
-    if len(chunks) < 2:
-        return 0.0
-    times = [t for t, _ in chunks]
-    cum = [0]
-    for _, n in chunks:
-        cum.append(cum[-1] + n)
-    best = 0.0
-    for i, t_i in enumerate(times):
-        j = bisect.bisect_left(times, t_i + window, i + 1)
-        if j >= len(times):
-            break
-        best = max(best, (cum[j + 1] - cum[i + 1]) / (times[j] - t_i))
-    if best == 0.0 and times[-1] > times[0]:  # shorter than one window: the whole capture
-        best = (cum[-1] - cum[1]) / (times[-1] - times[0])
-    return best
+    total, share = 0, 0.0
+    for t, n in chunks:
+        total += n
+        if t > t_write:
+            share = max(share, total * byte_time / (t - t_write))
+    return share
 
 
 def envelope_rate(points: list[tuple[float, int]]) -> float | None:

@@ -9,12 +9,15 @@ check fails saying so, so a CI job still gets its report.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from types import ModuleType
+
 import serial
 
 from dcl_hil.conformance import can as can_checks
 from dcl_hil.conformance import lidar, md49
 from dcl_hil.conformance.links import BusLink, PortLink
-from dcl_hil.conformance.probe import Capture, Context, Exchange, LinkLost, Probe, drive
+from dcl_hil.conformance.probe import Capture, Context, Exchange, LinkLost, drive
 from dcl_hil.conformance.report import CheckResult, Report
 from dcl_hil.drivers.encoder.errors import EncoderDisconnected
 from dcl_hil.drivers.encoder.reader import open_can_bus, parse_can_spec
@@ -30,7 +33,7 @@ def check_lidar(
 ) -> Report:
     """Every `lidar.*` check of an RPLIDAR A2 on `port`."""
     ctx = lidar.LidarContext(byte_time=10.0 / baudrate, quick=quick)
-    return _serial("lidar", port, baudrate, ctx, lidar.PROBES, lidar.SILENT, lidar.CHECKS)
+    return _serial("lidar", port, baudrate, ctx, lidar)
 
 
 def check_md49(
@@ -42,7 +45,7 @@ def check_md49(
 ) -> Report:
     """Every `md49.*` check of an MD49 board on `port` (its wheels turn)."""
     ctx = md49.Md49Context(byte_time=10.0 / baudrate, quick=quick, counts_per_rev=counts_per_rev)
-    return _serial("md49", port, baudrate, ctx, md49.PROBES, md49.SILENT, md49.CHECKS)
+    return _serial("md49", port, baudrate, ctx, md49)
 
 
 def check_can(
@@ -82,13 +85,23 @@ def _serial(
     port: str | PortLink,
     baudrate: int,
     ctx: Context,
-    probes: tuple[Probe, ...],
-    silent: str,
-    checks: dict[str, tuple[str, str]],
+    checks: ModuleType,
 ) -> Report:
+    """Drive the `PROBES` of the `checks` module (with its `PING`, `STOPPED` and `CHECKS`)."""
+
     def describe(name: str) -> str:  # per-mode names: lidar.scan.boost → lidar.scan.<mode>
         template = name.rsplit(".", 1)[0] + ".<mode>"
-        return checks.get(name, checks.get(template, ("-", "")))[0]
+        return checks.CHECKS.get(name, checks.CHECKS.get(template, ("-", "")))[0]
+
+    def run(exchange: Callable[[Exchange], Capture]) -> list[CheckResult]:
+        return drive(
+            checks.PROBES,
+            exchange,
+            ctx,
+            ping=checks.PING,
+            silent_reason=checks.STOPPED,
+            describe=describe,
+        )
 
     device: dict[str, object] = {"kind": kind, "port": port if isinstance(port, str) else "link"}
     device["baudrate"] = baudrate
@@ -101,16 +114,16 @@ def _serial(
             raise ConfigError("--port", f"{port!r}: {exc}") from None
         except (OSError, serial.SerialException) as exc:
             ctx.abort(f"cannot open {port!r}: {exc}; {_CANNOT_OPEN}")
-            checks = drive(probes, _unavailable, ctx, silent_reason=silent, describe=describe)
-            return Report(device, checks)
+            results = run(_unavailable)
+            return Report(device, results)
     start = link.clock()
     try:
-        checks = drive(probes, link.exchange, ctx, silent_reason=silent, describe=describe)
+        results = run(link.exchange)
     finally:
         if owned:
             link.close()
     device.update(ctx.identity)
-    return Report(device, checks, link.clock() - start)
+    return Report(device, results, link.clock() - start)
 
 
 def _unavailable(exchange: Exchange) -> Capture:

@@ -1,0 +1,261 @@
+"""Mutation test of `dcl-hil conformance`: a checker that passes a broken device is the very bug
+the tool exists to catch.
+
+Each row is one broken device — a mock subclass that breaks one rule, a fault set through the
+mock's own hooks, or a link that breaks the line — and exactly the checks it must fail; every
+other check must still pass (so a row also proves the checks are specific). The serial rows run
+in lockstep (simulated time, the same probes and link code as in real time), which keeps the
+whole table to seconds; `test_conformance_realtime.py` repeats two rows over real endpoints.
+A fault kind (e.g. from fault schedules) is one more row: a device factory and its failures.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import pytest
+from conformance_mutants import (
+    BadCapsuleChecksum,
+    ExtendedIds,
+    IgnoresPwm,
+    IgnoresStop,
+    LyingSampleRate,
+    NoBanner,
+    SampleRateTooLong,
+    ShortVi,
+    SkippingSeq,
+    StandardWithCapsuleDescriptor,
+)
+
+from dcl_hil.conformance import PortLink, check_lidar, check_md49
+from dcl_hil.conformance import can as can_checks
+from dcl_hil.conformance.links import POLL
+from dcl_hil.drivers.encoder import md49_protocol as mp
+from dcl_hil.drivers.rplidar.protocol import encode_express_scan, encode_motor_pwm
+from dcl_hil.transport.lockstep import SerialLink, lockstep_port
+from dcl_hil.transport.wire import SimClock, TimedWire
+from firmware_mocks.analytic_sources import AnalyticWheels, RectangularRoom
+from firmware_mocks.can_encoder_node import CanEncoderNode
+from firmware_mocks.md49 import MD49Board
+from firmware_mocks.rplidar_a2 import A2M8_LEGACY, RplidarA2
+
+ROOM = RectangularRoom(6.0, 4.0, (2.5, 1.5, 0.3))
+STEP = 0.005  # s of simulated time per lockstep service: bytes keep their exact arrival times
+
+
+def lockstep(device) -> PortLink:
+    return PortLink.wire(lockstep_port(device, step=STEP, timeout=POLL))
+
+
+def unpaced(device) -> PortLink:
+    """A link whose device→host bytes arrive 100× faster than the line allows (an emulator on
+    a pty that does not pace its output)."""
+    clock = SimClock(step=STEP)
+    link = SerialLink(device, clock, "unpaced", timeout=POLL)
+    link.rx = link.port.rx = TimedWire(device.baudrate * 100)
+    clock.add_ticker(link.service)
+    return PortLink.wire(link.port)
+
+
+@dataclass(frozen=True)
+class Row:
+    name: str
+    device: Callable[[], object]
+    fails: frozenset[str] = field(default_factory=frozenset)
+    link: Callable[[object], PortLink] = lockstep
+    quick: bool = True
+
+    def __str__(self) -> str:
+        return self.name
+
+
+# -- RPLIDAR ------------------------------------------------------------------------------
+def with_health(status: int, code: int):
+    def make():
+        dev = RplidarA2(ROOM)
+        dev.set_health(status, code)
+        return dev
+
+    return make
+
+
+def left_streaming():
+    """An A2 a previous host left scanning (never sent STOP): the next host reads stale bytes."""
+    dev = RplidarA2(ROOM)
+    dev.receive(encode_motor_pwm(660) + encode_express_scan(3), 0.0)
+    return dev
+
+
+STREAMS = {"lidar.scan.sensitivity", "lidar.scan.standard"}
+RATES = {"lidar.sample_rate.sensitivity", "lidar.sample_rate.standard", "lidar.scan_rate"}
+
+LIDAR_ROWS = [
+    Row("healthy A2M8", lambda: RplidarA2(ROOM), quick=False),
+    Row("healthy A2M8 legacy firmware", lambda: RplidarA2(ROOM, profile=A2M8_LEGACY), quick=False),
+    Row("left streaming by a previous host", left_streaming),
+    Row("wrong reply length", lambda: SampleRateTooLong(ROOM), frozenset({"lidar.get_samplerate"})),
+    Row(
+        "wrong stream descriptor",
+        lambda: StandardWithCapsuleDescriptor(ROOM),
+        frozenset({"lidar.scan.standard", "lidar.sample_rate.standard"}),
+    ),
+    Row(
+        "bad capsule checksum",
+        lambda: BadCapsuleChecksum(ROOM),
+        frozenset({"lidar.scan.sensitivity"}),
+    ),
+    Row(
+        "lying sample rate",
+        lambda: LyingSampleRate(ROOM),
+        frozenset({"lidar.sample_rate.sensitivity"}),
+    ),
+    Row("ignores STOP", lambda: IgnoresStop(ROOM), frozenset({"lidar.stop"})),
+    Row("ignores PWM", lambda: IgnoresPwm(ROOM), frozenset({"lidar.motor_control"})),
+    Row("no boot banner", lambda: NoBanner(ROOM), frozenset({"lidar.reset"})),
+    Row("health warning", with_health(1, 0x0005), frozenset({"lidar.get_health"})),
+    Row(
+        "protection stop",
+        with_health(2, 0x0010),
+        frozenset(
+            {"lidar.get_health", *STREAMS, *RATES}
+            | {"lidar.stop", "lidar.request_ends_scan", "lidar.motor_control"}
+        ),
+    ),
+    Row(
+        "slow replies", lambda: RplidarA2(ROOM, reply_delay=0.6), frozenset({"lidar.reply_latency"})
+    ),
+    Row(
+        "faster than the line",
+        lambda: RplidarA2(ROOM, reply_delay=0.0005),
+        frozenset({"lidar.line_rate"}),
+        link=unpaced,
+    ),
+]
+
+
+@pytest.mark.parametrize("row", LIDAR_ROWS, ids=str)
+def test_lidar_checks_fail_exactly_where_the_device_breaks(row):
+    report = check_lidar(row.link(row.device()), quick=row.quick)
+    assert len(report.checks) >= 18
+    failed = {c.name: c.detail for c in report.checks if not c.passed}
+    assert set(failed) == row.fails, failed
+
+
+# -- MD49 ---------------------------------------------------------------------------------
+def sagging_battery():
+    board = MD49Board()
+    board.set_volts(15.0)
+    return board
+
+
+def tripped_motor_1():
+    board = MD49Board()
+    board.inject_error(mp.ERR_MOTOR1_TRIP)
+    return board
+
+
+MOTION = {"md49.encoder_counting", "md49.timeout", "md49.timeout_disabled"}
+
+MD49_ROWS = [
+    Row("healthy MD49", MD49Board, quick=False),
+    Row("healthy MD49 at 9600 baud", lambda: MD49Board(baudrate=9600)),
+    Row("truncated reply", ShortVi, frozenset({"md49.get_vi"})),
+    Row("never times out", lambda: MD49Board(serial_timeout=math.inf), frozenset({"md49.timeout"})),
+    Row(
+        "battery below 16 V",
+        sagging_battery,
+        frozenset({"md49.get_volts", "md49.get_error", *MOTION}),
+        quick=False,
+    ),
+    Row("motor 1 tripped", tripped_motor_1, frozenset({"md49.get_error", "md49.encoder_counting"})),
+    Row(
+        "faster than the line",
+        lambda: MD49Board(turnaround=0.0002),
+        frozenset({"md49.line_rate"}),
+        link=unpaced,
+    ),
+]
+
+
+@pytest.mark.parametrize("row", MD49_ROWS, ids=str)
+def test_md49_checks_fail_exactly_where_the_board_breaks(row):
+    board = row.device()
+    report = check_md49(row.link(board), baudrate=board.baudrate, quick=row.quick)
+    assert len(report.checks) >= 26
+    failed = {c.name: c.detail for c in report.checks if not c.passed}
+    assert set(failed) == row.fails, failed
+
+
+# -- CAN node (it speaks unasked: its checks judge what was heard) ------------------------
+def heard(node: CanEncoderNode, events=(), duration: float = can_checks.DURATION):
+    """What a bus listener hears from `node` over `duration` s, with `events` = [(t, fault)]."""
+    frames, pending = [], sorted(events, key=lambda e: e[0])
+    for t in np.arange(0.0, duration, 0.001):
+        while pending and pending[0][0] <= t:
+            pending.pop(0)[1](node, float(t))
+        frames += node.transmit(float(t))
+    for msg in frames:
+        msg.timestamp += 0.25e-3  # the frame's time on a 500 kbit/s bus
+    return frames
+
+
+def wheels():
+    return AnalyticWheels.from_rim_speeds(0.2, 0.3)
+
+
+TICKS = {f"can.wheel_ticks.{c}" for c in ("frames", "period", "seq", "signals", "counts")}
+CAN_ROWS = [
+    ("healthy node", lambda: CanEncoderNode(wheels()), (), set()),
+    ("seq skips", lambda: SkippingSeq(wheels()), (), {"can.wheel_ticks.seq"}),
+    ("extended IDs", lambda: ExtendedIds(wheels()), (), TICKS),
+    (
+        "frames dropped",
+        lambda: CanEncoderNode(wheels()),
+        [(1.2, lambda n, t: n.drop_next(3))],
+        {"can.wheel_ticks.seq"},
+    ),
+    (
+        "bus off",
+        lambda: CanEncoderNode(wheels()),
+        [(1.2, lambda n, t: n.bus_off(t, 0.5))],
+        {"can.wheel_ticks.seq", "can.wheel_status.flags"},
+    ),
+    (
+        "counter reset",
+        lambda: CanEncoderNode(wheels()),
+        [(1.5, lambda n, t: n.reset_counters(t))],
+        {"can.wheel_ticks.counts", "can.wheel_status.flags"},
+    ),
+    (
+        "reboot",
+        lambda: CanEncoderNode(wheels()),
+        [(1.5, lambda n, t: n.reboot(t))],  # counts restart too, but within what a wheel turns
+        {"can.wheel_ticks.seq"}
+        | {"can.wheel_status.seq", "can.wheel_status.uptime", "can.wheel_status.period"},
+    ),
+    (
+        "encoder fault flag",
+        lambda: CanEncoderNode(wheels()),
+        [(0.0, lambda n, t: n.set_encoder_fault(True, False))],
+        {"can.wheel_status.flags"},
+    ),
+]
+
+
+@pytest.mark.parametrize(
+    ("name", "make", "events", "fails"), CAN_ROWS, ids=[r[0] for r in CAN_ROWS]
+)
+def test_can_checks_fail_exactly_where_the_node_breaks(name, make, events, fails):
+    results = can_checks.judge(heard(make(), events), can_checks.DURATION)
+    assert [r.name for r in results] == list(can_checks.CHECKS)
+    failed = {r.name: r.detail for r in results if not r.passed}
+    assert set(failed) == fails, failed
+
+
+def test_can_silence_fails_every_check_saying_what_to_check():
+    results = can_checks.judge([], 2.0)
+    assert len(results) == len(can_checks.CHECKS) and not any(r.passed for r in results)
+    assert all("bitrate" in r.detail and "power" in r.detail for r in results)
