@@ -62,7 +62,7 @@ CHECKS: dict[str, tuple[str, str]] = {
     **{
         _name(c): (
             f"`00 {c:02X}` → exactly {n} byte{'s' if n > 1 else ''}{_GET_NOTES.get(c, '')}",
-            "§2.2, §2.5",
+            "§2.2, §2.5" if c is p.Command.GET_ERROR else "§2.2",
         )
         for c, n in p.REPLY_LENGTH.items()
     },

@@ -183,21 +183,25 @@ def envelope_rate(points: list[tuple[float, int]]) -> float | None:
     """Rate of a count that grows steadily, from (arrival time, count so far) points.
 
     A host that reads late sees a count later than it was reached, never earlier, so the points
-    lie on or to the right of the true line: the slope of the upper envelope is the rate (the
-    line through the least-delayed point of each half, refined from the least-squares slope).
+    lie on or to the right of the true line, and the slope of their upper envelope is the rate:
+    the slope whose supporting line touches the first half and the second half alike (found by
+    bisection: the difference of the two halves' highest intercepts grows with the slope).
     None if there are too few points or no time span.
     """
     if len(points) < 4 or points[-1][0] <= points[0][0]:
         return None
     t = np.array([x for x, _ in points], float)
     c = np.array([y for _, y in points], float)
-    rate = float(np.polyfit(t, c, 1)[0])
+    t -= t[0]
     half = len(points) // 2
-    for _ in range(3):
-        resid = c - rate * t
-        i = int(np.argmax(resid[:half]))
-        j = half + int(np.argmax(resid[half:]))
-        if t[j] <= t[i]:
-            break
-        rate = (c[j] - c[i]) / (t[j] - t[i])
-    return float(rate)
+
+    def gap(rate: float) -> float:
+        return float(np.max(c[:half] - rate * t[:half]) - np.max(c[half:] - rate * t[half:]))
+
+    lo, hi = 0.0, max(1.0, (c[-1] - c[0]) / t[-1])
+    while gap(hi) < 0:
+        hi *= 2.0
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if gap(mid) < 0 else (lo, mid)
+    return 0.5 * (lo + hi)

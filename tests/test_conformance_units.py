@@ -1,0 +1,320 @@
+"""`dcl_hil.conformance` without any device: the probes against transcripts written from the
+reference's own byte strings, the engine's handling of quiet devices, the timing bounds, the
+report formats and the CLI's argument errors."""
+
+from __future__ import annotations
+
+import json
+import pathlib
+import struct
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pytest
+
+from dcl_hil import cli
+from dcl_hil.conformance import can as can_checks
+from dcl_hil.conformance import lidar, md49
+from dcl_hil.conformance.probe import (
+    Capture,
+    Context,
+    Exchange,
+    LinkLost,
+    Probe,
+    drive,
+    envelope_rate,
+    line_share,
+)
+from dcl_hil.conformance.report import CheckResult, Report
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+BT = 10 / 115200
+
+
+def h(text: str) -> bytes:
+    return bytes.fromhex(text)
+
+
+# -- the queries probe against the reference's bytes (rplidar-a2-protocol.md §6, §11) -------
+def conf_request(conf_type: int, mode_id: int, checksum: int) -> bytes:
+    return bytes([0xA5, 0x84, 0x06, conf_type, 0, 0, 0, mode_id, 0, checksum])
+
+
+def conf_reply(conf_type: int, value: bytes) -> bytes:
+    head = h("A5 5A") + struct.pack("<I", 4 + len(value)) + b"\x20"
+    return head + bytes([conf_type, 0, 0, 0]) + value
+
+
+# §6.2: id, name, answer type, µs per sample as Q8; request checksums listed for ids 0..4
+MODES = [
+    (0, "Standard", 0x81, 130048),
+    (1, "Express", 0x82, 65024),
+    (2, "Boost", 0x84, 32512),
+    (3, "Sensitivity", 0x84, 32512),
+    (4, "Stability", 0x84, 51456),
+]
+CHECKSUMS = {0x71: "56 57 54 55 52", 0x74: "53 52 51 50 57", 0x75: "52 53 50 51 56"}
+CHECKSUMS[0x7F] = "58 59 5A 5B 5C"
+
+
+def a2m8_transcript() -> dict[bytes, bytes]:
+    replies = {
+        h("A5 50"): h(
+            "A5 5A 14 00 00 00 04 28 1C 01 07 A7 D2 9B C1 E8 83 9E F2 C0 E6 9E F7 36 60 1D 05"
+        ),
+        h("A5 52"): h("A5 5A 03 00 00 00 06 00 00 00"),
+        h("A5 59"): h("A5 5A 04 00 00 00 15 FC 01 FE 00"),
+        h("A5 FF 04 00 00 00 00 5E"): h("A5 5A 04 00 00 00 FF 01 00 00 00"),
+        h("A5 84 04 70 00 00 00 55"): h("A5 5A 06 00 00 00 20 70 00 00 00 05 00"),
+        h("A5 84 04 7C 00 00 00 59"): h("A5 5A 06 00 00 00 20 7C 00 00 00 03 00"),
+    }
+    for mode_id, name, answer, us_q8 in MODES:
+        sums = {t: h(c)[mode_id] for t, c in CHECKSUMS.items()}
+        for conf_type, value in (
+            (0x71, struct.pack("<I", us_q8)),
+            (0x74, h("00 10 00 00")),  # 16 m
+            (0x75, bytes([answer])),
+            (0x7F, name.encode() + b"\0"),
+        ):
+            replies[conf_request(conf_type, mode_id, sums[conf_type])] = conf_reply(
+                conf_type, value
+            )
+    return replies
+
+
+def transcript(replies: dict[bytes, bytes], log: list | None = None):
+    """An `exchange` that answers each request from `replies`, at the line rate, 2 ms later."""
+    clock = [0.0]
+
+    def exchange(ex: Exchange) -> Capture:
+        if log is not None:
+            log.append(ex.send)
+        clock[0] += 0.01
+        t0 = clock[0]
+        reply = replies.get(ex.send, b"")
+        if not reply:
+            return Capture(t0, (), t0 + ex.timeout)
+        t = t0 + 0.002 + len(reply) * BT
+        return Capture(t0, ((t, reply),), t + ex.grace)
+
+    return exchange
+
+
+def run_queries(replies: dict[bytes, bytes]) -> tuple[dict[str, CheckResult], lidar.LidarContext]:
+    ctx = lidar.LidarContext(byte_time=BT)
+    results = drive(
+        lidar.PROBES[:1], transcript(replies), ctx, ping=lidar.PING, silent_reason="quiet"
+    )
+    return {r.name: r for r in results}, ctx
+
+
+def test_the_reference_a2m8_answers_pass_every_query_check():
+    results, ctx = run_queries(a2m8_transcript())
+    assert [n for n, r in results.items() if not r.passed] == []
+    assert [(m.id, m.name, m.answer_type, m.us_per_sample) for m in ctx.modes] == [
+        (i, name, answer, q8 / 256) for i, name, answer, q8 in MODES
+    ]
+    assert ctx.typical.name == "Sensitivity"
+    assert results["lidar.get_info"].measured == "A2M8 (0x28), fw 1.28, HW 7"
+
+
+def test_a_descriptor_after_a_stray_a5_is_found():  # the SDK's hunt misses A5 A5 5A (§10)
+    replies = a2m8_transcript()
+    replies[h("A5 52")] = b"\xa5" + replies[h("A5 52")]
+    assert run_queries(replies)[0]["lidar.get_health"].passed
+
+
+@pytest.mark.parametrize(
+    ("request_hex", "reply_hex", "check", "why"),
+    [
+        ("A5 52", "A5 5A 03 00 00 00 06 00 00 00 00", "lidar.get_health", "1 bytes after"),
+        ("A5 52", "A5 5A 03 00 00 00 07 00 00 00", "lidar.get_health", "type 0x07"),
+        ("A5 52", "A5 5A 03 00 00 00 06 02 10 00", "lidar.get_health", "status 2"),
+        ("A5 59", "A5 5A 04 00 00 00 15 DC 01 FE 00", "lidar.get_samplerate", "Tstd 476"),
+        ("A5 59", "A5 5A 05 00 00 00 15 FC 01 FE 00 00", "lidar.get_samplerate", "length 5"),
+        ("A5 84 04 7C 00 00 00 59", "A5 5A 06 00 00 00 20 70 00 00 00 03 00",
+         "lidar.conf.typical_mode", "echoed type 0x70"),
+        ("A5 84 04 7C 00 00 00 59", "A5 5A 06 00 00 00 20 7C 00 00 00 09 00",
+         "lidar.conf.typical_mode", "not a mode"),
+        ("A5 50", "A5 5A 14 00 00 00 04 18 1D 01 07" + " 00" * 16, "lidar.get_info", "not an A2"),
+        ("A5 FF 04 00 00 00 00 5E", "A5 5A 04 00 00 00 FF 00 00 00 00",
+         "lidar.get_acc_board_flag", "bit 0 clear"),
+    ],
+)  # fmt: skip
+def test_each_broken_reply_fails_its_check_and_only_its_check(request_hex, reply_hex, check, why):
+    replies = a2m8_transcript()
+    replies[h(request_hex)] = h(reply_hex)
+    results, _ = run_queries(replies)
+    assert [n for n, r in results.items() if not r.passed] == [check]
+    assert why in results[check].detail
+
+
+def test_a_mode_name_without_its_nul_fails_the_mode_table():
+    replies = a2m8_transcript()
+    replies[conf_request(0x7F, 2, 0x5A)] = conf_reply(0x7F, b"Boost")
+    results, ctx = run_queries(replies)
+    assert [n for n, r in results.items() if not r.passed] == ["lidar.conf.mode_table"]
+    assert "NUL-terminated" in results["lidar.conf.mode_table"].detail
+    assert [m.name for m in ctx.modes] == ["Standard", "Express", "Sensitivity", "Stability"]
+
+
+def test_legacy_firmware_without_conf_passes_with_the_legacy_table():
+    replies = a2m8_transcript()
+    replies[h("A5 50")] = h("A5 5A 14 00 00 00 04 28 14 01 02") + bytes(range(1, 17))  # fw 1.20
+    for key in [k for k in replies if k[1] == 0x84]:
+        del replies[key]
+    results, ctx = run_queries(replies)
+    assert all(r.passed for r in results.values())
+    assert [(m.name, m.answer_type) for m in ctx.modes] == [("Standard", 0x81), ("Express", 0x82)]
+    assert ctx.legacy and ctx.typical.name == "Express"
+
+
+# -- the engine ---------------------------------------------------------------------------
+def test_a_silent_lidar_costs_a_handful_of_exchanges_and_fails_every_check_saying_why():
+    sent: list[bytes] = []
+    ctx = lidar.LidarContext(byte_time=BT)
+    results = drive(
+        lidar.PROBES, transcript({}, sent), ctx, ping=lidar.PING, silent_reason=lidar.STOPPED
+    )
+    assert len(sent) <= 4  # STOP, GET_INFO, then the cleanup's STOP and PWM 0
+    assert sent[-1] == h("A5 F0 02 00 00 57")
+    assert len(results) == 25 and not any(r.passed for r in results)
+    assert all("baud rate" in r.detail and "5 V" in r.detail for r in results)
+
+
+def probe_of(names: tuple[str, ...], requests: list[bytes]) -> Probe:
+    def run(ctx):
+        for name, request in zip(names, requests, strict=True):
+            cap = yield Exchange(request, timeout=0.1, done=bool)
+            ctx.record(name, bool(cap.chunks), f"{len(cap.data)} bytes", "a reply")
+
+    return Probe(lambda ctx: names, run)
+
+
+def test_after_three_unanswered_requests_an_unanswered_ping_ends_the_run():
+    names = tuple(f"x.{i}" for i in range(6))
+    probes = [probe_of(names, [bytes([i]) for i in range(6)]), probe_of(("y.0",), [b"y"])]
+    sent: list[bytes] = []
+    ping = Exchange(b"ping", timeout=0.1, done=bool)
+    results = drive(probes, transcript({b"\x00": b"ok"}, sent), Context(BT), ping=ping,
+                    silent_reason="gone: check the cable")  # fmt: skip
+    assert sent == [b"\x00", b"\x01", b"\x02", b"\x03", b"ping"]
+    assert [r.passed for r in results] == [True, False, False, False, False, False, False]
+    assert results[-1].detail == "not run: gone: check the cable"
+
+
+def test_a_device_that_answers_the_ping_is_not_given_up():  # Protection Stop ignores scans only
+    names = tuple(f"x.{i}" for i in range(4))
+    sent: list[bytes] = []
+    ping = Exchange(b"ping", timeout=0.1, done=bool)
+    drive([probe_of(names, [b"a", b"b", b"c", b"d"])], transcript({b"ping": b"ok"}, sent),
+          Context(BT), ping=ping, silent_reason="gone")  # fmt: skip
+    assert sent == [b"a", b"b", b"c", b"ping", b"d"]
+
+
+def test_a_link_that_fails_ends_the_run_naming_the_failure():
+    def broken(ex):
+        raise LinkLost("/dev/ttyUSB0: device reports readiness to read but returned no data")
+
+    probes = [probe_of(("x.0",), [b"a"])]
+    results = drive(probes, broken, Context(BT), ping=Exchange(), silent_reason="-")
+    assert "the link failed: /dev/ttyUSB0" in results[0].detail
+
+
+# -- timing bounds --------------------------------------------------------------------------
+@pytest.mark.parametrize("seed", range(5))
+def test_envelope_rate_sees_through_late_reads(seed):
+    rng = np.random.default_rng(seed)
+    t = np.arange(0, 1.0, 0.004)
+    late = t + np.where(rng.random(len(t)) < 0.1, rng.exponential(0.02, len(t)), 0.0)
+    late[-60:] += 0.08  # the host falls behind for the last quarter of the window
+    arrivals = np.maximum.accumulate(late).tolist()
+    points = list(zip(arrivals, (7874 * t).astype(int).tolist(), strict=True))
+    fitted = np.polyfit(arrivals, [c for _, c in points], 1)[0]
+    assert envelope_rate(points) == pytest.approx(7874, rel=0.002)
+    assert abs(fitted / 7874 - 1) > 0.03  # what a least-squares rate would have reported
+
+
+def test_line_share_is_one_sided():
+    paced = [(0.01 + k * 0.01, 115) for k in range(100)]  # 11 500 B/s, as a line at 115200
+    bursty_but_paced = [(0.5, 5750), (1.0, 5750)]  # a host that read twice, late
+    unpaced = [(0.01, 2000)]
+    assert line_share(0.0, paced, BT) <= 1.0
+    assert line_share(0.0, bursty_but_paced, BT) <= 1.0
+    assert line_share(0.0, unpaced, BT) > 10
+
+
+# -- report formats -------------------------------------------------------------------------
+def sample_report() -> Report:
+    return Report(
+        {"kind": "lidar", "port": "/dev/ttyUSB0"},
+        [
+            CheckResult("lidar.get_info", True, "A2M8", "A2"),
+            CheckResult("lidar.stop", False, "went on", "silence", "the stream went on"),
+            CheckResult("lidar.reset", False, "no banner", "banner", "the stream went on"),
+        ],
+        1.5,
+    )
+
+
+def test_json_has_the_documented_shape():
+    doc = json.loads(json.dumps(sample_report().to_dict()))
+    assert doc["passed"] is False and doc["device"]["kind"] == "lidar"
+    assert doc["checks"][1] == {
+        "name": "lidar.stop",
+        "passed": False,
+        "measured": "went on",
+        "expected": "silence",
+        "detail": "the stream went on",
+    }
+
+
+def test_junit_counts_failures_and_names_every_check():
+    root = ET.fromstring(sample_report().junit_xml())  # noqa: S314 (our own output)
+    suite = root.find("testsuite")
+    assert (root.tag, suite.get("tests"), suite.get("failures")) == ("testsuites", "3", "2")
+    cases = suite.findall("testcase")
+    assert [c.get("name") for c in cases] == ["lidar.get_info", "lidar.stop", "lidar.reset"]
+    assert [c.find("failure") is not None for c in cases] == [False, True, True]
+    assert cases[1].find("failure").get("message") == "the stream went on"
+
+
+def test_the_table_says_a_shared_reason_once():
+    text = sample_report().table()
+    assert text.splitlines()[0].split() == ["check", "result", "measured", "expected"]
+    assert "1/3 checks passed" in text
+    assert "  lidar.stop and 1 more: the stream went on" in text
+
+
+def test_every_check_name_is_documented():
+    doc = (REPO / "docs" / "testing.md").read_text()
+    for checks in (lidar.CHECKS, md49.CHECKS, can_checks.CHECKS):
+        for name, (_, section) in checks.items():
+            assert f"`{name}`" in doc, name
+            assert section.split(",")[0] in doc
+
+
+# -- the CLI --------------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["lidar", "--port", "nope://x"], "--port: 'nope://x': invalid URL"),
+        (["lidar", "--port", "/dev/null", "--json", "/no/such/dir/r.json"], "--json: cannot"),
+        (["lidar", "--port", "/dev/null", "--baud", "0"], "--baud: must be > 0"),
+        (["can", "--can", "can0"], "--can: expected INTERFACE:CHANNEL"),
+        (["can", "--can", "virtual:x", "--duration", "-1"], "--duration: must be > 0"),
+    ],
+)
+def test_bad_arguments_are_one_line_and_exit_2(argv, message, capsys):
+    assert cli.main(["conformance", *argv]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("dcl-hil: error: " + message)
+
+
+def test_a_port_that_cannot_be_opened_is_a_failed_run_with_its_report(tmp_path, capsys):
+    out = tmp_path / "r.json"
+    assert cli.main(["conformance", "md49", "--port", "/dev/ttyNOPE0", "--json", str(out)]) == 1
+    doc = json.loads(out.read_text())
+    assert doc["passed"] is False and len(doc["checks"]) == 27
+    assert all("cannot open '/dev/ttyNOPE0'" in c["detail"] for c in doc["checks"])
+    assert "0/27 checks passed" in capsys.readouterr().out
