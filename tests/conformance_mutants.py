@@ -122,21 +122,27 @@ class ShortVi(MD49Board):
 
 
 # -- broken CAN nodes -----------------------------------------------------------------------
-class SkippingSeq(CanEncoderNode):
+class RewritingTicks(CanEncoderNode):
+    """Rewrite each WHEEL_TICKS frame the node queues (`rewrite(msg)`, in place)."""
+
+    def rewrite(self, msg) -> None:
+        pass
+
+    def transmit(self, t):
+        frames = super().transmit(t)
+        for msg in frames:
+            if msg.arbitration_id == 0x120:
+                self.rewrite(msg)
+        return frames
+
+
+class SkippingSeq(RewritingTicks):
     """WHEEL_TICKS seq advances by 2."""
 
-    def transmit(self, t):
-        frames = super().transmit(t)
-        for msg in frames:
-            if msg.arbitration_id == 0x120:
-                msg.data[6] = (2 * msg.data[6]) % 256
-        return frames
+    def rewrite(self, msg):
+        msg.data[6] = (2 * msg.data[6]) % 256
 
 
-class ExtendedIds(CanEncoderNode):
-    def transmit(self, t):
-        frames = super().transmit(t)
-        for msg in frames:
-            if msg.arbitration_id == 0x120:
-                msg.is_extended_id = True
-        return frames
+class ExtendedIds(RewritingTicks):
+    def rewrite(self, msg):
+        msg.is_extended_id = True

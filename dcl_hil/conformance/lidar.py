@@ -28,7 +28,10 @@ from dcl_hil.conformance.probe import (
     Exchange,
     Probe,
     envelope_rate,
+    fixed,
     line_share,
+    record_latency,
+    too_fast,
 )
 from dcl_hil.drivers.rplidar.protocol import (
     DEFAULT_MOTOR_PWM,
@@ -65,7 +68,6 @@ SCAN_RATE_HZ, SCAN_RATE_TOL = 10.0, 0.15  # at PWM 660 (§6.4: 660 ≈ 10 Hz, da
 LOW_PWM = 500
 STOP_LIMIT = 0.1  # s from STOP to the last byte (the SDK waits 100 ms, §7.1)
 LINE_TOL = 1.01  # a stream's bytes since its request over what the line carried (clock rounding)
-REPLY_WIRE_TOL = 0.95
 BANNER_TIMEOUT = 2.5  # s (A1M8: 0.67 s, §7.2)
 WINDOW, QUICK_WINDOW = 1.0, 0.8  # s of steady stream measured per mode
 SPIN_UP_TIMEOUT, START_TIMEOUT = 3.0, 2.0
@@ -163,7 +165,6 @@ class LidarContext(Context):
     modes: list[ScanMode] = field(default_factory=list)
     typical: ScanMode | None = None
     legacy: bool = False  # no GET_LIDAR_CONF: Standard via SCAN, Express via working mode 0
-    replies: list[tuple[str, int, float]] = field(default_factory=list)  # what, bytes, seconds
     line_shares: list[tuple[str, float]] = field(default_factory=list)  # stream, share used
     scan_rate_hz: float | None = None
 
@@ -785,33 +786,17 @@ def _reset(ctx: LidarContext) -> Generator[Exchange, Capture, None]:
 
 # -- over everything captured ---------------------------------------------------------------
 def _timing(ctx: LidarContext) -> Generator[Exchange, Capture, None]:
-    too_fast = [
-        f"{what}: {n} bytes in {t * 1000:.2f} ms (wire {n * ctx.byte_time * 1000:.2f} ms)"
-        for what, n, t in ctx.replies
-        if t < REPLY_WIRE_TOL * n * ctx.byte_time
-    ]
-    problems = too_fast[:3]
-    problems += [
+    problems, fastest = too_fast(ctx)
+    problems = problems[:3] + [
         f"stream {what}: {share:.0%} of the line since its request"
         for what, share in ctx.line_shares
         if share > LINE_TOL
     ]
     peak = max((share for _, share in ctx.line_shares), default=0.0)
-    fastest = min(ctx.replies, key=lambda r: r[2] / r[1], default=None)
-    reply_text = "-" if fastest is None else f"{fastest[2] * 1000:.2f} ms for {fastest[1]} B"
-    measured = f"fastest reply {reply_text}; streams ≤ {peak:.0%} of the line"
-    ctx.record(
-        "lidar.line_rate", not problems, measured, CHECKS["lidar.line_rate"][0], "; ".join(problems)
-    )
-    expected = f"≤ {LATENCY_LIMIT * 1000:.0f} ms"
-    if not ctx.replies:
-        ctx.record("lidar.reply_latency", False, "no replies", expected)
-        return
-    lat = [(t - n * ctx.byte_time, what) for what, n, t in ctx.replies]
-    worst = max(lat)
-    median = statistics.median(x for x, _ in lat)
-    measured = f"median {median * 1000:.1f} ms, max {worst[0] * 1000:.1f} ms ({worst[1]})"
-    ctx.record("lidar.reply_latency", worst[0] <= LATENCY_LIMIT, measured, expected)
+    measured = f"fastest reply {fastest}; streams ≤ {peak:.0%} of the line"
+    expected = CHECKS["lidar.line_rate"][0]
+    ctx.record("lidar.line_rate", not problems, measured, expected, "; ".join(problems))
+    record_latency(ctx, "lidar.reply_latency", LATENCY_LIMIT)
     return
     yield  # a probe with no exchange of its own
 
@@ -821,14 +806,10 @@ def _cleanup(ctx: LidarContext) -> Generator[Exchange, Capture, None]:
     yield Exchange(encode_motor_pwm(0), timeout=0.02)
 
 
-def _fixed(*names: str) -> Callable[[Context], tuple[str, ...]]:
-    return lambda ctx: names
-
-
 PING = Exchange(encode_request(Command.GET_HEALTH), timeout=REPLY_TIMEOUT, done=_reply_done)
 PROBES: tuple[Probe, ...] = (
     Probe(
-        _fixed(
+        fixed(
             "lidar.get_info",
             "lidar.get_health",
             "lidar.conf.mode_count",
@@ -848,9 +829,9 @@ PROBES: tuple[Probe, ...] = (
         ],
         _scans,
     ),
-    Probe(_fixed("lidar.stop", "lidar.request_ends_scan"), _stop),
-    Probe(_fixed("lidar.motor_control"), _motor),
-    Probe(_fixed("lidar.reset"), _reset),
-    Probe(_fixed("lidar.line_rate", "lidar.reply_latency"), _timing),
-    Probe(_fixed(), _cleanup, always=True),
+    Probe(fixed("lidar.stop", "lidar.request_ends_scan"), _stop),
+    Probe(fixed("lidar.motor_control"), _motor),
+    Probe(fixed("lidar.reset"), _reset),
+    Probe(fixed("lidar.line_rate", "lidar.reply_latency"), _timing),
+    Probe(fixed(), _cleanup, always=True),
 )

@@ -12,10 +12,18 @@ state (mode 0, acceleration 5, regulator and timeout on, speeds at stop).
 from __future__ import annotations
 
 import statistics
-from collections.abc import Callable, Generator
-from dataclasses import dataclass, field
+from collections.abc import Generator
+from dataclasses import dataclass
 
-from dcl_hil.conformance.probe import Capture, Context, Exchange, Probe
+from dcl_hil.conformance.probe import (
+    Capture,
+    Context,
+    Exchange,
+    Probe,
+    fixed,
+    record_latency,
+    too_fast,
+)
 from dcl_hil.drivers.encoder import md49_protocol as p
 
 REF = "md49-emg49-can.md"
@@ -24,7 +32,6 @@ REPLY_TIMEOUT = 0.25  # s (the host driver reads with 50 ms; the board turns rou
 GRACE = 0.02  # s listened after a complete reply, for bytes that should not be there
 SET_LISTEN = 0.05  # s listened after a SET, which must get no reply
 LATENCY_LIMIT = 0.05  # s: the driver's read timeout (§3.2)
-REPLY_WIRE_TOL = 0.95
 TEST_SPEED = 30  # mode-1 units (≈ 29 rpm at the output shaft with the regulator on)
 RATE_TOL = 0.25
 SETTLE = 0.3  # s for the ramp (accel 10: 3 steps of 16 ms) and the regulator
@@ -110,7 +117,6 @@ class Md49Context(Context):
     """Figures shared by the MD49 probes."""
 
     counts_per_rev: int = 980
-    replies: list[tuple[str, int, float]] = field(default_factory=list)  # what, bytes, seconds
     volts: int | None = None
     rates: tuple[float, float] | None = None  # |counts/s| of both motors at +TEST_SPEED
 
@@ -357,26 +363,12 @@ def _watchdog(ctx: Md49Context) -> Generator[Exchange, Capture, None]:
 
 # -- over everything captured ---------------------------------------------------------------
 def _timing(ctx: Md49Context) -> Generator[Exchange, Capture, None]:
-    bt = ctx.byte_time
-    too_fast = [
-        f"{what}: {n} bytes in {t * 1000:.2f} ms (wire {n * bt * 1000:.2f} ms)"
-        for what, n, t in ctx.replies
-        if t < REPLY_WIRE_TOL * n * bt
-    ]
-    fastest = min(ctx.replies, key=lambda r: r[2] / r[1], default=None)
-    measured = "-" if fastest is None else f"fastest {fastest[2] * 1000:.2f} ms for {fastest[1]} B"
-    expected = CHECKS["md49.line_rate"][0]
-    ok = bool(ctx.replies) and not too_fast
-    ctx.record("md49.line_rate", ok, measured, expected, "; ".join(too_fast[:3]) or measured)
-    expected = f"≤ {LATENCY_LIMIT * 1000:.0f} ms"
-    lat = [(t - n * bt, what) for what, n, t in ctx.replies]
-    if not lat:
-        ctx.record("md49.reply_latency", False, "no replies", expected)
-        return
-    worst = max(lat)
-    median = statistics.median(x for x, _ in lat)
-    measured = f"median {median * 1000:.1f} ms, max {worst[0] * 1000:.1f} ms ({worst[1]})"
-    ctx.record("md49.reply_latency", worst[0] <= LATENCY_LIMIT, measured, expected)
+    problems, fastest = too_fast(ctx)
+    ok = bool(ctx.replies) and not problems
+    measured = f"fastest {fastest}"
+    detail = "; ".join(problems[:3]) or measured
+    ctx.record("md49.line_rate", ok, measured, CHECKS["md49.line_rate"][0], detail)
+    record_latency(ctx, "md49.reply_latency", LATENCY_LIMIT)
     return
     yield  # a probe with no exchange of its own
 
@@ -394,15 +386,11 @@ def _cleanup(ctx: Md49Context) -> Generator[Exchange, Capture, None]:
         yield Exchange(p.encode(command, data), timeout=0.01)
 
 
-def _fixed(*names: str) -> Callable[[Context], tuple[str, ...]]:
-    return lambda ctx: names
-
-
 PING = Exchange(p.encode(p.Command.GET_VERSION), timeout=REPLY_TIMEOUT, done=bool)
 PROBES: tuple[Probe, ...] = (
-    Probe(_fixed(*(_name(c) for c in _GETS)), _queries),
+    Probe(fixed(*(_name(c) for c in _GETS)), _queries),
     Probe(
-        _fixed(
+        fixed(
             *(
                 _name(c)
                 for c in _SETS
@@ -411,7 +399,7 @@ PROBES: tuple[Probe, ...] = (
         ),
         _sets,
     ),
-    Probe(_fixed("md49.encoder_counting"), _counting),
+    Probe(fixed("md49.encoder_counting"), _counting),
     Probe(
         lambda ctx: (
             _name(p.Command.DISABLE_TIMEOUT),
@@ -421,6 +409,6 @@ PROBES: tuple[Probe, ...] = (
         ),
         _watchdog,
     ),
-    Probe(_fixed("md49.line_rate", "md49.reply_latency"), _timing),
-    Probe(_fixed(), _cleanup, always=True),
+    Probe(fixed("md49.line_rate", "md49.reply_latency"), _timing),
+    Probe(fixed(), _cleanup, always=True),
 )

@@ -16,6 +16,7 @@ probes do not run and each of their checks fails with the reason.
 
 from __future__ import annotations
 
+import statistics
 from collections.abc import Callable, Generator, Iterable
 from dataclasses import dataclass, field
 
@@ -24,6 +25,7 @@ import numpy as np
 from dcl_hil.conformance.report import CheckResult
 
 DEAD_EXCHANGES = 3
+REPLY_WIRE_TOL = 0.95  # a reply is "faster than the line" below 95 % of its bytes' wire time
 
 
 class LinkLost(Exception):
@@ -89,6 +91,7 @@ class Context:
     aborted: str | None = None
     dead: int = 0  # consecutive exchanges that expected a reply and got no byte
     identity: dict[str, object] = field(default_factory=dict)
+    replies: list[tuple[str, int, float]] = field(default_factory=list)  # what, bytes, s to last
 
     def record(
         self, name: str, passed: bool, measured: str, expected: str, detail: str = ""
@@ -101,6 +104,37 @@ class Context:
         """Stop the run here: every check not yet recorded fails with `reason`."""
         if self.aborted is None:
             self.aborted = reason
+
+
+def fixed(*names: str) -> Callable[[Context], tuple[str, ...]]:
+    """The `checks` of a probe that always records the same names."""
+    return lambda ctx: names
+
+
+def too_fast(ctx: Context) -> tuple[list[str], str]:
+    """(replies that completed sooner after their request than their bytes take on the line,
+    the fastest reply relative to its size, as text)."""
+    bt = ctx.byte_time
+    fast = [
+        f"{what}: {n} bytes in {t * 1000:.2f} ms (wire {n * bt * 1000:.2f} ms)"
+        for what, n, t in ctx.replies
+        if t < REPLY_WIRE_TOL * n * bt
+    ]
+    best = min(ctx.replies, key=lambda r: r[2] / r[1], default=None)
+    return fast, "-" if best is None else f"{best[2] * 1000:.2f} ms for {best[1]} B"
+
+
+def record_latency(ctx: Context, name: str, limit: float) -> None:
+    """`name`: request → last reply byte minus the reply's wire time, at most `limit` s."""
+    expected = f"≤ {limit * 1000:.0f} ms"
+    lat = [(t - n * ctx.byte_time, what) for what, n, t in ctx.replies]
+    if not lat:
+        ctx.record(name, False, "no replies", expected)
+        return
+    worst = max(lat)
+    median = statistics.median(x for x, _ in lat)
+    measured = f"median {median * 1000:.1f} ms, max {worst[0] * 1000:.1f} ms ({worst[1]})"
+    ctx.record(name, worst[0] <= limit, measured, expected)
 
 
 def drive(

@@ -8,7 +8,7 @@ XML (`Report.junit_xml`, one `testcase` per check, a `failure` element for each 
 from __future__ import annotations
 
 import xml.etree.ElementTree as ET
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 
 _CELL = 48  # widest measured/expected cell in the table; the JSON keeps the full text
 
@@ -24,13 +24,7 @@ class CheckResult:
     detail: str = ""
 
     def to_dict(self) -> dict[str, object]:
-        return {
-            "name": self.name,
-            "passed": self.passed,
-            "measured": self.measured,
-            "expected": self.expected,
-            "detail": self.detail,
-        }
+        return asdict(self)
 
 
 @dataclass(slots=True)
