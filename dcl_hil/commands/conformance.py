@@ -27,7 +27,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     lidar.add_argument("--baud", type=int, default=lidar_checks.BAUDRATE, help="A2M8: 115200")
     md49 = targets.add_parser("md49", help="an MD49 board on a serial port or URL (wheels turn)")
     md49.add_argument("--port", required=True, metavar="URL", help="device path or pyserial URL")
-    md49.add_argument("--baud", type=int, default=md49_checks.BAUDRATE, choices=(9600, 38400))
+    md49.add_argument(
+        "--baud", type=int, default=md49_checks.BAUDRATE, choices=(9600, 38400), help="its jumper"
+    )
     md49.add_argument("--cpr", type=int, default=980, help="encoder counts per output revolution")
     can = targets.add_parser("can", help="the CAN wheel-tick node on a python-can bus")
     can.add_argument(
@@ -36,7 +38,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     can.add_argument("--bitrate", type=int, default=500_000, help="slcan bit rate")
     can.add_argument("--duration", type=float, default=None, metavar="S", help="seconds to listen")
     for target in (lidar, md49, can):
-        target.add_argument("--quick", action="store_true", help="fewer modes, shorter windows")
+        target.add_argument(
+            "--quick", action="store_true", help="a shorter run: fewer modes and windows"
+        )
         target.add_argument("--json", metavar="FILE", help="write the report as JSON")
         target.add_argument("--junit", metavar="FILE", help="write the report as JUnit XML")
         target.set_defaults(func=run)

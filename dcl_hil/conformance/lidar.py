@@ -289,7 +289,9 @@ def _queries(ctx: LidarContext) -> Generator[Exchange, Capture, None]:
             f"{len(r.capture.data)} bytes of garbage and no descriptor in reply to GET_INFO: "
             f"check the baud rate (115200 for an A2M8) and the port"
         )
-        ctx.record("lidar.get_info", False, f"garbage: {_hex(r.capture.data)}", "", reason)
+        ctx.record(
+            "lidar.get_info", False, f"garbage: {_hex(r.capture.data)}", _INFO_EXPECTED, reason
+        )
         ctx.abort(reason)
         return
     _judge_info(ctx, r)
