@@ -320,9 +320,9 @@ def _unattended(ctx: Md49Context) -> Generator[Exchange, Capture, tuple[float | 
     for ex in _drive(TEST_SPEED):
         yield ex
     yield Exchange(timeout=SETTLE)
-    for ex in _drive(TEST_SPEED):  # the last command before the silence is a SET SPEED ...
-        yield ex
-    a = yield from _counts(ctx)  # ... a couple of ms before this reading
+    for ex in _drive(TEST_SPEED):  # refresh with SET SPEED ≈ 50 ms before this reading: the
+        yield ex  # count is right whether any command or only a SET refreshes the timer [OPEN]
+    a = yield from _counts(ctx)
     quiet = yield Exchange(timeout=SILENCE)
     b = yield from _counts(ctx)
     for ex in _drive(0):
