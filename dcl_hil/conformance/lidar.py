@@ -45,7 +45,6 @@ from dcl_hil.drivers.rplidar.protocol import (
     DeviceInfo,
     Health,
     Nodes,
-    RawRecords,
     SampleRate,
     ScanAssembler,
     ScanMode,
@@ -523,7 +522,6 @@ class StreamResult:
     data_bytes: int = 0  # after the descriptor
     rejected: Counter = field(default_factory=Counter)
     nodes: int = 0
-    raw_records: int = 0
     scans: list[Scan] = field(default_factory=list)
     window: list[Scan] = field(default_factory=list)  # revolutions begun in the steady window
     counts: list[tuple[float, int]] = field(default_factory=list)  # (arrival, nodes) in window
@@ -567,8 +565,6 @@ def analyze_stream(caps: list[Capture], byte_time: float, t_window: float) -> St
             if isinstance(ev, Nodes):
                 res.nodes += len(ev)
                 res.scans += assembler.push(ev)
-            elif isinstance(ev, RawRecords):
-                res.raw_records += 1
             elif not isinstance(ev, Descriptor):
                 res.rejected["single response in the stream"] += 1
         if res.nodes > before and t >= t_window:
@@ -614,8 +610,6 @@ def _stream_problems(res: StreamResult, answer_type: int, waited: float, timeout
         out.append(f"descriptor but no data within {timeout:g} s")
     if res.rejected:
         out.append("rejected bytes: " + ", ".join(f"{k} {v}" for k, v in res.rejected.items()))
-    if res.raw_records:
-        out.append(f"{res.raw_records} batches of records the descriptor type does not frame")
     if len(res.scans) < MIN_REVOLUTIONS and waited != float("inf"):
         out.append(f"{len(res.scans)} whole revolutions (at least {MIN_REVOLUTIONS})")
     return out

@@ -2,7 +2,7 @@
 
 The port is a pyserial URL (`/dev/ttyUSB0`, `rfc2217://127.0.0.1:P`, a pty path, `loop://`) opened
 with `serial.serial_for_url`, or an already open port object with the pyserial subset
-(`read/write/in_waiting/reset_input_buffer/close`), e.g. `dcl_hil.transport.WirePort`.
+(`read/write/in_waiting/close`), e.g. `dcl_hil.transport.WirePort`.
 
 One poll: flush stale input (counted as rejected: a late reply would otherwise shift every later
 reading undetectably) → write `00 25` → read exactly 8 bytes → decode `>ii`. A short read is a
@@ -273,8 +273,12 @@ class MD49:
         )
 
     def _flush(self) -> None:
+        """Drop what is waiting by reading it: pyserial's RFC 2217 `reset_input_buffer` waits
+        for the server (≥ 50 ms a poll), and a byte arriving between `in_waiting` and a reset
+        would be lost uncounted."""
         stale = self._port.in_waiting
-        self._port.reset_input_buffer()
+        if stale:
+            self._port.read(stale)
         self.reader.discard(stale)
 
     def _write(self, data: bytes) -> None:
