@@ -5,14 +5,18 @@ from __future__ import annotations
 import numpy as np
 
 
-def xor_spans(data: np.ndarray, starts: np.ndarray, stops: np.ndarray) -> np.ndarray:
-    """XOR of data[starts[i]:stops[i]] for every i, through one prefix XOR of `data` (uint8).
-
-    One pass over `data` however many spans, so a decoder can check a capsule at every byte
-    position of a buffer in linear time.
-    """
+def prefix_xor(data: np.ndarray) -> np.ndarray:
+    """p with p[i] = XOR of data[:i] (uint8, one longer than `data`): the XOR of data[a:b] is
+    p[b] ^ p[a]. One pass over `data` however many spans are asked for, so a decoder can check
+    a capsule at every byte position of a buffer in linear time."""
     prefix = np.zeros(len(data) + 1, np.uint8)
     np.bitwise_xor.accumulate(data, out=prefix[1:])
+    return prefix
+
+
+def xor_spans(data: np.ndarray, starts: np.ndarray, stops: np.ndarray) -> np.ndarray:
+    """XOR of data[starts[i]:stops[i]] for every i (uint8), through one `prefix_xor`."""
+    prefix = prefix_xor(data)
     return prefix[stops] ^ prefix[starts]
 
 

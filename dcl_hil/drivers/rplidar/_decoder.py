@@ -142,7 +142,7 @@ class Decoder:
             if mode == SEND_MODE_SINGLE and len(buf) - pos < DESCRIPTOR_LEN + length:
                 break
             d_end = pos + DESCRIPTOR_LEN
-            events.append(Descriptor(length, mode, dtype, float(self._when(d_end))))
+            events.append(Descriptor(length, mode, dtype, self._when(d_end)))
             self.bytes_decoded += DESCRIPTOR_LEN
             if mode == SEND_MODE_MULTI:
                 self._stream = _Stream(dtype, length, stream_kind(dtype))
@@ -153,21 +153,22 @@ class Decoder:
             pos = d_end + length
             self.bytes_decoded += length
             value = typed_value(dtype, payload)
-            events.append(Response(dtype, payload, float(self._when(pos)), value))
+            events.append(Response(dtype, payload, self._when(pos), value))
         return pos
 
-    def _when(self, pos_end):
-        """Arrival time of the record ending at buffer offset(s) `pos_end` (exclusive)."""
+    def _when(self, pos_end: int) -> float:
+        """Arrival time of the record ending at buffer offset `pos_end` (exclusive)."""
         t, end, t_first = self._timing
-        return np.maximum(t - (end - np.asarray(pos_end)) * self.byte_time, t_first)
+        return max(t - (end - pos_end) * self.byte_time, t_first)
 
     # -- multiple-response streams ----------------------------------------------------------
     def _decode_stream(self, pos: int, events: list[Event]) -> int:
         st = self._stream
         assert st is not None
-        arr = np.frombuffer(bytes(self._buf), np.uint8)
+        raw = bytes(self._buf)
+        arr = np.frombuffer(raw, np.uint8)
         if st.kind == "capsules":
-            return self._decode_capsule_stream(arr, pos, events)
+            return self._decode_capsule_stream(raw, arr, pos, events)
         return self._decode_nodes_stream(arr, pos, events)
 
     def _emit(
@@ -235,12 +236,18 @@ class Decoder:
             times = np.repeat(bases, counts) + per * ramp
         return np.maximum(times, t_first, out=times)
 
-    def _decode_capsule_stream(self, arr: np.ndarray, pos: int, events: list[Event]) -> int:
-        """Validate every complete capsule (resynchronizing on bad ones), then pair them."""
+    def _decode_capsule_stream(
+        self, raw: bytes, arr: np.ndarray, pos: int, events: list[Event]
+    ) -> int:
+        """Validate every complete capsule (resynchronizing on bad ones), then pair them.
+
+        Times and S flags are read per capsule in Python from `raw` (the bytes of `arr`): a
+        poll loop's feed holds a capsule or two, where each numpy call would cost more.
+        """
         st = self._stream
         assert st is not None
         size = st.record_len
-        segments, rejected, pos = capsule_segments(arr, pos, size)
+        segments, rejected, pos = capsule_segments(raw, arr, pos, size)
         for reason, n in rejected.items():
             self._reject(reason, n)
         # valid blocks (capsules, arrival times, S = 1 rows); None = a gap
@@ -250,9 +257,9 @@ class Decoder:
                 items.append(None)
                 continue
             a, b = seg
-            block = arr[a:b].reshape(-1, size)
-            times = self._when(np.arange(a + size, b + 1, size)).tolist()
-            items.append((block, times, np.flatnonzero(block[:, 3] & 0x80).tolist()))
+            times = [self._when(q) for q in range(a + size, b + 1, size)]
+            flagged = [i for i, b3 in enumerate(raw[a + 3 : b : size]) if b3 & 0x80]
+            items.append((arr[a:b].reshape(-1, size), times, flagged))
             self.bytes_decoded += b - a
         if items:
             self._pair(items, events)

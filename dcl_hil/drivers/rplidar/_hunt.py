@@ -9,8 +9,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from dcl_hil.drivers.rplidar._checksum import prefix_xor
 from dcl_hil.drivers.rplidar._constants import DESCRIPTOR_LEN, NODE_LEN, SYNC, SYNC2
-from dcl_hil.drivers.rplidar._records import capsules_ok, node_ok
+from dcl_hil.drivers.rplidar._records import capsule_ok, node_ok
 from dcl_hil.drivers.rplidar._responses import PROBLEMS, descriptor_problems
 
 Segment = tuple[int, int] | None  # (start, stop) of back-to-back valid records, or a gap
@@ -56,42 +57,50 @@ class DescriptorHunt:
 
 
 def capsule_segments(
-    arr: np.ndarray, pos: int, size: int
+    raw: bytes, arr: np.ndarray, pos: int, size: int
 ) -> tuple[list[Segment], dict[str, int], int]:
-    """(segments, rejected bytes by reason, where decoding stops) for capsules from `pos`.
+    """(segments, rejected bytes by reason, where decoding stops) for capsules from `pos` of
+    `raw` (`arr` is the same bytes as an array).
 
     A bad capsule loses its first byte ("capsule_sync" or "capsule_checksum" by what failed);
     the hunt then skips to the next sync-nibble pair, each failed candidate losing one byte as
     "capsule_checksum", the bytes between them "capsule_sync". Decoding stops at a candidate
-    that is not complete yet, or one byte before the end if none is left.
+    that is not complete yet, or one byte before the end if none is left. In sync this walks
+    from capsule to capsule; at the first bad one, every candidate from `pos` is checked at
+    once, then the walk goes from run to run.
     """
-    n = len(arr)
+    n = len(raw)
     if pos + size > n:
         return [], {}, pos
-    aligned = pos + size * np.arange((n - pos) // size)
-    good = capsules_ok(arr, aligned, size)
-    if good.all():
-        return [(pos, n - (n - pos) % size)], {}, n - (n - pos) % size
-    hi = arr[pos:] >> 4
-    cand = np.flatnonzero((hi[:-1] == 0xA) & (hi[1:] == 0x5)) + pos
-    complete = cand[cand <= n - size]
-    is_valid = capsules_ok(arr, complete, size)
-    stop_idx = np.flatnonzero(np.concatenate([is_valid, np.ones(len(cand) - len(complete), bool)]))
-    stops = cand[stop_idx]
-    valid_at = set(complete[is_valid].tolist())
+    prefix = prefix_xor(arr)
+    prefix_bytes = prefix.tobytes()
+    valid_at: set[int] | None = None  # every valid capsule start, once hunting
     segments: list[Segment] = []
     rejected = {"capsule_sync": 0, "capsule_checksum": 0}
     p = pos
     while p + size <= n:
-        if p in valid_at:
-            q = p + size
+        q = p
+        if valid_at is None:
+            while q + size <= n and capsule_ok(raw, prefix_bytes, q, size):
+                q += size
+        else:
             while q in valid_at:
                 q += size
+        if q > p:
             segments.append((p, q))
             p = q
             continue
-        sync_ok = arr[p] >> 4 == 0xA and arr[p + 1] >> 4 == 0x5
+        sync_ok = raw[p] >> 4 == 0xA and raw[p + 1] >> 4 == 0x5
         rejected["capsule_checksum" if sync_ok else "capsule_sync"] += 1
+        if valid_at is None:
+            hi = arr[pos:] >> 4
+            cand = np.flatnonzero((hi[:-1] == 0xA) & (hi[1:] == 0x5)) + pos
+            complete = cand[cand <= n - size]
+            is_valid = capsule_ok(arr, prefix, complete, size)
+            waits = np.ones(len(cand) - len(complete), bool)  # incomplete: wait for more
+            stop_idx = np.flatnonzero(np.concatenate([is_valid, waits]))
+            stops = cand[stop_idx]
+            valid_at = set(complete[is_valid].tolist())
         j = int(np.searchsorted(cand, p, "right"))
         k = int(np.searchsorted(stops, p, "right"))
         target, failed = (

@@ -190,8 +190,8 @@ _A = np.where(_A < 0, _A + Q6_FULL, np.where(_A >= Q6_FULL, _A - Q6_FULL, _A))
 _Q14_WRAP = ((_A << 8) // 90).astype(np.int32)
 
 
-def _pair_angles(caps: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """Q16 raw angle of each sample and the revolution flag, for capsule pairs (i, i+1).
+def _pair_angles(caps: np.ndarray, n: int) -> np.ndarray:
+    """Q16 raw angle of each sample of capsule pairs (i, i+1).
 
     int32 is enough: the 15-bit start angles (up to 512°) keep acc within ±2^27.
     """
@@ -200,36 +200,67 @@ def _pair_angles(caps: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
     span = (sq6[1:] << 2) - a0
     span += (span < 0) * (360 << 8)
     step = ((span << 3) if n == 32 else (span << 3) // 3)[:, None]
-    acc = (a0 << 8)[:, None] + (_K32 if n == 32 else _K96)[None, :] * step
-    newrev = ((acc + step) % Q16_FULL) < step  # the SDK test, evaluated before advancing
-    return acc, newrev
+    return (a0 << 8)[:, None] + (_K32 if n == 32 else _K96)[None, :] * step
 
 
 def capsule_starts(caps: np.ndarray) -> list[int]:
-    """Indices of the nodes of pairs (caps[i], caps[i+1]) that start a revolution, undecoded."""
-    return np.flatnonzero(
-        _pair_angles(caps, 32 if caps.shape[1] == CAPSULE_LEN else 96)[1]
-    ).tolist()
+    """Indices of the nodes of pairs (caps[i], caps[i+1]) that start a revolution.
+
+    The SDK's test: node k of a pair starts one when (acc_k + step) mod 360° < step, with
+    acc_k = a0 + k·step (`_pair_angles`); for step > 0 that is the first k with
+    a0 + (k+1)·step >= j·360° for each multiple j passed, none for step <= 0. Worked out in
+    Python integers from the start angles alone: no samples needed, so a poll's one or two
+    capsules cost microseconds, and a revolution start is rare (the decoders build their sync
+    flags from this list).
+    """
+    n = 32 if caps.shape[1] == CAPSULE_LEN else 96
+    sq6 = [lo | (hi & 0x7F) << 8 for lo, hi in caps[:, 2:4].tolist()]
+    out = []
+    for i in range(len(sq6) - 1):
+        a0 = sq6[i] << 2
+        span = (sq6[i + 1] << 2) - a0
+        if span < 0:
+            span += 360 << 8
+        step = (span << 3) if n == 32 else (span << 3) // 3
+        if step <= 0:
+            continue
+        acc0 = a0 << 8
+        for j in range((acc0 + step) // Q16_FULL, (acc0 + step * n) // Q16_FULL + 1):
+            k = -((acc0 - j * Q16_FULL) // step) - 1  # ceil((j·F − acc0) / step) − 1
+            if 0 <= k < n:
+                out.append(i * n + k)
+    return out
 
 
-def capsules_ok(arr: np.ndarray, at: np.ndarray, size: int) -> np.ndarray:
-    """Whether a capsule of `size` bytes starting at each offset `at` of `arr` checks: sync
-    nibbles A/5, XOR of bytes 2.. equal to the split checksum nibbles (§5.1)."""
-    b0, b1 = arr[at], arr[at + 1]
-    sync_ok = ((b0 >> 4) == 0xA) & ((b1 >> 4) == 0x5)
-    chk = (b0 & 0xF) | ((b1 & 0xF) << 4)
-    return sync_ok & (xor_spans(arr, at + 2, at + size) == chk)
+# the two sync bytes of a capsule whose bytes 2.. XOR to c (index): sync nibbles A/5 carrying
+# c's low and high nibbles (§5.1)
+_C = np.arange(256)
+_SYNC_LO = (0xA0 | (_C & 0xF)).astype(np.uint8)
+_SYNC_HI = (0x50 | (_C >> 4)).astype(np.uint8)
 
 
-def _hq(angle_q6: np.ndarray, newrev: np.ndarray, dist_q2: np.ndarray) -> tuple[np.ndarray, ...]:
-    sync = 2 - newrev.view(np.uint8)  # 1 on a new revolution, else 2
+def capsule_ok(raw, prefix, at, size: int):
+    """Whether the capsule of `size` bytes at offset `at` of `raw` checks: sync nibbles A/5, XOR
+    of bytes 2.. equal to the split checksum nibbles (§5.1). `prefix` is `prefix_xor(raw)`.
+
+    One expression for both uses: `raw`, `prefix` as bytes and `at` an int (a poll loop's
+    feed: one capsule, a few integer operations), or as uint8 arrays and an offset array
+    (a hunt: every candidate of a buffer at once, a handful of numpy calls).
+    """
+    c = prefix[at + size] ^ prefix[at + 2]
+    return (raw[at] == _SYNC_LO[c]) & (raw[at + 1] == _SYNC_HI[c])
+
+
+def _hq(caps: np.ndarray, angle_q6: np.ndarray, dist_q2: np.ndarray) -> tuple[np.ndarray, ...]:
+    sync = np.full(angle_q6.shape, 2, np.uint8)  # 1 on a new revolution, else 2
+    sync.flat[capsule_starts(caps)] = 1
     quality = (dist_q2 != 0) * np.uint8(188)
     return sync, quality, _Q14_WRAP[angle_q6 + Q6_FULL], dist_q2
 
 
 def decode_capsule_pairs(caps: np.ndarray) -> tuple[np.ndarray, ...]:
     """(M+1, 84) consecutive legacy capsules -> HQ node arrays (M, 32) for capsules 0..M-1."""
-    acc, newrev = _pair_angles(caps, 32)
+    acc = _pair_angles(caps, 32)
     cab = caps[:-1, 4:].reshape(-1, 16, 5).astype(np.int64)
     w1 = cab[:, :, 0] | (cab[:, :, 1] << 8)
     w2 = cab[:, :, 2] | (cab[:, :, 3] << 8)
@@ -239,7 +270,7 @@ def decode_capsule_pairs(caps: np.ndarray) -> tuple[np.ndarray, ...]:
     dist[:, 0::2], dist[:, 1::2] = w1 & 0xFFFC, w2 & 0xFFFC
     dq3[:, 0::2] = (cab[:, :, 4] & 0xF) | ((w1 & 3) << 4)
     dq3[:, 1::2] = (cab[:, :, 4] >> 4) | ((w2 & 3) << 4)
-    return _hq((acc - (dq3 << 13)) >> 10, newrev, dist)
+    return _hq(caps, (acc - (dq3 << 13)) >> 10, dist)
 
 
 # a 10-bit prediction code as a signed value, and whether it is one (not −512 / +511 = no return)
@@ -249,7 +280,7 @@ _P10_OK = (_P10 != -512) & (_P10 != 511)
 
 def decode_ultra_pairs(caps: np.ndarray) -> tuple[np.ndarray, ...]:
     """(M+1, 132) consecutive ultra capsules -> HQ node arrays (M, 96) for capsules 0..M-1."""
-    acc, newrev = _pair_angles(caps, 96)
+    acc = _pair_angles(caps, 96)
     m = len(caps) - 1
     words = np.ascontiguousarray(caps[:, 4:]).view("<u4").astype(np.int64)  # (M+1, 32)
     # every major of capsules 0..M-1 and the first of capsule M: major k's successor is k + 1
@@ -266,7 +297,7 @@ def decode_ultra_pairs(caps: np.ndarray) -> tuple[np.ndarray, ...]:
     s2 = np.where(_P10_OK[p2], (((_P10[p2] << l1) + d1) << 2) & 0xFFFFFFFF, 0)
     out = np.empty((m, 96), np.int64)
     out[:, 0::3], out[:, 1::3], out[:, 2::3] = d0 << 2, s1, s2
-    return _hq((acc - OFF_TABLE32[np.minimum(out, len(OFF_TABLE) - 1)]) >> 10, newrev, out)
+    return _hq(caps, (acc - OFF_TABLE32[np.minimum(out, len(OFF_TABLE) - 1)]) >> 10, out)
 
 
 def decode_express(prev: bytes, cur: bytes) -> list[HQNode]:
