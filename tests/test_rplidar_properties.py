@@ -162,6 +162,39 @@ def test_node_decoder_matches_the_rplidar_package_on_valid_nodes(records):
     assert got == [want for _, want in accepted]
 
 
+@FAST
+@given(
+    st.sampled_from([0x82, 0x84]),
+    st.integers(1, 4),
+    st.integers(0, 2**16),
+    st.lists(st.tuples(st.integers(0, 10**6), st.integers(0, 255)), max_size=6),
+)
+def test_the_capsule_check_reads_alike_on_bytes_and_on_arrays(kind, n, seed, flips):
+    """`capsule_ok` is one expression for the in-sync walk (bytes, one offset) and the hunt
+    (arrays, every offset): both agree at every offset with the XOR of §5.1 written out."""
+    from dcl_hil.drivers.rplidar._checksum import prefix_xor
+    from dcl_hil.drivers.rplidar._records import capsule_ok
+
+    raw = bytearray(_valid_stream(kind, n, seed)[7:])
+    for at, value in flips:
+        raw[at % len(raw)] = value
+    raw = bytes(raw)
+    size = P.CAPSULE_LEN if kind == 0x82 else P.ULTRA_CAPSULE_LEN
+    arr = np.frombuffer(raw, np.uint8)
+    prefix = prefix_xor(arr)
+    offsets = np.arange(len(raw) - size + 1)
+    at_once = capsule_ok(arr, prefix, offsets, size).tolist()
+    one_by_one = [bool(capsule_ok(raw, prefix.tobytes(), int(p), size)) for p in offsets]
+    written_out = []
+    for p in offsets:
+        c = 0
+        for b in raw[p + 2 : p + size]:
+            c ^= b
+        written_out.append(raw[p] == 0xA0 | (c & 0xF) and raw[p + 1] == 0x50 | (c >> 4))
+    assert at_once == one_by_one == written_out
+    assert sum(written_out) >= (n if not flips else 0)
+
+
 def _decode_with(data: bytes, cuts: list[int], small: int, monkeypatch) -> tuple:
     """Everything a capsule stream decodes to, with batches of up to `small` capsules decoded
     lazily (`_decoder._SMALL_BATCH`) and larger ones at once."""
