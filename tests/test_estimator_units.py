@@ -13,7 +13,7 @@ from dcl_hil.estimator.events import (
     OdometryInput,
     RobotObservation,
 )
-from dcl_hil.estimator.link import InMemoryLink
+from dcl_hil.estimator.link import DirectLink
 from dcl_hil.estimator.messages import (
     BeliefSnapshot,
     DetectionUpload,
@@ -152,7 +152,7 @@ def _sim():
 def test_latency_is_replayed_to_the_instant_exchange_result():
     cfg, sim = _sim()
     instant = create("DCL-LM", sim.initial, 0.0, cfg)
-    delayed = create("DCL-LM", sim.initial, 0.0, cfg, link=InMemoryLink(latency=0.05))
+    delayed = create("DCL-LM", sim.initial, 0.0, cfg, link=DirectLink(latency=0.05))
     for ev in sim.events:
         instant.process(ev)
         delayed.process(ev)
@@ -169,7 +169,7 @@ def test_lost_replies_time_out_and_next_exchange_uses_ci():
     cfg, sim = _sim()
     drop_replies = lambda src, dst, payload, t: payload[1] == JointReply.TYPE and t < 5.0  # noqa: E731
     m = create(
-        "DCL-LM", sim.initial, 0.0, cfg, link=InMemoryLink(drop=drop_replies), reply_timeout=0.3
+        "DCL-LM", sim.initial, 0.0, cfg, link=DirectLink(drop=drop_replies), reply_timeout=0.3
     )
     for ev in sim.events:
         m.process(ev)

@@ -7,7 +7,8 @@ The table maps a name to (module, class); a module is imported only when its met
 as python-can's BACKENDS does. An unknown name raises `UnknownMethodError` listing the valid ones.
 `SCHMIDT-CCL` is the test oracle of estimation.md §3.1, registered but not part of `METHODS`;
 `CCL-DEPLOYED` / `CCL-LM-DEPLOYED` (`deployed_ccl.py`) stream raw data over `link=` to a centre
-(options `late="drop"|"reprocess"`, `centre=`, `horizon_s=`), also outside `METHODS`.
+(options `late="drop"|"reprocess"`, `centre=`, `horizon_s=`), also outside `METHODS`:
+`DEPLOYED` maps a method to the name of its deployed variant.
 """
 
 from __future__ import annotations
@@ -26,19 +27,25 @@ METHODS: dict[str, tuple[str, str]] = {
     "NAIVE": ("dcl_hil.estimator.baselines", "Naive"),
 }
 # The same methods as deployed over a link (not in the default list; the runner asks for them).
-DEPLOYED: dict[str, tuple[str, str]] = {
-    "CCL-DEPLOYED": ("dcl_hil.estimator.deployed_ccl", "DeployedCCL"),
-    "CCL-LM-DEPLOYED": ("dcl_hil.estimator.deployed_ccl", "DeployedCCLLM"),
+_DEPLOYED_CLASSES: dict[str, tuple[str, str]] = {
+    "CCL": ("dcl_hil.estimator.deployed_ccl", "DeployedCCL"),
+    "CCL-LM": ("dcl_hil.estimator.deployed_ccl", "DeployedCCLLM"),
 }
+# method → the registered name of its deployed variant ("CCL" → "CCL-DEPLOYED")
+DEPLOYED: dict[str, str] = {name: f"{name}-DEPLOYED" for name in _DEPLOYED_CLASSES}
 ORACLES: dict[str, tuple[str, str]] = {"SCHMIDT-CCL": ("dcl_hil.estimator.joint", "SchmidtCCL")}
+_REGISTRY = {
+    **METHODS,
+    **{DEPLOYED[name]: entry for name, entry in _DEPLOYED_CLASSES.items()},
+    **ORACLES,
+}
 
 
 def method_class(name: str) -> type:
     """The class registered under `name` (case-insensitive)."""
-    key = name.upper()
-    entry = METHODS.get(key) or DEPLOYED.get(key) or ORACLES.get(key)
+    entry = _REGISTRY.get(name.upper())
     if entry is None:
-        raise UnknownMethodError(name, [*METHODS, *DEPLOYED, *ORACLES])
+        raise UnknownMethodError(name, list(_REGISTRY))
     module, cls = entry
     return getattr(importlib.import_module(module), cls)
 

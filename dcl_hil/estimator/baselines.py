@@ -13,7 +13,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from dcl_hil.estimator.ekf import ekf_update
+from dcl_hil.estimator.ekf import ekf_update, pose_ok
 from dcl_hil.estimator.events import (
     FilterConfig,
     LandmarkObservation,
@@ -54,36 +54,46 @@ class Independent(TeamMethod):
         return self.clocks[robot]
 
     def _propagator(self, robot: int):
-        def propagate(dt: float, v: float, w: float) -> None:
+        def propagate(dt: float, v: float, w: float) -> bool:
             cfg = self.config
-            self.x[robot], self.P[robot], _ = predict(
+            x, P, _ = predict(
                 self.x[robot], self.P[robot], v, w, dt, cfg.midpoint, cfg.noise, jacobian=False
             )
+            if not pose_ok(x, P):
+                return False
+            self.x[robot], self.P[robot] = x, P
+            return True
 
         return propagate
 
-    def _predict(self, robot: int, t: float) -> None:
-        self._predict_with(self.clocks[robot], t, self._propagator(robot))
+    def _predict(self, robot: int, t: float) -> bool:
+        return self._predict_with(self.clocks[robot], t, self._propagator(robot))
 
-    def _odometry(self, ev: OdometryInput) -> None:
-        self._advance(self.clocks[ev.robot], ev, self._propagator(ev.robot))
+    def _odometry(self, ev: OdometryInput) -> bool:
+        return self._advance(self.clocks[ev.robot], ev, self._propagator(ev.robot))
 
     def _landmark(self, ev: LandmarkObservation, landmark: np.ndarray) -> None:
-        self._predict(ev.robot, ev.t)
+        acc = self.accounting
+        if not self._predict(ev.robot, ev.t):
+            acc.reject("landmark", "covariance")
+            return
         model = landmark_model(self.x[ev.robot], landmark)
         if model is None:
-            self.accounting.count("landmark", "rejected")
+            acc.reject("landmark", "geometry")
             return
         z_hat, H = model
         r = innovation(np.array([ev.range, ev.bearing]), z_hat)
         x, P, d2 = ekf_update(self.x[ev.robot], self.P[ev.robot], H, r, ev.R, self.config.gate)
-        self.accounting.nis["landmark"].append(d2)
+        acc.nis["landmark"].append(d2)
         if x is None:
-            self.accounting.count("landmark", "gated")
+            acc.count("landmark", "gated")
             return
         x[2] = wrap(x[2])
+        if not pose_ok(x, P):
+            acc.reject("landmark", "covariance")
+            return
         self.x[ev.robot], self.P[ev.robot] = x, P
-        self.accounting.count("landmark", "fused")
+        acc.count("landmark", "fused")
 
 
 class DeadReckoning(Independent):
@@ -104,11 +114,13 @@ class Naive(Independent):
 
     def _relative(self, ev: RobotObservation) -> None:
         i, j = ev.observer, ev.observed
-        self._predict(i, ev.t)
-        self._predict(j, ev.t)
+        acc = self.accounting
+        if not (self._predict(i, ev.t) and self._predict(j, ev.t)):
+            acc.reject("robot", "covariance")
+            return
         model = relative_model(self.x[i], self.x[j])
         if model is None:
-            self.accounting.count("robot", "rejected")
+            acc.reject("robot", "geometry")
             return
         z_hat, H1, H2 = model
         r = innovation(np.array([ev.range, ev.bearing]), z_hat)
@@ -116,11 +128,14 @@ class Naive(Independent):
         P[:3, :3], P[3:, 3:] = self.P[i], self.P[j]
         x = np.concatenate([self.x[i], self.x[j]])
         x, P, d2 = ekf_update(x, P, np.hstack([H1, H2]), r, ev.R, self.config.gate)
-        self.accounting.nis["robot"].append(d2)
+        acc.nis["robot"].append(d2)
         if x is None:
-            self.accounting.count("robot", "gated")
+            acc.count("robot", "gated")
             return
         x[2::3] = wrap_array(x[2::3])
+        if not (pose_ok(x[:3], P[:3, :3]) and pose_ok(x[3:], P[3:, 3:])):
+            acc.reject("robot", "covariance")
+            return
         self.x[i], self.P[i] = x[:3], P[:3, :3]
         self.x[j], self.P[j] = x[3:], P[3:, 3:]
-        self.accounting.count("robot", "fused")
+        acc.count("robot", "fused")

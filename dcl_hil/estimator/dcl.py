@@ -52,10 +52,12 @@ In real time each node calls `poll(now)` from its loop; in lockstep `settle` pol
 each arrival time up to `now` (polling one node far ahead of its partner would time out exchanges
 whose answer the partner has not been polled to send yet). Each node gets only its own robots'
 events (others count "unknown") and `estimate(r)` only for r in `local`. `peers` restricts which
-remote ids may be observed (default: any id not hosted). The link must hand each instance only
-messages for its robots (a `ZenohLink(local=…)`, or a `dcl_hil.link.LinkHub` endpoint in one
-process); a message for another robot raises. With the same events and a deterministic link the
-split team gives the single-instance team's result (tests/test_estimator_nodes.py).
+remote ids may be observed (default: with `local`, any id a message can address and not hosted;
+without it, none: the instance is the whole team, and any other id counts "unknown"). The link
+must hand each instance only messages for its robots (a `ZenohLink(local=…)`, or a
+`dcl_hil.link.LinkHub` endpoint in one process); a message for another robot raises. With the
+same events and a deterministic link the split team gives the single-instance team's result
+(tests/test_estimator_nodes.py).
 `cross0={(a, b): Σ_ab}` sets σ_ab at a and σ_ba = I at b, each where hosted.
 """
 
@@ -69,23 +71,25 @@ from scipy.linalg.lapack import dgesv
 from scipy.optimize import minimize_scalar
 
 from dcl_hil.errors import ConfigError
-from dcl_hil.estimator.ekf import ekf_update, inv_sym2, is_pd, joseph, nis2, passes_gate
-from dcl_hil.estimator.errors import EstimatorError
+from dcl_hil.estimator.ekf import ekf_update, inv_sym2, is_pd, joseph, nis2, passes_gate, pose_ok
+from dcl_hil.estimator.errors import EstimatorError, MessageFormatError
 from dcl_hil.estimator.events import (
     FilterConfig,
     LandmarkObservation,
     OdometryInput,
     RobotObservation,
 )
-from dcl_hil.estimator.link import InMemoryLink
+from dcl_hil.estimator.link import DirectLink
 from dcl_hil.estimator.messages import (
     APPLIED,
     FACTOR_VALID,
+    NODE_IDS,
     BeliefSnapshot,
     JointReply,
     ObservationNotice,
     decode,
     from_ns,
+    is_node_id,
     to_ns,
     tri,
     untri,
@@ -98,9 +102,11 @@ from dcl_hil.estimator.models import (
     wrap,
 )
 from dcl_hil.estimator.team import TIME_EPS, InputClock, TeamMethod
+from dcl_hil.estimator.validate import pollable
 
 STALE = 0x04  # BeliefSnapshot flag: the observed robot has moved past t and cannot answer
 BUSY = 0x08  # BeliefSnapshot flag: the observed robot has another exchange open
+REFUSED = 0x10  # BeliefSnapshot flag: its belief predicted to t would not be healthy
 
 
 @dataclass
@@ -190,19 +196,26 @@ class Agent:
         self.sigma = cp["sigma"].copy()
 
     # -- Algorithm 1: prediction -----------------------------------------------------------------
-    def propagate(self, dt: float, v: float, w: float) -> None:
+    def propagate(self, dt: float, v: float, w: float) -> bool:
+        """Predict by dt; False (nothing changed) if the belief would not be healthy."""
         cfg, sigma = self.config, self.sigma
-        self.x, self.P, F = predict(
+        x, P, F = predict(
             self.x, self.P, v, w, dt, cfg.midpoint, cfg.noise, jacobian=bool(sigma.ids)
         )
+        if not pose_ok(x, P):
+            return False
+        self.x, self.P = x, P
         if F is not None:
             sigma.left_multiply(F)
+        return True
 
-    def predict_to(self, t: float) -> None:
+    def predict_to(self, t: float) -> bool:
         dt = t - self.clock.t
         if dt > 0.0:
-            self.propagate(dt, self.clock.v, self.clock.w)
+            if not self.propagate(dt, self.clock.v, self.clock.w):
+                return False
             self.clock.t = t
+        return True
 
     def scale_factors(self, P_prior: np.ndarray, exclude: tuple[int, ...] = ()) -> None:
         """σ_ik ← Λ σ_ik with Λ = Σ_ii⁺ (Σ_ii⁻)⁻¹ = ((Σ_ii⁻)⁻¹ Σ_ii⁺)ᵀ (linear solve; Σ symmetric).
@@ -219,16 +232,19 @@ class Agent:
     # -- Algorithm 2: private update -------------------------------------------------------------
     def private_update(
         self, H: np.ndarray, r: np.ndarray, R: np.ndarray, gate: float | None
-    ) -> tuple[bool, float]:
-        """Landmark EKF update of (x_i, Σ_ii), then σ_ij ← Λ_i σ_ij; returns (applied, NIS)."""
+    ) -> tuple[str, float]:
+        """Landmark EKF update of (x_i, Σ_ii), then σ_ij ← Λ_i σ_ij; returns (outcome, NIS),
+        outcome "fused", "gated" or "covariance" (the posterior was not healthy: not taken)."""
         x, P, d2 = ekf_update(self.x, self.P, H, r, R, gate)
         if x is None:
-            return False, d2
-        P_prior = self.P
+            return "gated", d2
         x[2] = wrap(x[2])
+        if not pose_ok(x, P):
+            return "covariance", d2
+        P_prior = self.P
         self.x, self.P = x, P
         self.scale_factors(P_prior)
-        return True, d2
+        return "fused", d2
 
 
 def ci_weight(Pii, Pjj, H1, H2, R) -> float:
@@ -276,7 +292,12 @@ class DCL(TeamMethod):
         missing = sorted(hosted - set(self.initial))
         if not hosted or missing:
             raise ConfigError("local", f"robots {missing or '{}'} need an initial belief")
-        self.peers = None if peers is None else frozenset(int(r) for r in peers) - hosted
+        if not all(map(is_node_id, hosted)):
+            raise ConfigError("local", f"robot ids {sorted(hosted)} must lie in 0..{NODE_IDS[-1]}")
+        if peers is not None:
+            self.peers = frozenset(int(r) for r in peers) - hosted
+        else:  # the whole team in one instance has no remote robots; a node may reach any
+            self.peers = frozenset() if local is None else None
         self.agents = {r: Agent(r, *self.initial[r], self.t0, self.config) for r in sorted(hosted)}
         self.robots = sorted(self.agents)
         for (a, b), Pab in (cross0 or {}).items():  # Σ_ab = σ_ab σ_baᵀ with σ_ba = I
@@ -284,7 +305,7 @@ class DCL(TeamMethod):
                 self.agents[a].sigma[b] = np.array(Pab, dtype=float)
             if b in self.agents:
                 self.agents[b].sigma[a] = np.eye(3)
-        self.link = link if link is not None else InMemoryLink()
+        self.link = link if link is not None else DirectLink()
         self.reply_timeout = reply_timeout
         # history is only needed when answers can be late; the default (perfect) link needs none
         if history_s is None:
@@ -292,6 +313,7 @@ class DCL(TeamMethod):
         self.history_s = history_s
         self.third_party_scaling = third_party_scaling
         self._seq = 0
+        self._now = self.t0  # the newest event time the link was polled at
         self._open: list[Agent] = []  # agents that may have an exchange open
         self.comm: dict[str, float] = {
             "messages": 0, "bytes": 0, "exchanges": 0, "ci": 0, "busy": 0,
@@ -303,7 +325,9 @@ class DCL(TeamMethod):
         return robot in self.agents
 
     def _knows(self, robot: int) -> bool:
-        return robot in self.agents or self.peers is None or robot in self.peers
+        if robot in self.agents:
+            return True
+        return is_node_id(robot) and (self.peers is None or robot in self.peers)
 
     def _belief(self, robot: int):
         a = self.agents.get(robot)
@@ -320,7 +344,9 @@ class DCL(TeamMethod):
     # -- local events ----------------------------------------------------------------------------
     def process(self, event) -> None:
         super().process(event)
-        self.poll(event.t)
+        if pollable(event.t, self._now):
+            self._now = max(self._now, event.t)
+            self.poll(event.t)
 
     def poll(self, now: float) -> int:
         """Handle every message that has arrived by `now` (answers to answers included), each
@@ -331,40 +357,55 @@ class DCL(TeamMethod):
         self._expire(now)
         return handled
 
-    def _record(self, agent: Agent, kind: str, ev, landmark) -> None:
+    def _record(self, agent: Agent, kind: str, ev, landmark, before: dict | None) -> None:
+        """Log a local event for replays; `before`: the agent's checkpoint before it."""
         if agent.pending is not None:
             agent.pending.log.append((kind, ev, landmark))
         if self.history_s > 0.0:
             h = agent.history
-            h.append((ev.t, kind, ev, landmark, agent.checkpoint()))
+            h.append((ev.t, kind, ev, landmark, before))
             while h and h[0][0] < ev.t - self.history_s:
                 h.pop(0)
 
-    def _odometry(self, ev: OdometryInput) -> None:
+    def _odometry(self, ev: OdometryInput) -> bool:
         agent = self.agents[ev.robot]
-        self._record(agent, "odometry", ev, None)
-        self._advance(agent.clock, ev, agent.propagate)
+        before = agent.checkpoint() if self.history_s > 0.0 else None
+        if not self._advance(agent.clock, ev, agent.propagate):
+            return False  # not applied, so not logged for a replay either
+        self._record(agent, "odometry", ev, None, before)
+        return True
 
     def _landmark(self, ev: LandmarkObservation, landmark: np.ndarray) -> None:
         agent = self.agents[ev.robot]
-        self._record(agent, "landmark", ev, landmark)
+        self._record(
+            agent, "landmark", ev, landmark, agent.checkpoint() if self.history_s else None
+        )
         self._private(agent, ev, landmark, count=True)
 
     def _private(self, agent: Agent, ev, landmark, count: bool) -> None:
-        agent.predict_to(ev.t)
+        """The private update; `count=False` when replaying an event counted before."""
+        acc = self.accounting
+        if not agent.predict_to(ev.t):
+            if count:
+                acc.reject("landmark", "covariance")
+            return
         model = landmark_model(agent.x, landmark)
         if model is None:
             if count:
-                self.accounting.count("landmark", "rejected")
+                acc.reject("landmark", "geometry")
             return
         z_hat, H = model
         r = innovation(np.array([ev.range, ev.bearing]), z_hat)
-        applied, d2 = agent.private_update(H, r, np.asarray(ev.R, dtype=float), self.config.gate)
+        outcome, d2 = agent.private_update(H, r, np.asarray(ev.R, dtype=float), self.config.gate)
         if count:
-            self.accounting.nis["landmark"].append(d2)
-            self.accounting.count("landmark", "fused" if applied else "gated")
+            acc.nis["landmark"].append(d2)
+            if outcome == "covariance":
+                acc.reject("landmark", outcome)
+            else:
+                acc.count("landmark", outcome)
 
     def _replay(self, agent: Agent, log: list) -> None:
+        """Re-apply logged local events (a step refused now is skipped: it was counted once)."""
         for kind, ev, landmark in log:
             if kind == "odometry":
                 self._advance(agent.clock, ev, agent.propagate)
@@ -394,7 +435,11 @@ class DCL(TeamMethod):
                     )
                 handled += 1
                 self._expire(t_arrival)
-                msg = decode(payload)
+                try:
+                    msg = decode(payload)
+                except MessageFormatError:
+                    self.comm["ignored"] += 1
+                    continue
                 handler = {
                     ObservationNotice: self._on_notice,
                     BeliefSnapshot: self._on_snapshot,
@@ -429,7 +474,9 @@ class DCL(TeamMethod):
             return
         t_ns = to_ns(ev.t)
         t = from_ns(t_ns)  # the time both agents agree on, as carried by the messages
-        i.predict_to(t)
+        if not i.predict_to(t):
+            self.accounting.reject("robot", "covariance")
+            return
         self._seq = (self._seq + 1) & 0xFFFFFFFF
         z = np.array([ev.range, ev.bearing])
         i.pending = Pending("observer", ev.observed, self._seq, t, i.checkpoint(), z, ev.R)
@@ -449,14 +496,16 @@ class DCL(TeamMethod):
             else:
                 log = [(kind, ev, lm) for _, kind, ev, lm, _ in later]
                 j.restore(base)
-                j.predict_to(t)
-                j.pending = Pending("observed", msg.src, msg.seq, t, j.checkpoint())
-                self._open.append(j)
-                x, P = j.x.copy(), j.P.copy()
-                sigma = j.sigma.get(msg.src, np.zeros((3, 3))).copy()
+                if j.predict_to(t):
+                    j.pending = Pending("observed", msg.src, msg.seq, t, j.checkpoint())
+                    self._open.append(j)
+                    x, P = j.x.copy(), j.P.copy()
+                    sigma = j.sigma.get(msg.src, np.zeros((3, 3))).copy()
+                    j.pending.log = log
+                else:
+                    flags |= REFUSED  # its belief at t would not be healthy
                 self._replay(j, log)
-                j.pending.log = log
-        if not flags & (BUSY | STALE):
+        if not flags & (BUSY | STALE | REFUSED):
             values = {"x": tuple(x), "P": tri(P), "sigma": tuple(sigma.reshape(-1))}
         else:
             values = {}
@@ -468,6 +517,9 @@ class DCL(TeamMethod):
             self.comm["ignored"] += 1
             return
         i.pending = None
+        if msg.flags & REFUSED:
+            self.accounting.reject("robot", "covariance")
+            return
         if msg.flags & (BUSY | STALE):
             self.accounting.count("robot", "busy" if msg.flags & BUSY else "late")
             return
@@ -486,7 +538,7 @@ class DCL(TeamMethod):
         xj, Pjj = np.array(msg.x), untri(msg.P)
         model = relative_model(i.x, xj)
         if model is None:
-            self.accounting.count("robot", "rejected")
+            self.accounting.reject("robot", "geometry")
             return False, xj, Pjj
         z_hat, H1, H2 = model
         r = innovation(p.z, z_hat)
@@ -518,6 +570,9 @@ class DCL(TeamMethod):
         post = joseph(prior, K, H, R)
         x = np.concatenate([i.x, xj]) + K @ r
         x[2], x[5] = wrap(x[2]), wrap(x[5])
+        if not (pose_ok(x[:3], post[:3, :3]) and pose_ok(x[3:], post[3:, 3:])):
+            self.accounting.reject("robot", "covariance")
+            return False, xj, Pjj
         i.x, i.P = x[:3], post[:3, :3]
         if self.third_party_scaling:
             i.scale_factors(Pii, exclude=(j,))
@@ -535,10 +590,15 @@ class DCL(TeamMethod):
         j.pending = None
         if not msg.flags & APPLIED:
             return
+        x, P = np.array(msg.x), untri(msg.P)
+        if not pose_ok(x, P):  # a corrupt reply: keep the belief, the factor pair is now wrong
+            self.comm["ignored"] += 1
+            j.invalid.add(msg.src)
+            return
         live_log = p.log
         j.restore(p.checkpoint)
         P_prior = j.P
-        j.x, j.P = np.array(msg.x), untri(msg.P)
+        j.x, j.P = x, P
         if self.third_party_scaling:
             j.scale_factors(P_prior, exclude=(msg.src,))
         j.sigma[msg.src] = np.eye(3)
@@ -563,8 +623,8 @@ def settle(
     nodes: Iterable[DCL], now: float, next_arrival: Callable[[], float | None] | None = None
 ) -> None:
     """Lockstep driver for nodes sharing one process: poll all of them at every message arrival
-    up to `now` (`next_arrival`: e.g. `InMemoryLink.next_arrival`, or a hub's), then at `now`;
-    at each instant until a whole round handles nothing."""
+    up to `now` (`next_arrival`: e.g. `dcl_hil.link.InMemoryLink.next_arrival`, or a hub's),
+    then at `now`; at each instant until a whole round handles nothing."""
     nodes = list(nodes)
     while True:
         t = next_arrival() if next_arrival is not None else None

@@ -39,9 +39,11 @@ process feeds what its link delivers to `CCLCentre.receive(payload)`; `DeployedC
 in one process (lockstep), with the team-method interface.
 
 Accounting: every event handed to `process` counts once, under "received" and one outcome: at the
-robot ("unused": the method does not use it, nothing sent; "unknown": not a team robot), at the
-centre (fused, gated, rejected, late, …), or "lost" (sent, not received by the centre: dropped by
-the link or still in flight). Bytes are the messages' real encoding (`comm_stats`).
+robot ("unused": the method does not use it, nothing sent; "unknown": not a team robot, or a
+target the centre does not know; "rejected": refused by `validate`, as every method refuses it,
+or stamped more than `validate.MAX_STEP_S` past the robot's newest upload), at the centre
+(fused, gated, rejected, late, …), or "lost" (sent, not received by the centre: dropped by the
+link or still in flight). Bytes are the messages' real encoding (`comm_stats`).
 
 The link must be this method's own (or a `dcl_hil.link.LinkHub` endpoint for the centre): a
 delivery addressed to any other node raises.
@@ -66,9 +68,18 @@ from dcl_hil.estimator.events import (
     RobotObservation,
 )
 from dcl_hil.estimator.joint import JointEKF
-from dcl_hil.estimator.link import InMemoryLink
-from dcl_hil.estimator.messages import DetectionUpload, OdometryUpload, decode, to_ns
+from dcl_hil.estimator.link import DirectLink
+from dcl_hil.estimator.messages import (
+    NODE_IDS,
+    TARGET_IDS,
+    DetectionUpload,
+    OdometryUpload,
+    decode,
+    is_node_id,
+    to_ns,
+)
 from dcl_hil.estimator.team import TIME_EPS
+from dcl_hil.estimator.validate import event_fault, pollable, step_fault
 
 LATE_POLICIES = ("drop", "reprocess")
 _RANK = {OdometryInput: 0, LandmarkObservation: 1, RobotObservation: 2}
@@ -139,6 +150,7 @@ class CCLCentre:
             "P": f.P.copy(),
             "clocks": {r: c.copy() for r, c in f.clocks.items()},
             "counts": {k: dict(v) for k, v in f.accounting.counts.items()},
+            "reasons": {k: dict(v) for k, v in f.accounting.reasons.items()},
             "nis": {k: len(v) for k, v in f.accounting.nis.items()},
         }
 
@@ -149,6 +161,9 @@ class CCLCentre:
         f.accounting.counts.clear()
         for kind, counts in state["counts"].items():
             f.accounting.counts[kind].update(counts)
+        f.accounting.reasons.clear()
+        for kind, reasons in state["reasons"].items():
+            f.accounting.reasons[kind].update(reasons)
         for kind, values in f.accounting.nis.items():
             del values[state["nis"].get(kind, 0) :]
 
@@ -235,18 +250,24 @@ class DeployedCCL:
     ) -> None:
         if use_landmarks is not None:
             self.uses_landmarks = bool(use_landmarks)
+        if not (all(map(is_node_id, initial)) and is_node_id(centre)):
+            raise ConfigError("initial", f"robot and centre ids must lie in 0..{NODE_IDS[-1]}")
         self.centre = CCLCentre(
             initial, t0, config, use_landmarks=self.uses_landmarks, late=late,
             horizon_s=horizon_s, cross0=cross0,
         )  # fmt: skip
         self.config = self.centre.filter.config
+        if self.uses_landmarks and not all(k in TARGET_IDS for k in self.config.landmarks):
+            raise ConfigError("landmarks", f"ids must lie in 0..{TARGET_IDS[-1]} to be uploaded")
         self.initial = self.centre.filter.initial
         self.robots = self.centre.filter.robots
         self.t0 = float(t0)
         self.centre_id = int(centre)
-        self.link = link if link is not None else InMemoryLink()
-        self._robot_side = Accounting()  # received / unused / unknown, counted at the robots
+        self.link = link if link is not None else DirectLink()
+        self._polled = self.t0  # the newest event time the link was polled at
+        self._robot_side = Accounting()  # received / unused / unknown / rejected, at the robots
         self._seq = dict.fromkeys(self.robots, 0)
+        self._stamp = dict.fromkeys(self.robots, self.t0)  # each robot's newest upload stamp
         self.comm: dict[str, int] = {"messages": 0, "bytes": 0, "local_messages": 0}
         self.bytes_by_type: dict[str, int] = {}
 
@@ -264,9 +285,12 @@ class DeployedCCL:
             not self.uses_landmarks or (allowed is not None and src not in allowed)
         ):
             acc.count(kind, "unused")
-        elif src not in self._seq:
+        elif src not in self._seq or not self._target_known(event):
             acc.count(kind, "unknown")
+        elif reason := event_fault(event) or step_fault(event.t, self._stamp[src]):
+            acc.reject(kind, reason)  # what it could not encode, or a broken clock
         else:
+            self._stamp[src] = max(self._stamp[src], event.t)
             self._seq[src] = (self._seq[src] + 1) & 0xFFFFFFFF
             payload = upload(event, self._seq[src], self.centre_id).to_bytes()
             if src == self.centre_id:  # the centre runs on this robot
@@ -278,7 +302,17 @@ class DeployedCCL:
                 name = "OdometryUpload" if kind == "odometry" else "DetectionUpload"
                 self.bytes_by_type[name] = self.bytes_by_type.get(name, 0) + len(payload)
                 self.link.send(src, self.centre_id, payload, event.t)
-        self.poll(event.t)
+        if pollable(event.t, self._polled):
+            self._polled = max(self._polled, event.t)
+            self.poll(event.t)
+
+    def _target_known(self, event: Event) -> bool:
+        """A detection's target is a team robot or a landmark of the map (what the centre knows)."""
+        if isinstance(event, RobotObservation):
+            return event.observed in self._seq
+        if isinstance(event, LandmarkObservation):
+            return self.config.landmark_array(event.landmark) is not None
+        return True
 
     # -- the centre ----------------------------------------------------------------------------
     def poll(self, now: float) -> int:
@@ -316,10 +350,13 @@ class DeployedCCL:
             counts = out.counts[kind]
             counts.update({k: v for k, v in centre[kind].items() if k != "received"})
             counts["received"] = robot_side["received"]
-            counts["unused"] += robot_side["unused"]
-            counts["unknown"] += robot_side["unknown"]
-            sent = robot_side["received"] - robot_side["unused"] - robot_side["unknown"]
-            counts["lost"] = sent - centre[kind]["received"]
+            for outcome in ("unused", "unknown", "rejected"):
+                counts[outcome] += robot_side[outcome]
+            refused = sum(robot_side[k] for k in ("unused", "unknown", "rejected"))
+            counts["lost"] = robot_side["received"] - refused - centre[kind]["received"]
+            for side in (self._robot_side, self.centre.filter.accounting):
+                for reason, n in side.reasons.get(kind, {}).items():
+                    out.reasons[kind][reason] += n
         for kind, values in self.centre.filter.accounting.nis.items():
             out.nis[kind] = list(values)
         return out

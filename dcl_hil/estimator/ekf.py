@@ -1,8 +1,10 @@
-"""EKF primitives shared by every filter: Joseph-form update, gating, input checks, accounting.
+"""EKF primitives shared by every filter: Joseph-form update, gating, health checks, accounting.
 
 Every update gates on rᵀS⁻¹r with S⁻¹ from `inv_sym2` and applies the Joseph form (`joseph`, or
 its block-sparse equivalent in `joint.py`), so CCL, DCL and the oracles take identical gate
-decisions on identical data.
+decisions on identical data. Before a filter holds a new belief it asks `pose_ok` (or
+`poses_ok` for a joint one): Joseph form is PSD on paper, but rounding is not, and a belief
+that fails the check is not taken (counted "rejected", reason "covariance").
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ OUTCOMES = (
     "received",  # events handed to the method
     "fused",  # applied
     "gated",  # Mahalanobis distance above the gate
-    "rejected",  # NaN/inf, non-positive-definite R, zero range, … (never applied)
+    "rejected",  # NaN/inf, bad R, zero range, … (never applied; one of validate.REASONS)
     "unused",  # the method ignores this kind (DR and landmarks, SL and robots, …)
     "unknown",  # landmark id or robot id not known to the method
     "late",  # older than the robot's filter time (dropped; odometry inputs are still adopted)
@@ -31,15 +33,27 @@ OUTCOMES = (
 
 @dataclass
 class Accounting:
-    """Counts per measurement kind and outcome, NIS values per kind (estimation.md §7.4)."""
+    """Counts per measurement kind and outcome, NIS values per kind (estimation.md §7.4), and
+    per kind the reasons of the "rejected" (their sum is the "rejected" count)."""
 
     counts: dict[str, dict[str, int]] = field(
         default_factory=lambda: defaultdict(lambda: dict.fromkeys(OUTCOMES, 0))
     )
     nis: dict[str, list[float]] = field(default_factory=lambda: defaultdict(list))
+    reasons: dict[str, dict[str, int]] = field(
+        default_factory=lambda: defaultdict(lambda: defaultdict(int))
+    )
 
     def count(self, kind: str, outcome: str) -> None:
         self.counts[kind][outcome] += 1
+
+    def reject(self, kind: str, reason: str) -> None:
+        self.counts[kind]["rejected"] += 1
+        self.reasons[kind][reason] += 1
+
+    def rejections(self) -> dict[str, dict[str, int]]:
+        """{kind: {reason: n}} of the rejected events."""
+        return {k: dict(v) for k, v in self.reasons.items() if v}
 
     def as_dict(self) -> dict[str, dict[str, int]]:
         return {k: dict(v) for k, v in self.counts.items()}
@@ -57,27 +71,58 @@ def symmetrize(P: np.ndarray) -> np.ndarray:
     return 0.5 * (P + P.T)
 
 
-def finite(*values: float) -> bool:
-    return all(map(math.isfinite, values))
-
-
-def valid_R(R: np.ndarray) -> bool:
-    """2×2, finite, symmetric positive definite."""
-    R = np.asarray(R, dtype=float)
-    if R.shape != (2, 2):
-        return False
-    (a, b), (c, d) = R.tolist()
-    if not finite(a, b, c, d) or abs(b - c) > 1e-12:
-        return False
-    return a > 0.0 and a * d - b * c > 0.0
-
-
 def is_pd(P: np.ndarray) -> bool:
+    """Finite and Cholesky-factorizable (LAPACK lets NaN through, so finiteness is checked)."""
+    if not np.isfinite(P).all():
+        return False
     try:
         np.linalg.cholesky(P)
     except np.linalg.LinAlgError:
         return False
     return True
+
+
+# A Cholesky pivot must exceed this fraction of its diagonal entry: the belief is then PD with
+# a margin far above rounding (condition number below ~1e12; real beliefs stay below ~1e6).
+PD_RTOL = 1e-12
+
+
+def pose_ok(x: np.ndarray, P: np.ndarray) -> bool:
+    """A pose belief a filter may hold: x finite, the 3×3 P finite and positive definite.
+
+    Cholesky written out on the upper triangle (P is stored symmetric): ~1 µs, cheap enough to
+    guard every prediction and update. NaN fails every comparison, so it fails the check.
+    """
+    x0, x1, x2 = x.tolist()
+    (p00, p01, p02), (_, p11, p12), (_, _, p22) = P.tolist()
+    if not (math.isfinite(x0 + x1 + x2) and p00 > 0.0 and p00 < math.inf):
+        return False
+    l10, l20 = p01 / math.sqrt(p00), p02 / math.sqrt(p00)
+    d1 = p11 - l10 * l10
+    if not (d1 > PD_RTOL * p11 and d1 < math.inf):
+        return False
+    l21 = (p12 - l20 * l10) / math.sqrt(d1)
+    d2 = p22 - l20 * l20 - l21 * l21
+    return d2 > PD_RTOL * p22 and d2 < math.inf
+
+
+def poses_ok(X: np.ndarray, P: np.ndarray) -> bool:
+    """`pose_ok` for a joint belief over N robots (3N, 3N): all finite, every robot's diagonal
+    block positive definite (vectorized; O(N²) for the finiteness, like the update itself)."""
+    if not (np.isfinite(X).all() and np.isfinite(P).all()):
+        return False
+    n = len(X) // 3
+    k = np.arange(n)
+    B = P.reshape(n, 3, n, 3)[k, :, k, :]  # (n, 3, 3) diagonal blocks
+    p00, p01, p02, p11, p12, p22 = (
+        B[:, i, j] for i, j in ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+    )
+    with np.errstate(all="ignore"):
+        s0 = np.sqrt(p00)
+        l10, l20 = p01 / s0, p02 / s0
+        d1 = p11 - l10 * l10
+        d2 = p22 - l20 * l20 - ((p12 - l20 * l10) / np.sqrt(d1)) ** 2
+    return bool(np.all(p00 > 0.0) and np.all(d1 > PD_RTOL * p11) and np.all(d2 > PD_RTOL * p22))
 
 
 def inv_sym2(S: np.ndarray) -> np.ndarray:
@@ -136,9 +181,31 @@ def _update_pose(x, P, H, r, R, gate):
     symmetric). Equal to the matrix form up to rounding (tested).
     """
     (p00, p01, p02), (_, p11, p12), (_, _, p22) = P.tolist()
-    (h00, h01, h02), (h10, h11, h12) = H.tolist()
-    (r00, r01), (r10, r11) = np.asarray(R, dtype=float).tolist()
-    # P Hᵀ = [u v]: u for the range row of H, v for the bearing row
+    p = (p00, p01, p02, p11, p12, p22)
+    h = H.tolist()
+    Rl = np.asarray(R, dtype=float).tolist()
+    u, v, (s00, s01, s11) = _innovation_cov(p, h, Rl)
+    det = s00 * s11 - s01 * s01
+    i00, i01, i11 = s11 / det, -s01 / det, s00 / det  # S⁻¹
+    e0, e1 = r.tolist()
+    d2 = e0 * (i00 * e0 + i01 * e1) + e1 * (i01 * e0 + i11 * e1)
+    if not passes_gate(d2, gate):
+        return None, None, d2
+    K = _pose_gain(u, v, (i00, i01, i11))
+    q00, q01, q02, q11, q12, q22 = _joseph_pose(p, h, K, Rl)
+    (k00, k01), (k10, k11), (k20, k21) = K
+    x0, x1, x2 = x.tolist()
+    x_new = np.array([x0 + k00 * e0 + k01 * e1, x1 + k10 * e0 + k11 * e1, x2 + k20 * e0 + k21 * e1])
+    P_new = np.array([[q00, q01, q02], [q01, q11, q12], [q02, q12, q22]])
+    return x_new, P_new, d2
+
+
+def _innovation_cov(p, h, R):
+    """P Hᵀ = [u v] (u for the range row of H, v for the bearing row) and S = H P Hᵀ + R as
+    its upper triangle (s00, s01 symmetrized, s11); p is P's upper triangle, h and R lists."""
+    p00, p01, p02, p11, p12, p22 = p
+    (h00, h01, h02), (h10, h11, h12) = h
+    (r00, r01), (r10, r11) = R
     u0 = p00 * h00 + p01 * h01 + p02 * h02
     u1 = p01 * h00 + p11 * h01 + p12 * h02
     u2 = p02 * h00 + p12 * h01 + p22 * h02
@@ -148,17 +215,26 @@ def _update_pose(x, P, H, r, R, gate):
     s00 = h00 * u0 + h01 * u1 + h02 * u2 + r00
     s01 = 0.5 * ((h00 * v0 + h01 * v1 + h02 * v2 + r01) + (h10 * u0 + h11 * u1 + h12 * u2 + r10))
     s11 = h10 * v0 + h11 * v1 + h12 * v2 + r11
-    det = s00 * s11 - s01 * s01
-    i00, i01, i11 = s11 / det, -s01 / det, s00 / det  # S⁻¹
-    e0, e1 = r.tolist()
-    d2 = e0 * (i00 * e0 + i01 * e1) + e1 * (i01 * e0 + i11 * e1)
-    if not passes_gate(d2, gate):
-        return None, None, d2
-    # K = P Hᵀ S⁻¹, row i = (k_i0, k_i1)
-    k00, k01 = u0 * i00 + v0 * i01, u0 * i01 + v0 * i11
-    k10, k11 = u1 * i00 + v1 * i01, u1 * i01 + v1 * i11
-    k20, k21 = u2 * i00 + v2 * i01, u2 * i01 + v2 * i11
-    # A = I − K H
+    return (u0, u1, u2), (v0, v1, v2), (s00, s01, s11)
+
+
+def _pose_gain(u, v, S_inv):
+    """K = P Hᵀ S⁻¹ (3×2, as rows) from P Hᵀ = [u v] and S⁻¹'s upper triangle."""
+    i00, i01, i11 = S_inv
+    (u0, u1, u2), (v0, v1, v2) = u, v
+    return (
+        (u0 * i00 + v0 * i01, u0 * i01 + v0 * i11),
+        (u1 * i00 + v1 * i01, u1 * i01 + v1 * i11),
+        (u2 * i00 + v2 * i01, u2 * i01 + v2 * i11),
+    )
+
+
+def _joseph_pose(p, h, K, R):
+    """Upper triangle of P⁺ = A P Aᵀ + K R Kᵀ, A = I − K H, for the 3×3 P (upper triangle p)."""
+    p00, p01, p02, p11, p12, p22 = p
+    (h00, h01, h02), (h10, h11, h12) = h
+    (r00, r01), (r10, r11) = R
+    (k00, k01), (k10, k11), (k20, k21) = K
     a00 = 1.0 - (k00 * h00 + k01 * h10)
     a01 = -(k00 * h01 + k01 * h11)
     a02 = -(k00 * h02 + k01 * h12)
@@ -183,13 +259,11 @@ def _update_pose(x, P, H, r, R, gate):
     c10, c11 = k10 * r00 + k11 * r10, k10 * r01 + k11 * r11
     c20, c21 = k20 * r00 + k21 * r10, k20 * r01 + k21 * r11
     # P⁺_ij = B_i· A_j· + C_i· K_j·, i ≤ j
-    q00 = b00 * a00 + b01 * a01 + b02 * a02 + c00 * k00 + c01 * k01
-    q01 = b00 * a10 + b01 * a11 + b02 * a12 + c00 * k10 + c01 * k11
-    q02 = b00 * a20 + b01 * a21 + b02 * a22 + c00 * k20 + c01 * k21
-    q11 = b10 * a10 + b11 * a11 + b12 * a12 + c10 * k10 + c11 * k11
-    q12 = b10 * a20 + b11 * a21 + b12 * a22 + c10 * k20 + c11 * k21
-    q22 = b20 * a20 + b21 * a21 + b22 * a22 + c20 * k20 + c21 * k21
-    x0, x1, x2 = x.tolist()
-    x_new = np.array([x0 + k00 * e0 + k01 * e1, x1 + k10 * e0 + k11 * e1, x2 + k20 * e0 + k21 * e1])
-    P_new = np.array([[q00, q01, q02], [q01, q11, q12], [q02, q12, q22]])
-    return x_new, P_new, d2
+    return (
+        b00 * a00 + b01 * a01 + b02 * a02 + c00 * k00 + c01 * k01,
+        b00 * a10 + b01 * a11 + b02 * a12 + c00 * k10 + c01 * k11,
+        b00 * a20 + b01 * a21 + b02 * a22 + c00 * k20 + c01 * k21,
+        b10 * a10 + b11 * a11 + b12 * a12 + c10 * k10 + c11 * k11,
+        b10 * a20 + b11 * a21 + b12 * a22 + c10 * k20 + c11 * k21,
+        b20 * a20 + b21 * a21 + b22 * a22 + c20 * k20 + c21 * k21,
+    )

@@ -17,7 +17,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from dcl_hil.estimator.ekf import inv_sym2, nis2, passes_gate, symmetrize
+from dcl_hil.estimator.ekf import inv_sym2, nis2, passes_gate, pose_ok, poses_ok, symmetrize
 from dcl_hil.estimator.events import (
     FilterConfig,
     LandmarkObservation,
@@ -102,22 +102,26 @@ class JointEKF(TeamMethod):
     def _propagator(self, robot: int):
         s = self._s(robot)
 
-        def propagate(dt: float, v: float, w: float) -> None:
+        def propagate(dt: float, v: float, w: float) -> bool:
             cfg, P = self.config, self.P
-            self.X[s], P_ii, F = predict(self.X[s], P[s, s], v, w, dt, cfg.midpoint, cfg.noise)
+            x_i, P_ii, F = predict(self.X[s], P[s, s], v, w, dt, cfg.midpoint, cfg.noise)
             rows = F @ P[s, :]  # P_i· ← F P_i·; P is symmetric, so P_·i ← (F P_i·)ᵀ
+            if not (pose_ok(x_i, P_ii) and np.isfinite(rows).all()):
+                return False
+            self.X[s] = x_i
             P[s, :] = rows
             P[:, s] = rows.T
             P[s, s] = P_ii  # F P_ii Fᵀ + G Q Gᵀ
+            return True
 
         return propagate
 
-    def _predict(self, robot: int, t: float) -> None:
-        self._predict_with(self.clocks[robot], t, self._propagator(robot))
+    def _predict(self, robot: int, t: float) -> bool:
+        return self._predict_with(self.clocks[robot], t, self._propagator(robot))
 
-    def _odometry(self, ev: OdometryInput) -> None:
+    def _odometry(self, ev: OdometryInput) -> bool:
         self._upload(OdometryUpload)
-        self._advance(self.clocks[ev.robot], ev, self._propagator(ev.robot))
+        return self._advance(self.clocks[ev.robot], ev, self._propagator(ev.robot))
 
     # -- updates ---------------------------------------------------------------------------------
     def _update(self, blocks, r: np.ndarray, R: np.ndarray, kind: str) -> None:
@@ -140,20 +144,25 @@ class JointEKF(TeamMethod):
             for s, _ in slices:
                 mask[s] = True
             K[~mask] = 0.0
-        X = self.X
-        X += K @ r
+        X = self.X + K @ r
         for k in range(2, len(X), 3):  # scalar `wrap` as in DCL; cheaper than numpy for few robots
             X[k] = wrap(X[k])
         A = P - K @ PHt.T
-        self.P = symmetrize(A - sum_blocks(A, slices) @ K.T + K @ R @ K.T)
+        P = symmetrize(A - sum_blocks(A, slices) @ K.T + K @ R @ K.T)
+        if not poses_ok(X, P):
+            self.accounting.reject(kind, "covariance")
+            return
+        self.X, self.P = X, P
         self.accounting.count(kind, "fused")
 
     def _landmark(self, ev: LandmarkObservation, landmark: np.ndarray) -> None:
         self._upload(DetectionUpload)
-        self._predict(ev.robot, ev.t)
+        if not self._predict(ev.robot, ev.t):
+            self.accounting.reject("landmark", "covariance")
+            return
         model = landmark_model(self.X[self._s(ev.robot)], landmark)
         if model is None:
-            self.accounting.count("landmark", "rejected")
+            self.accounting.reject("landmark", "geometry")
             return
         z_hat, H1 = model
         r = innovation(np.array([ev.range, ev.bearing]), z_hat)
@@ -161,11 +170,12 @@ class JointEKF(TeamMethod):
 
     def _relative(self, ev: RobotObservation) -> None:
         self._upload(DetectionUpload)
-        self._predict(ev.observer, ev.t)
-        self._predict(ev.observed, ev.t)
+        if not (self._predict(ev.observer, ev.t) and self._predict(ev.observed, ev.t)):
+            self.accounting.reject("robot", "covariance")
+            return
         model = relative_model(self.X[self._s(ev.observer)], self.X[self._s(ev.observed)])
         if model is None:
-            self.accounting.count("robot", "rejected")
+            self.accounting.reject("robot", "geometry")
             return
         z_hat, H1, H2 = model
         r = innovation(np.array([ev.range, ev.bearing]), z_hat)

@@ -1,6 +1,7 @@
-"""The link interface DCL talks through, and an in-memory implementation for tests.
+"""The link interface DCL and the deployed CCL talk through, and `DirectLink`, their default.
 
-Any object with these two methods is a link (the impaired WiFi link of the bench has them too):
+Any object with these two methods is a link (`dcl_hil.link.InMemoryLink`, the bench's seeded
+model of impaired WiFi, and `ZenohLink` have them too):
 
     send(src: int, dst: int, payload: bytes, t: float) -> None
     deliver(now: float) -> list[tuple[float, int, int, bytes]]   # (t_arrival, src, dst, payload)
@@ -16,8 +17,12 @@ import heapq
 from collections.abc import Callable
 
 
-class InMemoryLink:
-    """Perfect by default; optional fixed `latency` [s] and a `drop(src, dst, payload, t)` rule."""
+class DirectLink:
+    """Two filters in one process wired directly: perfect by default, optionally a fixed
+    `latency` [s] and a deterministic `drop(src, dst, payload, t)` rule (protocol tests).
+
+    Not a model of a radio (that is `dcl_hil.link.InMemoryLink`, which the estimator does not
+    import: `link/` sits above the estimator, as DESIGN.md draws it)."""
 
     def __init__(
         self,

@@ -39,8 +39,23 @@ FACTOR_VALID = 0x01  # BeliefSnapshot: σ_ji is trustworthy (no lost reply since
 APPLIED = 0x02  # JointReply: the update was applied (otherwise gated/refused: keep your belief)
 
 
+# |t| below this is carried exactly as int64 nanoseconds (±292 years around the epoch)
+T_LIMIT_S = 9.2e9
+# node ids a message can address: 0xFFFE and 0xFFFF are the centre and broadcast
+NODE_IDS = range(CENTRE)
+TARGET_IDS = range(0x10000)  # DetectionUpload.target (u16): a robot or landmark id
+
+
 def to_ns(t: float) -> int:
+    """Seconds → integer nanoseconds (rounded), refusing what the int64 header cannot hold."""
+    if not abs(t) < T_LIMIT_S:  # also NaN
+        raise MessageFormatError(f"time {t!r} s: messages carry |t| < {T_LIMIT_S:g} s as int64 ns")
     return round(t * 1e9)
+
+
+def is_node_id(robot: object) -> bool:
+    """Whether `robot` fits a message's src/dst field (an int in NODE_IDS)."""
+    return isinstance(robot, int | np.integer) and not isinstance(robot, bool) and robot in NODE_IDS
 
 
 def from_ns(t_ns: int) -> float:

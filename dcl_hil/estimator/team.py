@@ -7,10 +7,13 @@ A method is built from each robot's initial belief and fed time-ordered events (
         method.process(event)
     x, P = method.estimate(1, t)    # robot 1's pose and 3×3 covariance, predicted to t
 
-`process` validates first (NaN/inf, R not positive definite, unknown ids, self-observation,
-events older than the robot's filter time) and counts every event in `accounting` under exactly
-one outcome. `estimate` never changes the filter: it predicts a copy with the held input, so the
-evaluation grid cannot change the result.
+`process` validates first (unknown ids, then `validate.event_fault`: times, NaN/inf, R, ranges,
+self-observation; then time jumps and events older than the robot's filter time) and counts
+every event in `accounting` under exactly one outcome ("rejected" ones under one reason of
+`validate.REASONS`). A step that would leave a belief non-finite or not positive definite is
+not taken (rejected, "covariance"): no method ever holds such a belief. `estimate` never
+changes the filter: it predicts a copy with the held input, so the evaluation grid cannot
+change the result.
 
 Filter clock (estimation.md §5.1): each robot keeps its filter time t_f and its current input.
 A prediction to t integrates [t_f, t] and sets t_f = t, so no interval is integrated twice.
@@ -27,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dcl_hil.errors import ConfigError
-from dcl_hil.estimator.ekf import Accounting, finite, symmetrize, valid_R
+from dcl_hil.estimator.ekf import Accounting, symmetrize
 from dcl_hil.estimator.events import (
     Event,
     FilterConfig,
@@ -36,6 +39,7 @@ from dcl_hil.estimator.events import (
     RobotObservation,
 )
 from dcl_hil.estimator.models import predict
+from dcl_hil.estimator.validate import event_fault, step_fault
 
 # Events this much older than the filter time still count as "now" (duplicate stamps, and the
 # integer-ns times of DCL messages: at Unix-epoch magnitudes a float64 second has 0.24 µs steps).
@@ -136,7 +140,8 @@ class TeamMethod(ABC):
         """Current (x, P, clock) of one robot (references, not copies)."""
 
     @abstractmethod
-    def _odometry(self, event: OdometryInput) -> None: ...
+    def _odometry(self, event: OdometryInput) -> bool:
+        """Apply an input; False if the prediction it needs was refused (see `_advance`)."""
 
     def _landmark(self, event: LandmarkObservation, landmark: np.ndarray) -> None:
         raise NotImplementedError
@@ -160,17 +165,26 @@ class TeamMethod(ABC):
     def _late(self, robot: int, t: float) -> bool:
         return t < self._clock(robot).t - TIME_EPS
 
+    def _jump(self, *robots: int, t: float) -> str | None:
+        """ "jump" if t lies too far past the filter time of any hosted robot among `robots`."""
+        for robot in robots:
+            if self._hosts(robot) and step_fault(t, self._clock(robot).t):
+                return "jump"
+        return None
+
     def _process_odometry(self, ev: OdometryInput) -> None:
         acc = self.accounting
         acc.count("odometry", "received")
         if not self._hosts(ev.robot):
             acc.count("odometry", "unknown")
-        elif not finite(ev.t, ev.v, ev.w):
-            acc.count("odometry", "rejected")
+        elif reason := event_fault(ev) or self._jump(ev.robot, t=ev.t):
+            acc.reject("odometry", reason)
         else:
             late = self._late(ev.robot, ev.t)
-            self._odometry(ev)
-            acc.count("odometry", "late" if late else "fused")
+            if not self._odometry(ev):
+                acc.reject("odometry", "covariance")
+            else:
+                acc.count("odometry", "late" if late else "fused")
 
     def _process_landmark(self, ev: LandmarkObservation) -> None:
         acc = self.accounting
@@ -182,8 +196,8 @@ class TeamMethod(ABC):
         landmark = self.config.landmark_array(ev.landmark)
         if not self._hosts(ev.robot) or landmark is None:
             acc.count("landmark", "unknown")
-        elif not finite(ev.t, ev.range, ev.bearing) or not valid_R(ev.R):
-            acc.count("landmark", "rejected")
+        elif reason := event_fault(ev) or self._jump(ev.robot, t=ev.t):
+            acc.reject("landmark", reason)
         elif self._late(ev.robot, ev.t):
             acc.count("landmark", "late")
         else:
@@ -196,12 +210,8 @@ class TeamMethod(ABC):
             acc.count("robot", "unused")
         elif not self._hosts(ev.observer) or not self._knows(ev.observed):
             acc.count("robot", "unknown")
-        elif (
-            ev.observer == ev.observed
-            or not finite(ev.t, ev.range, ev.bearing)
-            or not valid_R(ev.R)
-        ):
-            acc.count("robot", "rejected")
+        elif reason := event_fault(ev) or self._jump(ev.observer, ev.observed, t=ev.t):
+            acc.reject("robot", reason)
         elif self._late(ev.observer, ev.t) or (
             self._hosts(ev.observed) and self._late(ev.observed, ev.t)
         ):
@@ -209,20 +219,30 @@ class TeamMethod(ABC):
         else:
             self._relative(ev)
 
-    def _advance(self, clock: InputClock, ev: OdometryInput, propagate) -> None:
-        """Apply an input under the configured semantics; `propagate(dt, v, w)` moves the belief."""
+    def _advance(self, clock: InputClock, ev: OdometryInput, propagate) -> bool:
+        """Apply an input under the configured semantics; `propagate(dt, v, w) -> bool` moves
+        the belief, or refuses (False: the belief would be unhealthy) and leaves it, and then
+        nothing of the input is taken."""
         if self.config.input_mode == "interval":
+            held = clock.v, clock.w
             clock.v, clock.w = ev.v, ev.w
-            self._predict_with(clock, ev.t, propagate)
-            return
+            if not self._predict_with(clock, ev.t, propagate):
+                clock.v, clock.w = held
+                return False
+            return True
         if ev.v == clock.v and ev.w == clock.w:
-            return
-        self._predict_with(clock, ev.t, propagate)
+            return True
+        if not self._predict_with(clock, ev.t, propagate):
+            return False
         clock.v, clock.w = ev.v, ev.w
+        return True
 
     @staticmethod
-    def _predict_with(clock: InputClock, t: float, propagate) -> None:
+    def _predict_with(clock: InputClock, t: float, propagate) -> bool:
+        """Predict to t with the held input; False (nothing changed) if `propagate` refused."""
         dt = t - clock.t
         if dt > 0.0:
-            propagate(dt, clock.v, clock.w)
+            if not propagate(dt, clock.v, clock.w):
+                return False
             clock.t = t
+        return True

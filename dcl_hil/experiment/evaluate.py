@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from dcl_hil.estimator import create
+from dcl_hil.estimator import DEPLOYED, create
 from dcl_hil.estimator.events import Event
 from dcl_hil.eval.replay import Replay
 from dcl_hil.eval.trajectory import Trajectory
@@ -28,7 +28,6 @@ from dcl_hil.link import InMemoryLink, LinkConfig
 from dcl_hil.scenario import Scenario
 
 LINKED_METHODS = frozenset({"DCL", "DCL-LM"})
-DEPLOYED = {"CCL": "CCL-DEPLOYED", "CCL-LM": "CCL-LM-DEPLOYED"}
 FLUSH_AFTER = 10.0  # s after the last grid time by which messages still in flight have landed
 
 
