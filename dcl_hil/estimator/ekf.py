@@ -90,20 +90,21 @@ PD_RTOL = 1e-12
 def pose_ok(x: np.ndarray, P: np.ndarray) -> bool:
     """A pose belief a filter may hold: x finite, the 3×3 P finite and positive definite.
 
-    Cholesky written out on the upper triangle (P is stored symmetric): ~1 µs, cheap enough to
-    guard every prediction and update. NaN fails every comparison, so it fails the check.
+    Sylvester's criterion on the upper triangle (P is stored symmetric), each leading minor
+    above PD_RTOL of what the diagonal alone would give (the Cholesky pivots' margin, without
+    the square roots): cheap enough to guard every prediction and update. NaN fails every
+    comparison and inf makes a minor inf or NaN, so both fail.
     """
     x0, x1, x2 = x.tolist()
     (p00, p01, p02), (_, p11, p12), (_, _, p22) = P.tolist()
-    if not (math.isfinite(x0 + x1 + x2) and p00 > 0.0 and p00 < math.inf):
-        return False
-    l10, l20 = p01 / math.sqrt(p00), p02 / math.sqrt(p00)
-    d1 = p11 - l10 * l10
-    if not (d1 > PD_RTOL * p11 and d1 < math.inf):
-        return False
-    l21 = (p12 - l20 * l10) / math.sqrt(d1)
-    d2 = p22 - l20 * l20 - l21 * l21
-    return d2 > PD_RTOL * p22 and d2 < math.inf
+    m2 = p00 * p11 - p01 * p01
+    m3 = p22 * m2 - p00 * p12 * p12 - p11 * p02 * p02 + 2.0 * p01 * p02 * p12
+    return (
+        0.0 < p00 < math.inf
+        and PD_RTOL * p00 * p11 < m2 < math.inf
+        and PD_RTOL * p22 * m2 < m3 < math.inf
+        and math.isfinite(x0 + x1 + x2)
+    )
 
 
 def poses_ok(X: np.ndarray, P: np.ndarray) -> bool:

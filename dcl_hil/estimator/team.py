@@ -39,7 +39,7 @@ from dcl_hil.estimator.events import (
     RobotObservation,
 )
 from dcl_hil.estimator.models import predict
-from dcl_hil.estimator.validate import event_fault, step_fault
+from dcl_hil.estimator.validate import event_fault, measurement_fault, odometry_fault, step_fault
 
 # Events this much older than the filter time still count as "now" (duplicate stamps, and the
 # integer-ns times of DCL messages: at Unix-epoch magnitudes a float64 second has 0.24 µs steps).
@@ -177,7 +177,7 @@ class TeamMethod(ABC):
         acc.count("odometry", "received")
         if not self._hosts(ev.robot):
             acc.count("odometry", "unknown")
-        elif reason := event_fault(ev) or self._jump(ev.robot, t=ev.t):
+        elif reason := odometry_fault(ev.t, ev.v, ev.w) or self._jump(ev.robot, t=ev.t):
             acc.reject("odometry", reason)
         else:
             late = self._late(ev.robot, ev.t)
@@ -196,7 +196,9 @@ class TeamMethod(ABC):
         landmark = self.config.landmark_array(ev.landmark)
         if not self._hosts(ev.robot) or landmark is None:
             acc.count("landmark", "unknown")
-        elif reason := event_fault(ev) or self._jump(ev.robot, t=ev.t):
+        elif reason := measurement_fault(ev.t, ev.range, ev.bearing, ev.R) or self._jump(
+            ev.robot, t=ev.t
+        ):
             acc.reject("landmark", reason)
         elif self._late(ev.robot, ev.t):
             acc.count("landmark", "late")

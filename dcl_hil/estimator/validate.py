@@ -48,36 +48,36 @@ def time_fault(t: float) -> str | None:
 
 def r_fault(R) -> str | None:
     """None for a finite symmetric 2×2 with eigenvalues in [R_MIN, R_MAX], else "R"."""
-    try:
-        R = np.asarray(R, dtype=float)
-    except (TypeError, ValueError):
-        return "R"
-    if R.shape != (2, 2):
-        return "R"
+    if not (isinstance(R, np.ndarray) and R.shape == (2, 2)):  # the usual case skips asarray
+        try:
+            R = np.asarray(R, dtype=float)
+        except (TypeError, ValueError):
+            return "R"
+        if R.shape != (2, 2):
+            return "R"
     (a, b), (c, d) = R.tolist()
-    if not finite(a, b, c, d) or abs(b - c) > R_ASYMMETRY:
+    if not abs(b - c) <= R_ASYMMETRY:  # also NaN
         return "R"
     mean, spread = 0.5 * (a + d), math.hypot(0.5 * (a - d), b)
-    return None if mean - spread >= R_MIN and mean + spread <= R_MAX else "R"
+    return None if mean - spread >= R_MIN and mean + spread <= R_MAX else "R"  # NaN fails
 
 
 def odometry_fault(t: float, v: float, w: float) -> str | None:
-    """Why an OdometryInput must be refused, or None."""
+    """Why an OdometryInput must be refused, or None (chained comparisons are False on NaN, so
+    the usual case is one expression)."""
+    if -T_LIMIT_S < t < T_LIMIT_S and -V_MAX <= v <= V_MAX and -W_MAX <= w <= W_MAX:
+        return None
     if time_fault(t):
         return "time"
-    if not finite(v, w):
-        return "value"
-    return None if abs(v) <= V_MAX and abs(w) <= W_MAX else "speed"
+    return "value" if not finite(v, w) else "speed"
 
 
 def measurement_fault(t: float, range_: float, bearing: float, R) -> str | None:
     """Why a range–bearing measurement (landmark or robot) must be refused, or None."""
-    if time_fault(t):
+    if not -T_LIMIT_S < t < T_LIMIT_S:
         return "time"
-    if not finite(range_, bearing):
-        return "value"
-    if not 0.0 < range_ <= RANGE_MAX:
-        return "range"
+    if not (0.0 < range_ <= RANGE_MAX and math.isfinite(bearing)):
+        return "value" if not finite(range_, bearing) else "range"
     return r_fault(R)
 
 
