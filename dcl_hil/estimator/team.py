@@ -162,29 +162,24 @@ class TeamMethod(ABC):
         """Whether `robot` may be observed: hosted here, or (per-node DCL) reachable remotely."""
         return robot in self.initial
 
-    def _late(self, robot: int, t: float) -> bool:
-        return t < self._clock(robot).t - TIME_EPS
-
-    def _jump(self, *robots: int, t: float) -> str | None:
-        """ "jump" if t lies too far past the filter time of any hosted robot among `robots`."""
-        for robot in robots:
-            if self._hosts(robot) and step_fault(t, self._clock(robot).t):
-                return "jump"
-        return None
+    def _timing(self, robot: int, t: float) -> str | None:
+        """ "late" if t lies before the robot's filter time, "jump" if too far past it."""
+        t_f = self._clock(robot).t
+        return "late" if t < t_f - TIME_EPS else step_fault(t, t_f)
 
     def _process_odometry(self, ev: OdometryInput) -> None:
         acc = self.accounting
         acc.count("odometry", "received")
         if not self._hosts(ev.robot):
             acc.count("odometry", "unknown")
-        elif reason := odometry_fault(ev.t, ev.v, ev.w) or self._jump(ev.robot, t=ev.t):
+            return
+        reason = odometry_fault(ev.t, ev.v, ev.w) or self._timing(ev.robot, ev.t)
+        if reason not in (None, "late"):
             acc.reject("odometry", reason)
+        elif not self._odometry(ev):  # a late input is still adopted (nothing to integrate)
+            acc.reject("odometry", "covariance")
         else:
-            late = self._late(ev.robot, ev.t)
-            if not self._odometry(ev):
-                acc.reject("odometry", "covariance")
-            else:
-                acc.count("odometry", "late" if late else "fused")
+            acc.count("odometry", reason or "fused")
 
     def _process_landmark(self, ev: LandmarkObservation) -> None:
         acc = self.accounting
@@ -196,12 +191,13 @@ class TeamMethod(ABC):
         landmark = self.config.landmark_array(ev.landmark)
         if not self._hosts(ev.robot) or landmark is None:
             acc.count("landmark", "unknown")
-        elif reason := measurement_fault(ev.t, ev.range, ev.bearing, ev.R) or self._jump(
-            ev.robot, t=ev.t
+        elif reason := measurement_fault(ev.t, ev.range, ev.bearing, ev.R) or self._timing(
+            ev.robot, ev.t
         ):
-            acc.reject("landmark", reason)
-        elif self._late(ev.robot, ev.t):
-            acc.count("landmark", "late")
+            if reason == "late":
+                acc.count("landmark", "late")
+            else:
+                acc.reject("landmark", reason)
         else:
             self._landmark(ev, landmark)
 
@@ -212,14 +208,18 @@ class TeamMethod(ABC):
             acc.count("robot", "unused")
         elif not self._hosts(ev.observer) or not self._knows(ev.observed):
             acc.count("robot", "unknown")
-        elif reason := event_fault(ev) or self._jump(ev.observer, ev.observed, t=ev.t):
+        elif reason := event_fault(ev):
             acc.reject("robot", reason)
-        elif self._late(ev.observer, ev.t) or (
-            self._hosts(ev.observed) and self._late(ev.observed, ev.t)
-        ):
-            acc.count("robot", "late")
         else:
-            self._relative(ev)
+            timing = {self._timing(ev.observer, ev.t)}
+            if self._hosts(ev.observed):
+                timing.add(self._timing(ev.observed, ev.t))
+            if "jump" in timing:
+                acc.reject("robot", "jump")
+            elif "late" in timing:
+                acc.count("robot", "late")
+            else:
+                self._relative(ev)
 
     def _advance(self, clock: InputClock, ev: OdometryInput, propagate) -> bool:
         """Apply an input under the configured semantics; `propagate(dt, v, w) -> bool` moves
