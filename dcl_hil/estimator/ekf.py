@@ -2,9 +2,9 @@
 
 Every update gates on rᵀS⁻¹r with S⁻¹ from `inv_sym2` and applies the Joseph form (`joseph`, or
 its block-sparse equivalent in `joint.py`), so CCL, DCL and the oracles take identical gate
-decisions on identical data. Before a filter holds a new belief it asks `pose_ok` (or
-`poses_ok` for a joint one): Joseph form is PSD on paper, but rounding is not, and a belief
-that fails the check is not taken (counted "rejected", reason "covariance").
+decisions on identical data. Before a filter holds a new belief it asks `pose_ok`: Joseph form
+is PSD on paper, but rounding is not, and a belief that fails the check is not taken (counted
+"rejected", reason "covariance").
 """
 
 from __future__ import annotations
@@ -105,25 +105,6 @@ def pose_ok(x: np.ndarray, P: np.ndarray) -> bool:
         and PD_RTOL * p22 * m2 < m3 < math.inf
         and math.isfinite(x0 + x1 + x2)
     )
-
-
-def poses_ok(X: np.ndarray, P: np.ndarray) -> bool:
-    """`pose_ok` for a joint belief over N robots (3N, 3N): all finite, every robot's diagonal
-    block positive definite (vectorized; O(N²) for the finiteness, like the update itself)."""
-    if not (np.isfinite(X).all() and np.isfinite(P).all()):
-        return False
-    n = len(X) // 3
-    k = np.arange(n)
-    B = P.reshape(n, 3, n, 3)[k, :, k, :]  # (n, 3, 3) diagonal blocks
-    p00, p01, p02, p11, p12, p22 = (
-        B[:, i, j] for i, j in ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
-    )
-    with np.errstate(all="ignore"):
-        s0 = np.sqrt(p00)
-        l10, l20 = p01 / s0, p02 / s0
-        d1 = p11 - l10 * l10
-        d2 = p22 - l20 * l20 - ((p12 - l20 * l10) / np.sqrt(d1)) ** 2
-    return bool(np.all(p00 > 0.0) and np.all(d1 > PD_RTOL * p11) and np.all(d2 > PD_RTOL * p22))
 
 
 def inv_sym2(S: np.ndarray) -> np.ndarray:

@@ -17,7 +17,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from dcl_hil.estimator.ekf import inv_sym2, nis2, passes_gate, pose_ok, poses_ok, symmetrize
+from dcl_hil.estimator.ekf import inv_sym2, nis2, passes_gate, pose_ok, symmetrize
 from dcl_hil.estimator.events import (
     FilterConfig,
     LandmarkObservation,
@@ -149,7 +149,10 @@ class JointEKF(TeamMethod):
             X[k] = wrap(X[k])
         A = P - K @ PHt.T
         P = symmetrize(A - sum_blocks(A, slices) @ K.T + K @ R @ K.T)
-        if not poses_ok(X, P):
+        # all finite, and every participant's block PD: the measurement's information enters
+        # there; the other robots' blocks shrink only through their correlation with them
+        healthy = np.isfinite(X).all() and np.isfinite(P).all()
+        if not (healthy and all(pose_ok(X[s], P[s, s]) for s, _ in slices)):
             self.accounting.reject(kind, "covariance")
             return
         self.X, self.P = X, P
