@@ -106,7 +106,7 @@ class JointEKF(TeamMethod):
             cfg, P = self.config, self.P
             x_i, P_ii, F = predict(self.X[s], P[s, s], v, w, dt, cfg.midpoint, cfg.noise)
             rows = F @ P[s, :]  # P_i· ← F P_i·; P is symmetric, so P_·i ← (F P_i·)ᵀ
-            if not (pose_ok(x_i, P_ii) and np.isfinite(rows).all()):
+            if not pose_ok(x_i, P_ii):  # the rows are then finite too (|P_ik| ≤ √(P_ii P_kk))
                 return False
             self.X[s] = x_i
             P[s, :] = rows
