@@ -25,12 +25,8 @@ from typing import Any
 import numpy as np
 
 from dcl_hil.errors import ConfigError
+from dcl_hil.estimator.messages import to_ns  # the synchronizer's keys, as rclpy Time
 from dcl_hil.samples import Odometry
-
-
-def to_ns(t: float) -> int:
-    """Seconds -> integer nanoseconds (the synchronizer's keys, as rclpy Time)."""
-    return round(t * 1e9)
 
 
 class ApproximateTimeSynchronizer:

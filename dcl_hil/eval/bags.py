@@ -36,6 +36,7 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
 from dcl_hil.errors import DclHilError
+from dcl_hil.estimator.messages import to_ns
 from dcl_hil.eval.errors import OutputExistsError
 from dcl_hil.eval.trajectory import Trajectory
 from dcl_hil.samples import Scan
@@ -109,9 +110,9 @@ def frames(robot: int) -> dict[str, str]:
     return {k: f"robot{robot}/{k}" for k in ("odom", "base_link", "laser")}
 
 
-def to_ns(t: float) -> int:
-    """Seconds → integer nanoseconds (rounded); negative times are not valid ROS stamps."""
-    ns = round(t * 1e9)
+def stamp_ns(t: float) -> int:
+    """A ROS stamp in nanoseconds: the messages' `to_ns`, refusing negative times as well."""
+    ns = to_ns(t)
     if ns < 0:
         raise ValueError(f"ROS stamps cannot be negative, got t = {t!r} s")
     return ns
@@ -177,7 +178,7 @@ def laser_scan(scan: Scan, *, frame_id: str, range_min: float, range_max: float)
     span = float(np.max(scan.t)) - t0 if n else 0.0
     freq = scan.frequency_hz
     return LaserScan(
-        header=_header(to_ns(t0), frame_id),
+        header=_header(stamp_ns(t0), frame_id),
         angle_min=float(a[0]) if n else 0.0,
         angle_max=float(a[-1]) if n else 0.0,
         angle_increment=float(a[-1] - a[0]) / (n - 1) if n > 1 else 0.0,
@@ -314,7 +315,7 @@ class RunBagWriter:
         twist: np.ndarray | None = None,
     ) -> None:
         """Encoder odometry in robotN/odom, plus its /tf odom → base_link."""
-        ns, f = to_ns(t), frames(robot)
+        ns, f = stamp_ns(t), frames(robot)
         self._write(
             f"/robot{robot}/odom",
             ns,
@@ -326,12 +327,12 @@ class RunBagWriter:
     def ground_truth(
         self, robot: int, t: float, pose: np.ndarray, twist: np.ndarray | None = None
     ) -> None:
-        ns = to_ns(t)
+        ns = stamp_ns(t)
         msg = self._odometry(ns, "map", frames(robot)["base_link"], pose, None, twist)
         self._write(f"/robot{robot}/ground_truth", ns, msg)
 
     def pose(self, robot: int, method: str, t: float, pose: np.ndarray, cov: np.ndarray) -> None:
-        ns = to_ns(t)
+        ns = stamp_ns(t)
         msg = PoseWithCovarianceStamped(header=_header(ns, "map"), pose=_pose_cov(pose, cov))
         self._write(pose_topic(robot, method), ns, msg)
 
@@ -343,11 +344,11 @@ class RunBagWriter:
             layout=MultiArrayLayout(dim=[dim], data_offset=0),
             data=np.frombuffer(bytes(payload), dtype=np.uint8),
         )
-        self._write(link_topic(src, dst), to_ns(t), msg)
+        self._write(link_topic(src, dst), stamp_ns(t), msg)
 
     def map_odom(self, robot: int, t: float, pose_map: np.ndarray, pose_odom: np.ndarray) -> None:
         """/tf map → robotN/odom from one estimator's map pose and the odometry pose at t."""
-        ns, f = to_ns(t), frames(robot)
+        ns, f = stamp_ns(t), frames(robot)
         tf = _transform(ns, "map", f["odom"], *map_to_odom(pose_map, pose_odom))
         self._write("/tf", ns, TFMessage(transforms=[tf]))
 
@@ -380,7 +381,7 @@ def write_run_bag(
     events: list[tuple[int, int, int, Any, tuple]] = []  # (ns, kind, seq, fn, args)
 
     def add(t: float, kind: int, fn: Any, *args: Any) -> None:
-        events.append((to_ns(t), kind, len(events), fn, args))
+        events.append((stamp_ns(t), kind, len(events), fn, args))
 
     with RunBagWriter(
         path,
