@@ -71,6 +71,7 @@ from dcl_hil.drivers.rplidar.protocol import (
 )
 from firmware_mocks.device import RangeSource
 
+REQUESTS_KEPT = 1024  # `RplidarA2.requests_seen` keeps this many of the latest requests
 STALL_ERROR_CODE = 0x0002  # invented [INF]: A-series health codes are undocumented (§3.7)
 _OFFSET_BINS = 360
 _SPARE_BIN = _OFFSET_BINS + 1  # written by samples without a return, never read
@@ -220,6 +221,9 @@ class RplidarA2:
         self._requests = RequestDecoder()
         self._out: deque[tuple[float, bytes, bool]] = deque()  # (ready, bytes, is_record)
         self._scan: _Scan | None = None
+        # `_out` may hold records readied after `_cut_at` only if a scan started since the last cut
+        self._scanned_since_cut = False
+        self._cut_at = float("-inf")
         self._booting_until = float("-inf")
         self.health = Health(0, 0)
         self.pwm = int(initial_pwm)
@@ -237,7 +241,9 @@ class RplidarA2:
         self._max_range_m = min(m.max_distance_m for m in profile.modes)
         # measured distances [mm] lie in [0, max range] (0 = no return) while min_range_m >= 0
         self._mm_in_range = self._max_range_m <= 40.96
-        self.requests_seen: list[Request] = []
+        # the latest requests, oldest first (tests read them); bounded, as a server polled at
+        # 10 Hz for a day would otherwise keep ~80 MB of them
+        self.requests_seen: deque[Request] = deque(maxlen=REQUESTS_KEPT)
         self.ignored_bytes = 0
         self.records_sent = 0
 
@@ -398,12 +404,17 @@ class RplidarA2:
         t_start = t + self.reply_delay
         self._out.append((t_start, encode_stream_descriptor(mode.answer_type), False))
         self._scan = _Scan(mode, force, t_start)
+        self._scanned_since_cut = True
 
     def _end_scan(self, t: float | None) -> None:
         """Stop measuring; records measured but not yet handed to the UART by `t` are dropped."""
         self._scan = None
-        if t is not None:
+        if t is None:
+            return
+        # only when records may be due after t: a chunk of N requests must not cost N passes
+        if self._scanned_since_cut or t < self._cut_at:
             self._out = deque(c for c in self._out if not (c[2] and c[0] > t))
+        self._scanned_since_cut, self._cut_at = False, t
 
     def _conf(self, payload: bytes, t: float) -> None:
         if not self.profile.conf_supported or len(payload) < 4:

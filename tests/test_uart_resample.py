@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import sys
-
 import numpy as np
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
+from work_count import python_lines
 
 from dcl_hil.transport import uart
 from dcl_hil.transport.uart import resample
@@ -74,30 +73,10 @@ def test_first_at_least_lands_where_plain_steps_land(start, step, span):
     assert uart._first_at_least(start, step, bound, {}) == t
 
 
-def _python_lines(fn, *args) -> int:
-    """Python line events executed inside the uart module by `fn(*args)` (work, not time)."""
-    count = 0
-
-    def tracer(frame, event, arg):
-        nonlocal count
-        if frame.f_code.co_filename == uart.__file__:
-            if event == "line":
-                count += 1
-            return tracer
-        return None
-
-    sys.settrace(tracer)
-    try:
-        fn(*args)
-    finally:
-        sys.settrace(None)
-    return count
-
-
 def test_resample_work_does_not_grow_with_the_receiver_rate():
     data = bytes(np.random.default_rng(7).integers(0, 256, 200, dtype=np.uint8))
-    at_2x = _python_lines(resample, data, 115200, 230400)
-    at_8x = _python_lines(resample, data, 115200, 921600)
+    at_2x = python_lines(uart, resample, data, 115200, 230400)
+    at_8x = python_lines(uart, resample, data, 115200, 921600)
     # the stepping loop ran ~4 lines per receiver quarter-bit, ~1 300 per byte at 8x
     assert at_8x < 150 * len(data)
     assert at_8x < 3 * at_2x
