@@ -13,6 +13,13 @@ bit 2), `set_encoder_fault(left, right)` (flags bits 0/1), `reboot(t)` (uptime, 
 restart), `bus_off(t, duration)` (silent; frames meant for that time are lost and TX overflow,
 bit 3, is raised).
 
+Host clock jumps: the node publishes on its own clock whether or not anyone listens, so frames it
+queued while the host's clock jumped (lockstep stalled, a caller passing a far later `t`) were on
+the bus and are gone, not a backlog. `transmit(t)` sends only the frames of the last
+`max_catch_up` seconds (1 s: every frame of any normal service period); older ones are not built
+(bounded work), their seq numbers are used up, as the host would see after its adapter's FIFO
+overflowed, and they are counted in `skipped` (apart from `dropped`, the fault losses).
+
 Left/right: the node's `left_count` is the left wheel, positive forward, unless `invert` says a
 wheel's encoder counts backward.
 """
@@ -44,6 +51,7 @@ class CanEncoderNode:
         supply_voltage: float = 24.0,
         invert: tuple[bool, bool] = (False, False),
         seed: int = 0,
+        max_catch_up: float = 1.0,
     ) -> None:
         self.wheels = wheels
         self.counts_per_rev = counts_per_rev
@@ -53,12 +61,14 @@ class CanEncoderNode:
         self.latch_jitter = latch_jitter
         self.supply_voltage = supply_voltage
         self.invert = invert
+        self.max_catch_up = max_catch_up
         self.drop_probability = 0.0
         self._rng = random.Random(seed)
         self._drop = 0
         self._bus_off_until = -math.inf
         self.fault_flags = 0
         self.dropped = 0
+        self.skipped = 0
         self.reboot(boot_time)
 
     def reboot(self, t: float) -> None:
@@ -96,7 +106,15 @@ class CanEncoderNode:
         return raw[0] - self._offset[0], raw[1] - self._offset[1]
 
     def transmit(self, t: float) -> list[can.Message]:
-        """Frames queued in (last call, t], in time order."""
+        """Frames queued in (last call, t], in time order (at most `max_catch_up` s of them)."""
+        horizon = t - self.max_catch_up
+        behind = self._frames_before(horizon, self._k_ticks, self.ticks_period)
+        self._k_ticks += behind
+        self.ticks_seq = (self.ticks_seq + behind) % 256
+        missed = self._frames_before(horizon, self._k_status, self.status_period)
+        self._k_status += missed
+        self.status_seq = (self.status_seq + missed) % 256
+        self.skipped += behind + missed
         due: list[tuple[float, can.Message]] = []
         while (latch := self.boot_time + self._k_ticks * self.ticks_period) <= t:
             self._k_ticks += 1
@@ -127,6 +145,17 @@ class CanEncoderNode:
         for msg in frames:
             bus.send(msg)
         return len(frames)
+
+    def _frames_before(self, horizon: float, k: int, period: float) -> int:
+        """How many frames of the schedule from number `k` are due at or before `horizon`."""
+        if self.boot_time + k * period > horizon:
+            return 0
+        k_next = max(k + 1, math.floor((horizon - self.boot_time) / period))
+        while k_next > k + 1 and self.boot_time + (k_next - 1) * period > horizon:
+            k_next -= 1  # (the quotient rounded up)
+        while self.boot_time + k_next * period <= horizon:
+            k_next += 1
+        return k_next - k
 
     def _lost(self, t_queue: float) -> bool:
         if t_queue < self._bus_off_until:

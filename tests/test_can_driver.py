@@ -273,3 +273,20 @@ def test_the_timeout_says_what_was_expected_what_arrived_and_what_to_check():
     with pytest.raises(EncoderTimeout, match="received no frame at all"):
         driver.read(0.01)
     driver.bus.shutdown()
+
+
+def test_a_host_clock_jump_sends_the_last_second_not_the_backlog(sim):
+    clock, node, driver = sim
+    assert len(run(clock, driver, 1.01)) == 6  # ticks 1..6 by t = 1.0
+    frames = node.transmit(2000.0)  # the host's clock jumps ~33 minutes
+    ticks = [
+        can_codec.decode(m.arbitration_id, m.data)
+        for m in frames
+        if m.arbitration_id == can_codec.TICKS_ID
+    ]
+    assert len(ticks) == 6 and len(frames) == 7  # the last second: six ticks, one status
+    assert node.skipped == (12_000 - 6 - 6) + (2000 - 1 - 1)
+    # the seq numbers of the skipped frames are used up: the driver sees the gap
+    assert [t.seq for t in ticks] == [(11_994 + k) % 256 for k in range(6)]
+    assert ticks[-1].left == can_codec.wrap_int24(node.counts(12_000 * node.ticks_period)[0])
+    assert node.dropped == 0

@@ -89,7 +89,7 @@ def serve(
         adapter = SlcanAdapter()
         closers.append(adapter.close)
         endpoints["can"] = {"slcan": adapter.path}
-        stats["can"] = adapter.stats
+        stats["can"] = lambda: {**adapter.stats(), "frames_skipped": node.skipped}
 
         def serve_can(now: float) -> None:
             adapter.service(now)  # host frames have no listener on this bus
