@@ -243,3 +243,26 @@ def test_replies_are_paced_at_the_line_rate_after_the_turnaround():
     assert len(port.read(8)) == 8
     wire = 10 * 10 / 38400
     assert port.last_arrival_time() - t0 == pytest.approx(wire + 1e-3, abs=2e-5)
+
+
+def test_a_host_flooding_get_encoders_overflows_the_line_instead_of_queueing_forever():
+    from dcl_hil.transport.lockstep import LINE_BACKLOG_S, SerialLink
+    from dcl_hil.transport.wire import SimClock
+
+    clock = SimClock(step=1e-3)
+    link = SerialLink(MD49Board(StaticWheels(1.0, -1.0)), clock, "md49-flood")
+    clock.add_ticker(link.service)
+    requests = 4000  # 2.1 s of requests at 38400 ask for 8.3 s of replies
+    link.port.write(bytes([0x00, C.GET_ENCODERS]) * requests)
+    backlog = 0.0
+    got = bytearray()
+    while clock.now < 3.0:
+        clock.advance()
+        backlog = max(backlog, link.rx.line_free_at - clock.now)
+        got += link.port.read(link.port.in_waiting) if link.port.in_waiting else b""
+    assert backlog <= LINE_BACKLOG_S + 0.01
+    assert link.line_overrun_bytes > 0
+    assert link.rx.bytes_sent + link.line_overrun_bytes == 8 * requests  # every reply accounted
+    clock.advance(LINE_BACKLOG_S + 0.1)  # the board has long answered; the line drains
+    got += link.port.read(link.port.in_waiting)
+    assert len(got) == link.rx.bytes_sent and got == got[:8] * (len(got) // 8)  # whole replies

@@ -12,12 +12,17 @@ import zlib
 
 from dcl_hil.transport.wire import SimClock, WirePort, wire_pair
 
+# device output queued on the host-bound line beyond this much line time is lost (counted), as a
+# real UART's transmit FIFO overflows when a host asks faster than the answers can be sent
+LINE_BACKLOG_S = 1.0
+
 
 class SerialLink:
     """A device (`firmware_mocks.device.SerialDevice`) on two timed wires; `port` is the host end.
 
     `crc` is a running CRC-32 of every byte the device put on its wire: a cheap fingerprint for
-    comparing runs byte for byte.
+    comparing runs byte for byte. `line_overrun_bytes` counts the device output that found more
+    than `LINE_BACKLOG_S` of line time already queued and was lost.
     """
 
     def __init__(
@@ -35,6 +40,7 @@ class SerialLink:
             self.rx, self.tx, clock, timeout=timeout, on_dtr=device.set_dtr, name=name
         )
         self.crc = 0
+        self.line_overrun_bytes = 0
         self._next_ready = getattr(device, "next_ready", None)
         self.ready_at = -math.inf  # the device's `next_ready()` at the last service or `refresh`
 
@@ -61,6 +67,9 @@ class SerialLink:
         if data:
             self.device.receive(data, self.tx.last_arrival)
         for t_ready, chunk in self.device.transmit(now):
+            if self.rx.line_free_at - t_ready > LINE_BACKLOG_S:
+                self.line_overrun_bytes += len(chunk)
+                continue
             self.rx.send(chunk, t_ready)
             self.crc = zlib.crc32(chunk, self.crc)
         if self._next_ready is not None:
