@@ -18,6 +18,7 @@ import math
 from collections.abc import Callable
 
 from dcl_hil.drivers.encoder import md49_protocol as md49
+from dcl_hil.drivers.encoder.md49_protocol import CommandParser
 from dcl_hil.emulator.devices import MotorBoard
 
 SET_SPEED = (md49.Command.SET_SPEED_1, md49.Command.SET_SPEED_2_TURN)
@@ -41,29 +42,6 @@ def _always() -> float:
     return -math.inf
 
 
-class _HostFraming:
-    """Where the host's byte stream is in the MD49 framing (sync, command, optional data byte)."""
-
-    def __init__(self) -> None:
-        self.state = "sync"  # "sync" (between frames) | "cmd" | "data"
-        self.cmd = 0
-        self.speed_frames = 0
-
-    def feed(self, data: bytes) -> None:
-        for b in data:
-            if self.state == "sync":
-                self.state = "cmd" if b == md49.SYNC else "sync"
-            elif self.state == "cmd":
-                if b == md49.SYNC:
-                    continue  # repeated sync
-                self.cmd = b
-                self.state = "data" if b in md49.WITH_DATA else "sync"
-            else:  # any byte, 0x00 included, is the data byte
-                if self.cmd in SET_SPEED:
-                    self.speed_frames += 1
-                self.state = "sync"
-
-
 class Autopilot:
     """A `SerialDevice` wrapper around an MD49 mock that drives it from a velocity profile.
 
@@ -79,7 +57,8 @@ class Autopilot:
         track: float,
     ) -> None:
         self.md49, self.command, self.radius, self.track = md49, command, radius, track
-        self._host = _HostFraming()
+        self._host = CommandParser()  # where the host's byte stream is in the framing
+        self._host_speed_frames = 0
         self.next_drive = 0.0  # no frame before this time (inf once a host has taken over)
         # the board's `next_ready()` (when its queued answer is ready), or now-always (-inf) for
         # boards that do not tell; bound once, as the bench asks every physics step
@@ -88,14 +67,16 @@ class Autopilot:
 
     @property
     def host_in_control(self) -> bool:
-        return self._host.speed_frames > 0
+        return self._host_speed_frames > 0
 
     @property
     def baudrate(self) -> int:
         return self.md49.baudrate
 
     def receive(self, data: bytes, t: float) -> None:
-        self._host.feed(data)
+        for event in self._host.feed(data):
+            if event.command in SET_SPEED:
+                self._host_speed_frames += 1
         self.md49.receive(data, t)
 
     def transmit(self, t: float) -> list[tuple[float, bytes]]:
@@ -106,7 +87,7 @@ class Autopilot:
 
     def drive(self, t: float) -> None:
         """Send the profile's speeds if one autopilot period has passed and the host lets us."""
-        if t < self.next_drive or self._host.state != "sync":
+        if t < self.next_drive or self._host.buffered:  # the host is inside a frame
             return
         if self.host_in_control:
             self.next_drive = math.inf
