@@ -219,6 +219,7 @@ class NodeRuntime:
         connect = list(spec.connect) if spec.connect is not None else connect
         self.endpoints = {"listen": listen, "connect": connect}
         self._stack = ExitStack()
+        self.close_failures: dict[str, str] = {}  # device → what its close raised
         try:
             self._open(scenario)
         except BaseException:
@@ -245,7 +246,7 @@ class NodeRuntime:
                 f"cannot open the Zenoh link (listen {self.endpoints['listen']}, connect "
                 f"{self.endpoints['connect']}): {exc}; check that the listen ports are free"
             ) from exc
-        self._stack.callback(self.link.close)
+        self._stack.callback(self._close_quietly, "link", self.link.close)
         config = filter_config(scenario)
         initial = initial_beliefs(scenario, spec.trial)
         self.dcl = create(
@@ -255,13 +256,13 @@ class NodeRuntime:
         md49 = can = lidar = None
         if spec.md49 is not None:
             md49 = MD49(spec.md49, baudrate=robot.encoders.md49_baudrate, clock=self.clock)
-            self._stack.callback(md49.close)
+            self._stack.callback(self._close_quietly, "md49", md49.close)
         else:
             can = self._open_can()
         detector = observer = None
         if spec.lidar is not None:
             lidar = RPLidar(spec.lidar, baudrate=robot.lidar.baudrate, clock=self.clock)
-            self._stack.callback(lidar.close)
+            self._stack.callback(self._close_quietly, "lidar", lidar.close)
             detector, observer = observer_for(scenario, self.rid) or (None, None)
         self.perception = Perception(self.rid, self.dcl, observer, detector, on_fused=self._fused)
         trial = scenario.trials[spec.trial]
@@ -278,7 +279,7 @@ class NodeRuntime:
 
     def _open_can(self) -> _CanOnNodeClock:
         bus = open_can_bus(self.spec.can, self.robot.encoders.can_bitrate)
-        self._stack.callback(bus.shutdown)
+        self._stack.callback(self._close_quietly, "can", bus.shutdown)
         return _CanOnNodeClock(CanWheelEncoder(bus), self.clock)
 
     # -- the loop ----------------------------------------------------------------------------
@@ -373,12 +374,24 @@ class NodeRuntime:
             md49.set_speeds(md49_protocol.speed_units(0.0), md49_protocol.speed_units(0.0))
 
     def close(self) -> None:
+        """Stop the motors and close every device, each even if another's connection died."""
         try:
-            self.stop_motors()
-        except (OSError, DclHilError):
-            pass  # the port is already gone; nothing more to stop
+            self._close_quietly("motor stop", self.stop_motors)
         finally:
             self._stack.close()
+
+    def _close_quietly(self, what: str, close: Callable[[], object]) -> None:
+        """Run one device's close; if its connection already died (pyserial then raises
+        SerialException, OSError or worse from its reader thread), say so in one line and go on."""
+        try:
+            close()
+        except Exception as exc:
+            self.close_failures[what] = f"{type(exc).__name__}: {exc}"
+            print(
+                f"dcl-hil node: {what} at close: {type(exc).__name__}: {exc} "
+                "(its connection was already gone)",
+                file=sys.stderr,
+            )
 
     def __enter__(self) -> NodeRuntime:
         return self
