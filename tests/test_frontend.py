@@ -364,3 +364,18 @@ def test_known_radius_fit_survives_a_point_on_its_centre():
         c, info, rms = fit_known_radius(x, y, np.ones((1, 4), dtype=bool), np.array([1.0]), 8)
     assert np.all(np.isfinite(c)) and np.all(np.isfinite(info)) and np.isfinite(rms[0])
     assert np.allclose(c, [[2.0, 0.0]], atol=1e-9) and rms[0] < 1e-9  # the unit circle about (2, 0)
+
+
+def test_the_detector_steps_are_each_short_enough_to_read():
+    import ast
+    import inspect
+
+    from dcl_hil.estimator.frontend import pipeline
+
+    tree = ast.parse(inspect.getsource(pipeline))
+    lengths = {
+        node.name: node.end_lineno - node.lineno + 1
+        for node in ast.walk(tree)
+        if isinstance(node, ast.FunctionDef)
+    }
+    assert {name: n for name, n in lengths.items() if n > 60} == {}

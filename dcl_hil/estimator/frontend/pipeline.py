@@ -79,15 +79,7 @@ class CylinderDetector:
         n_seg = len(seg.start)
         counts = {"points": len(pts), "invalid": pts.n_beams - len(pts), "segments": n_seg}
         counts.update(dict.fromkeys(_REJECT_KEYS, 0))
-        big = seg.length >= cfg.n_min_classify
-        counts["rejected_few_points"] = int(np.count_nonzero(~big))
-        # cheap gate before any fit: walls are far longer than a cylinder's chord
-        last = seg.stop - 1
-        chord = np.hypot(seg.x[last] - seg.x[seg.start], seg.y[last] - seg.y[seg.start])
-        short = chord <= 2.0 * cfg.max_radius + cfg.chord_margin_sigma * cfg.sigma_r
-        counts["rejected_chord"] = int(np.count_nonzero(big & ~short))
-        cand = np.flatnonzero(big & short)
-        labels = seg.labels
+        cand = self._candidates(seg, counts)
         none = np.zeros(n_seg, dtype=bool)
         bulge = bulge_runs(
             seg, none, cfg.max_radius, cfg.sigma_r, cfg.bump_min_sigma, cfg.n_min_classify
@@ -104,22 +96,9 @@ class CylinderDetector:
         accepted = none.copy()
         accepted[cand[failed < 0]] = True
         start_occ, end_occ = occluded_ends(seg)
-        # runs inside wall segments, where the segment itself is no cylinder
-        in_bulge = np.arange(k, k + len(bulge[0]))
-        in_tail = np.arange(k + len(bulge[0]), len(starts))
-        in_bulge = in_bulge[~accepted[labels[starts[in_bulge]]]]
-        in_tail = in_tail[~accepted[labels[starts[in_tail]]]]
-        counts["bulge_runs"], counts["end_arcs"] = len(in_bulge), len(in_tail)
-        merged = np.concatenate((in_bulge, in_tail))
-        flank = 2 * (stops[merged] - starts[merged]).max(initial=0)
-        wall = on_straight_wall(
-            seg, starts[merged], stops[merged], flank, cfg.sigma_r, cfg.bump_min_sigma
-        )
-        counts["merged_off_wall"] = int(np.count_nonzero(~wall))
-        merged = merged[wall]
-        counts["merged_rejected"] = int(np.count_nonzero(found.failed[merged] >= 0))
+        runs = (np.arange(k, k + len(bulge[0])), np.arange(k + len(bulge[0]), len(starts)))
+        merged = self._wall_runs(seg, found, accepted, starts, stops, runs, counts)
         own = np.flatnonzero(failed < 0)
-        merged = merged[found.failed[merged] < 0]
         sel = np.concatenate((own, merged))
         occluded = np.zeros(len(sel), dtype=bool)
         occluded[: len(own)] = (start_occ | end_occ)[cand[own]]
@@ -136,6 +115,44 @@ class CylinderDetector:
             tally[d.status] += 1
         counts.update({_STATUS_KEYS[status]: n for status, n in tally.items()})
         return ScanDetections(stamp=scan.stamp, detections=tuple(detections), counts=counts)
+
+    def _candidates(self, seg: Segmentation, counts: dict[str, int]) -> np.ndarray:
+        """ABD segments worth a circle fit: enough points, and a chord a cylinder can have (a
+        cheap gate before any fit: walls are far longer than a cylinder's chord)."""
+        cfg = self.config
+        big = seg.length >= cfg.n_min_classify
+        counts["rejected_few_points"] = int(np.count_nonzero(~big))
+        last = seg.stop - 1
+        chord = np.hypot(seg.x[last] - seg.x[seg.start], seg.y[last] - seg.y[seg.start])
+        short = chord <= 2.0 * cfg.max_radius + cfg.chord_margin_sigma * cfg.sigma_r
+        counts["rejected_chord"] = int(np.count_nonzero(big & ~short))
+        return np.flatnonzero(big & short)
+
+    def _wall_runs(
+        self,
+        seg: Segmentation,
+        found: _Circles,
+        accepted: np.ndarray,
+        starts: np.ndarray,
+        stops: np.ndarray,
+        runs: tuple[np.ndarray, np.ndarray],
+        counts: dict[str, int],
+    ) -> np.ndarray:
+        """The bulge and end-arc runs (`runs`: their indices into `starts`) that count: inside a
+        segment that is no cylinder itself, on a straight wall, and passing the circle test."""
+        cfg = self.config
+        labels = seg.labels
+        in_bulge, in_tail = (r[~accepted[labels[starts[r]]]] for r in runs)
+        counts["bulge_runs"], counts["end_arcs"] = len(in_bulge), len(in_tail)
+        merged = np.concatenate((in_bulge, in_tail))
+        flank = 2 * (stops[merged] - starts[merged]).max(initial=0)
+        wall = on_straight_wall(
+            seg, starts[merged], stops[merged], flank, cfg.sigma_r, cfg.bump_min_sigma
+        )
+        counts["merged_off_wall"] = int(np.count_nonzero(~wall))
+        merged = merged[wall]
+        counts["merged_rejected"] = int(np.count_nonzero(found.failed[merged] >= 0))
+        return merged[found.failed[merged] < 0]
 
     def _circle_test(self, seg: Segmentation, start: np.ndarray, length: np.ndarray) -> _Circles:
         """Known-radius fits against every class, then the calibrated checks (batched)."""
@@ -215,47 +232,40 @@ class CylinderDetector:
         c_base[:, 0], c_base[:, 1] = rho * np.cos(phi), rho * np.sin(phi)
         n_points = length[sel]
         t_mid = seg.t[(start[sel] + n_points // 2) % len(seg.t)]
-        occluded_status = (
-            DetectionStatus.OCCLUDED_INFLATED
-            if cfg.occlusion == "inflate"
-            else DetectionStatus.OCCLUDED
-        )
-        quality = {key: v[sel].tolist() for key, v in found.quality.items()}
-        names = [cfg.cylinders[c].name for c in cls.tolist()]
+        fields = {
+            "t": t_mid.tolist(),
+            "range": rho.tolist(),
+            "bearing": phi.tolist(),
+            "R": list(rz),
+            "centre": list(c_base),
+            "centre_cov": list(cov_base),
+            "cls": [cfg.cylinders[c].name for c in cls.tolist()],
+            "radius": radius.tolist(),
+            "n_points": n_points.tolist(),
+            "rms": found.rms[sel].tolist(),
+            "clearance": clear.tolist(),
+        }
+        fields.update({key: v[sel].tolist() for key, v in found.quality.items()})
+        return self._detections(fields, near_wall, occluded)
+
+    def _detections(
+        self, fields: dict[str, list], near_wall: np.ndarray, occluded: np.ndarray
+    ) -> list[Detection]:
+        """One `Detection` per row of `fields` (a column per field), with its status."""
         out = []
-        for j, (t, r, p, rad, n, rms, cl) in enumerate(
-            zip(
-                t_mid.tolist(),
-                rho.tolist(),
-                phi.tolist(),
-                radius.tolist(),
-                n_points.tolist(),
-                found.rms[sel].tolist(),
-                clear.tolist(),
-                strict=True,
-            )
-        ):
-            if near_wall[j] or cl < cfg.near_wall_m:
-                status = DetectionStatus.NEAR_WALL
-            elif occluded[j]:
-                status = occluded_status
-            else:
-                status = DetectionStatus.OK
-            out.append(
-                Detection(
-                    t=t,
-                    range=r,
-                    bearing=p,
-                    R=rz[j],
-                    centre=c_base[j],
-                    centre_cov=cov_base[j],
-                    cls=names[j],
-                    radius=rad,
-                    status=status,
-                    n_points=n,
-                    rms=rms,
-                    clearance=cl,
-                    **{key: v[j] for key, v in quality.items()},
-                )
-            )
+        for j, row in enumerate(zip(*fields.values(), strict=True)):
+            values = dict(zip(fields, row, strict=True))
+            status = self._status(bool(near_wall[j]), bool(occluded[j]), values["clearance"])
+            out.append(Detection(status=status, **values))
         return out
+
+    def _status(self, near_wall: bool, occluded: bool, clearance: float) -> DetectionStatus:
+        """NEAR_WALL (a merged run, or too close to other points), else occluded, else OK."""
+        cfg = self.config
+        if near_wall or clearance < cfg.near_wall_m:
+            return DetectionStatus.NEAR_WALL
+        if occluded:
+            if cfg.occlusion == "inflate":
+                return DetectionStatus.OCCLUDED_INFLATED
+            return DetectionStatus.OCCLUDED
+        return DetectionStatus.OK
