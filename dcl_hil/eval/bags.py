@@ -230,10 +230,6 @@ class RunBagWriter:
         self._conn: dict[str, Any] = {}
         self._static_written = False
 
-    @property
-    def mcap_path(self) -> Path:
-        return self.path / f"{self.path.name}.mcap"
-
     def __enter__(self) -> RunBagWriter:
         if self.path.exists():
             raise BagExistsError(f"{self.path}: exists already; bags are never overwritten")
