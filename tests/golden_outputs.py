@@ -255,6 +255,11 @@ def _same(key: str, a: np.ndarray, b: np.ndarray) -> str | None:
 
 
 def main() -> int:
+    if len(sys.argv) < 3 or sys.argv[1] not in ("record", "compare"):
+        asked = bool({"-h", "--help"} & set(sys.argv[1:]))
+        usage = f"usage: golden_outputs.py record|compare DIR [{' '.join(PARTS)} ...]"
+        print(f"{__doc__}\n{usage}", file=sys.stdout if asked else sys.stderr)
+        return 0 if asked else 2
     cmd, folder = sys.argv[1], Path(sys.argv[2])
     parts = sys.argv[3:] or list(PARTS)
     folder.mkdir(parents=True, exist_ok=True)
