@@ -38,6 +38,7 @@ import tty
 from collections.abc import Callable
 
 from dcl_hil.emulator.rfc2217_session import READ_CHUNK, LineBudget, Rfc2217Session
+from dcl_hil.transport.lockstep import LINE_BACKLOG_S  # the same UART FIFO as in lockstep
 from dcl_hil.transport.uart import resample
 from dcl_hil.transport.wire import TimedWire
 from firmware_mocks.device import SerialDevice
@@ -47,7 +48,6 @@ from firmware_mocks.device import SerialDevice
 _TERMIOS2 = struct.Struct("4I B 19s 2I")
 _TCGETS2 = (2 << 30) | (_TERMIOS2.size << 16) | (ord("T") << 8) | 0x2A
 LISTEN_BACKLOG = 64  # clients waiting for a busy port (beyond it, their SYNs are retried)
-LINE_BACKLOG_S = 1.0  # device output queued on a line beyond this is lost (counted), not stored
 STAT_KEYS = (
     "pty_clients",  # times a client opened the pty
     "pty_unsent_bytes",  # device bytes the pty client did not read in time (overrun)
