@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 
 from dcl_hil.drivers.rplidar import protocol as P
 from dcl_hil.drivers.rplidar._assembler import MAX_REVOLUTION
+from tests.rplidar_support import mutated
 
 FUZZ = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 PEAK = 64 * 1024
@@ -179,18 +180,10 @@ MUTATION = st.tuples(st.integers(0, 10**6), st.integers(0, 255), st.sampled_from
 def test_scan_sample_times_never_go_backwards(kind, n, seed, mutations, cuts, gaps):
     """Any corruption, any chunking, any arrival gaps: times within a scan are non-decreasing."""
     rng = np.random.default_rng(seed)
-    data = bytearray(P.encode_stream_descriptor(kind) + b"".join(records(kind, n, seed)))
-    for pos, value, op in mutations:
-        p = pos % (len(data) + 1)
-        if op == "x" and p < len(data):
-            data[p] ^= value or 1
-        elif op == "d" and p < len(data):
-            del data[p]
-        else:
-            data.insert(p, value)
+    data = mutated(P.encode_stream_descriptor(kind) + b"".join(records(kind, n, seed)), mutations)
     dec, asm = P.Decoder(), P.ScanAssembler(min_points=1)
     t = 1.0
-    for i, chunk in enumerate(chunked(bytes(data), cuts + rng.integers(0, 4000, 3).tolist())):
+    for i, chunk in enumerate(chunked(data, cuts + rng.integers(0, 4000, 3).tolist())):
         t += len(chunk) * dec.byte_time + gaps[i % len(gaps)]
         for ev in dec.feed(chunk, t):
             if isinstance(ev, P.Nodes):

@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 
 from dcl_hil.drivers.rplidar import _decoder
 from dcl_hil.drivers.rplidar import protocol as P
+from tests.rplidar_support import mutated
 
 FAST = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
@@ -66,16 +67,8 @@ def test_random_bytes_are_decoded_or_counted(data, cuts):
     st.lists(st.integers(0, 4000), max_size=6),
 )
 def test_mutated_streams_are_decoded_or_counted(kind, n, seed, mutations, cuts):
-    data = bytearray(_valid_stream(kind, n, seed))
-    for pos, value, op in mutations:
-        p = pos % (len(data) + 1)
-        if op == "x" and p < len(data):
-            data[p] ^= value or 1
-        elif op == "d" and p < len(data):
-            del data[p]
-        else:
-            data.insert(p, value)
-    _feed_all(bytes(data), cuts)
+    data = mutated(_valid_stream(kind, n, seed), mutations)
+    _feed_all(data, cuts)
 
 
 @FAST
@@ -234,16 +227,8 @@ def _decode_with(data: bytes, cuts: list[int], small: int, monkeypatch) -> tuple
 def test_small_and_large_capsule_batches_decode_alike(kind, n, seed, mutations, cuts):
     """Lazy decoding (small batches, decoded per revolution in `materialize`) and eager
     decoding give the same batches, times, scans and counters, bit for bit."""
-    data = bytearray(_valid_stream(kind, n, seed))  # random S flags: restarts included
-    for pos, value, op in mutations:
-        p = pos % (len(data) + 1)
-        if op == "x" and p < len(data):
-            data[p] ^= value or 1
-        elif op == "d" and p < len(data):
-            del data[p]
-        else:
-            data.insert(p, value)
+    data = mutated(_valid_stream(kind, n, seed), mutations)  # random S flags: restarts included
     with pytest.MonkeyPatch.context() as mp:
-        lazy = _decode_with(bytes(data), cuts, 10**6, mp)
-        eager = _decode_with(bytes(data), cuts, 0, mp)
+        lazy = _decode_with(data, cuts, 10**6, mp)
+        eager = _decode_with(data, cuts, 0, mp)
     assert lazy == eager
