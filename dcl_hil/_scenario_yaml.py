@@ -77,7 +77,7 @@ def _duplicate(root: yaml.Node) -> tuple[str, int, int] | None:
     return None
 
 
-def parse_yaml(text: str, source: str) -> Any:
+def parse_yaml(text: str, source: str, what: str = "scenario") -> Any:
     """The plain data of one YAML document (raises `ConfigError` with a line number)."""
     loader = None
     try:
@@ -96,31 +96,32 @@ def parse_yaml(text: str, source: str) -> Any:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}" if mark is not None else ""
         problem = " ".join(str(getattr(exc, "problem", None) or exc).split())
-        raise ConfigError("scenario", f"{source!r} is not valid YAML{where}: {problem}") from None
+        raise ConfigError(what, f"{source!r} is not valid YAML{where}: {problem}") from None
     except RecursionError:
-        raise ConfigError("scenario", f"{source!r} is nested too deeply to be a scenario") from None
+        raise ConfigError(what, f"{source!r} is nested too deeply") from None
     finally:
         if loader is not None:
             loader.dispose()
 
 
-def read_yaml(path: pathlib.Path) -> Any:
-    """Read and parse a scenario file: at most `MAX_FILE_BYTES`, UTF-8, one YAML document."""
+def read_yaml(path: pathlib.Path, what: str = "scenario") -> Any:
+    """Read and parse a YAML file (`what` names it in errors): at most `MAX_FILE_BYTES`, UTF-8,
+    one document."""
     source = str(path)
     try:
         with path.open("rb") as f:
             raw = f.read(MAX_FILE_BYTES + 1)
     except OSError as exc:
-        raise ConfigError("scenario", f"cannot read {source!r}: {exc.strerror}") from None
+        raise ConfigError(what, f"cannot read {source!r}: {exc.strerror}") from None
     if len(raw) > MAX_FILE_BYTES:
         raise ConfigError(
-            "scenario", f"{source!r} is larger than {MAX_FILE_BYTES >> 20} MiB; not a scenario"
+            what, f"{source!r} is larger than {MAX_FILE_BYTES >> 20} MiB; not a {what} file"
         )
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise ConfigError(
-            "scenario",
+            what,
             f"{source!r} is not UTF-8 text (byte 0x{raw[exc.start]:02X} at offset {exc.start})",
         ) from None
-    return parse_yaml(text, source)
+    return parse_yaml(text, source, what)

@@ -3,14 +3,17 @@ opened with a one-line error, and the counters printed when it stops."""
 
 from __future__ import annotations
 
+import argparse
 import json
 import signal
 import sys
+from collections.abc import Sequence
 from typing import TextIO
 
 from dcl_hil.emulator.serial_endpoint import RealtimeLoop, SerialEndpoint
 from dcl_hil.errors import ConfigError
 from firmware_mocks.device import SerialDevice
+from firmware_mocks.faults import Fault, FaultLog, load_schedule
 
 
 def check_duration(duration: float | None) -> None:
@@ -45,3 +48,28 @@ def stop_on_sigterm(loop: RealtimeLoop) -> None:
 def print_stats(stats: dict, out: TextIO = sys.stderr) -> None:
     """The counters as one JSON line `{"stats": …}` (what clients did wrong, what was dropped)."""
     print(json.dumps({"stats": stats}, sort_keys=True), file=out, flush=True)
+
+
+def add_fault_options(parser: argparse.ArgumentParser, link_help: str) -> None:
+    """`--faults FILE`, `--fault-log FILE` and `--link PATH`, the same on every serving command."""
+    parser.add_argument("--faults", metavar="FILE", help="fault schedule (YAML; docs/testing.md)")
+    parser.add_argument(
+        "--fault-log", metavar="FILE", help="write one JSON line per fault start and end"
+    )
+    parser.add_argument("--link", metavar="PATH", help=link_help)
+
+
+def load_faults(
+    args: argparse.Namespace, robots: Sequence[str] | None = None
+) -> tuple[tuple[Fault, ...], FaultLog]:
+    """The schedule of `--faults` (checked; `robots` where entries may name one) and the log of
+    `--fault-log` (in memory only without it)."""
+    schedule = load_schedule(args.faults, robots=robots) if args.faults else ()
+    if not args.fault_log:
+        return schedule, FaultLog()
+    try:
+        return schedule, FaultLog(args.fault_log)
+    except OSError as exc:
+        raise ConfigError(
+            "--fault-log", f"cannot write {args.fault_log!r}: {exc.strerror}"
+        ) from None
