@@ -72,6 +72,9 @@ def test_sync_pairs_while_hunting_are_no_descriptor():
         (0x81, 84, 1, "descriptor_stream"),  # a capsule length for node records
         (0x83, 781, 1, "descriptor_stream"),  # HQ capsules: not an A2's
         (0x30, 4, 0, "descriptor_type"),  # no request is answered with type 0x30
+        (0xFF, 1, 0, "descriptor_length"),  # ACC_BOARD_FLAG has 4 bytes (found by the fuzzer)
+        (0x04, 3, 0, "descriptor_length"),  # DEVINFO has 20
+        (0x20, 2, 0, "descriptor_length"),  # LIDAR_CONF echoes its u32 type first
     ],
 )
 def test_descriptors_no_a2_request_produces_are_rejected(dtype, length, mode, reason):

@@ -52,10 +52,10 @@ class Decoder:
     Rejection reasons: descriptor_hunt, descriptor_mode (reserved send mode), zero_length
     (descriptor of length 0), oversize (single response too long), descriptor_type (a single
     response no request asks for), descriptor_stream (a scan stream no A2 mode sends),
-    node_check (S/!S, C or angle),
-    capsule_sync (sync nibbles), capsule_checksum, discarded. On a capsule checksum failure only
-    the first byte is dropped and the hunt restarts at the next byte (the SDK drops the whole
-    capsule, which can skip past a good capsule start after a lost byte).
+    descriptor_length (a single response of a length its type never has), node_check (S/!S, C
+    or angle), capsule_sync (sync nibbles), capsule_checksum, discarded. On a capsule checksum
+    failure only the first byte is dropped and the hunt restarts at the next byte (the SDK drops
+    the whole capsule, which can skip past a good capsule start after a lost byte).
     """
 
     def __init__(self, byte_time: float = 10 / 115200) -> None:

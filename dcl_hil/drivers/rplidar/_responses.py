@@ -45,17 +45,12 @@ def encode_conf_reply(conf_type: int, value: bytes) -> bytes:
     return encode_response(AnswerType.LIDAR_CONF, struct.pack("<I", conf_type) + bytes(value))
 
 
-# what an A2 can answer (§3): single-response types, and the record length of each scan stream
-_SINGLE_OK = np.zeros(256, bool)
-_SINGLE_OK[
-    [
-        AnswerType.DEVINFO,
-        AnswerType.DEVHEALTH,
-        AnswerType.SAMPLE_RATE,
-        AnswerType.LIDAR_CONF,
-        AnswerType.ACC_BOARD_FLAG,
-    ]
-] = True
+# what an A2 can answer (§3): the payload length of each single-response type (LIDAR_CONF: at
+# least its u32 type echo), and the record length of each scan stream
+_SINGLE_LEN = np.full(256, -1, np.int64)
+_SINGLE_LEN[[AnswerType.DEVINFO, AnswerType.DEVHEALTH, AnswerType.SAMPLE_RATE]] = [20, 3, 4]
+_SINGLE_LEN[[AnswerType.LIDAR_CONF, AnswerType.ACC_BOARD_FLAG]] = [0, 4]
+_CONF_MIN_LEN = 4
 _STREAM_LEN = np.full(256, -1, np.int64)
 _STREAM_LEN[list(RECORD_LEN)] = list(RECORD_LEN.values())
 # rejection reason of a descriptor by problem code (0: an A2 can send it), and bytes it loses
@@ -66,8 +61,9 @@ PROBLEMS = (
     "oversize",
     "descriptor_type",
     "descriptor_stream",
+    "descriptor_length",
 )
-PROBLEM_SKIP = (0, 1, DESCRIPTOR_LEN, 1, 1, 1)
+PROBLEM_SKIP = (0, 1, DESCRIPTOR_LEN, 1, 1, 1, 1)
 
 
 def descriptor_problems(descriptors: np.ndarray) -> np.ndarray:
@@ -80,14 +76,17 @@ def descriptor_problems(descriptors: np.ndarray) -> np.ndarray:
     word = d[:, 2] | d[:, 3] << 8 | d[:, 4] << 16 | d[:, 5] << 24
     length, mode, dtype = word & 0x3FFFFFFF, word >> 30, d[:, 6]
     single = mode == SEND_MODE_SINGLE
+    expected = _SINGLE_LEN[dtype]
+    conf = dtype == AnswerType.LIDAR_CONF
     conditions = [
         mode > SEND_MODE_MULTI,
         length == 0,
         single & (length > MAX_SINGLE_RESPONSE),
-        single & ~_SINGLE_OK[dtype],
+        single & (expected < 0),
         ~single & (_STREAM_LEN[dtype] != length),
+        single & np.where(conf, length < _CONF_MIN_LEN, length != expected),
     ]
-    return np.select(conditions, [1, 2, 3, 4, 5], 0)
+    return np.select(conditions, [1, 2, 3, 4, 5, 6], 0)
 
 
 def stream_kind(dtype: int) -> str:
