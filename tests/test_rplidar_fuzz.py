@@ -6,7 +6,7 @@ from __future__ import annotations
 import itertools
 
 import numpy as np
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from dcl_hil.drivers.rplidar import protocol as P
@@ -63,6 +63,7 @@ def chunked(data: bytes, cuts: list[int]) -> list[bytes]:
     st.lists(st.integers(0, 20000), max_size=10),
     st.booleans(),
 )
+@example(0x81, [bytes.fromhex("a55a01000000ff")], 0, [], False)  # ACC_BOARD_FLAG of 1 byte
 def test_decoder_accounts_for_every_byte_and_resyncs(kind, pieces, seed, cuts, open_first):
     """Valid runs of records between any noise: the bytes balance after every feed, the buffer
     stays bounded, and the records of the last run after the noise decode (all but the few a
