@@ -5,10 +5,14 @@ real-time node (`node_runtime`), so both run one robot's host the same way.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from dcl_hil.drivers.encoder.emg49 import Emg49Geometry
+from dcl_hil.errors import ConfigError
 from dcl_hil.estimator.events import FilterConfig
+from dcl_hil.estimator.frames import BootstrapConfig
 from dcl_hil.estimator.frontend import CylinderClass, CylinderDetector, FrontEndConfig
 from dcl_hil.estimator.frontend.observer import Observer
 from dcl_hil.scenario import Scenario
@@ -53,6 +57,46 @@ def initial_beliefs(
     return out
 
 
+INITIAL_FRAMES = ("known", "unknown")
+FRAME_ORIGIN_M = 5.0  # own frames: origin uniform in ±this (m) of the room's, heading in [−π, π)
+_FRAME_STREAM = 0x0F4A3E5  # keeps the frame draws apart from every other use of a trial's seed
+
+
+def check_initial_frames(value: str, field: str = "--initial-frames") -> str:
+    if value not in INITIAL_FRAMES:
+        raise ConfigError(field, f"{value!r} is not one of {list(INITIAL_FRAMES)}")
+    return value
+
+
+def own_frames(scenario: Scenario, seed: int) -> dict[int, np.ndarray]:
+    """Each robot's own frame as a pose (x, y, ψ) in the map, drawn from `seed` (a trial's): where
+    a robot starts counting when nobody tells it where it is. Known to the scoring only."""
+    rng = np.random.default_rng([_FRAME_STREAM, seed])
+    out = {}
+    for rid in robot_ids(scenario).values():
+        x, y = rng.uniform(-FRAME_ORIGIN_M, FRAME_ORIGIN_M, 2)
+        out[rid] = np.array([x, y, rng.uniform(-np.pi, np.pi)])
+    return out
+
+
+def in_frame(frame: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    """A map pose expressed in `frame` (a pose in the map): frame⁻¹ ∘ pose."""
+    c, s = np.cos(frame[2]), np.sin(frame[2])
+    d = np.asarray(pose[:2], dtype=float) - frame[:2]
+    heading = (pose[2] - frame[2] + np.pi) % (2 * np.pi) - np.pi
+    return np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1], heading])
+
+
+def frame_beliefs(
+    scenario: Scenario, trial: int, frames: dict[int, np.ndarray]
+) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """`initial_beliefs` with each robot's pose in its own frame (`own_frames`)."""
+    return {
+        rid: (in_frame(frames[rid], x0), P0)
+        for rid, (x0, P0) in initial_beliefs(scenario, trial).items()
+    }
+
+
 def landmark_classes(scenario: Scenario) -> dict[int, str]:
     """Landmark id → the front-end class of its radius (see `front_end`)."""
     radii = sorted({lm.diameter / 2 for lm in scenario.landmarks})
@@ -79,15 +123,49 @@ def front_end(scenario: Scenario, mount) -> FrontEndConfig:
     )
 
 
-def observer_for(scenario: Scenario, robot: int) -> tuple[CylinderDetector, Observer] | None:
+def observer_for(
+    scenario: Scenario, robot: int, use_map: bool = True
+) -> tuple[CylinderDetector, Observer] | None:
     """Robot `robot`'s front end and association policy if it observes — it carries a lidar and
-    another robot carries the target cylinder — else None."""
+    another robot carries the target cylinder — else None. Without `use_map` (a robot in its own
+    frame cannot place the map's landmarks) only the other robot is associated."""
     ids = robot_ids(scenario)
     config = next(r for r in scenario.robots if ids[r.name] == robot)
     target = next((ids[r.name] for r in scenario.robots if r.target is not None), None)
     if config.lidar is None or target is None or target == robot:
         return None
     observer = Observer(
-        robot, target, landmark_map(scenario), landmark_classes=landmark_classes(scenario)
+        robot,
+        target,
+        landmark_map(scenario) if use_map else {},
+        landmark_classes=landmark_classes(scenario),
     )
     return CylinderDetector(front_end(scenario, config.lidar)), observer
+
+
+def reference_robot(scenario: Scenario) -> int:
+    """The robot whose frame a team in unknown frames adopts: the first that observes another
+    (it aligns the others), else the first."""
+    ids = robot_ids(scenario).values()
+    return next((rid for rid in ids if observer_for(scenario, rid) is not None), min(ids))
+
+
+# Readiness of the frame bootstrap, on the pair's relative pose (`frames.relative_readiness`).
+# The paper's process noise lets dead reckoning drift by several degrees over the seconds the
+# fixes span, so the 3° / 0.1 m of `BootstrapConfig` are never met on paper-experiment; at
+# 15° / 0.5 m the joint updates that follow still linearize, and they take the pair from there.
+ALIGN_HEADING_STD_DEG = 15.0
+ALIGN_POSITION_STD_M = 0.5
+ALIGN_MIN_FIXES = 5
+
+
+def bootstrap_config(scenario: Scenario) -> BootstrapConfig:
+    """The frame bootstrap of a team in unknown frames: the limits above and the observed
+    cylinder's place on its robot's base_link (c2)."""
+    target = next((r.target for r in scenario.robots if r.target is not None), None)
+    return BootstrapConfig(
+        min_observations=ALIGN_MIN_FIXES,
+        max_heading_std=math.radians(ALIGN_HEADING_STD_DEG),
+        max_position_std=ALIGN_POSITION_STD_M,
+        offset2=(0.0, 0.0) if target is None else (target.x, target.y),
+    )

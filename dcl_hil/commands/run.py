@@ -15,6 +15,7 @@ from dcl_hil.errors import ConfigError
 from dcl_hil.estimator.deployed_ccl import LATE_POLICIES
 from dcl_hil.experiment.outdir import StagedOutput
 from dcl_hil.link import PRESETS, LinkConfig
+from dcl_hil.node_config import INITIAL_FRAMES, check_initial_frames
 from dcl_hil.scenario import load_scenario
 
 
@@ -39,6 +40,14 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
         choices=LATE_POLICIES,
         default="drop",
         help="deployed CCL centre: drop late uploads, or re-process from their time",
+    )
+    p.add_argument(
+        "--initial-frames",
+        default="known",
+        metavar="|".join(INITIAL_FRAMES),
+        help="known: initial poses given (the paper's motion capture); unknown: each robot starts "
+        "in its own frame and the team aligns from mutual observations (scored beside the known "
+        "rows)",
     )
     p.set_defaults(func=main)
 
@@ -71,6 +80,7 @@ def main(args: argparse.Namespace) -> int:
     methods = parse_methods(args.methods)
     link, link_name = resolve_link(args.link, scenario)
     seed = check_seed(args.seed)
+    initial_frames = check_initial_frames(args.initial_frames)
     count = scenario.trial_count(args.trials)
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
     out = args.out or Path("results") / f"{scenario.name}-{stamp}"
@@ -90,6 +100,7 @@ def main(args: argparse.Namespace) -> int:
                 write_progress=WriteProgress(disable=args.json),
                 ccl_late=args.ccl_late,
                 parallel=not args.serial,
+                initial_frames=initial_frames,
             )
     if args.json:
         print(json.dumps(metrics, sort_keys=True))

@@ -98,23 +98,28 @@ class FrameEstimate:
     n_rejected: int
     spread: float
     reason: str
+    used: tuple[int, ...] = ()  # indices of the fixes the fit kept (the gate dropped the others)
 
     def apply(self, pose2: np.ndarray, cov2: np.ndarray | None = None):
         """Robot 2's O2 pose expressed in O1, with covariance (transform's plus the pose's)."""
-        tx, ty, psi = self.transform
-        r = rot(psi)
-        p = r @ np.asarray(pose2[:2]) + np.array([tx, ty])
-        pose = np.array([p[0], p[1], wrap(pose2[2] + psi)])
-        j_t = np.zeros((3, 3))
-        j_t[:2, :2] = np.eye(2)
-        j_t[:2, 2] = np.array([[0.0, -1.0], [1.0, 0.0]]) @ r @ np.asarray(pose2[:2])
-        j_t[2, 2] = 1.0
-        j_b = np.eye(3)
-        j_b[:2, :2] = r
+        pose, j_t, j_b = _mapped(self.transform, pose2)
         cov = j_t @ self.cov @ j_t.T
         if cov2 is not None:
             cov = cov + j_b @ cov2 @ j_b.T
         return pose, 0.5 * (cov + cov.T)
+
+
+def _mapped(transform: np.ndarray, pose2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """T ∘ pose2 and its Jacobians with respect to T and to pose2."""
+    tx, ty, psi = transform
+    r = rot(psi)
+    p2 = np.asarray(pose2, dtype=float)
+    pose = np.array([*(r @ p2[:2] + np.array([tx, ty])), wrap(p2[2] + psi)])
+    j_t = np.eye(3)
+    j_t[:2, 2] = np.array([[0.0, -1.0], [1.0, 0.0]]) @ r @ p2[:2]
+    j_b = np.eye(3)
+    j_b[:2, :2] = r
+    return pose, j_t, j_b
 
 
 def _points(obs: list[MutualObservation], offset2: np.ndarray):
@@ -188,19 +193,23 @@ def _covariance(obs, T, offset2, info):
     sensitivities B_j = −info⁻¹J_jᵀR_j⁻¹[H_a,j H_b,j], the double sum is Σ_m S_m ΔΣ_m S_mᵀ: O(n).
     """
     info_inv = np.linalg.inv(info)
-    order = sorted(range(len(obs)), key=lambda k: obs[k].t)
+    sens, covs = _sensitivities(obs, T, offset2, info_inv)
+    suffix = np.cumsum(sens[::-1], axis=0)[::-1]
+    incr = np.diff(covs, axis=0, prepend=np.zeros((1, 6, 6)))
+    cov = info_inv + np.einsum("mij,mjk,mlk->il", suffix, incr, suffix)
+    return 0.5 * (cov + cov.T)
+
+
+def _sensitivities(obs, T, offset2, info_inv) -> tuple[np.ndarray, np.ndarray]:
+    """Per fix in time order: ∂T̂/∂(pose1, pose2) (3×6) and blkdiag(Σa_k, Σb_k) (6×6)."""
     sens, covs = [], []
-    for k in order:
-        o = obs[k]
+    for o in sorted(obs, key=lambda o: o.t):
         _, jac, h1, h2 = _linearize(o, T, offset2)
         sens.append(-info_inv @ jac.T @ np.linalg.inv(o.R) @ np.hstack([h1, h2]))
         c = np.zeros((6, 6))
         c[:3, :3], c[3:, 3:] = o.cov1, o.cov2
         covs.append(c)
-    suffix = np.cumsum(np.array(sens)[::-1], axis=0)[::-1]
-    incr = np.diff(np.array(covs), axis=0, prepend=np.zeros((1, 6, 6)))
-    cov = info_inv + np.einsum("mij,mjk,mlk->il", suffix, incr, suffix)
-    return 0.5 * (cov + cov.T)
+    return np.array(sens), np.array(covs)
 
 
 def _marginal_d2(o: MutualObservation, T, offset2) -> float:
@@ -246,7 +255,8 @@ def solve_transform(
         reasons.append(f"{n} observations: need >= {cfg.min_observations}")
     if spread < cfg.min_spread:
         reasons.append(f"robot 2 moved {spread:.3f} m (spread): need >= {cfg.min_spread} m")
-    estimate = FrameEstimate(T, cov, False, n, len(obs) - n, spread, "")
+    kept = tuple(int(k) for k in np.flatnonzero(keep))
+    estimate = FrameEstimate(T, cov, False, n, len(obs) - n, spread, "", kept)
     finite = bool(np.isfinite(cov).all())
     heading_std = math.sqrt(max(cov[2, 2], 0.0)) if finite else math.inf
     # t itself depends on where O2's origin is; judge robot 2's mapped position instead
@@ -258,6 +268,82 @@ def solve_transform(
     if not pos_std <= cfg.max_position_std:
         reasons.append(f"robot 2 position std {pos_std:.3f} m too large")
     return replace(estimate, ready=not reasons, reason="; ".join(reasons) or "ok")
+
+
+def into_reference(
+    obs: list[MutualObservation],
+    estimate: FrameEstimate,
+    pose2: np.ndarray,
+    cov2: np.ndarray,
+    config: BootstrapConfig | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Robot 2's O2 belief (pose2, cov2) at a time t no earlier than the fixes, moved into O1:
+    its pose, covariance and cross-covariance Σ_12 with robot 1's belief at t.
+
+    T̂'s error depends on both robots' dead-reckoning errors at the fixes, and under the same
+    random-walk model as `_covariance` those are correlated with the errors at t
+    (Cov(δ_k, δ(t)) = blkdiag(Σa_k, Σb_k)). So with X = Σ_k ∂T̂/∂δ_k · blkdiag(Σa_k, Σb_k):
+    Σ_22 = J_T Cov(T̂) J_Tᵀ + J_b Σ_b J_bᵀ + J_T X_b J_bᵀ + (…)ᵀ and Σ_12 = X_aᵀ J_Tᵀ. Treating
+    the mapped belief as independent of robot 1's would make the first joint update overconfident.
+    """
+    cfg = config or BootstrapConfig()
+    offset2 = np.asarray(cfg.offset2, dtype=float)
+    used = [obs[k] for k in estimate.used]
+    info = np.zeros((3, 3))
+    for o in used:
+        jac = _linearize(o, estimate.transform, offset2)[1]
+        info += jac.T @ np.linalg.inv(o.R) @ jac
+    sens, covs = _sensitivities(used, estimate.transform, offset2, np.linalg.inv(info))
+    X = np.einsum("mij,mjk->ik", sens, covs)  # Cov(T̂, (δ1(t), δ2(t))), 3×6
+    pose, j_t, j_b = _mapped(estimate.transform, pose2)
+    cross_b = j_t @ X[:, 3:] @ j_b.T
+    cov = j_t @ estimate.cov @ j_t.T + j_b @ np.asarray(cov2) @ j_b.T + cross_b + cross_b.T
+    return pose, 0.5 * (cov + cov.T), X[:, :3].T @ j_t.T
+
+
+def relative_readiness(
+    estimate: FrameEstimate,
+    pose1: np.ndarray,
+    cov1: np.ndarray,
+    pose2: np.ndarray,
+    cov2: np.ndarray,
+    cross: np.ndarray,
+    config: BootstrapConfig | None = None,
+) -> str:
+    """Readiness judged on robot 2's pose *relative to* robot 1, in robot 1's body frame
+    ("" when ready, else why not).
+
+    `estimate.ready` bounds robot 2's mapped pose in O1, which can never be better than robot 1's
+    own pose in O1 (nor, at range, than its heading): a reference robot that only dead-reckons
+    would never let anyone align. What a joint filter needs is the pair's relative pose
+    (R(θ1)ᵀ(p2 − p1), θ2 − θ1), with the joint covariance [[cov1, cross], [crossᵀ, cov2]] (pose2,
+    cov2, cross as `into_reference` gives them); count and spread are judged as before.
+    """
+    cfg = config or BootstrapConfig()
+    reasons = []
+    if estimate.n_used < cfg.min_observations:
+        reasons.append(f"{estimate.n_used} observations: need >= {cfg.min_observations}")
+    if estimate.spread < cfg.min_spread:
+        reasons.append(
+            f"robot 2 moved {estimate.spread:.3f} m (spread): need >= {cfg.min_spread} m"
+        )
+    joint = np.block([[np.asarray(cov1), cross], [np.asarray(cross).T, np.asarray(cov2)]])
+    if not np.isfinite(joint).all():
+        return "; ".join([*reasons, "heading unobservable from these fixes"])
+    r1t = rot(pose1[2]).T
+    d = np.asarray(pose2[:2]) - np.asarray(pose1[:2])
+    jac = np.zeros((3, 6))
+    jac[:2, :2], jac[:2, 3:5] = -r1t, r1t
+    jac[:2, 2] = np.array([[0.0, 1.0], [-1.0, 0.0]]) @ r1t @ d  # ∂R(θ1)ᵀd/∂θ1
+    jac[2, 2], jac[2, 5] = -1.0, 1.0
+    rel = jac @ joint @ jac.T
+    heading_std = math.sqrt(max(rel[2, 2], 0.0))
+    pos_std = math.sqrt(max(np.linalg.eigvalsh(rel[:2, :2]).max(), 0.0))
+    if not heading_std <= cfg.max_heading_std:
+        reasons.append(f"relative heading std {math.degrees(heading_std):.2f} deg too large")
+    if not pos_std <= cfg.max_position_std:
+        reasons.append(f"relative position std {pos_std:.3f} m too large")
+    return "; ".join(reasons)
 
 
 class FrameBootstrap:

@@ -223,6 +223,33 @@ def claims(metrics: Mapping[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def unknown_frames(metrics: Mapping[str, Any], markdown: bool = False) -> str:
+    """Unknown-frames rows beside the known method over the same epochs, and why trials never
+    aligned."""
+    section = metrics["unknown_frames"]
+    headers = [
+        "Method", "aligned trials", "time to alignment mean / max (s)",
+        "RMSE pos after (m)", "NEES after", "known, same epochs: RMSE (m)", "NEES",
+    ]  # fmt: skip
+    rows, never = [], []
+    for m, s in section.items():
+        if not isinstance(s, Mapping):
+            continue
+        ours, known, t = s["after_alignment"], s["known_same_epochs"], s["time_to_alignment_s"]
+        rows.append([
+            f"{m} (unknown frames)",
+            f"{s['aligned_trials']} / {s['trials']}",
+            f"{_fmt(t['mean'], 2)} / {_fmt(t['max'], 2)}",
+            _fmt(None if ours is None else ours["team"]["rmse_pos"]),
+            _fmt(None if ours is None else ours["team"]["mean_nees"], 2),
+            _fmt(None if known is None else known["team"]["rmse_pos"]),
+            _fmt(None if known is None else known["team"]["mean_nees"], 2),
+        ])  # fmt: skip
+        never += [f"{m}: trial {n['trial']} robot {n['robot']} never aligned: {n['why']}"
+                  for n in s["never_aligned"]]  # fmt: skip
+    return "\n\n".join([_render(headers, rows, markdown), *(["\n".join(never)] if never else [])])
+
+
 def report_text(metrics: Mapping[str, Any]) -> str:
     """The full printout as plain text (what `dcl-hil run` prints)."""
     return _report(metrics, markdown=False)
@@ -252,6 +279,12 @@ def _report(metrics: Mapping[str, Any], markdown: bool) -> str:
         h("Claims"),
         claims(metrics),
     ]
+    if "unknown_frames" in metrics:
+        parts += [
+            h("Unknown initial frames"),
+            metrics["unknown_frames"]["scoring"],
+            unknown_frames(metrics, markdown),
+        ]
     return "\n\n".join(parts) + "\n"
 
 

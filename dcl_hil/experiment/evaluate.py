@@ -10,6 +10,9 @@ from one `LinkConfig` and one seed, so each sees the same impairment draws:
   `ccl_late` says what the centre does with an upload older than its filter time: "drop" it
   (counted `late`; data merely out of order are fused against a stale prior) or "reprocess"
   (buffered re-processing from that time). With a perfect link both equal the ideal CCL exactly.
+
+With `initial_frames="unknown"` the unknown-frames variants (`experiment.unknown_frames`) run
+beside them on the same events; they land in `TrialResult.frames`, apart from the known rows.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ from dcl_hil.estimator.events import Event
 from dcl_hil.eval.replay import Replay
 from dcl_hil.eval.trajectory import Trajectory
 from dcl_hil.experiment.trial import TrialRecord
+from dcl_hil.experiment.unknown_frames import FramedEvaluation, FramedRun
 from dcl_hil.link import InMemoryLink, LinkConfig
 from dcl_hil.node_config import filter_config, initial_beliefs
 from dcl_hil.scenario import Scenario
@@ -47,6 +51,7 @@ class TrialResult:
     record: TrialRecord
     eval_times: np.ndarray
     runs: dict[str, MethodRun]
+    frames: dict[str, FramedRun] = field(default_factory=dict)  # --initial-frames unknown
 
     def truth(self) -> dict[int, np.ndarray]:
         """robot → (K, 3) true poses on the evaluation grid."""
@@ -78,7 +83,14 @@ class Evaluation:
         link: LinkConfig,
         link_seed: int = 0,
         ccl_late: str = "drop",
+        *,
+        initial_frames: str = "known",
+        frames_seed: int = 0,
     ) -> None:
+        self._framed = None
+        if initial_frames == "unknown":
+            self._framed = FramedEvaluation(scenario, trial, frames_seed, methods, link, link_seed)
+        self.frames: dict[str, FramedRun] = {}
         config = filter_config(scenario)
         initial = initial_beliefs(scenario, trial)
         self._runs: dict[str, tuple[Replay, InMemoryLink | None]] = {}
@@ -99,14 +111,21 @@ class Evaluation:
         """Extend the evaluation grid (before any event later than these times is fed)."""
         for run, _ in self._runs.values():
             run.add_times(times)
+        if self._framed is not None:
+            self._framed.add_times(times)
 
     def feed(self, events: Sequence[Event]) -> None:
         """Events in stamp order, after every event fed before."""
         for run, _ in self._runs.values():
             run.feed(events)
+        if self._framed is not None:
+            self._framed.feed(events)
 
     def finish(self, end: float) -> dict[str, MethodRun]:
-        """Sample the rest of the grid, let in-flight messages land by `end`, and report."""
+        """Sample the rest of the grid, let in-flight messages land by `end`, and report
+        (the unknown-frames runs, if any, go to `self.frames`)."""
+        if self._framed is not None:
+            self.frames = self._framed.finish(end)
         runs = {}
         for name, (run, channel) in self._runs.items():
             estimates = run.finish()
@@ -128,10 +147,15 @@ def evaluate(
     link: LinkConfig,
     link_seed: int = 0,
     ccl_late: str = "drop",
+    initial_frames: str = "known",
 ) -> TrialResult:
     """Replay `methods` on `record`; estimates are sampled on the 10 Hz ground-truth grid."""
     eval_times = next(iter(record.truth.values()))[:, 0]
-    run = Evaluation(record.scenario, record.trial, methods, link, link_seed, ccl_late)
+    run = Evaluation(
+        record.scenario, record.trial, methods, link, link_seed, ccl_late,
+        initial_frames=initial_frames, frames_seed=record.seed,
+    )  # fmt: skip
     run.add_times(eval_times)
     run.feed(record.events)
-    return TrialResult(record, eval_times, run.finish(float(eval_times[-1]) + FLUSH_AFTER))
+    runs = run.finish(float(eval_times[-1]) + FLUSH_AFTER)
+    return TrialResult(record, eval_times, runs, run.frames)

@@ -49,9 +49,13 @@ class _Scoring:
         link: LinkConfig,
         link_seed: int,
         ccl_late: str,
+        frames: tuple[str, int] = ("known", 0),
     ) -> None:
         self.perception = TeamPerception(scenario, trial)
-        self.evaluation = Evaluation(scenario, trial, methods, link, link_seed, ccl_late)
+        self.evaluation = Evaluation(
+            scenario, trial, methods, link, link_seed, ccl_late,
+            initial_frames=frames[0], frames_seed=frames[1],
+        )  # fmt: skip
         self._ordered = ReorderBuffer(RELEASE_HORIZON)
         self._seen = 0  # perception events handed to the reorder buffer
         self._released_until = float("-inf")
@@ -77,11 +81,11 @@ class _Scoring:
             self._released_until = ticks[-1][0] - RELEASE_HORIZON
             self.evaluation.feed(self._ordered.release(ticks[-1][0]))
 
-    def finish(self) -> tuple[list, Counter, dict]:
+    def finish(self) -> tuple[list, Counter, dict, dict]:
         self.evaluation.feed(self._ordered.release(float("inf")))
         runs = self.evaluation.finish(self._last_time + FLUSH_AFTER)
         events = sorted(self.perception.events, key=lambda e: e.t)
-        return events, self.perception.counts(), runs
+        return events, self.perception.counts(), runs, self.evaluation.frames
 
 
 def _worker(batches, results, scoring_args: tuple) -> None:
@@ -173,15 +177,16 @@ def run_trial(
     link_seed: int | None = None,
     ccl_late: str = "drop",
     parallel: bool = True,
+    initial_frames: str = "known",
 ) -> TrialResult:
-    """`evaluate(record_trial(scenario, trial, seed), methods, link, link_seed, ccl_late)`, with
-    the estimators in a worker process when `parallel` (and fork is available).
-    `link_seed` defaults to the trial's seed, as `dcl-hil run` uses."""
+    """`evaluate(record_trial(scenario, trial, seed), methods, link, link_seed, ccl_late,
+    initial_frames)`, with the estimators in a worker process when `parallel` (and fork is
+    available). `link_seed` defaults to the trial's seed, as `dcl-hil run` uses."""
     from dcl_hil.emulator.bench import Bench
 
     trial_seed = scenario.trial(trial).seed if seed is None else seed
     args = (scenario, trial, methods, link, trial_seed if link_seed is None else link_seed,
-            ccl_late)  # fmt: skip
+            ccl_late, (initial_frames, trial_seed))  # fmt: skip
     scoring = _Remote(args) if parallel and _can_fork() else _Local(args)
     try:
         with Bench(scenario, trial=trial, seed=trial_seed) as bench:
@@ -205,7 +210,9 @@ def run_trial(
                     ticks.clear()
             truth, wire = truth_rows(bench, scenario), wire_bytes(bench)
             eval_times = next(iter(truth.values()))[:, 0]
-            events, perception_counts, runs = scoring.finish_with(ticks, eval_times[sent_times:])
+            events, perception_counts, runs, frames = scoring.finish_with(
+                ticks, eval_times[sent_times:]
+            )
             hosts.close()
     finally:
         scoring.close()
@@ -214,4 +221,4 @@ def run_trial(
     record = TrialRecord(
         scenario, trial, trial_seed, events, truth, hosts.scans, hosts.odometry, counts, wire
     )
-    return TrialResult(record, eval_times, runs)
+    return TrialResult(record, eval_times, runs, frames)

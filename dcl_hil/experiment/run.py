@@ -7,6 +7,8 @@ paper's Table I is over its 10 trials); `trials` keeps each trial's own figures.
 across trials is the ANEES per epoch against the two-sided χ² bounds for the number of trials
 (Bar-Shalom §5.4).
 Outputs of the first trial (plots, bag, TUM files) show one run in full.
+With `initial_frames="unknown"` the unknown-frames variants run on the same trials and are
+scored beside the known rows (`metrics["unknown_frames"]`, `eval.alignment`).
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import numpy as np
 from dcl_hil.estimator import METHODS
 from dcl_hil.estimator.messages import StateBroadcast
 from dcl_hil.eval import plots
+from dcl_hil.eval.alignment import frames_section
 from dcl_hil.eval.bags import RobotRecord, write_run_bag
 from dcl_hil.eval.metrics import anees_bounds, errors, method_metrics, nees
 from dcl_hil.eval.report import comm_section, write_table_md
@@ -124,6 +127,8 @@ def build_metrics(
         }
         for res in results
     ]
+    if results[0].frames:
+        metrics["unknown_frames"] = frames_section(results, list(results[0].frames))
     return metrics
 
 
@@ -227,6 +232,7 @@ def run_experiment(
     write_progress: Progress | None = None,
     ccl_late: str = "drop",
     parallel: bool = True,
+    initial_frames: str = "known",
 ) -> dict:
     """Run the first `trials` trials (default: all of the scenario's) and return the metrics.
 
@@ -246,7 +252,7 @@ def run_experiment(
             trial_seed = None if seed is None else seed + k
             results.append(
                 run_trial(scenario, k, methods, link, seed=trial_seed, ccl_late=ccl_late,
-                          parallel=parallel)
+                          parallel=parallel, initial_frames=initial_frames)
             )  # fmt: skip
             if progress is not None:
                 progress(k + 1)
