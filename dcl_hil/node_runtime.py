@@ -17,14 +17,20 @@ NTP/PTP) and a common epoch in Unix time. CAN frames are stamped by
 python-can with `time.time()`; they are moved onto the node clock by the offset measured at start.
 
 Initial pose [OPEN, chosen]: known, as in the paper and the runner — the scenario trial's initial
-pose at t = 0 of the node clock, with `initial_beliefs`' small covariance. The profile is taken to
-run from t = 0: on the bench the emulator's autopilot drives it from the emulator's start, and a
-node whose epoch is that start (`epoch_from_ports_file`) takes it over where it is. The motion
-before the node's first encoder reading (a baseline, no odometry) is not in its odometry, so the
-agent is predicted through that gap with the commanded (v, ω) of the profile, under the usual
-process noise (`NodeSpec.predict_gap`; without it the first interval's velocity would be
-extrapolated over the whole gap, which after a turn points the robot the wrong way). A node whose
-epoch is its own start has a gap of one encoder period.
+pose at t = 0 of the node clock, with `initial_beliefs`' small covariance. With
+`initial_frames="unknown"` each robot starts in its own frame instead (`own_frames`, drawn
+from the trial's seed, as `dcl-hil run --initial-frames unknown` draws them), its agent is a
+relative-only `FramedDCL` (the map's landmarks are in a frame it does not know, so the observer
+associates only the other robot), and the team aligns into the reference robot's frame through
+its exchanges.
+
+The profile is taken to run from t = 0: on the bench the emulator's autopilot drives it from
+the emulator's start, and a node whose epoch is that start (`epoch_from_ports_file`) takes it
+over where it is. The motion before the node's first encoder reading (a baseline, no odometry)
+is not in its odometry, so the agent is predicted through that gap with the commanded (v, ω) of
+the profile, under the usual process noise (`NodeSpec.predict_gap`; without it the first
+interval's velocity would be extrapolated over the whole gap, which after a turn points the robot
+the wrong way). A node whose epoch is its own start has a gap of one encoder period.
 
 Motors: the node commands the trial's velocity profile through the MD49 (`--md49`), as a robot's
 controller would, and stops them on exit. With `--can` the encoders are read over CAN and nothing
@@ -57,15 +63,21 @@ from dcl_hil.drivers.rplidar.errors import DeviceTimeout
 from dcl_hil.errors import ConfigError, DclHilError
 from dcl_hil.estimator import create
 from dcl_hil.estimator.events import Event, OdometryInput, RobotObservation
+from dcl_hil.estimator.framed_dcl import FramedDCL
 from dcl_hil.estimator.perception import Perception
 from dcl_hil.link import link_config
 from dcl_hil.link.zenoh_link import DEFAULT_BASE_PORT, ZenohLink, loopback_endpoints
 from dcl_hil.node import NodeOutput, RobotNode
 from dcl_hil.node_config import (
     HOST_RATE_HZ,
+    bootstrap_config,
+    check_initial_frames,
     filter_config,
+    frame_beliefs,
     initial_beliefs,
     observer_for,
+    own_frames,
+    reference_robot,
     robot_ids,
     wheel_geometry,
 )
@@ -162,6 +174,7 @@ class NodeSpec:
     clock: str = "monotonic"  # the epoch's time base (`NodeClock`)
     seed: int = 0
     predict_gap: bool = True  # predict along the profile until the first encoder baseline
+    initial_frames: str = "known"  # or "unknown": own frames, aligned through the exchanges
 
 
 def with_ports_file(spec: NodeSpec, path: str | os.PathLike[str]) -> NodeSpec:
@@ -205,6 +218,13 @@ class NodeRuntime:
             raise ConfigError("--md49/--can", "give exactly one encoder source")
         if spec.method not in METHODS:
             raise ConfigError("--method", f"{spec.method!r}; choose from {list(METHODS)}")
+        self.unknown_frames = check_initial_frames(spec.initial_frames) == "unknown"
+        if self.unknown_frames and spec.method != "DCL":
+            raise ConfigError(
+                "--method",
+                f"{spec.method!r} with --initial-frames unknown: only DCL (landmark updates need "
+                "the map frame, which a robot in its own frame does not know)",
+            )
         robot = scenario.robot(names[spec.robot])
         if spec.lidar is not None and robot.lidar is None:
             raise ConfigError("--lidar", f"{robot.name} carries no lidar in {scenario.name}")
@@ -248,11 +268,19 @@ class NodeRuntime:
             ) from exc
         self._stack.callback(self._close_quietly, "link", self.link.close)
         config = filter_config(scenario)
-        initial = initial_beliefs(scenario, spec.trial)
-        self.dcl = create(
-            spec.method, {self.rid: initial[self.rid]}, 0.0, config, link=self.link,
-            local={self.rid},
-        )  # fmt: skip
+        if self.unknown_frames:
+            frames = own_frames(scenario, scenario.trial(spec.trial).seed)
+            own = frame_beliefs(scenario, spec.trial, frames)[self.rid]
+            self.dcl = FramedDCL(
+                {self.rid: own}, 0.0, config, link=self.link, local={self.rid},
+                reference=reference_robot(scenario), bootstrap=bootstrap_config(scenario),
+            )  # fmt: skip
+        else:
+            initial = initial_beliefs(scenario, spec.trial)
+            self.dcl = create(
+                spec.method, {self.rid: initial[self.rid]}, 0.0, config, link=self.link,
+                local={self.rid},
+            )  # fmt: skip
         md49 = can = lidar = None
         if spec.md49 is not None:
             md49 = MD49(spec.md49, baudrate=robot.encoders.md49_baudrate, clock=self.clock)
@@ -263,7 +291,8 @@ class NodeRuntime:
         if spec.lidar is not None:
             lidar = RPLidar(spec.lidar, baudrate=robot.lidar.baudrate, clock=self.clock)
             self._stack.callback(self._close_quietly, "lidar", lidar.close)
-            detector, observer = observer_for(scenario, self.rid) or (None, None)
+            observing = observer_for(scenario, self.rid, use_map=not self.unknown_frames)
+            detector, observer = observing or (None, None)
         self.perception = Perception(self.rid, self.dcl, observer, detector, on_fused=self._fused)
         trial = scenario.trials[spec.trial]
         self.node = RobotNode(
@@ -348,7 +377,7 @@ class NodeRuntime:
         x, P = self.dcl.estimate(self.rid)
         comm = self.dcl.comm_stats()
         fused = self.dcl.accounting.as_dict()
-        return {
+        record = {
             "robot": self.rid,
             "t": round(t, 4),
             "x": float(x[0]),
@@ -362,6 +391,9 @@ class NodeRuntime:
             "fused": {k: v.get("fused", 0) for k, v in fused.items()},
             "robot_observations": self.counts["robot_observations"],
         }
+        if self.unknown_frames:  # the pose is in the reference robot's frame once aligned
+            record["aligned"] = self.rid in self.dcl.aligned_at
+        return record
 
     def _received(self) -> int:
         """Messages handed to the agent (after the impairment model, when one is layered)."""

@@ -17,7 +17,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         description="Open the robot's lidar and encoders by URL, command its motors along the "
         "scenario trial's velocity profile, run the front end and this robot's DCL agent, and "
         "exchange DCL messages with the other robots' nodes over Zenoh (peer mode, no multicast "
-        "scouting). The initial pose is the trial's known initial pose at t = 0 of the node clock.",
+        "scouting). The initial pose is the trial's known initial pose at t = 0 of the node clock, "
+        "or with --initial-frames unknown the robot's own frame, aligned through the exchanges.",
     )
     p.add_argument("--robot", type=int, required=True, metavar="ID", help="robot id (1, 2, …)")
     p.add_argument("--lidar", metavar="URL", help="RPLIDAR pyserial URL or device path")
@@ -59,7 +60,16 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         "--link-impairment", choices=sorted(PRESETS), help="WiFi model applied to received messages"
     )
     p.add_argument(
-        "--method", default="DCL-LM", choices=("DCL", "DCL-LM"), help="agent (default DCL-LM)"
+        "--method",
+        choices=("DCL", "DCL-LM"),
+        help="agent (default DCL-LM; DCL with --initial-frames unknown)",
+    )
+    p.add_argument(
+        "--initial-frames",
+        default="known",
+        metavar="known|unknown",
+        help="known: the trial's initial pose (default); unknown: start in the robot's own frame "
+        "and align with the team through the DCL exchanges",
     )
     p.add_argument(
         "--epoch",
@@ -92,9 +102,10 @@ def run(args: argparse.Namespace) -> int:
         connect=args.connect,
         base_port=args.base_port,
         impairment=args.link_impairment,
-        method=args.method,
+        method=args.method or ("DCL" if args.initial_frames == "unknown" else "DCL-LM"),
         epoch=args.epoch,
         clock=args.clock,
+        initial_frames=args.initial_frames,
     )
     if args.ports_file:
         spec = with_ports_file(spec, args.ports_file)
