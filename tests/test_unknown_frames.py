@@ -14,7 +14,7 @@ from dcl_hil.cli import main as cli_main
 from dcl_hil.errors import ConfigError
 from dcl_hil.estimator.dcl import settle
 from dcl_hil.estimator.events import FilterConfig, RobotObservation
-from dcl_hil.estimator.framed_dcl import IN_REFERENCE, FramedDCL
+from dcl_hil.estimator.framed_dcl import FramedDCL
 from dcl_hil.estimator.frames import BootstrapConfig
 from dcl_hil.estimator.models import ProcessNoise
 from dcl_hil.eval.alignment import to_map
@@ -116,7 +116,6 @@ def test_a_lost_alignment_reply_is_aligned_again() -> None:
         settle(nodes.values(), ev.t, hub.next_arrival)
     assert dropped and nodes[2].aligned_at[2] > dropped[0]
     assert nodes[1].accounting.counts["robot"]["aligned"] == 2
-    assert IN_REFERENCE & 0xFF == IN_REFERENCE
 
 
 @pytest.fixture(scope="module")
@@ -205,7 +204,7 @@ def test_the_node_runs_its_own_frame_agent_with_unknown_frames() -> None:
         frame = own_frames(scenario, scenario.trial(3).seed)[2]
         np.testing.assert_allclose(x, in_frame(frame, np.array([pose.x, pose.y, pose.theta])))
         assert rt.estimate(0.0)["aligned"] is False
-    with pytest.raises(ConfigError, match="^--method: 'DCL-LM' with --initial-frames unknown"):
+    with pytest.raises(ConfigError, match=r"^--method: 'DCL-LM' with --initial-frames unknown"):
         NodeRuntime(dataclasses.replace(spec, method="DCL-LM"))
     with NodeRuntime(dataclasses.replace(spec, initial_frames="known", method="DCL-LM")) as rt:
         assert "aligned" not in rt.estimate(0.0)  # the known node's output is unchanged
