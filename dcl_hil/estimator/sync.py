@@ -1,155 +1,29 @@
-"""Time alignment for 6 Hz odometry and 10 Hz lidar (reference §5).
-
-`ApproximateTimeSynchronizer` reproduces ROS 2 message_filters' Python policy exactly
-(`ros2/message_filters: src/message_filters/__init__.py`, reference §5.3): per-input dicts keyed
-by integer-nanosecond stamps, the arriving message as the pivot, candidates within slop
-(inclusive) sorted by distance to the pivot, the first `itertools.product` combination with
-spread strictly below slop wins, at most one set per arrival.
-
-`ApproximateEpsilonTime` is the ROS 2 C++ epsilon policy (reference §5.3), for comparison.
+"""Odometry at any time: the encoder-sample buffer behind the frame bootstrap (reference §5.2).
 
 `OdometryBuffer` is an out-of-order-safe store of `Odometry` samples answering "input, pose at
-time t", with the paper's extrapolation (eq. 10, reference §5.2) beyond the last sample.
+time t", with the paper's extrapolation (eq. 10) beyond the last sample; `frames.FrameBootstrap`
+reads both robots' odometry poses at a detection's time from it.
+
+The paper pairs 10 Hz scans with 6 Hz encoder samples through ROS message_filters'
+ApproximateTimeSynchronizer. The estimators here need no pairing, so there is none: every
+detection and every encoder sample is an event at its own stamp, events reach the filters in
+stamp order (`perception.ReorderBuffer`), and each filter's clock predicts from its time to the
+detection's with the input it holds (docs/estimator.md, "Asynchronous sensors"). A synchronizer
+emits at most one set per encoder sample, so it would drop 4 of every 10 scans.
 """
 
 from __future__ import annotations
 
 import bisect
 import enum
-import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
 from dcl_hil.errors import ConfigError
-from dcl_hil.estimator.messages import to_ns  # the synchronizer's keys, as rclpy Time
 from dcl_hil.samples import Odometry
-
-
-class ApproximateTimeSynchronizer:
-    """message_filters.ApproximateTimeSynchronizer without ROS: `add` returns the emitted set.
-
-    `add(i, msg, stamp)` stores msg under `stamp` (seconds) on input i and returns the matched
-    tuple (one message per input, in input order) or None. Headerless messages (stamp None) are
-    rejected and counted unless `allow_headerless`, in which case they get `now` (the caller's
-    clock: nothing here reads a clock). Semantics, including ROS' quirks:
-    - an equal stamp on the same input overwrites (and keeps its dict position);
-    - the queue keeps `queue_size` stamps per input, evicting the smallest, so a late message
-      older than a full queue is evicted at once and can never match;
-    - a partner exactly `slop` away passes the candidate filter but never forms a set;
-    - output sets are not time-ordered; unmatched messages wait until evicted.
-    """
-
-    def __init__(
-        self, n_inputs: int, queue_size: int, slop: float, allow_headerless: bool = False
-    ) -> None:
-        if n_inputs < 1:
-            raise ConfigError("sync.n_inputs", f"{n_inputs!r} must be >= 1")
-        if queue_size < 1:
-            raise ConfigError("sync.queue_size", f"{queue_size!r} must be >= 1")
-        if not (math.isfinite(slop) and slop >= 0.0):
-            raise ConfigError("sync.slop", f"{slop!r} must be a finite number of seconds >= 0")
-        self.queues: list[dict[int, Any]] = [{} for _ in range(n_inputs)]
-        self.queue_size = queue_size
-        self.slop_ns = to_ns(slop)
-        self.allow_headerless = allow_headerless
-        self.counts = {
-            "added": 0,
-            "overwritten": 0,
-            "evicted": 0,
-            "matched_sets": 0,
-            "headerless_rejected": 0,
-            "no_candidate": 0,
-        }
-
-    def add(
-        self, index: int, msg: Any, stamp: float | None, now: float | None = None
-    ) -> tuple[Any, ...] | None:
-        if stamp is None:
-            if not self.allow_headerless or now is None:
-                self.counts["headerless_rejected"] += 1
-                return None
-            stamp = now
-        t = to_ns(stamp)
-        queue = self.queues[index]
-        self.counts["added"] += 1
-        self.counts["overwritten"] += t in queue
-        queue[t] = msg
-        while len(queue) > self.queue_size:
-            del queue[min(queue)]
-            self.counts["evicted"] += 1
-        others = [q for j, q in enumerate(self.queues) if j != index]
-        candidates = []
-        for q in others:
-            near = sorted(
-                ((s, abs(s - t)) for s in q if abs(s - t) <= self.slop_ns), key=lambda item: item[1]
-            )
-            if not near:
-                self.counts["no_candidate"] += 1
-                return None
-            candidates.append([s for s, _ in near])
-        for combo in itertools.product(*candidates):
-            stamps = list(combo)
-            stamps.insert(index, t)
-            if max(stamps) - min(stamps) < self.slop_ns and all(
-                s in q for q, s in zip(self.queues, stamps, strict=True)
-            ):
-                out = tuple(q.pop(s) for q, s in zip(self.queues, stamps, strict=True))
-                self.counts["matched_sets"] += 1
-                return out
-        return None
-
-    def pending(self) -> list[list[float]]:
-        """Stamps (s) waiting on each input, sorted."""
-        return [sorted(s / 1e9 for s in q) for q in self.queues]
-
-
-class ApproximateEpsilonTime:
-    """message_filters' C++ `sync_policies::ApproximateEpsilonTime(queue_size, ε)` (ROS 2).
-
-    Per input a list in *arrival* order (heads are the earliest arrivals, not the oldest
-    stamps). While every input has a message: if every head lies within the oldest head + ε
-    (inclusive), the heads are emitted and popped; otherwise every head inside that window, the
-    oldest included, is dropped, and the loop repeats. `queue_size` is enforced only on an input
-    that arrives while some other input is empty. `add` returns every set emitted (maybe none).
-    """
-
-    def __init__(self, n_inputs: int, queue_size: int, epsilon: float) -> None:
-        if n_inputs < 1 or queue_size < 1:
-            raise ConfigError("sync.queue_size", "need n_inputs >= 1 and queue_size >= 1")
-        if not (math.isfinite(epsilon) and epsilon >= 0.0):
-            raise ConfigError("sync.epsilon", f"{epsilon!r} must be a finite number >= 0")
-        self.queues: list[list[tuple[int, Any]]] = [[] for _ in range(n_inputs)]
-        self.queue_size = queue_size
-        self.epsilon_ns = to_ns(epsilon)
-        self.counts = {"added": 0, "evicted": 0, "dropped_unsynced": 0, "matched_sets": 0}
-
-    def add(self, index: int, msg: Any, stamp: float) -> list[tuple[Any, ...]]:
-        queue = self.queues[index]
-        queue.append((to_ns(stamp), msg))
-        self.counts["added"] += 1
-        out: list[tuple[Any, ...]] = []
-        if not all(self.queues):
-            if len(queue) > self.queue_size:
-                del queue[0]
-                self.counts["evicted"] += 1
-            return out
-        while all(self.queues):
-            heads = [q[0][0] for q in self.queues]
-            oldest = min(heads)  # first input wins a tie, as in the C++ fold
-            limit = oldest + self.epsilon_ns
-            if all(h <= limit for h in heads):
-                out.append(tuple(q.pop(0)[1] for q in self.queues))
-                self.counts["matched_sets"] += 1
-            else:
-                for q in self.queues:
-                    if q[0][0] <= limit:
-                        del q[0]
-                        self.counts["dropped_unsynced"] += 1
-        return out
 
 
 class Extrapolation(enum.Enum):
