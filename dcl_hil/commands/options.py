@@ -1,7 +1,8 @@
 """Command-line options several commands share, so each is spelled and checked one way.
 
 `--methods` is one comma list everywhere (`run`, `sweep`, `mrclam`): `--methods DCL,CCL`,
-case-insensitive, spaces around the commas allowed.
+case-insensitive, spaces around the commas allowed. `--jobs`, `--executor` and `--ray-address`
+say where the trials of `run` and `sweep` run (`experiment.executor`).
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ import argparse
 
 from dcl_hil.errors import ConfigError
 from dcl_hil.estimator import METHODS
+from dcl_hil.experiment.executor import KINDS, Executor, check_options, make_executor
 from dcl_hil.scenario import MAX_SEED, MAX_TRIALS
 
 
@@ -42,3 +44,33 @@ def check_seed(seed: int | None) -> int | None:
     if seed is not None and not 0 <= seed <= MAX_SEED - MAX_TRIALS:
         raise ConfigError("--seed", f"{seed!r} must be within 0..{MAX_SEED - MAX_TRIALS}")
     return seed
+
+
+def add_executor(parser: argparse.ArgumentParser) -> None:
+    """`--jobs J`, `--executor local|ray`, `--ray-address ADDR`."""
+    parser.add_argument(
+        "--jobs",
+        type=int,
+        metavar="J",
+        help="trials at once (default: this machine's cores; 1: one after another, here)",
+    )
+    parser.add_argument(
+        "--executor",
+        choices=KINDS,
+        default="local",
+        help="local processes, or Ray tasks (pip install -e '.[ray]')",
+    )
+    parser.add_argument(
+        "--ray-address",
+        metavar="ADDR",
+        help="an existing Ray cluster (default with --executor ray: a local one, started here)",
+    )
+
+
+def check_executor(args: argparse.Namespace) -> None:
+    """The executor options' mistakes, before any work (`executor_from` makes it later)."""
+    check_options(args.executor, args.jobs, args.ray_address)
+
+
+def executor_from(args: argparse.Namespace) -> Executor:
+    return make_executor(args.executor, args.jobs, args.ray_address)

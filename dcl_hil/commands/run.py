@@ -10,7 +10,14 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from dcl_hil.commands.options import add_methods, check_seed, parse_methods
+from dcl_hil.commands.options import (
+    add_executor,
+    add_methods,
+    check_executor,
+    check_seed,
+    executor_from,
+    parse_methods,
+)
 from dcl_hil.errors import ConfigError
 from dcl_hil.estimator.deployed_ccl import LATE_POLICIES
 from dcl_hil.experiment.outdir import StagedOutput
@@ -29,10 +36,12 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     add_methods(p)
     p.add_argument("--link", help=f"link preset {sorted(PRESETS)} (default: the scenario's link)")
     p.add_argument("--json", action="store_true", help="print the metrics as JSON, no table")
+    add_executor(p)
     p.add_argument(
         "--serial",
         action="store_true",
-        help="run the estimators in this process, not in a worker beside the bench (same results)",
+        help="never run a trial's estimators in a worker beside its bench (by default they do "
+        "when the trials leave a core idle, e.g. --trials 1; same results)",
     )
     p.add_argument(
         "--ccl-late",
@@ -71,13 +80,17 @@ def main(args: argparse.Namespace) -> int:
     methods = parse_methods(args.methods)
     link, link_name = resolve_link(args.link, scenario)
     seed = check_seed(args.seed)
+    check_executor(args)
     count = scenario.trial_count(args.trials)
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
     out = args.out or Path("results") / f"{scenario.name}-{stamp}"
     with StagedOutput(out) as stage:  # refused here, before any work
         from dcl_hil.experiment.run import run_experiment  # PyBullet: only when running
 
-        with tqdm(total=count, unit="trial", disable=args.json, file=sys.stderr) as bar:
+        with (
+            executor_from(args) as executor,
+            tqdm(total=count, unit="trial", disable=args.json, file=sys.stderr) as bar,
+        ):
             metrics = run_experiment(
                 scenario,
                 trials=count,
@@ -90,6 +103,7 @@ def main(args: argparse.Namespace) -> int:
                 write_progress=WriteProgress(disable=args.json),
                 ccl_late=args.ccl_late,
                 parallel=not args.serial,
+                executor=executor,
             )
     if args.json:
         print(json.dumps(metrics, sort_keys=True))

@@ -9,7 +9,14 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from dcl_hil.commands.options import add_methods, check_seed, parse_methods
+from dcl_hil.commands.options import (
+    add_executor,
+    add_methods,
+    check_executor,
+    check_seed,
+    executor_from,
+    parse_methods,
+)
 from dcl_hil.commands.run import WriteProgress, resolve_link
 from dcl_hil.errors import ConfigError
 from dcl_hil.estimator.deployed_ccl import LATE_POLICIES
@@ -40,6 +47,7 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     add_methods(p, "CCL,DCL")
     p.add_argument("--link", help="base link preset (default: the scenario's link)")
     p.add_argument("--out", type=Path, help="output dir (default ./results/sweep-<time>)")
+    add_executor(p)
     p.add_argument(
         "--ccl-late",
         choices=LATE_POLICIES,
@@ -63,16 +71,20 @@ def main(args: argparse.Namespace) -> int:
     default_trials = min(2, len(scenario.trials))
     trials = scenario.trial_count(default_trials if args.trials is None else args.trials)
     seed = check_seed(args.seed)
+    check_executor(args)
     stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
     out = args.out or Path("results") / f"sweep-{scenario.name}-{stamp}"
     with StagedOutput(out) as stage:  # refused here, before any work
         from dcl_hil.experiment import sweep  # PyBullet: only when running
 
-        total = trials + len(latencies) * len(losses)
-        with tqdm(total=total, unit="step", file=sys.stderr) as bar:
+        with (
+            executor_from(args) as executor,
+            tqdm(total=trials, unit="trial", file=sys.stderr) as bar,
+        ):
             result = sweep.sweep(
                 scenario, latencies, losses, base=base, methods=methods, trials=trials,
                 seed=seed, progress=lambda: bar.update(1), ccl_late=args.ccl_late,
+                executor=executor,
             )  # fmt: skip
         stage.commit(sweep.output_writers(result), WriteProgress(disable=False))
     print(sweep.table(result, markdown=False))

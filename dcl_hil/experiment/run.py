@@ -1,17 +1,18 @@
 """`dcl-hil run`: every trial through the byte path, every method on the same data, all outputs.
 
-For each trial: `run_trial` — the bench and the nodes' drivers in lockstep, the perception and
-every method fed the same events (in a worker process beside the bench; the same results as
-`record_trial` → `evaluate`). Metrics pool the evaluation epochs of all trials per robot (the
-paper's Table I is over its 10 trials); `trials` keeps each trial's own figures. Consistency
-across trials is the ANEES per epoch against the two-sided χ² bounds for the number of trials
-(Bar-Shalom §5.4).
+Each trial is one task (`trial_task`) for an executor (`experiment.executor`: this process, local
+processes, Ray): `run_trial` — the bench and the nodes' drivers in lockstep, the perception and
+every method fed the same events (the same results as `record_trial` → `evaluate`). Metrics
+pool the evaluation epochs of all trials per robot (the paper's Table I is over its 10 trials);
+`trials` keeps each trial's own figures. Consistency across trials is the ANEES per epoch
+against the two-sided χ² bounds for the number of trials (Bar-Shalom §5.4).
 Outputs of the first trial (plots, bag, TUM files) show one run in full.
 """
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import os
 from collections import Counter
@@ -29,6 +30,7 @@ from dcl_hil.eval.report import comm_section, write_table_md
 from dcl_hil.eval.trajectory import Trajectory
 from dcl_hil.eval.tum import write_tum_set
 from dcl_hil.experiment.evaluate import TrialResult
+from dcl_hil.experiment.executor import Executor, InProcess, cores
 from dcl_hil.experiment.outdir import Progress, StagedOutput, Writer
 from dcl_hil.experiment.pipeline import run_trial
 from dcl_hil.link import LinkConfig
@@ -209,9 +211,29 @@ def output_writers(
 
 
 def _cpu_seconds() -> float:
-    """CPU time of this process and of its finished workers."""
+    """CPU time of this process and of its finished workers (local processes only)."""
     t = os.times()
     return t.user + t.system + t.children_user + t.children_system
+
+
+def trial_task(
+    scenario: Scenario,
+    trial: int,
+    methods: Sequence[str],
+    link: LinkConfig,
+    seed: int | None,
+    ccl_late: str,
+    pipeline: bool,
+    keep_samples: bool,
+) -> TrialResult:
+    """One trial, wherever an executor runs it: `run_trial`, without the scans, odometry and
+    events unless `keep_samples` (only the first trial's make outputs; the metrics never use
+    them, so the rest stay where they were made)."""
+    result = run_trial(scenario, trial, methods, link, seed=seed, ccl_late=ccl_late,
+                       parallel=pipeline)  # fmt: skip
+    if not keep_samples:
+        result.record = dataclasses.replace(result.record, events=[], scans={}, odometry={})
+    return result
 
 
 def run_experiment(
@@ -227,29 +249,38 @@ def run_experiment(
     write_progress: Progress | None = None,
     ccl_late: str = "drop",
     parallel: bool = True,
+    executor: Executor | None = None,
 ) -> dict:
     """Run the first `trials` trials (default: all of the scenario's) and return the metrics.
 
     `out` (a folder, or one the caller claimed already) is claimed before the first trial
     (`outdir.StagedOutput`: a bad folder is a `ConfigError` at once) and filled only when every
-    trial has run. With `parallel`, each
-    trial's estimators run in a worker process beside the bench (`experiment.pipeline`); the
-    results are the same either way."""
+    trial has run. The trials run on `executor` (default: this process), in any order; the
+    results are the same whichever runs them. With `parallel`, a trial whose executor leaves a
+    core of this machine idle runs its estimators in a worker process beside its bench
+    (`experiment.pipeline`); the results are the same either way."""
     count = scenario.trial_count(trials)
+    executor = executor or InProcess()
+    pipeline = parallel and min(executor.jobs, count) < cores()
     with contextlib.ExitStack() as stack:
         if isinstance(out, Path):
             out = StagedOutput(out)
         stage = None if out is None else stack.enter_context(out)
-        results = []
         started = _cpu_seconds()
-        for k in range(count):
-            trial_seed = None if seed is None else seed + k
-            results.append(
-                run_trial(scenario, k, methods, link, seed=trial_seed, ccl_late=ccl_late,
-                          parallel=parallel)
-            )  # fmt: skip
+        tasks = [
+            (scenario, k, tuple(methods), link, None if seed is None else seed + k, ccl_late,
+             pipeline, k == 0)
+            for k in range(count)
+        ]  # fmt: skip
+        finished = 0
+
+        def done() -> None:
+            nonlocal finished
+            finished += 1
             if progress is not None:
-                progress(k + 1)
+                progress(finished)
+
+        results = executor.map(trial_task, tasks, done)
         metrics = build_metrics(scenario, results, link, link_name)
         metrics["ccl_late"] = ccl_late
         metrics["cpu_s"] = _cpu_seconds() - started

@@ -1,9 +1,10 @@
 """`dcl-hil sweep`: CCL and DCL over a grid of link latency and loss, on the same recorded trials.
 
-Each trial is recorded once through the byte path; every grid cell replays the methods on those
-same events with a link of that latency and independent loss (the rest of the scenario's link
-model is kept). With latency 0 and loss 0 the link is perfect and, for two robots with relative
-measurements only, DCL and CCL agree exactly — the sweep shows where and by how much they part.
+Each trial is recorded once through the byte path, and every grid cell replays the methods on
+those same events with a link of that latency and independent loss (the rest of the scenario's
+link model is kept); a trial and its replays are one task for an executor (`experiment.executor`).
+With latency 0 and loss 0 the link is perfect and, for two robots with relative measurements
+only, DCL and CCL agree exactly — the sweep shows where and by how much they part.
 """
 
 from __future__ import annotations
@@ -19,9 +20,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
 from dcl_hil.experiment.evaluate import TrialResult, evaluate
+from dcl_hil.experiment.executor import Executor, InProcess
 from dcl_hil.experiment.outdir import Writer
 from dcl_hil.experiment.run import pooled_metrics
-from dcl_hil.experiment.trial import TrialRecord, record_trial
+from dcl_hil.experiment.trial import record_trial
 from dcl_hil.link import LinkConfig
 from dcl_hil.scenario import Scenario
 
@@ -31,6 +33,25 @@ def cell_link(base: LinkConfig, latency: float, loss: float) -> LinkConfig:
     if latency == 0 and loss == 0:
         return LinkConfig()
     return dataclasses.replace(base, latency_s=latency, loss=loss)
+
+
+def sweep_trial(
+    scenario: Scenario,
+    trial: int,
+    seed: int | None,
+    links: Sequence[LinkConfig],
+    methods: Sequence[str],
+    ccl_late: str,
+) -> list[TrialResult]:
+    """One trial recorded once and replayed over every cell's link, wherever an executor runs
+    it; the results keep no samples (the pooled metrics need the estimates and the truth)."""
+    record = record_trial(scenario, trial, seed)
+    slim = dataclasses.replace(record, events=[], scans={}, odometry={})
+    out = []
+    for link in links:
+        result = evaluate(record, methods, link, link_seed=record.seed, ccl_late=ccl_late)
+        out.append(dataclasses.replace(result, record=slim))
+    return out
 
 
 def sweep(
@@ -44,35 +65,34 @@ def sweep(
     seed: int | None = None,
     progress: Callable[[], None] | None = None,
     ccl_late: str = "drop",
+    executor: Executor | None = None,
 ) -> dict:
-    """{"cells": [{latency, loss, methods: {M: {team rmse_pos, mean_nees, ...}}}], ...}."""
+    """{"cells": [{latency, loss, methods: {M: {team rmse_pos, mean_nees, ...}}}], ...}.
+
+    One task per trial on `executor` (default: this process); `progress()` once per trial."""
     scenario.trial_count(trials)
-    records: list[TrialRecord] = []
-    for k in range(trials):
-        records.append(record_trial(scenario, k, None if seed is None else seed + k))
-        if progress:
-            progress()
+    grid = [(latency, loss) for latency in latencies for loss in losses]
+    links = [cell_link(base, latency, loss) for latency, loss in grid]
+    tasks = [
+        (scenario, k, None if seed is None else seed + k, links, tuple(methods), ccl_late)
+        for k in range(trials)
+    ]
+    per_trial = (executor or InProcess()).map(sweep_trial, tasks, progress)
     cells = []
-    for latency in latencies:
-        for loss in losses:
-            link = cell_link(base, latency, loss)
-            results: list[TrialResult] = [
-                evaluate(r, methods, link, link_seed=r.seed, ccl_late=ccl_late) for r in records
-            ]
-            per_method = {}
-            for m in methods:
-                pooled = pooled_metrics(results, m)
-                per_method[m] = {
-                    "rmse_pos": pooled["team"]["rmse_pos"],
-                    "mean_nees": pooled["team"]["mean_nees"],
-                    "robot2_rmse_pos": pooled["robot2"]["rmse_pos"],
-                    "fused_robot": sum(
-                        res.runs[m].accounting.get("robot", {}).get("fused", 0) for res in results
-                    ),
-                }
-            cells.append({"latency_s": latency, "loss": loss, "methods": per_method})
-            if progress:
-                progress()
+    for c, (latency, loss) in enumerate(grid):
+        results = [cell_results[c] for cell_results in per_trial]
+        per_method = {}
+        for m in methods:
+            pooled = pooled_metrics(results, m)
+            per_method[m] = {
+                "rmse_pos": pooled["team"]["rmse_pos"],
+                "mean_nees": pooled["team"]["mean_nees"],
+                "robot2_rmse_pos": pooled["robot2"]["rmse_pos"],
+                "fused_robot": sum(
+                    res.runs[m].accounting.get("robot", {}).get("fused", 0) for res in results
+                ),
+            }
+        cells.append({"latency_s": latency, "loss": loss, "methods": per_method})
     return {
         "scenario": scenario.name,
         "trials": trials,

@@ -1,0 +1,151 @@
+"""Where trials run: in this process, in local processes (the default), or as Ray tasks.
+
+A trial is a pure function of its arguments (DESIGN.md "Scale"): no state is shared between
+trials, so they may run in any process, in any order, on any machine. The experiment hands an
+executor one module-level function and a list of argument tuples and gets the results back in
+the list's order, whoever ran each; `done()` is called once per finished task, as they finish
+(the progress bar). Nothing else about the executor is visible to the experiment.
+
+- `InProcess`: one after another, here (`--jobs 1`).
+- `LocalProcesses(jobs)`: a pool of forked processes (spawned where fork is missing), created
+  per `map` before any PyBullet client exists in this process, so none is ever inherited.
+- `RayTasks(address, jobs)`: one Ray task per trial (each makes and closes its own PyBullet
+  DIRECT client in its worker; clients are never shared). Without an address the command starts
+  a local cluster on 127.0.0.1 (no dashboard, no usage stats) and stops it when done.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+from collections.abc import Callable, Sequence
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from typing import Any
+
+from dcl_hil.errors import ConfigError
+
+KINDS = ("local", "ray")
+RAY_INSTALL = "pip install -e '.[ray]' (or pip install 'ray[default]')"
+
+Task = Callable[..., Any]
+
+
+def cores() -> int:
+    """Cores this process may use (its affinity, not the machine's count)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # macOS, Windows
+        return os.cpu_count() or 1
+
+
+class Executor:
+    """`map(fn, tasks, done)` → [fn(*args) for args in tasks]; use as a context manager."""
+
+    jobs = 1  # tasks that run at once
+
+    def map(self, fn: Task, tasks: Sequence[tuple], done: Callable[[], None] | None = None) -> list:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        """Release what the executor started (a local Ray cluster)."""
+
+    def __enter__(self) -> Executor:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class InProcess(Executor):
+    def map(self, fn: Task, tasks: Sequence[tuple], done: Callable[[], None] | None = None):
+        out = []
+        for args in tasks:
+            out.append(fn(*args))
+            if done is not None:
+                done()
+        return out
+
+
+class LocalProcesses(Executor):
+    def __init__(self, jobs: int) -> None:
+        self.jobs = jobs
+
+    def map(self, fn: Task, tasks: Sequence[tuple], done: Callable[[], None] | None = None):
+        workers = min(self.jobs, len(tasks))
+        if workers <= 1:
+            return InProcess().map(fn, tasks, done)
+        method = "fork" if "fork" in multiprocessing.get_all_start_methods() else "spawn"
+        context = multiprocessing.get_context(method)
+        results: list = [None] * len(tasks)
+        with ProcessPoolExecutor(workers, mp_context=context) as pool:
+            pending = {pool.submit(fn, *args): k for k, args in enumerate(tasks)}
+            try:
+                while pending:
+                    finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+                    for future in finished:
+                        results[pending.pop(future)] = future.result()
+                        if done is not None:
+                            done()
+            except BaseException:
+                for future in pending:
+                    future.cancel()
+                raise
+        return results
+
+
+class RayTasks(Executor):
+    def __init__(self, address: str | None, jobs: int) -> None:
+        try:
+            import ray
+        except ImportError:
+            raise ConfigError("--executor", f"ray is not installed: {RAY_INSTALL}") from None
+        self._ray = ray
+        if address is None:
+            os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+            ray.init(
+                num_cpus=jobs,
+                include_dashboard=False,
+                _node_ip_address="127.0.0.1",
+                log_to_driver=False,
+                configure_logging=False,
+            )
+        else:
+            try:
+                ray.init(address=address, log_to_driver=False, configure_logging=False)
+            except ConnectionError as exc:
+                raise ConfigError("--ray-address", f"{address!r}: {exc}") from None
+        self.jobs = max(1, int(ray.cluster_resources().get("CPU", jobs)))
+
+    def map(self, fn: Task, tasks: Sequence[tuple], done: Callable[[], None] | None = None):
+        remote = self._ray.remote(num_cpus=1)(fn)
+        refs = [remote.remote(*args) for args in tasks]
+        pending = list(refs)
+        while pending:
+            _, pending = self._ray.wait(pending, num_returns=1)
+            if done is not None:
+                done()
+        return self._ray.get(refs)
+
+    def close(self) -> None:
+        self._ray.shutdown()
+
+
+def make_executor(
+    kind: str = "local", jobs: int | None = None, address: str | None = None
+) -> Executor:
+    """The executor a command's `--executor`, `--jobs` and `--ray-address` ask for."""
+    check_options(kind, jobs, address)
+    jobs = cores() if jobs is None else jobs
+    if kind == "ray":
+        return RayTasks(address, jobs)
+    return InProcess() if jobs == 1 else LocalProcesses(jobs)
+
+
+def check_options(kind: str, jobs: int | None, address: str | None) -> None:
+    """Mistakes in those options, as a one-line `ConfigError` (before any work is started)."""
+    if jobs is not None and jobs < 1:
+        raise ConfigError("--jobs", f"{jobs!r} must be at least 1")
+    if kind not in KINDS:
+        raise ConfigError("--executor", f"{kind!r} is not one of {list(KINDS)}")
+    if address is not None and kind != "ray":
+        raise ConfigError("--ray-address", "only applies with --executor ray")
