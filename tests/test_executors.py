@@ -68,9 +68,9 @@ def test_sweep_does_not_depend_on_the_number_of_jobs(short_yaml):
     base = LinkConfig.from_scenario(scenario.link)
     runs = []
     for executor in (InProcess(), LocalProcesses(2)):
-        ticks = []
+        ticks: list[int] = []
         result = sweep.sweep(scenario, [0.0, 0.2], [0.0, 0.3], base=base, trials=3,
-                             executor=executor, progress=lambda: ticks.append(1))  # fmt: skip
+                             executor=executor, progress=lambda t=ticks: t.append(1))  # fmt: skip
         assert len(ticks) == 3  # one bar over the trials
         runs.append(json.dumps(result, sort_keys=True))
     assert runs[0] == runs[1]
