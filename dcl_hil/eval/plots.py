@@ -6,12 +6,17 @@ Trajectory(t, pose, cov)` (`Track` here is the same class), with poses (K, 3) = 
 and covariances (K, 3, 3). Errors are taken at the estimate times against ground truth
 interpolated there (heading through the unwrapped angle), θ errors wrapped to (−π, π]. Colours
 are fixed per method so figures are comparable.
+
+Margins are fixed in inches (`_margins`) instead of matplotlib's constrained layout, which
+measured every tick label of every panel twice more per figure: over half of a run's plotting
+time for the same picture.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from matplotlib.figure import Figure
@@ -58,6 +63,32 @@ def nees(est: Track, truth: Track, dof: int = 3) -> np.ndarray:
     return metrics.nees(errors(est, truth), est.cov, dims=tuple(range(dof)))
 
 
+def _margins(
+    fig: Figure,
+    *,
+    left: float = 0.75,
+    right: float = 0.15,
+    top: float = 0.4,
+    bottom: float = 0.55,
+    wspace: float = 0.0,
+    hspace: float = 0.0,
+) -> None:
+    """Place the panels with margins and gaps given in inches (not fractions of the figure),
+    so a figure that grows with robots or methods keeps the same room for labels and legend."""
+    width, height = fig.get_size_inches()
+    rows, cols = fig.axes[0].get_subplotspec().get_gridspec().get_geometry()
+    panel_w = (width - left - right - wspace * (cols - 1)) / cols
+    panel_h = (height - top - bottom - hspace * (rows - 1)) / rows
+    fig.subplots_adjust(
+        left=left / width,
+        right=1 - right / width,
+        top=1 - top / height,
+        bottom=bottom / height,
+        wspace=wspace / panel_w,
+        hspace=hspace / panel_h,
+    )
+
+
 def _methods(estimates: Mapping[str, Mapping[int, Track]]) -> list[str]:
     return list(estimates)
 
@@ -77,8 +108,9 @@ def plot_trajectories(
     mutual-observation times, marked on the ground truth."""
     robots = sorted(truth)
     methods = _methods(estimates)
-    fig = Figure(figsize=(6.0 * len(robots), 6.5), layout="constrained")
+    fig = Figure(figsize=(6.0 * len(robots) + 1.6, 6.5))
     axes = fig.subplots(1, len(robots), squeeze=False)[0]
+    _margins(fig, right=1.75, wspace=0.75)
     lm = np.asarray(landmarks, dtype=float).reshape(-1, 2)
     x0, y0, x1, y1 = room
     for ax, r in zip(axes, robots, strict=True):
@@ -111,7 +143,7 @@ def plot_trajectories(
         ax.set_ylim(y0 - pad, y1 + pad)
         ax.set_xlabel("x [m] (map)")
         ax.set_ylabel("y [m] (map)")
-        ax.set_title(f"Robot {r}")
+        ax.set_title(f"Robot {r}", y=1.0)
         ax.grid(alpha=0.3)
     _legend(axes)
     fig.savefig(path, dpi=DPI)
@@ -137,8 +169,9 @@ def plot_errors(
     """Rows x, y, θ; one column per method: e(t) with ±3σ from the filter; titles give the RMSE
     and the fraction of epochs inside ±3σ."""
     methods = list(estimates)
-    fig = Figure(figsize=(2.8 * len(methods) + 1.0, 7.0), layout="constrained")
+    fig = Figure(figsize=(2.8 * len(methods) + 1.0, 7.0))
     axes = fig.subplots(3, len(methods), squeeze=False, sharex=True, sharey="row")
+    _margins(fig, left=0.85, top=0.65, wspace=0.12, hspace=0.12)
     units = ("m", "m", "rad")
     for j, m in enumerate(methods):
         est = estimates[m]
@@ -159,7 +192,7 @@ def plot_errors(
             ax.text(0.02, 0.97, label, transform=ax.transAxes, va="top", fontsize=9,
                     bbox={"fc": "white", "alpha": 0.8, "lw": 0})  # fmt: skip
             if i == 0:
-                ax.set_title(m, fontsize=12, color=c)
+                ax.set_title(m, fontsize=12, color=c, y=1.0)  # y: no auto-placement pass
             ax.grid(alpha=0.3)
             if j == 0:
                 ax.set_ylabel(f"e_{name} [{units[i]}]")
@@ -190,8 +223,9 @@ def plot_nees(
     [robot] = (t, ε̄)`), the two-sided bounds."""
     robots = sorted(truth)
     methods = _methods(estimates)
-    fig = Figure(figsize=(6.5 * len(robots), 4.5), layout="constrained")
+    fig = Figure(figsize=(6.5 * len(robots) + 1.6, 4.5))
     axes = fig.subplots(1, len(robots), squeeze=False, sharey=True)[0]
+    _margins(fig, right=1.75, wspace=0.75)
     one_sided = float(chi2.ppf(0.95, dof))
     for ax, r in zip(axes, robots, strict=True):
         for m in methods:
@@ -219,28 +253,56 @@ def plot_nees(
         ax.set_yscale("log")
         ax.set_xlabel("t [s]")
         ax.set_ylabel("ANEES" if n_runs > 1 else f"NEES (n = {dof})")
-        ax.set_title(f"Robot {r}")
+        ax.set_title(f"Robot {r}", y=1.0)
         ax.grid(alpha=0.3, which="both")
     _legend(axes)
     fig.savefig(path, dpi=DPI)
     return fig
 
 
-def save_all(
+Figure_ = tuple[Callable[..., Figure], Path, tuple, dict]  # (plot function, path, args, kwargs)
+
+
+def figures(
     out_dir: str | Path,
     truth: Mapping[int, Track],
     estimates: Mapping[str, Mapping[int, Track]],
     **room_kwargs: object,
-) -> list[Path]:
-    """trajectories.png, errors_robotN.png per robot and nees.png in `out_dir`."""
+) -> list[Figure_]:
+    """What `save_all` draws, one entry per figure, for `draw` in any process: trajectories.png,
+    errors_robotN.png per robot and nees.png in `out_dir` (created)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    paths = [out / "trajectories.png"]
-    plot_trajectories(paths[0], truth, estimates, **room_kwargs)  # type: ignore[arg-type]
+    todo: list[Figure_] = [
+        (plot_trajectories, out / "trajectories.png", (truth, estimates), room_kwargs)
+    ]
     for r in sorted(truth):
-        p = out / f"errors_robot{r}.png"
-        plot_errors(p, r, truth[r], {m: e[r] for m, e in estimates.items() if r in e})
-        paths.append(p)
-    paths.append(out / "nees.png")
-    plot_nees(paths[-1], truth, estimates)
-    return paths
+        per_robot = {m: e[r] for m, e in estimates.items() if r in e}
+        todo.append((plot_errors, out / f"errors_robot{r}.png", (r, truth[r], per_robot), {}))
+    todo.append((plot_nees, out / "nees.png", (truth, estimates), {}))
+    return todo
+
+
+def draw(plot: Callable[..., Figure], path: Path, args: tuple, kwargs: dict) -> Path:
+    """One entry of `figures`, written (the figure itself stays in this process)."""
+    plot(path, *args, **kwargs)
+    return path
+
+
+def save_all(
+    out_dir: str | Path,
+    truth: Mapping[int, Track],
+    estimates: Mapping[str, Mapping[int, Track]],
+    *,
+    pool: Any = None,
+    **room_kwargs: object,
+) -> list[Path]:
+    """trajectories.png, errors_robotN.png per robot and nees.png in `out_dir`; drawn by
+    `pool.map(draw, figures)` when given (an `experiment.executor` executor: one figure per
+    process), the error figures, the largest, first."""
+    todo = figures(out_dir, truth, estimates, **room_kwargs)
+    if pool is None:
+        return [draw(*f) for f in todo]
+    order = sorted(range(len(todo)), key=lambda k: todo[k][0] is not plot_errors)
+    drawn = dict(zip(order, pool.map(draw, [todo[k] for k in order]), strict=True))
+    return [drawn[k] for k in range(len(todo))]

@@ -30,7 +30,7 @@ from dcl_hil.eval.report import comm_section, write_table_md
 from dcl_hil.eval.trajectory import Trajectory
 from dcl_hil.eval.tum import write_tum_set
 from dcl_hil.experiment.evaluate import TrialResult
-from dcl_hil.experiment.executor import Executor, InProcess, cores
+from dcl_hil.experiment.executor import Executor, InProcess, LocalProcesses, cores
 from dcl_hil.experiment.outdir import Progress, StagedOutput, Writer
 from dcl_hil.experiment.pipeline import run_trial
 from dcl_hil.link import LinkConfig
@@ -178,7 +178,8 @@ def output_writers(
     scenario: Scenario, results: Sequence[TrialResult], metrics: dict
 ) -> list[Writer]:
     """metrics.json, table.md, plots, run.mcap bag and TUM files (first trial), in this order:
-    the results first, so a late failure (see `outdir`) costs the least."""
+    the results first, so a late failure (see `outdir`) costs the least. The figures are drawn
+    in local processes, one per core (matplotlib is most of the writing time)."""
     first = results[0]
     truth, estimates = first.trajectories()
     room = scenario.room
@@ -195,6 +196,7 @@ def output_writers(
             d,
             truth,
             estimates,
+            pool=LocalProcesses(cores()),
             room=(0.0, 0.0, room.width, room.length),
             obstacles=[(b.x, b.y, b.size_x, b.size_y) for b in room.obstacles],
             landmarks=[(lm.x, lm.y) for lm in scenario.landmarks],
