@@ -39,9 +39,9 @@ SCAN_HZ = 10.0
 GET_ENCODERS = b"\x00\x25"
 
 
-def physics_only(seconds: float) -> float:
+def physics_only(seconds: float, trial_index: int = 0) -> float:
     s = load_scenario()
-    trial = s.trial(0)
+    trial = s.trial(trial_index)
     world = World(s, trial)
     lidar = LidarSource(world, "robot1", s.lidar, np.random.default_rng(0))
     k_sample = int(WARMUP * SAMPLE_RATE)

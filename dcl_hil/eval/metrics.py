@@ -13,7 +13,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 import numpy as np
-from scipy.stats import chi2
+from scipy.special import gammaincinv
 
 from dcl_hil.estimator.models import wrap_array
 
@@ -32,10 +32,16 @@ def nees(e: np.ndarray, P: np.ndarray, dims=(0, 1, 2)) -> np.ndarray:
     return np.einsum("ki,ki->k", ee, np.linalg.solve(PP, ee[..., None])[..., 0])
 
 
+def chi2_ppf(q: float, dof: float) -> float:
+    """The χ²_dof quantile, as `scipy.stats.chi2.ppf` computes it (2·P⁻¹(dof/2, q), to the bit)
+    without importing `scipy.stats`, which is a fifth of `dcl-hil run`'s start-up."""
+    return 2 * gammaincinv(dof / 2, q)
+
+
 def anees_bounds(n: int, runs: int, p: float = 0.95) -> tuple[float, float]:
     """Two-sided p interval of the ANEES over `runs` Monte Carlo runs, state dimension n."""
     a = (1.0 - p) / 2.0
-    return chi2.ppf(a, runs * n) / runs, chi2.ppf(1.0 - a, runs * n) / runs
+    return chi2_ppf(a, runs * n) / runs, chi2_ppf(1.0 - a, runs * n) / runs
 
 
 def robot_metrics(x_est: np.ndarray, P_est: np.ndarray, x_true: np.ndarray) -> dict[str, float]:
@@ -62,7 +68,7 @@ def robot_metrics(x_est: np.ndarray, P_est: np.ndarray, x_true: np.ndarray) -> d
         "ape_max": float(np.max(pos)),
         "ape_final": float(pos[-1]),
         "mean_nees": float(np.mean(eps)),
-        "nees_in_bounds": float(np.mean(eps <= chi2.ppf(0.95, 3))),
+        "nees_in_bounds": float(np.mean(eps <= chi2_ppf(0.95, 3))),
         "mean_nees_pos": float(np.mean(nees(e, P_est, (0, 1)))),
         "rmte": rmte,
         "rmse_over_rmte": rmse_pos / rmte if rmte > 0 else float("inf"),
@@ -85,7 +91,7 @@ def nis_summary(values, dof: int = 2) -> dict[str, float]:
         "count": int(v.size),
         "mean": float(np.mean(v)),
         "median": float(np.median(v)),
-        "in_bounds": float(np.mean(v <= chi2.ppf(0.95, dof))),
+        "in_bounds": float(np.mean(v <= chi2_ppf(0.95, dof))),
     }
 
 

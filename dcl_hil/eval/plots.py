@@ -21,7 +21,6 @@ from typing import Any
 import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
-from scipy.stats import chi2
 
 from dcl_hil.estimator.models import wrap_array
 from dcl_hil.eval import metrics
@@ -226,7 +225,7 @@ def plot_nees(
     fig = Figure(figsize=(6.5 * len(robots) + 1.6, 4.5))
     axes = fig.subplots(1, len(robots), squeeze=False, sharey=True)[0]
     _margins(fig, right=1.75, wspace=0.75)
-    one_sided = float(chi2.ppf(0.95, dof))
+    one_sided = float(metrics.chi2_ppf(0.95, dof))
     for ax, r in zip(axes, robots, strict=True):
         for m in methods:
             if nees_values is not None and r in nees_values.get(m, {}):
