@@ -112,3 +112,17 @@ def test_legend_lists_labels_of_every_panel(tmp_path) -> None:
     labels = [t.get_text() for t in fig.axes[1].get_legend().get_texts()]
     assert "mutual observation" in labels  # only robot 1 had events; legend is on robot 2's panel
     assert labels.count("DCL") == 1
+
+
+def test_chi2_quantiles_are_scipy_stats_to_the_bit() -> None:
+    """`metrics.chi2_ppf` replaces `scipy.stats.chi2.ppf` (a fifth of the run's start-up): the
+    NEES bounds in metrics.json must not move by one bit."""
+    from scipy.stats import chi2
+
+    from dcl_hil.eval.metrics import anees_bounds, chi2_ppf
+
+    for dof in (1, 2, 3, 6, 30, 300, 3000):
+        for q in (0.025, 0.05, 0.5, 0.95, 0.975):
+            assert chi2_ppf(q, dof) == chi2.ppf(q, dof), (q, dof)
+    a = (1.0 - 0.95) / 2.0  # as anees_bounds computes it (not exactly 0.025)
+    assert anees_bounds(3, 10) == (chi2.ppf(a, 30) / 10, chi2.ppf(1.0 - a, 30) / 10)
