@@ -11,7 +11,7 @@ Devices and their options (the text forms of `dcl_hil.testing`'s keyword argumen
     both         faults=FILE (a schedule, `at` from the first open)  fault_log=FILE  seed=N
 
 The line is paced on the wall clock (`paced.PacedLine`): a byte becomes readable when the line
-would have delivered it, a host at another baud rate than the device reads garbage (and the device
+would have delivered it (looked at in 1 ms frames, as a USB adapter delivers them), a host at another baud rate than the device reads garbage (and the device
 hears garbage), DTR reaches the device. The device is created at the first `open()` and lives as
 long as the port object: `close()` is a host letting go of the port (what the device sends is lost
 until the next `open()`, but it keeps running, so a lidar left scanning is still scanning). A new
@@ -39,6 +39,7 @@ from dcl_hil.testing.paced import PacedLine
 from firmware_mocks.faults import Fault, FaultLog
 
 POLL_S = 0.002  # longest sleep of a blocking read with nothing in flight
+USB_FRAME_S = 0.001  # bytes reach the host in 1 ms frames, as from a USB serial adapter
 OPTIONS = {
     "rplidar-a2": ("room", "pose", "profile", "seed", "faults", "fault_log"),
     "md49": ("speed", "baud", "seed", "faults", "fault_log"),
@@ -64,9 +65,7 @@ def parse_url(url: str) -> tuple[str, dict[str, str]]:
     for key, value in urllib.parse.parse_qsl(parts.query, keep_blank_values=True):
         if key not in OPTIONS[device]:
             takes = ", ".join(OPTIONS[device])
-            raise SerialException(
-                f"{url!r}: {key!r} is not an option of {device}; it takes: {takes}"
-            )
+            raise SerialException(f"{url!r}: {key!r} is not a {device} option; it takes: {takes}")
         if key in options:
             raise SerialException(f"{url!r}: option {key!r} given twice")
         options[key] = value
@@ -154,9 +153,10 @@ class Serial(SerialBase):
         self._t0 = time.monotonic()
 
     def close(self) -> None:
+        """Let go of the port: DTR drops (as a tty's HUPCL does); the device keeps running."""
         with self._lock:
             if self.is_open and self._line is not None:
-                self._line.advance(self._now())
+                self._line.set_dtr(False, self._now())
                 self._line.disconnect()
             self.is_open = False
         self._cancel.set()
@@ -339,7 +339,9 @@ class Serial(SerialBase):
         """The line brought up to now; a closed or unplugged port raises as pyserial's do."""
         if not self.is_open or self._line is None:
             raise PortNotOpenError()
-        self._line.advance(self._now())
+        now = self._now()
+        if now - self._line.now >= USB_FRAME_S:
+            self._line.advance(now)
         if any(
             e["kind"] == "unplug" and e["phase"] == "start" and e["t"] >= self._opened_at
             for e in self._built().faults.fault_log

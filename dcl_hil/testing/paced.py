@@ -23,7 +23,7 @@ from dcl_hil.transport.lockstep import LINE_BACKLOG_S
 from dcl_hil.transport.wire import TimedWire
 from firmware_mocks.device import SerialDevice
 
-INPUT_BUFFER = 4096  # bytes a host's tty holds unread
+INPUT_BUFFER = 65536  # bytes a host's tty holds unread (Linux: 64 KiB of flip buffers, then loss)
 STEP_S = 0.05  # longest device-time step between `transmit` calls
 
 
