@@ -11,12 +11,14 @@ Devices and their options (the text forms of `dcl_hil.testing`'s keyword argumen
     both         faults=FILE (a schedule, `at` from the first open)  fault_log=FILE  seed=N
 
 The line is paced on the wall clock (`paced.PacedLine`): a byte becomes readable when the line
-would have delivered it (looked at in 1 ms frames, as a USB adapter delivers them), a host at another baud rate than the device reads garbage (and the device
-hears garbage), DTR reaches the device. The device is created at the first `open()` and lives as
-long as the port object: `close()` is a host letting go of the port (what the device sends is lost
-until the next `open()`, but it keeps running, so a lidar left scanning is still scanning). A new
-`serial_for_url` is a new device. An `unplug` fault breaks the port as a vanished USB adapter does
-(`SerialException` on every call) until it is closed and opened again once the device is back.
+would have delivered it (looked at in 1 ms frames, as a USB adapter delivers them), a host at
+another baud rate than the device reads garbage (and the device hears garbage), DTR reaches the
+device (pyserial asserts it on open, which stops an A2's motor: clear it before). The device is
+created at the first `open()` and lives as long as the port object: `close()` is a host letting
+go of the port (DTR drops; what the device sends is lost until the next `open()`, but it keeps
+running, so a lidar left scanning is still scanning). A new `serial_for_url` is a new device. An
+`unplug` fault breaks the port as a vanished USB adapter does (`SerialException` on every call)
+until it is closed and opened again once the device is back.
 
 Beyond pyserial's API: `inject(kind, duration=None, **params)` and `clear()` at the device's
 current time, `fault_log`, `stats()`, `sent` / `wire` (recordings of what the device sent and

@@ -7,7 +7,7 @@ explicit times (`hil://` passes the wall clock since the port was created):
   baud rate (`TimedWire`), garbled by `uart.resample` if the host's rate is not the device's;
 - what the device puts on its UART crosses the line at the device's rate and becomes readable when
   its last bit has arrived, garbled if the host listens at another rate;
-- the host's input buffer holds `INPUT_BUFFER` bytes (a tty's 4 KiB line-discipline buffer): a host
+- the host's input buffer holds `INPUT_BUFFER` bytes (what a Linux tty keeps): a host
   that stops reading loses what comes after, counted in `stats()["overrun_bytes"]`;
 - the device hears each host byte at its arrival time, and is asked for its output at least every
   `step` (`STEP_S`) of device time however long the host waits between calls (the lidar mock's
