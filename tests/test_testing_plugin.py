@@ -4,6 +4,7 @@
 
 from __future__ import annotations
 
+import inspect
 import os
 import pathlib
 import subprocess
@@ -12,6 +13,8 @@ import sys
 import pytest
 
 import dcl_hil.testing.served  # noqa: F401  (pytester's in-process runs must not import numpy anew)
+from dcl_hil.emulator.serial_endpoint import SerialEndpoint
+from firmware_mocks.rplidar_a2 import RplidarA2
 
 pytest_plugins = ["pytester"]
 REPO = pathlib.Path(__file__).resolve().parents[1]
@@ -86,14 +89,35 @@ def test_markers_and_indirect_parameters_configure_the_fixtures(pytester):
     assert "indirect parameters of md49_board are dicts" in text
 
 
+def _has_device_faults() -> bool:
+    """The lidar mock's fault hooks and the endpoints' `link` (the lidarfaults branch)."""
+    return (
+        hasattr(RplidarA2, "fault_started")
+        and "link" in inspect.signature(SerialEndpoint).parameters
+    )
+
+
 @pytest.mark.realtime
-def test_the_examples_pass_as_a_users_suite_runs_them():
+@pytest.mark.parametrize(
+    ("example", "passed"),
+    [
+        ("test_my_driver.py", 6),
+        pytest.param(
+            "test_lidar_recovery.py",
+            2,
+            marks=pytest.mark.skipif(
+                not _has_device_faults(), reason="needs the lidar's unplug/keep_streaming hooks"
+            ),
+        ),
+    ],
+)
+def test_the_examples_pass_as_a_users_suite_runs_them(example, passed):
     done = subprocess.run(
         [
             sys.executable,
             "-m",
             "pytest",
-            "examples/test_my_driver.py",
+            f"examples/{example}",
             "-q",
             *PLUGIN,
             "-p",
@@ -106,4 +130,4 @@ def test_the_examples_pass_as_a_users_suite_runs_them():
         timeout=240,
     )
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-2000:]
-    assert "6 passed" in done.stdout
+    assert f"{passed} passed" in done.stdout
