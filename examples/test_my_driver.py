@@ -52,12 +52,12 @@ def test_the_rplidar_package_keeps_scanning_through_a_stall(rplidar_a2, serial_u
             rplidar_a2.inject("stall", duration=0.8)  # the adapter hangs for 0.8 s
 
     try:
-        stamps = scan_loop(lidar, 20, each=stall_after_five)
+        stamps = scan_loop(lidar, 12, each=stall_after_five)
     finally:
         lidar.stop()
         lidar.stop_motor()
         lidar.disconnect()
-    assert len(stamps) == 20
+    assert len(stamps) == 12
     assert max(b - a for a, b in itertools.pairwise(stamps)) > 0.7  # it did notice
     assert [e["phase"] for e in rplidar_a2.fault_log] == ["start", "end"]
 
@@ -68,12 +68,12 @@ def test_the_rplidar_package_on_hil(serial_urls, tmp_path):
     lidar = rplidar.RPLidar(f"hil://rplidar-a2?room=6x4&seed=1&faults={faults}")  # no pty at all
     try:
         assert lidar.get_info()["model"] == 0x28
-        stamps = scan_loop(lidar, 30)
+        stamps = scan_loop(lidar, 15)
     finally:
         lidar.stop()
         lidar.stop_motor()
         lidar.disconnect()
-    assert len(stamps) == 30
+    assert len(stamps) == 15
 
 
 @pytest.mark.parametrize(

@@ -191,9 +191,10 @@ def test_the_rplidar_package_gets_scans_again_after_a_stall(tmp_path):
         lidar.disconnect()
     assert len(stamps) == 40
     before = [t for t in stamps if t < 2.0]
-    after = [t for t in stamps if t > 2.5]
-    assert before and len(after) >= 10 and not [t for t in stamps if 2.1 < t < 2.5]
-    assert np.median(np.diff(after)) == pytest.approx(0.1, rel=0.2)
+    after = [t for t in stamps if t > 2.6]
+    assert before and len(after) >= 10
+    assert (len(after) - 1) / (after[-1] - after[0]) == pytest.approx(10.0, rel=0.3)  # 10 Hz
+    assert not port.wire.chunks(2.0 + 1e-6, 2.5 - 1e-6)  # the line was silent meanwhile
     assert [(e["kind"], e["phase"], e["t"]) for e in port.fault_log] == [
         ("stall", "start", 2.0),
         ("stall", "end", 2.5),
@@ -259,3 +260,36 @@ def test_an_unplugged_device_breaks_the_port_until_it_is_back_and_reopened(monke
     assert port.read(1) == b"x"
     assert [e["phase"] for e in port.fault_log] == ["start", "end"]
     port.close()
+
+
+def test_writes_take_their_line_time_and_can_be_aborted():
+    with open_url(timeout=0) as port:
+        port.dtr = False
+        t0 = time.monotonic()
+        port.write(bytes(1000))  # zeros: no request among them
+        assert port.out_waiting > 900
+        port.flush()
+        assert time.monotonic() - t0 >= 1000 * BYTE
+        assert port.out_waiting == 0
+        port.write(bytes(1000))
+        port.reset_output_buffer()
+        assert port.out_waiting == 0
+        assert 0 < port.stats()["discarded_output_bytes"] <= 1000
+
+
+def test_serial_accepts_urls_only_for_urls(tmp_path):
+    import os
+
+    master, slave = os.openpty()
+    try:
+        with serial_accepts_urls():
+            native = serial.Serial(os.ttyname(slave), 115200, timeout=0)
+            url = serial.Serial("hil://md49", 38400, timeout=0)
+        assert type(native).__module__ == "serial.serialposix"
+        assert isinstance(url, hil_url.Serial)
+        native.close()
+        url.close()
+    finally:
+        os.close(master)
+        os.close(slave)
+    assert serial.Serial is serial.serialposix.Serial  # restored

@@ -86,7 +86,7 @@ def test_a_baud_change_applies_to_bytes_sent_after_it():
 def test_a_host_that_stops_reading_keeps_a_ttys_worth_and_the_rest_is_counted():
     burst = bytes(INPUT_BUFFER + 1000)
     line = PacedLine(Talker(burst))
-    line.advance(1.0)
+    line.advance(len(burst) * BYTE + 0.01)
     assert line.in_waiting == INPUT_BUFFER
     assert line.stats()["overrun_bytes"] == 1000
     assert line.stats()["bytes_to_host"] == INPUT_BUFFER

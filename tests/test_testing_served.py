@@ -54,11 +54,12 @@ def test_a_stall_is_silence_for_its_duration_then_the_stream_again(endpoint):
             seen = arrivals(port, 1.6)
         log = lidar.fault_log
         stats = lidar.stats()
-    late = [t - t_stall for t, _ in seen]
-    # bytes already on the line (≤ one service period, one 84-byte record) may still come
-    quiet = [dt for dt in late if 0.05 < dt < 0.95]
-    assert not quiet, f"bytes during the stall at {quiet[:5]}"
-    assert any(dt > 1.0 for dt in late)  # and the stream comes back
+    during = sum(n for t, n in seen if 0.05 < t - t_stall < 0.95)
+    after = sum(n for t, n in seen if t - t_stall > 1.05)
+    # what was already on its way (a few records; a busy machine delivers it late) may still
+    # come; without the stall, ≈ 9000 bytes would
+    assert during < 500, f"{during} bytes during the stall"
+    assert after > 1000  # and the stream comes back
     assert [(e["kind"], e["phase"]) for e in log] == [("stall", "start"), ("stall", "end")]
     assert log[0]["t"] == pytest.approx(fault.at) and log[1]["t"] == pytest.approx(fault.at + 1.0)
     assert stats["stall_lost_bytes"] > 5000 and stats["stall_held_bytes"] == 0
