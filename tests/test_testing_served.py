@@ -17,6 +17,7 @@ from dcl_hil.drivers.rplidar import RPLidar
 from dcl_hil.emulator.serial_endpoint import SerialEndpoint
 from dcl_hil.errors import ConfigError
 from dcl_hil.testing import emulated_can_node, emulated_md49, emulated_rplidar
+from firmware_mocks.faults import Fault, make_fault
 
 pytestmark = pytest.mark.realtime
 SCAN_AT_660 = bytes([0xA5, 0xF0, 0x02, 0x94, 0x02, 0xC1, 0xA5, 0x20])
@@ -152,6 +153,27 @@ def test_bad_options_are_config_errors_naming_them(manager, options, message):
     with pytest.raises(ConfigError, match=message), manager(**options):
         pass
     assert open_fds() == fds
+
+
+def test_faults_come_as_a_file_dicts_or_fault_objects(tmp_path):
+    path = tmp_path / "faults.yaml"
+    path.write_text("- {at: 0.0, device: md49, kind: drop, rate: 0.5}\n")
+    fault = make_fault("insert", "md49", 0.0, 5.0, params={"rate": 0.25})
+    for faults, kind in (
+        (path, "drop"),
+        ([fault], "insert"),
+        ([{"at": 0, "kind": "drop"}], "drop"),
+    ):
+        with emulated_md49(faults=faults) as board:
+            while not board.fault_log:
+                time.sleep(0.01)
+            assert board.fault_log[0]["kind"] == kind
+    unchecked = Fault("burst", "md49", 0.0, duration=1.0)  # built by hand: checked again
+    with (
+        pytest.raises(ConfigError, match=r"faults\[0\].duration"),
+        emulated_md49(faults=[unchecked]),
+    ):
+        pass
 
 
 def test_inject_is_checked_like_a_schedule_entry():
