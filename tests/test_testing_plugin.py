@@ -4,9 +4,11 @@
 
 from __future__ import annotations
 
+import importlib
 import inspect
 import os
 import pathlib
+import re
 import subprocess
 import sys
 
@@ -24,6 +26,14 @@ PLUGIN = ("-p", "no:dcl_hil", "-p", "dcl_hil.testing.plugin")
 
 def env() -> dict[str, str]:
     return dict(os.environ, PYTHONPATH=str(REPO))
+
+
+def test_the_entry_point_names_the_plugin():
+    text = (REPO / "pyproject.toml").read_text()  # (tomllib is 3.11+; the project takes 3.10)
+    section = text.split("[project.entry-points.pytest11]\n", 1)[1].split("\n[", 1)[0]
+    target = re.search(r'^dcl_hil = "([\w.]+)"$', section, re.M).group(1)
+    plugin = importlib.import_module(target)
+    assert {"rplidar_a2", "md49_board", "can_encoder_node", "serial_urls"} <= set(vars(plugin))
 
 
 def test_importing_the_plugin_loads_no_emulator():
