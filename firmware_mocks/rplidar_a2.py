@@ -33,8 +33,24 @@ the mock's output (bytes and times) does not depend on how often `transmit` is c
 it is called at least once per revolution and the source's answers do not depend on how the
 samples are batched (the bench's `LidarSource` keys its noise to the sample, so they do not).
 
-Faults: `set_health`, `byte_error_rate` / `byte_drop_rate` (random corruption of output bytes),
-`inject(data, t)` (stray bytes), `stall_motor(t)` / `release_motor(t)`.
+Faults come from a schedule (`firmware_mocks.faults`): wrap the mock in `FaultySerial`, which
+applies the wire kinds itself and calls `fault_started` / `fault_ended` here for the lidar kinds:
+- `health`: GET_HEALTH answers `status` (warning | error) with `code`. An error is a Protection
+  Stop (the scan ends, scan requests are ignored); RESET leaves it only once the fault has ended
+  (while it lasts, the unit re-detects the fault at boot and reports it again). A warning is the
+  live status of a condition: it clears by itself when the fault ends.
+- `motor_stall`: the rotor jams: its target speed is 0 and it slows through the spin model
+  (`spin_up_tau`); the scan goes on measuring at the phase of the slowing rotor, so samples get
+  denser per degree and revolutions longer. Once it has slowed below `STOPPED_HZ`, Protection Stop
+  with `STALL_ERROR_CODE`. When the jam clears the motor spins up to its PWM again; health stays
+  Error until RESET (a RESET while still jammed and stopped reports the stall again).
+- `reboot`: brown-out: the stream stops, output not yet on the line is lost, the request decoder
+  restarts, and after `boot_time` the banner; then power-on defaults (`initial_pwm`, health good,
+  no scan). `unplug`: powered off (nothing measured or heard) until it ends, then the same
+  power-on as a reboot.
+- `keep_streaming`: sets `keep_streaming`, which a serving endpoint reads: output streamed while
+  no host holds the port stays in the port's buffer for the next host (`SerialEndpoint`). The
+  mock itself never knows a host has gone, so it keeps scanning, as an A2 never sent STOP does.
 
 Requests are never dropped as "busy": processing takes no time in the model and the reply is
 ready `reply_delay` later, which is what a compliant client sees of the ≤ 1 ms window of §7.4.
@@ -70,9 +86,12 @@ from dcl_hil.drivers.rplidar.protocol import (
     encode_ultra_rows,
 )
 from firmware_mocks.device import RangeSource
+from firmware_mocks.faults.schedule import Fault
 
 REQUESTS_KEPT = 1024  # `RplidarA2.requests_seen` keeps this many of the latest requests
 STALL_ERROR_CODE = 0x0002  # invented [INF]: A-series health codes are undocumented (§3.7)
+STOPPED_HZ = 0.1  # a jammed rotor slower than this has stopped: Protection Stop [INF]
+_HEALTH_STATUS = {"warning": 1, "error": 2}
 _OFFSET_BINS = 360
 _SPARE_BIN = _OFFSET_BINS + 1  # written by samples without a return, never read
 # optical offset per whole mm (< 16 m); float32 holds these k / 65536 exactly, in half the cache
@@ -167,7 +186,7 @@ class RplidarA2:
       source            the `RangeSource` queried for every sample
       profile           `A2M8` (fw 1.28, conf protocol) or `A2M8_LEGACY` (fw 1.20, no CONF)
       baudrate          UART rate (115200 for an A2M8)
-      seed              seed of the noise and fault generator (runs are deterministic)
+      seed              seed of the noise generator (runs are deterministic)
       range_noise_m, range_noise_rel   range noise σ = abs + rel · d  [OPEN]
       min_range_m       closer returns are invalid (datasheet 0.15 m)
       boot_time         RESET → banner [OPEN, A1M8 measured 0.67 s]
@@ -212,8 +231,7 @@ class RplidarA2:
         self.stable_tolerance = stable_tolerance
         self.dtr_stops_motor = dtr_stops_motor
         self.desired_rot_freq = desired_rot_freq
-        self.byte_error_rate = 0.0
-        self.byte_drop_rate = 0.0
+        self.initial_pwm = int(initial_pwm)
         self._rng = np.random.default_rng(seed)
         # range-noise draws due but not made (no noise configured): made before the generator's
         # next use, in one call, which leaves it exactly where drawing them one by one would
@@ -228,7 +246,12 @@ class RplidarA2:
         self.health = Health(0, 0)
         self.pwm = int(initial_pwm)
         self.dtr = False
-        self.stalled = False
+        self.jammed = False  # a `motor_stall` in progress
+        self._jam_stop_at = math.inf  # when the jammed, driven rotor will have stopped
+        self._rotor_stopped = False  # it has (until the jam clears)
+        self._health_fault: Health | None = None  # a `health` fault in progress
+        self.powered = True  # False while unplugged
+        self.keep_streaming = False  # a `keep_streaming` fault in progress (read by endpoints)
         # motor segment: phase (revolutions) and speed (Hz) at t0, target speed
         self._t0, self._phi0, self._w0 = 0.0, 0.0, 0.0
         self._target = self._target_hz()
@@ -272,54 +295,96 @@ class RplidarA2:
         # replies of the accessory board can be queued between records: hand out in time order
         if len(due) > 1:
             due.sort(key=_ready_time)
-        if not (self.byte_error_rate or self.byte_drop_rate):
-            return [(t_ready, data) for t_ready, data, _ in due if data]
-        out: list[tuple[float, bytes]] = []
-        for t_ready, data, _ in due:
-            data = self._corrupt(data)
-            if data:
-                out.append((t_ready, data))
-        return out
+        return [(t_ready, data) for t_ready, data, _ in due if data]
 
     def set_dtr(self, level: bool, t: float) -> None:
         self._generate(t)
-        self._rebase(t)
         self.dtr = bool(level)
-        self._target = self._target_hz()
+        self._set_motor(t)
 
-    # -- faults -----------------------------------------------------------------------------
-    def set_health(self, status: int, error_code: int = 0, t: float | None = None) -> None:
-        """Report Warning (1, keeps scanning) or Error (2 = Protection Stop, scan ends)."""
-        self.health = Health(int(status), int(error_code))
-        if status == 2:
-            if t is not None:
-                self._generate(t)
-            self._end_scan(t)
-
-    def inject(self, data: bytes, t: float) -> None:
-        """Put stray bytes on the UART at `t` (after anything already due)."""
+    # -- faults (hooks of `firmware_mocks.faults.FaultySerial`) ----------------------------
+    def fault_started(self, fault: Fault, t: float) -> None:
+        """A scheduled fault begins at `t` (see the module docstring for each kind)."""
         self._generate(t)
-        self._out.append((max(t, self._out[-1][0] if self._out else t), bytes(data), False))
+        kind = fault.kind
+        if kind == "health":
+            self._health_fault = Health(
+                _HEALTH_STATUS[fault.params["status"]], fault.params["code"]
+            )
+            self.health = self._health_fault
+            if self.health.status == 2:
+                self._end_scan(t)
+        elif kind == "motor_stall":
+            self._set_motor(t, jammed=True)
+        elif kind == "reboot":
+            self._power_on(t)
+        elif kind == "unplug":
+            self._power_off(t)
+            self.powered = False
+            self._booting_until = math.inf  # hears nothing until plugged in again
+            self._set_motor(t, pwm=0)
+        elif kind == "keep_streaming":
+            self.keep_streaming = True
 
-    def stall_motor(self, t: float) -> None:
-        """The rotor jams: speed drops to 0 at once, health Error (Protection Stop)."""
+    def fault_ended(self, fault: Fault, t: float) -> None:
         self._generate(t)
+        kind = fault.kind
+        if kind == "health":
+            self._health_fault = None
+            if self.health.status == 1:
+                self.health = Health(0, 0)
+        elif kind == "motor_stall":
+            self._jam_stop_at, self._rotor_stopped = math.inf, False
+            self._set_motor(t, jammed=False)
+        elif kind == "unplug":
+            self.powered = True
+            self._power_on(t)
+        elif kind == "keep_streaming":
+            self.keep_streaming = False
+
+    def _power_off(self, t: float) -> None:
+        """The core stops at `t`: scan ended, output not yet on the line lost."""
+        self._end_scan(t)
+        self._out = deque(c for c in self._out if c[0] <= t)
+        self._requests.reset()
+
+    def _power_on(self, t: float) -> None:
+        """A brown-out or plug-in at `t`: boot banner after `boot_time`, power-on defaults."""
+        self._power_off(t)
+        self.health = self._boot_health()
+        self._set_motor(t, pwm=self.initial_pwm)
+        self._booting_until = t + self.boot_time
+        self._out.append((self._booting_until, self.profile.banner, False))
+
+    def _boot_health(self) -> Health:
+        """What the core reports after booting: a fault still present is detected again."""
+        if self._health_fault is not None:
+            return self._health_fault
+        if self._rotor_stopped:
+            return Health(2, STALL_ERROR_CODE)
+        return Health(0, 0)
+
+    def _set_motor(self, t: float, *, pwm: int | None = None, jammed: bool | None = None) -> None:
         self._rebase(t)
-        self.stalled = True
-        self._w0 = 0.0
-        self._target = 0.0
-        self.set_health(2, STALL_ERROR_CODE)
-
-    def release_motor(self, t: float) -> None:
-        """The jam clears; the motor spins up again (health stays Error until RESET)."""
-        self._generate(t)
-        self._rebase(t)
-        self.stalled = False
+        if pwm is not None:
+            self.pwm = pwm
+        if jammed is not None:
+            self.jammed = jammed
         self._target = self._target_hz()
+        driven = self.pwm > 0 and not (self.dtr_stops_motor and self.dtr)
+        if self.jammed and driven and not self._rotor_stopped and self._jam_stop_at == math.inf:
+            # the firmware notices the stall once the driven rotor has slowed to a stop
+            self._jam_stop_at = t + self.spin_up_tau * math.log(max(self._w0 / STOPPED_HZ, 1.0))
+
+    def _protection_stop(self, t: float) -> None:
+        """The jammed rotor has stopped at `t`."""
+        self._jam_stop_at, self._rotor_stopped = math.inf, True
+        self.health = Health(2, STALL_ERROR_CODE)
+        self._end_scan(t)
 
     # -- motor ------------------------------------------------------------------------------
     def _target_hz(self) -> float:
-        if self.stalled or (self.dtr_stops_motor and self.dtr) or self.pwm <= 0:
+        if self.jammed or (self.dtr_stops_motor and self.dtr) or self.pwm <= 0:
             return 0.0
         return min(15.0, 10.0 * self.pwm / 660.0)
 
@@ -363,9 +428,7 @@ class RplidarA2:
         cmd = req.cmd
         if cmd == Command.SET_MOTOR_PWM:
             if len(req.payload) == 2:
-                self._rebase(t)
-                self.pwm = min(struct.unpack("<H", req.payload)[0], 1023)
-                self._target = self._target_hz()
+                self._set_motor(t, pwm=min(struct.unpack("<H", req.payload)[0], 1023))
             return
         if cmd == Command.GET_ACC_BOARD_FLAG:
             payload = struct.pack("<I", self.profile.acc_board_flags)
@@ -375,7 +438,7 @@ class RplidarA2:
         if cmd == Command.RESET:
             self._out = deque(c for c in self._out if c[0] <= t)
             self._requests.reset()
-            self.health = Health(0, 0) if not self.stalled else self.health
+            self.health = self._boot_health()
             self._booting_until = t + self.boot_time
             self._out.append((self._booting_until, self.profile.banner, False))
         elif cmd == Command.GET_INFO:
@@ -446,6 +509,10 @@ class RplidarA2:
     # -- measurement ------------------------------------------------------------------------
     def _generate(self, t: float) -> None:
         """Measure every sample due by `t` (one source call), then queue complete records."""
+        if self._jam_stop_at <= t:  # the jammed rotor stops on the way: measure up to then
+            at, self._jam_stop_at = self._jam_stop_at, math.inf
+            self._generate(at)
+            self._protection_stop(at)
         sc = self._scan
         if sc is None:
             return
@@ -457,7 +524,7 @@ class RplidarA2:
         k_last = math.floor((t - sc.t_start) / period + 1e-9)
         if k_last < sc.next_k:
             return
-        if not sc.force:
+        if not (sc.force or self.jammed):  # a jammed rotor slows under a running scan
             t_ok = self._stable_from()
             k_ok = k_last + 1
             if t_ok < math.inf:
@@ -659,18 +726,11 @@ class RplidarA2:
             self._owed_normals -= n
         return self._rng
 
-    def _corrupt(self, data: bytes) -> bytes:
-        if not (self.byte_error_rate or self.byte_drop_rate):
-            return data
-        arr = np.frombuffer(data, np.uint8).copy()
-        flip = self._draw().random(len(arr)) < self.byte_error_rate
-        arr[flip] ^= self._rng.integers(1, 256, int(flip.sum()), dtype=np.uint8)
-        keep = self._rng.random(len(arr)) >= self.byte_drop_rate
-        return arr[keep].tobytes()
-
     # -- conveniences -----------------------------------------------------------------------
     def state(self, t: float) -> str:
-        """ "booting", "protection_stop", "scanning" or "idle" at time `t`."""
+        """ "off", "booting", "protection_stop", "scanning" or "idle" at time `t`."""
+        if not self.powered:
+            return "off"
         if t < self._booting_until:
             return "booting"
         if self.health.status == 2:

@@ -39,6 +39,7 @@ from dcl_hil.transport.lockstep import SerialLink, lockstep_port
 from dcl_hil.transport.wire import SimClock, TimedWire
 from firmware_mocks.analytic_sources import AnalyticWheels, RectangularRoom
 from firmware_mocks.can_encoder_node import CanEncoderNode
+from firmware_mocks.faults import FaultySerial, parse_schedule
 from firmware_mocks.md49 import MD49Board
 from firmware_mocks.rplidar_a2 import A2M8_LEGACY, RplidarA2
 
@@ -73,13 +74,14 @@ class Row:
 
 
 # -- RPLIDAR ------------------------------------------------------------------------------
-def with_health(status: int, code: int):
-    def make():
-        dev = RplidarA2(ROOM)
-        dev.set_health(status, code)
-        return dev
+def faulty(*entries: dict, **kw):
+    """An A2M8 served through `FaultySerial` with the schedule `entries` (device: lidar)."""
+    schedule = parse_schedule([{"device": "lidar", **e} for e in entries])
+    return lambda: FaultySerial(RplidarA2(ROOM, **kw), "lidar", schedule, seed=1)
 
-    return make
+
+def with_health(status: str, code: int):
+    return faulty({"at": 0.0, "kind": "health", "status": status, "code": code})
 
 
 def left_streaming():
@@ -115,10 +117,10 @@ LIDAR_ROWS = [
     Row("ignores STOP", lambda: IgnoresStop(ROOM), frozenset({"lidar.stop"})),
     Row("ignores PWM", lambda: IgnoresPwm(ROOM), frozenset({"lidar.motor_control"})),
     Row("no boot banner", lambda: NoBanner(ROOM), frozenset({"lidar.reset"})),
-    Row("health warning", with_health(1, 0x0005), frozenset({"lidar.get_health"})),
+    Row("health warning", with_health("warning", 0x0005), frozenset({"lidar.get_health"})),
     Row(
         "protection stop",
-        with_health(2, 0x0010),
+        with_health("error", 0x0010),
         frozenset(
             {"lidar.get_health", *STREAMS, *RATES}
             | {"lidar.stop", "lidar.request_ends_scan", "lidar.motor_control"}

@@ -17,7 +17,8 @@ from dcl_hil.drivers.rplidar import (
     RplidarError,
 )
 from dcl_hil.drivers.rplidar import protocol as P
-from firmware_mocks.rplidar_a2 import A2M8_LEGACY, RplidarA2
+from firmware_mocks.faults import FaultySerial
+from firmware_mocks.rplidar_a2 import A2M8_LEGACY, STALL_ERROR_CODE, RplidarA2
 
 
 def room_error(scan) -> np.ndarray:
@@ -26,7 +27,7 @@ def room_error(scan) -> np.ndarray:
 
 
 def make(**kw):
-    dev = RplidarA2(ROOM, **kw)
+    dev = FaultySerial(RplidarA2(ROOM, **kw), "lidar")  # faults injected as a schedule would
     port = lockstep(dev)
     return dev, port, RPLidar(port)
 
@@ -50,8 +51,8 @@ def test_queries():
 
 
 def test_health_code_through_driver_is_little_endian():
-    dev, _port, lidar = make()
-    dev.set_health(1, 1)
+    dev, port, lidar = make()
+    dev.inject("health", port.clock.now, status="warning", code=1)
     assert lidar.health() == P.Health(1, 1)
 
 
@@ -113,11 +114,14 @@ def test_unknown_mode_names_the_choices():
 
 
 def test_protection_stop_raises_health_error_and_reset_recovers():
-    dev, _port, lidar = make()
-    dev.set_health(2, 0x0042)
+    dev, port, lidar = make()
+    dev.inject("health", port.clock.now, duration=0.5, status="error", code=0x0042)
     with pytest.raises(DeviceHealthError, match="0x0042") as exc:
         lidar.start_scan()
     assert exc.value.error_code == 0x42
+    port.clock.advance(0.5)  # the fault is over; Protection Stop lasts until RESET
+    with pytest.raises(DeviceHealthError):
+        lidar.start_scan()
     banner = lidar.reset()
     assert banner.startswith(b"RP LIDAR System.")
     lidar.start_scan()
@@ -139,20 +143,25 @@ def test_wrong_host_baud_gives_garbage_and_a_timeout():
         lidar.info()
 
 
-def test_stalled_motor_times_out_the_scan_iterator():
+def test_stalled_motor_times_out_the_scan_iterator_then_reset_recovers():
     dev, port, lidar = make()
     lidar.start_scan("Sensitivity")
     next(lidar.iter_scans(1))
     lidar.data_timeout = 0.5
-    dev.stall_motor(port.clock.now)
+    dev.inject("motor_stall", port.clock.now, duration=2.0)
     with pytest.raises(DeviceTimeout, match="motor"):
         list(lidar.iter_scans(100))
+    assert lidar.health() == P.Health(2, STALL_ERROR_CODE)
+    port.clock.advance(2.0)  # the jam clears
+    lidar.reset()
+    lidar.start_scan("Sensitivity")
+    assert len(next(lidar.iter_scans(1)).t) > 700
 
 
 def test_corrupted_stream_keeps_scanning_and_reports_rejections():
-    dev, _port, lidar = make(seed=5)
+    dev, port, lidar = make(seed=5)
     lidar.start_scan("Sensitivity")
-    dev.byte_error_rate = 0.0001
+    dev.inject("corrupt", port.clock.now, rate=0.0001)
     scans = list(lidar.iter_scans(20))
     assert sum(s.rejected_bytes for s in scans) > 0
     assert sum(lidar.rejected.values()) > 0

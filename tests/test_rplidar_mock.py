@@ -9,14 +9,16 @@ from rplidar_support import ROOM
 from dcl_hil.drivers.rplidar import protocol as P
 from dcl_hil.transport import TimedWire
 from firmware_mocks.device import SerialDevice
-from firmware_mocks.rplidar_a2 import A2M8_LEGACY, RplidarA2
+from firmware_mocks.faults import FaultySerial
+from firmware_mocks.rplidar_a2 import A2M8, A2M8_LEGACY, STALL_ERROR_CODE, STOPPED_HZ, RplidarA2
 
 
 class Bench:
-    """Drive a mock by hand: send requests at times, collect its UART output on a timed wire."""
+    """Drive a mock by hand: send requests at times, collect its UART output on a timed wire.
+    The mock is seen through `FaultySerial`, so tests inject faults as a schedule would."""
 
     def __init__(self, **kw):
-        self.dev = RplidarA2(ROOM, **kw)
+        self.dev = FaultySerial(RplidarA2(ROOM, **kw), "lidar")
         self.wire = TimedWire(115200)
         self.chunks: list[tuple[float, bytes]] = []
         self.t = 0.0
@@ -218,21 +220,27 @@ def test_reset_boots_with_banner_and_ignores_rx_meanwhile():
 
 def test_protection_stop_answers_queries_ignores_scans_until_reset():
     bench = Bench(initial_pwm=660)
-    bench.dev.set_health(2, 0x1234)
+    bench.dev.inject("health", 0.0, duration=2.0, status="error", code=0x1234)
     assert bench.ask(P.encode_request(P.Command.GET_HEALTH))[7:] == bytes.fromhex("02 34 12")
     assert bench.ask(P.encode_express_scan(3)) == b""
     assert bench.ask(P.encode_request(P.Command.SCAN)) == b""
-    bench.ask(P.encode_request(P.Command.RESET), wait=1.0)
+    bench.ask(P.encode_request(P.Command.RESET), wait=1.0)  # the fault lasts: found again
+    assert bench.ask(P.encode_request(P.Command.GET_HEALTH))[7:] == bytes.fromhex("02 34 12")
+    bench.run_to(2.0)
+    assert bench.ask(P.encode_request(P.Command.GET_HEALTH))[7:] == bytes.fromhex("02 34 12")
+    bench.ask(P.encode_request(P.Command.RESET), wait=1.0)  # over: RESET clears it
     assert bench.ask(P.encode_request(P.Command.GET_HEALTH))[7:] == b"\0\0\0"
     assert bench.ask(P.encode_express_scan(3))[:7] == bytes.fromhex("A5 5A 84 00 00 40 84")
 
 
 def test_health_warning_keeps_scanning():
     bench = Bench(initial_pwm=660)
-    bench.dev.set_health(1, 7)
+    bench.dev.inject("health", 0.0, duration=2.0, status="warning", code=7)
     assert bench.ask(P.encode_request(P.Command.GET_HEALTH))[7:] == bytes.fromhex("01 07 00")
     raw = bench.ask(P.encode_express_scan(3), wait=1.5)
     assert len(raw) > 7 + 132 * 10
+    bench.run_to(2.01)  # a warning is live: it clears when its cause has gone
+    assert bench.ask(P.encode_request(P.Command.GET_HEALTH))[-3:] == b"\0\0\0"
 
 
 def test_dtr_asserted_stops_the_motor_unless_disabled():
@@ -249,35 +257,80 @@ def test_dtr_asserted_stops_the_motor_unless_disabled():
     assert plain.dev.speed(2.0) == pytest.approx(10.0, rel=1e-2)
 
 
-def test_motor_stall_stops_data_and_reports_error():
+def test_motor_stall_slows_the_samples_down_then_protection_stop_until_reset():
     bench = Bench(initial_pwm=660)
     bench.run_to(2.0)
-    bench.ask(P.encode_express_scan(3), wait=0.3)
-    bench.dev.stall_motor(bench.t)
-    sent = bench.dev.records_sent
-    bench.run_to(bench.t + 0.5)
-    assert bench.dev.records_sent == sent
-    health = bench.ask(P.encode_request(P.Command.GET_HEALTH))[7:]
-    assert health[0] == 2
+    raw = bench.ask(P.encode_express_scan(3), wait=0.3)
+    t_jam = bench.t
+    bench.dev.inject("motor_stall", t_jam, duration=3.0)
+    t_stop = t_jam + 0.25 * np.log(10.0 / STOPPED_HZ)  # the spin model's time constant
+    raw += bench.run_to(t_stop + 0.5)
+    assert bench.dev.speed(t_stop) == pytest.approx(STOPPED_HZ, rel=1e-3)
+    _, events = decode(raw)
+    q14 = np.concatenate([e.angle_z_q14 for e in events if isinstance(e, P.Nodes)])
+    step = np.diff(np.unwrap(q14 * (90 / 16384), period=360.0))  # degrees per sample
+    assert np.mean(step[:2000]) > 4 * np.mean(step[-300:]) > 0  # the rotor slows under it
+    last = max(r for r, d in bench.chunks if len(d) == 132)
+    assert t_jam + 0.5 < last <= t_stop + 1e-3  # data until the rotor has stopped, none after
+    assert bench.ask(P.encode_request(P.Command.GET_HEALTH))[7:] == bytes([2, STALL_ERROR_CODE, 0])
+    bench.ask(P.encode_request(P.Command.RESET), wait=1.0)  # still jammed: the stall again
+    assert bench.ask(P.encode_request(P.Command.GET_HEALTH))[7] == 2
+    bench.run_to(t_jam + 3.0)
+    assert bench.ask(P.encode_express_scan(3)) == b""  # the jam cleared: still Protection Stop
+    bench.ask(P.encode_request(P.Command.RESET), wait=1.0)
+    assert bench.ask(P.encode_request(P.Command.GET_HEALTH))[7:] == b"\0\0\0"
+    assert len(bench.ask(P.encode_express_scan(3), wait=1.5)) > 7 + 132 * 10  # spins again
+
+
+def test_reboot_stops_the_stream_and_boots_with_power_on_defaults():
+    bench = Bench(initial_pwm=0)
+    bench.ask(P.encode_motor_pwm(660), wait=1.5)
+    bench.ask(P.encode_express_scan(3), wait=0.5)
+    bench.dev.inject("reboot", bench.t)
+    t0 = bench.t
+    after = bench.run_to(t0 + 1.0)
+    assert [d for r, d in bench.chunks if r > t0] == [A2M8.banner]  # nothing else once down
+    assert after.endswith(A2M8.banner)
+    assert bench.dev.state(bench.t) == "idle" and bench.dev.pwm == 0
+    assert bench.dev.speed(bench.t) < 10.0 * np.exp(-1.0 / 0.25) + 1e-9  # coasting down
+    assert [(e["kind"], e["phase"], e["t"]) for e in bench.dev.fault_log] == [
+        ("reboot", "start", round(t0, 6)),
+        ("reboot", "end", round(t0, 6)),
+    ]
+
+
+def test_unplug_powers_off_then_powers_on_as_a_reboot():
+    bench = Bench(initial_pwm=660)
+    bench.ask(P.encode_express_scan(3), wait=1.5)
+    bench.dev.inject("unplug", bench.t, duration=1.0)
+    t0 = bench.t
+    assert bench.dev.state(t0) == "off" and not bench.dev.present
+    bench.dev.receive(P.encode_request(P.Command.GET_INFO), t0 + 0.1)
+    bench.run_to(t0 + 0.9)
+    assert [d for r, d in bench.chunks if r > t0] == []
+    assert bench.run_to(t0 + 1.0 + 0.67 + 0.01).endswith(A2M8.banner)
+    assert bench.dev.state(bench.t) == "idle" and bench.dev.stats()["unplugged_host_bytes"] == 2
 
 
 def test_corruption_and_drops_are_counted_by_the_host():
-    bench = Bench(initial_pwm=660)
+    bench = Bench(initial_pwm=660, seed=3)
     bench.run_to(2.0)
     raw = bench.ask(P.encode_express_scan(3), wait=0.05)
-    bench.dev.byte_error_rate = 0.0002
-    bench.dev.byte_drop_rate = 0.0002
+    bench.dev.inject("corrupt", bench.t, rate=0.0002)
+    bench.dev.inject("drop", bench.t, rate=0.0002)
     raw += bench.run_to(bench.t + 2.0)
     dec, events = decode(raw)
     assert dec.rejected_total > 0
     assert sum(len(e) for e in events if isinstance(e, P.Nodes)) > 0.8 * 2 * 7874
     assert dec.bytes_fed == dec.bytes_decoded + dec.rejected_total + dec.buffered
+    stats = bench.dev.stats()
+    assert stats["corrupted_bytes"] > 0 and stats["dropped_bytes"] > 0
 
 
-def test_injected_bytes_arrive_in_the_stream():
+def test_a_burst_arrives_in_the_stream():
     bench = Bench()
-    bench.dev.inject(b"\x01\x02", 0.0)
-    assert bench.run_to(0.01) == b"\x01\x02"
+    bench.dev.inject("burst", 0.0, length=2)
+    assert len(bench.run_to(0.01)) == 2
 
 
 class CountingRoom:
