@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import pathlib
 import signal
 import sys
 from collections.abc import Sequence
@@ -27,14 +28,45 @@ def check_tcp_port(port: int | None, field: str = "--rfc2217-port") -> None:
         raise ConfigError(field, f"must be a TCP port 0..65535 (0: any free), got {port!r}")
 
 
+def check_link(path: str | None, field: str = "--link") -> pathlib.Path | None:
+    """`--link PATH`: a symlink to make in an existing folder, never over a file that is not one."""
+    if path is None:
+        return None
+    link = pathlib.Path(path)
+    if not link.parent.is_dir():
+        raise ConfigError(field, f"folder {str(link.parent)!r} does not exist")
+    if link.is_dir() or (link.exists() and not link.is_symlink()):
+        raise ConfigError(field, f"{path!r} exists and is not a symlink; refusing to replace it")
+    return link
+
+
+def check_link_dir(path: str | None, field: str = "--link") -> pathlib.Path | None:
+    """`--link DIR` of `emulate`: an existing folder (made if its parent exists)."""
+    if path is None:
+        return None
+    folder = pathlib.Path(path)
+    try:
+        folder.mkdir(exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(field, f"cannot use folder {path!r}: {exc.strerror}") from None
+    if not folder.is_dir():
+        raise ConfigError(field, f"{path!r} is not a folder")
+    return folder
+
+
 def open_endpoint(
-    device: SerialDevice, rfc2217_port: int | None, field: str = "--rfc2217-port"
+    device: SerialDevice,
+    rfc2217_port: int | None,
+    field: str = "--rfc2217-port",
+    link: pathlib.Path | None = None,
 ) -> SerialEndpoint:
     """A `SerialEndpoint` on 127.0.0.1; a port in use or forbidden is a `ConfigError`."""
     check_tcp_port(rfc2217_port, field)
     try:
-        return SerialEndpoint(device, rfc2217_port=rfc2217_port)
+        return SerialEndpoint(device, rfc2217_port=rfc2217_port, link=link)
     except OSError as exc:
+        if link is not None and exc.filename is not None:
+            raise ConfigError("--link", f"cannot make {str(link)!r}: {exc.strerror}") from None
         raise ConfigError(
             field, f"cannot listen on 127.0.0.1:{rfc2217_port}: {exc.strerror or exc}"
         ) from None

@@ -4,7 +4,13 @@ from __future__ import annotations
 
 import argparse
 
-from dcl_hil.commands._serving import check_duration, print_stats
+from dcl_hil.commands._serving import (
+    add_fault_options,
+    check_duration,
+    check_link_dir,
+    load_faults,
+    print_stats,
+)
 from dcl_hil.scenario import DEFAULT_SCENARIO, load_scenario
 
 
@@ -28,6 +34,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         "--duration", type=float, default=None, help="seconds to run (default: until Ctrl-C)"
     )
     p.add_argument("--ports-file", metavar="F", help="write the endpoints here as JSON")
+    add_fault_options(
+        p, "keep a symlink per device in this folder (DIR/robot1-lidar, DIR/robot1-md49)"
+    )
     p.set_defaults(func=run)
 
 
@@ -35,15 +44,24 @@ def run(args: argparse.Namespace) -> int:
     check_duration(args.duration)
     scenario = load_scenario(args.scenario)
     scenario.trial(args.trial)  # a bad index is a one-line ConfigError before any port opens
+    # entries may name a robot; one without applies to every robot
+    schedule, log = load_faults(args, robots=[r.name for r in scenario.robots])
+    link_dir = check_link_dir(args.link)
     from dcl_hil.emulator.realtime import emulate  # pybullet loads only once the input is valid
 
-    bench = emulate(
-        scenario,
-        trial=args.trial,
-        seed=args.seed,
-        duration=args.duration,
-        ports_file=args.ports_file,
-        stop_on_sigterm=True,
-    )
+    try:
+        bench = emulate(
+            scenario,
+            trial=args.trial,
+            seed=args.seed,
+            duration=args.duration,
+            ports_file=args.ports_file,
+            stop_on_sigterm=True,
+            faults=schedule,
+            fault_log=log,
+            link_dir=link_dir,
+        )
+    finally:
+        log.close()
     print_stats(bench.stats())
     return 0

@@ -1,14 +1,30 @@
-"""`dcl-hil serve lidar`: the RPLIDAR A2M8 mock in an analytic room, on a pty and RFC 2217."""
+"""`dcl-hil serve lidar`: the RPLIDAR A2M8 mock in an analytic room, on a pty and RFC 2217.
+
+`--faults FILE` serves it through its fault schedule (entries name no robot and only the lidar),
+counted from the moment the ports file is written; `--fault-log FILE` writes each start and end;
+`--link PATH` keeps a symlink to the current pty (it survives `unplug`), listed as `link` in the
+ports file.
+"""
 
 from __future__ import annotations
 
 import argparse
 import json
+import pathlib
 
-from dcl_hil.commands._serving import check_duration, open_endpoint, print_stats, stop_on_sigterm
-from dcl_hil.emulator.serial_endpoint import RealtimeLoop, write_ports_file
+from dcl_hil.commands._serving import (
+    add_fault_options,
+    check_duration,
+    check_link,
+    load_faults,
+    open_endpoint,
+    print_stats,
+    stop_on_sigterm,
+)
+from dcl_hil.emulator.serial_endpoint import RealtimeLoop, with_fault_stats, write_ports_file
 from dcl_hil.errors import ConfigError
 from firmware_mocks.analytic_sources import RectangularRoom
+from firmware_mocks.faults import FaultySerial
 from firmware_mocks.rplidar_a2 import A2M8, A2M8_LEGACY, RplidarA2
 
 PROFILES = {"a2m8": A2M8, "a2m8-legacy": A2M8_LEGACY}
@@ -22,7 +38,8 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--duration", type=float, help="serve this many seconds (default: forever)")
     p.add_argument("--rfc2217-port", type=int, default=0, help="TCP port (default: any free)")
     p.add_argument("--profile", default="a2m8", choices=sorted(PROFILES), help="firmware")
-    p.add_argument("--seed", type=int, default=0, help="noise seed")
+    p.add_argument("--seed", type=int, default=0, help="noise and fault seed")
+    add_fault_options(p, "keep a symlink here to the current pty (survives `unplug`)")
     p.set_defaults(func=_serve)
 
 
@@ -52,15 +69,26 @@ def _serve(args: argparse.Namespace) -> int:
     room = parse_room(args.room)
     pose = parse_pose(args.pose, room)
     check_duration(args.duration)
-    device = RplidarA2(RectangularRoom(*room, pose), profile=PROFILES[args.profile], seed=args.seed)
+    link = check_link(args.link)
+    schedule, log = load_faults(args)
+    for i, fault in enumerate(schedule):
+        if fault.device != "lidar":
+            where = f"{pathlib.Path(args.faults).name}[{i}].device"
+            raise ConfigError(where, f"{fault.device!r}: `serve lidar` serves only the lidar")
+    mock = RplidarA2(RectangularRoom(*room, pose), profile=PROFILES[args.profile], seed=args.seed)
+    # the loop's clock starts at 0 right after the ports file is written: the schedule's t0
+    device = FaultySerial(mock, "lidar", schedule, seed=args.seed, log=log)
     loop = RealtimeLoop(period=0.001)
-    with open_endpoint(device, args.rfc2217_port) as endpoint:
-        mapping = {"lidar": endpoint.endpoints}
-        if args.ports_file:
-            write_ports_file(args.ports_file, mapping)
-        print(json.dumps(mapping), flush=True)
-        loop.add(endpoint.service)
-        stop_on_sigterm(loop)
-        loop.run(args.duration)
-    print_stats({"lidar": endpoint.stats()})
+    try:
+        with open_endpoint(device, args.rfc2217_port, link=link) as endpoint:
+            mapping = {"lidar": {**endpoint.endpoints, **({"link": str(link)} if link else {})}}
+            if args.ports_file:
+                write_ports_file(args.ports_file, mapping)
+            print(json.dumps(mapping), flush=True)
+            loop.add(endpoint.service)
+            stop_on_sigterm(loop)
+            loop.run(args.duration)
+    finally:
+        log.close()
+    print_stats({"lidar": with_fault_stats(endpoint.stats(), device)})
     return 0

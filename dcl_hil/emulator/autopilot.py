@@ -73,6 +73,11 @@ class Autopilot:
     def baudrate(self) -> int:
         return self.md49.baudrate
 
+    @property
+    def present(self) -> bool:
+        """False while the board is unplugged (a fault), so its endpoint vanishes."""
+        return getattr(self.md49, "present", True)
+
     def receive(self, data: bytes, t: float) -> None:
         for event in self._host.feed(data):
             if event.command in SET_SPEED:

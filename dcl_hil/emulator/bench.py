@@ -4,6 +4,7 @@
     lidar = RPLidar(bench.ports["robot1"]["lidar"])     # any driver taking a pyserial-like port
     bench.can["robot1"]                                 # host CAN bus when encoders ride on CAN
     bench.add_host(lambda t: ...)                       # called after every bench step
+    bench.inject("robot1", "lidar", "stall", duration=1.5)   # a fault now (or `faults=` schedule)
     for t in bench:                                     # physics steps until the trial ends
         ...
     track = bench.ground_truth.downsampled("robot1", 10.0)
@@ -23,13 +24,19 @@ period late, and the rays meet the other robot where it is at the service time (
 `dcl_hil.emulator.sources`). The MD49 links move bytes only when the host's bytes have arrived or
 the board has an answer due (the same bytes at the same times as servicing them every step).
 
+Faults: `faults=` (a schedule, `firmware_mocks.faults`; `at` counts from time 0) and
+`inject(robot, device, kind, duration=None, **params)` at `bench.now`; starts and ends go to
+`bench.fault_log`. The devices apply them at their exact times, so the schedule does not depend
+on the service rates either (except what a host sees of it, a service period late).
+
 Host hooks run once per `step()`, never from inside a blocking read, so a hook may itself block on
 a port. Everything is deterministic for a scenario, trial and seed: the same bytes on every wire.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
+from typing import Any
 
 import can
 
@@ -40,6 +47,7 @@ from dcl_hil.scenario import Scenario
 from dcl_hil.transport.can_bus import SimCanNetwork
 from dcl_hil.transport.lockstep import SerialLink
 from dcl_hil.transport.wire import SimClock, WirePort
+from firmware_mocks.faults import Fault, FaultLog
 
 CAN_FRAME_BITS = 125  # an 8-byte standard frame with typical bit stuffing
 LIDAR_SERVICE_HZ = 60.0  # RPLIDAR link services per second (6 per 10 Hz revolution)
@@ -57,12 +65,15 @@ class Bench:
         *,
         devices: DeviceFactory = mock_devices,
         lidar_service_hz: float = LIDAR_SERVICE_HZ,
+        faults: Sequence[Fault] = (),
+        fault_log: FaultLog | None = None,
     ) -> None:
         if not lidar_service_hz >= MIN_LIDAR_SERVICE_HZ:
             raise ValueError(
                 f"lidar_service_hz must be >= {MIN_LIDAR_SERVICE_HZ:g}, got {lidar_service_hz!r}"
             )
-        self.rig = Rig(scenario, trial, seed, devices=devices)
+        self.rig = Rig(scenario, trial, seed, devices=devices, faults=faults, fault_log=fault_log)
+        self.fault_log = self.rig.fault_log
         self.scenario, self.trial, self.seed = scenario, self.rig.trial, self.rig.seed
         self.world, self.dt = self.rig.world, self.rig.dt
         self.duration = scenario.protocol.duration
@@ -103,6 +114,16 @@ class Bench:
     @property
     def ground_truth(self) -> GroundTruth:
         return self.world.ground_truth
+
+    def inject(
+        self, robot: str, device: str, kind: str, duration: float | None = None, **params: Any
+    ) -> Fault:
+        """Start a fault of `kind` on `robot`'s `device` (lidar | md49 | can) at `bench.now`."""
+        devs = self.devices[robot]
+        target = {"lidar": devs.lidar, "md49": devs.md49, "can": devs.can_node}.get(device)
+        if target is None or not hasattr(target, "inject"):
+            raise ValueError(f"{robot} has no {device} that takes faults")
+        return target.inject(kind, self.clock.now, duration, **params)
 
     def add_host(self, hook: Callable[[float], None]) -> None:
         """`hook(t)` after every `step()`, once the bytes due by t are on the wires."""

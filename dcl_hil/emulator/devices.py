@@ -5,11 +5,18 @@ scenario mounts one, and a CAN wheel-tick node when `encoders.transport` is `can
 plain function of a `DeviceContext` so tests and tools can swap in other devices (any object that
 follows `firmware_mocks.device.SerialDevice`; the MD49 one must also expose
 `wheel_speed_targets(t) -> (left, right)` output-shaft rad/s).
+
+Faults: `mock_devices` serves the lidar and the MD49 through `FaultySerial` with the context's
+schedule, so the same faults reach every transport (lockstep wires, ptys, RFC 2217) and
+`inject` works on every device. A schedule entry without `robot` applies to every robot; each
+device draws from its own seed (the trial seed, the robot, the device), so runs stay deterministic.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import dataclasses
+import zlib
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -17,6 +24,7 @@ import can
 
 from dcl_hil.scenario import Robot, Scenario
 from firmware_mocks.device import RangeSource, SerialDevice, WheelSource
+from firmware_mocks.faults import Fault, FaultLog, FaultySerial
 
 
 class TickNode(Protocol):
@@ -40,6 +48,19 @@ class DeviceContext:
     lidar_source: RangeSource | None
     wheel_source: WheelSource
     seed: int
+    faults: Sequence[Fault] = ()  # the schedule (entries for any robot and device)
+    fault_log: FaultLog | None = None  # shared by every device of the bench
+
+    def faulty(self, device: SerialDevice, name: str) -> FaultySerial:
+        """`device` seen through this robot's part of the schedule."""
+        robot = self.robot.name
+        mine = [
+            dataclasses.replace(f, robot=robot)
+            for f in self.faults
+            if f.device == name and f.robot in (None, robot)
+        ]
+        seed = zlib.crc32(f"{self.seed}/{robot}/{name}".encode())
+        return FaultySerial(device, name, mine, robot=robot, seed=seed, log=self.fault_log)
 
 
 @dataclass
@@ -86,4 +107,8 @@ def mock_devices(ctx: DeviceContext) -> RobotDevices:
             ticks_period=1.0 / enc.rate_hz,
             seed=ctx.seed,
         )
-    return RobotDevices(md49=md49, lidar=lidar, can_node=can_node)
+    return RobotDevices(
+        md49=ctx.faulty(md49, "md49"),
+        lidar=None if lidar is None else ctx.faulty(lidar, "lidar"),
+        can_node=can_node,
+    )

@@ -6,20 +6,30 @@ behind an SLCAN adapter pty (python-can `slcan` clients, `sleep_after_open=0`). 
 `RealtimeLoop` tick takes the physics steps due by the wall-clock time since start, lets the
 autopilots drive boards no host has taken over, and services every endpoint. The endpoint map is
 written as JSON: `{"robot1": {"lidar": {"pty": ..., "rfc2217": ...}, "md49": {...},
-"can": {"slcan": ...}}, "robot2": {...}}` (`can` only where encoders.transport is can).
+"can": {"slcan": ...}}, "robot2": {...}}` (`can` only where encoders.transport is can), with a
+`link` per serial device when `link_dir` is given (`DIR/robot1-lidar`, `DIR/robot1-md49`: stable
+symlinks to the current pty, which an `unplug` fault replaces). A fault schedule counts from the
+loop's start, the moment the ports file has been written.
 """
 
 from __future__ import annotations
 
+import pathlib
 import signal
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import TextIO
 
 from dcl_hil.emulator.devices import DeviceFactory, TickNode, mock_devices
 from dcl_hil.emulator.rig import Rig
-from dcl_hil.emulator.serial_endpoint import RealtimeLoop, SerialEndpoint, write_ports_file
+from dcl_hil.emulator.serial_endpoint import (
+    RealtimeLoop,
+    SerialEndpoint,
+    with_fault_stats,
+    write_ports_file,
+)
 from dcl_hil.scenario import Scenario
+from firmware_mocks.faults import Fault, FaultLog
 from firmware_mocks.slcan_adapter import SlcanAdapter
 
 LOOP_PERIOD = 0.001  # s between services: the line pacing resolution
@@ -37,16 +47,27 @@ class RealtimeBench:
         *,
         devices: DeviceFactory = mock_devices,
         rfc2217: bool = True,
+        faults: Sequence[Fault] = (),
+        fault_log: FaultLog | None = None,
+        link_dir: str | pathlib.Path | None = None,
     ) -> None:
-        self.rig = Rig(scenario, trial, seed, devices=devices)
+        self.rig = Rig(scenario, trial, seed, devices=devices, faults=faults, fault_log=fault_log)
+        self.fault_log = self.rig.fault_log
         self.endpoints: dict[str, dict[str, SerialEndpoint]] = {}
         self.slcan: dict[str, tuple[TickNode, SlcanAdapter]] = {}
         port = 0 if rfc2217 else None
+
+        def link(robot: str, device: str) -> pathlib.Path | None:
+            return None if link_dir is None else pathlib.Path(link_dir) / f"{robot}-{device}"
+
         for name, devs in self.rig.devices.items():
-            eps = {"md49": SerialEndpoint(self.rig.autopilots[name], rfc2217_port=port)}
-            if devs.lidar is not None:
-                eps["lidar"] = SerialEndpoint(devs.lidar, rfc2217_port=port)
+            md49 = self.rig.autopilots[name]
+            eps = {"md49": SerialEndpoint(md49, rfc2217_port=port, link=link(name, "md49"))}
             self.endpoints[name] = eps
+            if devs.lidar is not None:
+                eps["lidar"] = SerialEndpoint(
+                    devs.lidar, rfc2217_port=port, link=link(name, "lidar")
+                )
             if devs.can_node is not None:
                 bitrate = scenario.robot(name).encoders.can_bitrate
                 self.slcan[name] = (devs.can_node, SlcanAdapter(bus_bitrate=bitrate))
@@ -54,7 +75,7 @@ class RealtimeBench:
 
     def ports(self) -> dict[str, dict[str, dict[str, str]]]:
         """`{robot: {device: {transport: endpoint}}}`, as written to the ports file."""
-        out = {r: {d: dict(ep.endpoints) for d, ep in e.items()} for r, e in self.endpoints.items()}
+        out = {r: {d: _urls(ep) for d, ep in e.items()} for r, e in self.endpoints.items()}
         for name, (_, adapter) in self.slcan.items():
             out[name]["can"] = {"slcan": adapter.path}
         return out
@@ -85,10 +106,16 @@ class RealtimeBench:
 
     def stats(self) -> dict[str, dict[str, dict[str, int]]]:
         """`{robot: {device: counters}}`: traffic and what clients did wrong (see `ports`)."""
-        out = {r: {d: ep.stats() for d, ep in e.items()} for r, e in self.endpoints.items()}
+        out = {
+            r: {d: with_fault_stats(ep.stats(), self._device(r, d)) for d, ep in e.items()}
+            for r, e in self.endpoints.items()
+        }
         for name, (_, adapter) in self.slcan.items():
             out[name]["can"] = adapter.stats()
         return out
+
+    def _device(self, robot: str, device: str) -> object:
+        return getattr(self.rig.devices[robot], device)
 
     def close(self) -> None:
         for _, adapter in self.slcan.values():
@@ -97,6 +124,10 @@ class RealtimeBench:
             for ep in eps.values():
                 ep.close()
         self.rig.close()
+
+
+def _urls(ep: SerialEndpoint) -> dict[str, str]:
+    return {**ep.endpoints, **({} if ep.link is None else {"link": str(ep.link)})}
 
 
 def emulate(
@@ -110,10 +141,21 @@ def emulate(
     out: TextIO = sys.stderr,
     on_ready: Callable[[RealtimeBench], None] | None = None,
     stop_on_sigterm: bool = False,
+    faults: Sequence[Fault] = (),
+    fault_log: FaultLog | None = None,
+    link_dir: str | pathlib.Path | None = None,
 ) -> RealtimeBench:
     """Serve the scenario's devices in real time until `duration` (None: until Ctrl-C or, with
     `stop_on_sigterm` (main thread only), SIGTERM); the returned bench keeps its `stats()`."""
-    bench = RealtimeBench(scenario, trial, seed, devices=devices)
+    bench = RealtimeBench(
+        scenario,
+        trial,
+        seed,
+        devices=devices,
+        faults=faults,
+        fault_log=fault_log,
+        link_dir=link_dir,
+    )
     try:
         ports = bench.ports()
         if ports_file:

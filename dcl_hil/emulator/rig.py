@@ -3,12 +3,13 @@
 `Rig.advance(now)` takes every physics step due by `now` (steps stay on the k·dt grid) and hands
 each MD49 board's wheel-speed targets to the motors after each step; `Rig.drive(t)` lets the
 autopilots send the profile's speeds to boards no host drives. The transports (timed wires in
-lockstep, OS endpoints in real time) are the caller's.
+lockstep, OS endpoints in real time) are the caller's. A fault schedule (`faults`) reaches the
+devices through the factory's `DeviceContext`; every start and end goes to the one `fault_log`.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -17,6 +18,7 @@ from dcl_hil.emulator.devices import DeviceContext, DeviceFactory, RobotDevices,
 from dcl_hil.emulator.sources import EncoderSource, LidarSource
 from dcl_hil.emulator.world import World
 from dcl_hil.scenario import Scenario
+from firmware_mocks.faults import Fault, FaultLog
 
 EPS = 1e-9
 
@@ -31,8 +33,11 @@ class Rig:
         seed: int | None = None,
         *,
         devices: DeviceFactory = mock_devices,
+        faults: Sequence[Fault] = (),
+        fault_log: FaultLog | None = None,
     ) -> None:
         self.scenario = scenario
+        self.fault_log = FaultLog() if fault_log is None else fault_log
         self.trial = scenario.trial(trial)
         self.seed = self.trial.seed if seed is None else seed
         self.world = World(scenario, self.trial)
@@ -53,7 +58,10 @@ class Rig:
                 self.lidar_sources[name] = lidar_src
             wheel_src = EncoderSource(self.world, name, np.random.default_rng(streams[2 * i + 1]))
             self.wheel_sources[name] = wheel_src
-            devs = devices(DeviceContext(scenario, robot, lidar_src, wheel_src, self.seed + i))
+            ctx = DeviceContext(
+                scenario, robot, lidar_src, wheel_src, self.seed + i, faults, self.fault_log
+            )
+            devs = devices(ctx)
             self.devices[name] = devs
             self.autopilots[name] = Autopilot(
                 devs.md49, self._profile(name), robot.wheels.diameter / 2, robot.wheels.track

@@ -20,6 +20,18 @@ Every client is a stranger: `rfc2217_session` keeps pyserial's Telnet handling f
 malformed input or writing to a socket whose peer has gone, and bounds every per-client buffer.
 When an RFC 2217 client goes, DTR returns to a closed port's level, so the next client of either
 endpoint finds the device as a freshly opened port would. `SerialEndpoint.stats()` counts it all.
+
+Faults (a device wrapped in `firmware_mocks.faults.FaultySerial`):
+- `unplug`: while the device's `present` is False the endpoint is gone as a USB adapter is: the
+  pty master is closed (its /dev/pts path vanishes, a client holding it reads EIO), the RFC 2217
+  client is dropped and the listener closed (new clients are refused). When the device is back, a
+  new pty (a new path) and the same TCP port. `link` keeps a stable symlink to the current pty (as
+  `socat`'s `link=` and udev's /dev/serial/by-id do): removed while unplugged, recreated on return.
+- `keep_streaming`: the A2 never knows a host has gone and keeps scanning. Without the fault, what
+  it streams while no host holds the port is lost (a closed port's adapter drops it). While the
+  device's `keep_streaming` is set, that output stays in the port's buffer, bounded like an OS
+  tty buffer (`STALE_BUFFER`, the oldest kept, the rest counted), and the next host to open the
+  port reads these stale bytes first, before any reply to what it sends.
 """
 
 from __future__ import annotations
@@ -42,12 +54,14 @@ from dcl_hil.transport.lockstep import LINE_BACKLOG_S  # the same UART FIFO as i
 from dcl_hil.transport.uart import resample
 from dcl_hil.transport.wire import TimedWire
 from firmware_mocks.device import SerialDevice
+from firmware_mocks.faults import FaultySerial
 
 # struct termios2 { tcflag_t c_iflag, c_oflag, c_cflag, c_lflag; cc_t c_line; cc_t c_cc[19];
 #                   speed_t c_ispeed, c_ospeed; }  -- 44 bytes on Linux.
 _TERMIOS2 = struct.Struct("4I B 19s 2I")
 _TCGETS2 = (2 << 30) | (_TERMIOS2.size << 16) | (ord("T") << 8) | 0x2A
 LISTEN_BACKLOG = 64  # clients waiting for a busy port (beyond it, their SYNs are retried)
+STALE_BUFFER = 4096  # bytes a port nobody holds keeps for its next host (keep_streaming)
 STAT_KEYS = (
     "pty_clients",  # times a client opened the pty
     "pty_unsent_bytes",  # device bytes the pty client did not read in time (overrun)
@@ -61,6 +75,12 @@ STAT_KEYS = (
     "settings_rejected",  # line settings outside what the adapter takes (baud rate)
     "lines_released",  # times DTR was left asserted by a client that went
     "line_overrun_bytes",  # device output beyond what the line carries (LINE_BACKLOG_S)
+    "unplugged",  # times the device vanished (pty closed, listener closed)
+    "replugged",  # times it came back (new pty, same TCP port)
+    "rfc2217_clients_unplugged",  # sessions dropped because the device vanished
+    "rfc2217_relisten_errors",  # the TCP port could not be bound again on return (retried)
+    "stale_bytes",  # kept while no host held the port (keep_streaming), read by the next host
+    "stale_lost_bytes",  # beyond STALE_BUFFER, or gone with an unplug
 )
 
 
@@ -90,6 +110,7 @@ class SerialEndpoint:
         pty: bool = True,
         rfc2217_port: int | None = 0,
         host: str = "127.0.0.1",
+        link: str | os.PathLike[str] | None = None,
     ) -> None:
         self.device = device
         self._now = 0.0
@@ -99,33 +120,75 @@ class SerialEndpoint:
         self.bytes_from_host = 0
         self.counters: collections.Counter[str] = collections.Counter()
         self.endpoints: dict[str, str] = {}
+        self.link = None if link is None else pathlib.Path(link)
+        if self.link is not None and self.link.exists() and not self.link.is_symlink():
+            raise FileExistsError(errno.EEXIST, "exists and is not a symlink", str(self.link))
+        self._pty = pty
         self._master: int | None = None
         self._pty_connected = False
         self._pty_budget = LineBudget(0.0)
-        if pty:
-            master, slave = os.openpty()
-            tty.setraw(slave)
-            self.endpoints["pty"] = os.ttyname(slave)
-            os.close(slave)  # the path stays openable while the master is open
-            os.set_blocking(master, False)
-            self._master = master
+        self._present = True
+        self._stale = bytearray()
+        self._host = host
         self._listener: socket.socket | None = None
         self._client: Rfc2217Session | None = None
-        if rfc2217_port is not None:
-            listener = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET)
-            listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            try:
-                listener.bind((host, rfc2217_port))
-            except BaseException:
-                listener.close()
-                self.close()
-                raise
-            listener.listen(LISTEN_BACKLOG)
-            listener.setblocking(False)
-            self._listener = listener
-            bound = listener.getsockname()[1]
+        self._rfc_port = rfc2217_port
+        try:
+            self._open_pty()
+            if rfc2217_port is not None:
+                self._listen()
+        except BaseException:
+            self.close()
+            raise
+        if self._listener is not None:
+            self._rfc_port = self._listener.getsockname()[1]  # the same port after an unplug
             shown = f"[{host}]" if ":" in host else host
-            self.endpoints["rfc2217"] = f"rfc2217://{shown}:{bound}"
+            self.endpoints["rfc2217"] = f"rfc2217://{shown}:{self._rfc_port}"
+
+    def _open_pty(self) -> None:
+        if not self._pty:
+            return
+        master, slave = os.openpty()
+        tty.setraw(slave)
+        self.endpoints["pty"] = os.ttyname(slave)
+        os.close(slave)  # the path stays openable while the master is open
+        os.set_blocking(master, False)
+        self._master = master
+        self._pty_connected = False
+        if self.link is not None:
+            tmp = self.link.with_name(f".{self.link.name}.{os.getpid()}.tmp")
+            tmp.unlink(missing_ok=True)
+            os.symlink(self.endpoints["pty"], tmp)
+            if self.link.exists() and not self.link.is_symlink():
+                tmp.unlink()
+                raise FileExistsError(errno.EEXIST, "exists and is not a symlink", str(self.link))
+            os.replace(tmp, self.link)  # atomic: a client never finds a half-made link
+
+    def _close_pty(self) -> None:
+        link = self.link
+        if (
+            link is not None
+            and link.is_symlink()
+            and os.readlink(link) == self.endpoints.get("pty")
+        ):
+            link.unlink()  # ours (not one a newer server made)
+        if self._master is not None:
+            os.close(self._master)
+            self._master = None
+        self._pty_connected = False
+
+    def _listen(self) -> None:
+        host = self._host
+        listener = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET)
+        listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            listener.bind((host, self._rfc_port))
+        except BaseException:
+            listener.close()
+            raise
+        listener.listen(LISTEN_BACKLOG)
+        listener.setblocking(False)
+        self._listener = listener
 
     def stats(self) -> dict[str, int]:
         """Traffic and what went wrong, by kind (every counter, zeros included)."""
@@ -147,8 +210,46 @@ class SerialEndpoint:
             self._client.flush()
             if not self._client.alive:
                 self._drop_rfc2217_client()
+        present = bool(getattr(self.device, "present", True))
+        if present != self._present:
+            (self._replug if present else self._unplug)()
+        elif present and self._rfc_port is not None and self._listener is None:
+            self._replug_listener()
+
+    # -- unplug ---------------------------------------------------------------------------
+    def _unplug(self) -> None:
+        """The device has vanished: no pty, no RFC 2217 client, nobody accepted."""
+        self._present = False
+        self.counters["unplugged"] += 1
+        if self._client is not None:
+            self.counters["rfc2217_clients_unplugged"] += 1
+        self._drop_rfc2217_client()
+        if self._listener is not None:
+            self._listener.close()
+            self._listener = None
+        self._close_pty()
+        self.endpoints.pop("pty", None)
+        self.counters["stale_lost_bytes"] += len(self._stale)
+        self._stale.clear()
+
+    def _replug(self) -> None:
+        """It is back: a new pty (and link), the same TCP port."""
+        self._present = True
+        self.counters["replugged"] += 1
+        self._open_pty()
+        if self._rfc_port is not None:
+            self._replug_listener()
+
+    def _replug_listener(self) -> None:
+        try:
+            self._listen()
+        except OSError:
+            self.counters["rfc2217_relisten_errors"] += 1  # taken meanwhile: retried next service
 
     def _deliver(self, chunks: list[tuple[float, bytes]], now: float) -> None:
+        nobody = not (self._pty_connected or self._client is not None)
+        if chunks and nobody and getattr(self.device, "keep_streaming", False):
+            self._keep_stale(chunks)
         for wire, connected, target in (
             (self._wire_pty, self._pty_connected, self._write_pty),
             (self._wire_rfc, self._client is not None, self._write_rfc2217),
@@ -164,6 +265,20 @@ class SerialEndpoint:
             due = wire.receive(now)
             if due:
                 target(due)
+
+    def _keep_stale(self, chunks: list[tuple[float, bytes]]) -> None:
+        """What the device streams while nobody holds the port, up to STALE_BUFFER."""
+        for _, data in chunks:
+            room = STALE_BUFFER - len(self._stale)
+            self._stale += data[:room]
+            self.counters["stale_lost_bytes"] += max(len(data) - room, 0)
+
+    def _hand_stale(self, target: Callable[[bytes], None]) -> None:
+        """A host opened the port: it reads the stale bytes first."""
+        if self._stale:
+            data, self._stale = bytes(self._stale), bytearray()
+            self.counters["stale_bytes"] += len(data)
+            target(data)
 
     def _from_host(self, data: bytes, client_baud: int, now: float) -> None:
         self.bytes_from_host += len(data)
@@ -197,10 +312,12 @@ class SerialEndpoint:
             self._from_host(data, baud, now)
 
     def _set_pty_connected(self, connected: bool) -> None:
-        if connected and not self._pty_connected:
+        was = self._pty_connected
+        self._pty_connected = connected
+        if connected and not was:
             self._wire_pty.clear()
             self.counters["pty_clients"] += 1
-        self._pty_connected = connected
+            self._hand_stale(self._write_pty)
 
     def _write_pty(self, data: bytes) -> None:
         if self._master is None:
@@ -235,6 +352,7 @@ class SerialEndpoint:
                 sock, self.device.baudrate, self._on_rfc2217_dtr, self.counters, now
             )
             self.counters["rfc2217_clients"] += 1
+            self._hand_stale(self._write_rfc2217)
         client = self._client
         data = client.receive(now)
         if data:
@@ -262,9 +380,7 @@ class SerialEndpoint:
         if self._listener is not None:
             self._listener.close()
             self._listener = None
-        if self._master is not None:
-            os.close(self._master)
-            self._master = None
+        self._close_pty()
 
     def __enter__(self) -> SerialEndpoint:
         return self
@@ -309,6 +425,13 @@ class RealtimeLoop:
         except KeyboardInterrupt:
             pass
         return time.monotonic() - start
+
+
+def with_fault_stats(stats: dict[str, int], device: object) -> dict[str, int]:
+    """An endpoint's counters and, for a device behind `FaultySerial`, its fault counters
+    (`fault_corrupted_bytes`, ...)."""
+    faults = device.stats() if isinstance(device, FaultySerial) else {}
+    return {**stats, **{f"fault_{k}": v for k, v in faults.items()}}
 
 
 def write_ports_file(path: str | os.PathLike[str], mapping: dict) -> None:

@@ -77,6 +77,8 @@ def make_fault(
         duration = number(duration, f"{where}.duration", lo=0.0, lo_open=True)
     if robots is None and robot is not None:
         raise ConfigError(f"{where}.robot", "only `dcl-hil emulate` serves several robots")
+    if robots is not None and robot is None:
+        raise ConfigError(f"{where}.robot", f"is required here: one of {', '.join(robots)}")
     if robots is not None and robot not in robots:
         raise ConfigError(f"{where}.robot", f"{short(robot)} is not one of {', '.join(robots)}")
     given = dict(params or {})

@@ -20,6 +20,7 @@ From Python: `inject(kind, t, duration=None, **params)` and `clear(t)`.
 from __future__ import annotations
 
 import collections
+import math
 from collections.abc import Sequence
 from typing import Any
 
@@ -94,6 +95,14 @@ class FaultySerial:
         self._advance(t)
         if self.present:
             self.device.set_dtr(level, t)
+
+    def next_ready(self) -> float:
+        """When output may next be due (for transports that skip idle services): the device's
+        next answer (-inf if it does not tell), the next fault transition, or now if bytes wait."""
+        if self._pending:
+            return -math.inf
+        ready = getattr(self.device, "next_ready", None)
+        return min(-math.inf if ready is None else ready(), self.timeline.next_at())
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self.device, name)  # the rest of the mock's face (wheel targets, state)
