@@ -175,6 +175,10 @@ _PENDING_CAPACITY = 2048  # samples (≈ 0.26 s of Sensitivity); the buffers gro
 _BLOCK = 4096  # samples whose angles are computed at once while the motor is settled (0.5 s)
 
 
+def _fault_health(fault: Fault) -> Health:
+    return Health(_HEALTH_STATUS[fault.params["status"]], int(fault.params["code"]))
+
+
 def _ready_time(chunk: tuple[float, bytes, bool]) -> float:
     return chunk[0]
 
@@ -249,7 +253,7 @@ class RplidarA2:
         self.jammed = False  # a `motor_stall` in progress
         self._jam_stop_at = math.inf  # when the jammed, driven rotor will have stopped
         self._rotor_stopped = False  # it has (until the jam clears)
-        self._health_fault: Health | None = None  # a `health` fault in progress
+        self._health_faults: list[Fault] = []  # `health` faults in progress
         self.powered = True  # False while unplugged
         self.keep_streaming = False  # a `keep_streaming` fault in progress (read by endpoints)
         # motor segment: phase (revolutions) and speed (Hz) at t0, target speed
@@ -308,10 +312,8 @@ class RplidarA2:
         self._generate(t)
         kind = fault.kind
         if kind == "health":
-            self._health_fault = Health(
-                _HEALTH_STATUS[fault.params["status"]], fault.params["code"]
-            )
-            self.health = self._health_fault
+            self._health_faults.append(fault)
+            self.health = _fault_health(fault)
             if self.health.status == 2:
                 self._end_scan(t)
         elif kind == "motor_stall":
@@ -330,9 +332,11 @@ class RplidarA2:
         self._generate(t)
         kind = fault.kind
         if kind == "health":
-            self._health_fault = None
-            if self.health.status == 1:
-                self.health = Health(0, 0)
+            self._health_faults.remove(fault)
+            if self.health.status == 1:  # live: what is left (an error latches until RESET)
+                self.health = self._boot_health()
+                if self.health.status == 2:
+                    self._end_scan(t)
         elif kind == "motor_stall":
             self._jam_stop_at, self._rotor_stopped = math.inf, False
             self._set_motor(t, jammed=False)
@@ -358,8 +362,8 @@ class RplidarA2:
 
     def _boot_health(self) -> Health:
         """What the core reports after booting: a fault still present is detected again."""
-        if self._health_fault is not None:
-            return self._health_fault
+        if self._health_faults:  # overlapping ones: the latest to start
+            return _fault_health(self._health_faults[-1])
         if self._rotor_stopped:
             return Health(2, STALL_ERROR_CODE)
         return Health(0, 0)

@@ -243,6 +243,16 @@ def test_health_warning_keeps_scanning():
     assert bench.ask(P.encode_request(P.Command.GET_HEALTH))[-3:] == b"\0\0\0"
 
 
+def test_a_warning_ending_as_an_error_starts_leaves_the_error():
+    bench = Bench()
+    bench.dev.inject("health", 0.0, duration=1.0, status="warning", code=1)
+    bench.dev.inject("health", 1.0, duration=1.0, status="error", code=2)  # starts, then ends
+    bench.run_to(1.01)
+    assert bench.ask(P.encode_request(P.Command.GET_HEALTH))[7:] == bytes.fromhex("02 02 00")
+    bench.ask(P.encode_request(P.Command.RESET), wait=1.0)
+    assert bench.ask(P.encode_request(P.Command.GET_HEALTH))[7:] == bytes.fromhex("02 02 00")
+
+
 def test_dtr_asserted_stops_the_motor_unless_disabled():
     bench = Bench(initial_pwm=660)
     bench.dev.set_dtr(True, 0.0)

@@ -31,7 +31,8 @@ Faults (a device wrapped in `firmware_mocks.faults.FaultySerial`):
   it streams while no host holds the port is lost (a closed port's adapter drops it). While the
   device's `keep_streaming` is set, that output stays in the port's buffer, bounded like an OS
   tty buffer (`STALE_BUFFER`, the oldest kept, the rest counted), and the next host to open the
-  port reads these stale bytes first, before any reply to what it sends.
+  port reads these stale bytes first, before any reply to what it sends (they drain at the line
+  rate from the moment it opens, so pyserial's flush on open does not catch them).
 """
 
 from __future__ import annotations
@@ -273,12 +274,13 @@ class SerialEndpoint:
             self._stale += data[:room]
             self.counters["stale_lost_bytes"] += max(len(data) - room, 0)
 
-    def _hand_stale(self, target: Callable[[bytes], None]) -> None:
-        """A host opened the port: it reads the stale bytes first."""
+    def _hand_stale(self, wire: TimedWire) -> None:
+        """A host opened the port: the stale bytes come first, at the line rate (the adapter's
+        buffer drains once the host polls it, after pyserial's flush on open)."""
         if self._stale:
             data, self._stale = bytes(self._stale), bytearray()
             self.counters["stale_bytes"] += len(data)
-            target(data)
+            wire.send(data, self._now)
 
     def _from_host(self, data: bytes, client_baud: int, now: float) -> None:
         self.bytes_from_host += len(data)
@@ -317,7 +319,7 @@ class SerialEndpoint:
         if connected and not was:
             self._wire_pty.clear()
             self.counters["pty_clients"] += 1
-            self._hand_stale(self._write_pty)
+            self._hand_stale(self._wire_pty)
 
     def _write_pty(self, data: bytes) -> None:
         if self._master is None:
@@ -352,7 +354,7 @@ class SerialEndpoint:
                 sock, self.device.baudrate, self._on_rfc2217_dtr, self.counters, now
             )
             self.counters["rfc2217_clients"] += 1
-            self._hand_stale(self._write_rfc2217)
+            self._hand_stale(self._wire_rfc)
         client = self._client
         data = client.receive(now)
         if data:

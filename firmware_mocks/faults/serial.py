@@ -71,6 +71,7 @@ class FaultySerial:
         self._pending: list[tuple[float, bytes]] = []
         self._held = bytearray()
         self._fifo = 0
+        self._dtr_unplugged: bool | None = None
 
     # -- SerialDevice -----------------------------------------------------------------------
     @property
@@ -95,6 +96,8 @@ class FaultySerial:
         self._advance(t)
         if self.present:
             self.device.set_dtr(level, t)
+        else:
+            self._dtr_unplugged = bool(level)  # the line's level when it is plugged in again
 
     def next_ready(self) -> float:
         """When output may next be due (for transports that skip idle services): the device's
@@ -230,3 +233,6 @@ class FaultySerial:
             self._held.clear()
         if not KINDS[kind].wire:
             self.device.fault_ended(entry.fault, t)
+        if kind == "unplug" and self.present and self._dtr_unplugged is not None:
+            self.device.set_dtr(self._dtr_unplugged, t)
+            self._dtr_unplugged = None

@@ -7,6 +7,7 @@ from dcl_hil.drivers.rplidar.errors import (
     DeviceTimeout,
     LocalProtocolError,
     NoValidData,
+    PortLost,
     RplidarError,
 )
 from dcl_hil.drivers.rplidar.protocol import Decoder, ScanAssembler, ScanMode, decode_express
@@ -18,6 +19,7 @@ __all__ = [
     "DeviceTimeout",
     "LocalProtocolError",
     "NoValidData",
+    "PortLost",
     "RPLidar",
     "RplidarError",
     "ScanAssembler",

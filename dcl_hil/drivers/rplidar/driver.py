@@ -10,6 +10,12 @@ Blocking calls (queries, `start_scan`, `iter_scans`, `stop`, `reset`) wait with 
 never waits: it decodes what has arrived and returns finished scans, which is what a lockstep
 node calls after each simulation step.
 
+Recovery: a fault that ends a scan surfaces as a typed error from `iter_scans` (`DeviceTimeout`
+when the data stops: a stalled motor, a reboot, a stalled line; `PortLost` when the port fails:
+unplugged). `recover()` then gets the scan going again: it reopens a port the driver opened
+(waiting for the path to come back, as /dev/ttyUSB0 does), RESETs the core, restarts the motor
+and the same scan mode; a lasting Protection Stop raises `DeviceHealthError` from it.
+
 Timestamps: `clock()` is called after every read and stamps its last byte (earlier bytes are
 dated back at the line rate). Default: `port.last_arrival_time` if the port has it (lockstep),
 else `time.monotonic`.
@@ -26,6 +32,7 @@ Lockstep use (one thread, simulated time)::
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import time
 from collections import Counter
@@ -41,6 +48,7 @@ from dcl_hil.drivers.rplidar.errors import (
     DeviceTimeout,
     LocalProtocolError,
     NoValidData,
+    PortLost,
     RplidarError,
 )
 from dcl_hil.samples import Scan
@@ -74,14 +82,9 @@ class RPLidar:
         data_timeout: float = 3.0,
     ) -> None:
         self._owns_port = isinstance(port, str)
-        if self._owns_port:
-            try:
-                port = serial.serial_for_url(port, baudrate=baudrate, timeout=_POLL_S)
-            except (serial.SerialException, ValueError) as exc:
-                raise RplidarError(
-                    f"cannot open {port!r}: {exc}; check the device path or URL "
-                    "(e.g. /dev/ttyUSB0, rfc2217://127.0.0.1:PORT, socket://HOST:PORT)"
-                ) from exc
+        self._url = port if isinstance(port, str) else None
+        if self._url is not None:
+            port = _open(self._url, baudrate)
         self.port = port
         if getattr(port, "timeout", None) != _POLL_S:
             port.timeout = _POLL_S  # set once: pyserial reconfigures the port on every change
@@ -99,6 +102,7 @@ class RPLidar:
         self._info: P.DeviceInfo | None = None
         self._modes: list[P.ScanMode] | None = None
         self.scan_mode: P.ScanMode | None = None
+        self._last_mode: P.ScanMode | None = None  # what `recover` restarts
         self._descriptor_pending = False
         self.motor_running = False
         self._set_dtr(False)  # A1 adapters and the SDK fallback: DTR cleared lets the motor spin
@@ -121,10 +125,15 @@ class RPLidar:
 
     def _read(self, block: bool) -> list[P.Event]:
         """Decode what has arrived; if `block`, wait up to one poll interval for a byte."""
-        n = self.port.in_waiting
-        if n == 0 and not block:
-            return []
-        data = self.port.read(max(n, 1))
+        try:
+            n = self.port.in_waiting
+            if n == 0 and not block:
+                return []
+            data = self.port.read(max(n, 1))
+        except (serial.SerialException, OSError) as exc:
+            raise PortLost(
+                f"{self._name} failed: {exc}; check the USB cable and power, then recover()"
+            ) from exc
         if not data:
             return []
         return self.decoder.feed(data, self.clock())
@@ -295,7 +304,7 @@ class RPLidar:
         else:
             frame = P.encode_express_scan(chosen.id if self.conf_supported else 0)
         self._send(frame)
-        self.scan_mode = chosen
+        self.scan_mode = self._last_mode = chosen
         self._assembler = P.ScanAssembler(chosen.name)
         self._descriptor_pending = True
         if not wait:
@@ -413,14 +422,47 @@ class RPLidar:
         self._modes = None
         return bytes(banner)
 
+    def recover(self, mode: str | int | P.ScanMode | None = None, wait: float = 5.0) -> P.ScanMode:
+        """Scan again after a fault ended the scan (see the module docstring); return the mode.
+
+        `mode` defaults to the one last started. A port the driver opened is reopened, retried
+        for up to `wait` seconds while its path is missing (`PortLost` after that).
+        """
+        chosen = mode if mode is not None else self._last_mode
+        self._assembler = None
+        self.scan_mode = None
+        if self._url is not None:
+            self._reopen(wait)
+        self.reset()
+        self.motor_running = False  # a reboot or power cycle restarts it at its default
+        return self.start_scan(chosen)
+
+    def _reopen(self, wait: float) -> None:
+        with contextlib.suppress(serial.SerialException, OSError):  # already gone
+            self.port.close()
+        deadline = time.monotonic() + wait
+        while True:
+            try:
+                self.port = _open(self._url, self.baudrate)
+                break
+            except RplidarError as exc:
+                if time.monotonic() >= deadline:
+                    raise PortLost(f"{exc} (waited {wait} s for it to come back)") from exc
+                time.sleep(0.05)
+        self.port.timeout = _POLL_S
+        self._set_dtr(False)
+
     def close(self) -> None:
-        """Stop scanning and the motor, then close the port if this driver opened it."""
+        """Stop scanning and the motor, then close the port if this driver opened it (a port
+        already lost is only closed)."""
         if getattr(self.port, "is_open", True):
             try:
                 if self._assembler is not None:
                     self.stop()
                 if self.motor_running:
                     self.stop_motor()
+            except (serial.SerialException, OSError):
+                pass  # the port is gone: nothing to stop
             finally:
                 if self._owns_port:
                     self.port.close()
@@ -430,6 +472,16 @@ class RPLidar:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _open(url: str, baudrate: int) -> Any:
+    try:
+        return serial.serial_for_url(url, baudrate=baudrate, timeout=_POLL_S)
+    except (serial.SerialException, ValueError) as exc:
+        raise RplidarError(
+            f"cannot open {url!r}: {exc}; check the device path or URL "
+            "(e.g. /dev/ttyUSB0, rfc2217://127.0.0.1:PORT, socket://HOST:PORT)"
+        ) from exc
 
 
 def _kind(answer_type: int) -> str:

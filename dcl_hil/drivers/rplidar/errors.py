@@ -6,7 +6,8 @@
         ├── DeviceProtocolError      the device answered something that does not fit the request
         ├── DeviceTimeout            no (complete) answer in time; also a TimeoutError
         │   └── NoValidData          bytes keep coming but none decode (carries what it saw)
-        └── DeviceHealthError        the device reports Warning/Error health; carries the code
+        ├── DeviceHealthError        the device reports Warning/Error health; carries the code
+        └── PortLost                 the port failed under an open handle (USB unplugged)
 
 Messages say what to check: the port, the baud rate (115200 for an A2M8), power/USB cable, the
 motor, or the health code.
@@ -53,3 +54,8 @@ class DeviceHealthError(RplidarError):
         super().__init__(message)
         self.status = status
         self.error_code = error_code
+
+
+class PortLost(RplidarError, ConnectionError):
+    """The port failed under an open handle: the USB adapter was unplugged, the pty or the
+    RFC 2217 server went away. `RPLidar.recover()` reopens a port the driver opened itself."""
