@@ -6,7 +6,10 @@ mock's own hooks, or a link that breaks the line — and exactly the checks it m
 other check must still pass (so a row also proves the checks are specific). The serial rows run
 in lockstep (simulated time, the same probes and link code as in real time), which keeps the
 whole table to seconds; `test_conformance_realtime.py` repeats two rows over real endpoints.
-A fault kind (e.g. from fault schedules) is one more row: a device factory and its failures.
+Each lidar and wire fault kind of the schedules is a row: the mock served through `FaultySerial`
+with a one-entry schedule (`faulty`). `keep_streaming` acts only where a host can leave (a served
+endpoint); its lockstep equivalent is the "left streaming by a previous host" row, which a
+checker must pass.
 """
 
 from __future__ import annotations
@@ -128,6 +131,37 @@ LIDAR_ROWS = [
     ),
     Row(
         "slow replies", lambda: RplidarA2(ROOM, reply_delay=0.6), frozenset({"lidar.reply_latency"})
+    ),
+    # one row per fault kind of the schedule, placed in the Sensitivity stream (data 1.5-2.35 s
+    # of the quick run); wire rates low enough that a revolution loses one capsule, not its length
+    *(
+        Row(f"fault {e['kind']}", faulty({"at": 1.7, **e}), frozenset({"lidar.scan.sensitivity"}))
+        for e in (
+            {"kind": "corrupt", "duration": 0.4, "rate": 0.0005},
+            {"kind": "drop", "duration": 0.4, "rate": 0.0005},
+            {"kind": "insert", "duration": 0.4, "rate": 0.0005},
+            {"kind": "burst", "length": 200},
+        )
+    ),
+    Row(  # silent for 50 ms: whole records lost, so fewer samples than advertised
+        "fault stall",
+        faulty({"at": 1.7, "duration": 0.05, "kind": "stall", "fifo": 0}),
+        frozenset({"lidar.sample_rate.sensitivity"}),
+    ),
+    Row(  # slows during Sensitivity, stopped (Protection Stop) for the rest
+        "fault motor_stall",
+        faulty({"at": 1.7, "kind": "motor_stall"}),
+        frozenset({"lidar.scan.standard", "lidar.sample_rate.standard", "lidar.scan_rate"})
+        | {"lidar.stop", "lidar.request_ends_scan", "lidar.motor_control"},
+    ),
+    *(
+        Row(  # power-on defaults: the motor stays off until a host sets PWM again
+            f"fault {kind}",
+            faulty({"at": 1.7, "kind": kind, **extra}),
+            frozenset({*STREAMS, *RATES, "lidar.stop", "lidar.request_ends_scan"})
+            | {"lidar.motor_control"},
+        )
+        for kind, extra in (("reboot", {}), ("unplug", {"duration": 1.0}))
     ),
     Row(
         "faster than the line",
