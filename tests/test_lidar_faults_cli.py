@@ -69,6 +69,20 @@ def test_emulate_entries_must_name_one_of_the_scenarios_robots(tmp_path, capsys)
         assert err.count("\n") == 1 and message in err, err
 
 
+def test_emulate_bad_link_folder_is_one_line_exit_2(tmp_path, capsys):
+    (tmp_path / "robot1-lidar").write_text("mine")
+    (tmp_path / "file").write_text("")
+    for folder, message in [
+        (tmp_path, "robot1-lidar' exists and is not a symlink"),
+        (tmp_path / "file", "--link: cannot use folder"),
+        (tmp_path / "no" / "dir", "--link: cannot use folder"),
+    ]:
+        assert main(["emulate", "--link", str(folder), "--duration", "0.1"]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and message in err, err
+    assert (tmp_path / "robot1-lidar").read_text() == "mine"
+
+
 @pytest.mark.realtime
 def test_served_unplug_through_the_link_with_the_fault_log(tmp_path):
     link, ports, log = tmp_path / "lidar", tmp_path / "ports.json", tmp_path / "log.jsonl"

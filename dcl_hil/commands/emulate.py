@@ -7,6 +7,7 @@ import argparse
 from dcl_hil.commands._serving import (
     add_fault_options,
     check_duration,
+    check_link,
     check_link_dir,
     load_faults,
     print_stats,
@@ -47,6 +48,10 @@ def run(args: argparse.Namespace) -> int:
     # entries may name a robot; one without applies to every robot
     schedule, log = load_faults(args, robots=[r.name for r in scenario.robots])
     link_dir = check_link_dir(args.link)
+    if link_dir is not None:  # each link: refused over a file that is not one, before any port
+        for robot in scenario.robots:
+            for device in ("md49", *(("lidar",) if robot.lidar is not None else ())):
+                check_link(str(link_dir / f"{robot.name}-{device}"))
     from dcl_hil.emulator.realtime import emulate  # pybullet loads only once the input is valid
 
     try:
