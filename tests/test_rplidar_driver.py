@@ -161,7 +161,7 @@ def test_stalled_motor_times_out_the_scan_iterator_then_reset_recovers():
 def test_corrupted_stream_keeps_scanning_and_reports_rejections():
     dev, port, lidar = make(seed=5)
     lidar.start_scan("Sensitivity")
-    dev.inject("corrupt", port.clock.now, rate=0.0001)
+    dev.inject("corrupt", port.clock.now, rate=0.0003)
     scans = list(lidar.iter_scans(20))
     assert sum(s.rejected_bytes for s in scans) > 0
     assert sum(lidar.rejected.values()) > 0

@@ -453,16 +453,13 @@ class RPLidar:
         self._set_dtr(False)
 
     def close(self) -> None:
-        """Stop scanning and the motor, then close the port if this driver opened it (a port
-        already lost is only closed)."""
+        """Stop scanning and the motor, then close the port if this driver opened it."""
         if getattr(self.port, "is_open", True):
             try:
                 if self._assembler is not None:
                     self.stop()
                 if self.motor_running:
                     self.stop_motor()
-            except (serial.SerialException, OSError):
-                pass  # the port is gone: nothing to stop
             finally:
                 if self._owns_port:
                     self.port.close()
