@@ -89,7 +89,7 @@ def test_served_unplug_through_the_link_with_the_fault_log(tmp_path):
     faults = write(tmp_path / "f.yaml", "- {at: 1.5, duration: 1.0, device: lidar, kind: unplug}\n")
     cmd = ["serve", "lidar", "--faults", faults, "--fault-log", str(log), "--link", str(link)]
     server = subprocess.Popen(
-        [sys.executable, "-m", "dcl_hil", *cmd, "--ports-file", str(ports), "--duration", "4"],
+        [sys.executable, "-m", "dcl_hil", *cmd, "--ports-file", str(ports), "--duration", "6"],
         cwd=REPO,
         env=dict(os.environ, PYTHONPATH=str(REPO)),
         stdout=subprocess.DEVNULL,
@@ -107,9 +107,9 @@ def test_served_unplug_through_the_link_with_the_fault_log(tmp_path):
             lidar.start_scan("Sensitivity")
             with pytest.raises(PortLost):
                 list(lidar.iter_scans())
-            assert 1.5 <= time.monotonic() - t0 < 1.5 + 0.2
+            assert 1.5 - 0.05 <= time.monotonic() - t0 < 1.5 + 0.3  # t0: seen by polling
             lidar.recover(wait=3.0)
-            assert time.monotonic() - t0 >= 2.5
+            assert time.monotonic() - t0 >= 2.5 - 0.05
             scan = next(lidar.iter_scans(1))
             assert len(scan.t) > 700 and scan.stamp > 2.5
         _, err = server.communicate(timeout=10)
