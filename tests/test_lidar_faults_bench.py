@@ -35,7 +35,7 @@ def corrupted_scans(seed: int) -> tuple[list, dict]:
 def test_a_schedule_on_the_bench_is_deterministic_per_seed():
     a, stats_a = corrupted_scans(seed=3)
     b, stats_b = corrupted_scans(seed=3)
-    c, stats_c = corrupted_scans(seed=4)
+    c, _ = corrupted_scans(seed=4)
     assert a == b and stats_a == stats_b
     assert stats_a["corrupted_bytes"] > 50 and sum(r for _, r, _ in a) > 0
     assert c != a  # another seed, other bytes hit
