@@ -20,6 +20,7 @@ From Python: `inject(kind, t, duration=None, **params)` and `clear(t)`.
 from __future__ import annotations
 
 import collections
+import math
 from collections.abc import Sequence
 from typing import Any
 
@@ -70,6 +71,7 @@ class FaultySerial:
         self._pending: list[tuple[float, bytes]] = []
         self._held = bytearray()
         self._fifo = 0
+        self._dtr_unplugged: bool | None = None
 
     # -- SerialDevice -----------------------------------------------------------------------
     @property
@@ -94,6 +96,16 @@ class FaultySerial:
         self._advance(t)
         if self.present:
             self.device.set_dtr(level, t)
+        else:
+            self._dtr_unplugged = bool(level)  # the line's level when it is plugged in again
+
+    def next_ready(self) -> float:
+        """When output may next be due (for transports that skip idle services): the device's
+        next answer (-inf if it does not tell), the next fault transition, or now if bytes wait."""
+        if self._pending:
+            return -math.inf
+        ready = getattr(self.device, "next_ready", None)
+        return min(-math.inf if ready is None else ready(), self.timeline.next_at())
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self.device, name)  # the rest of the mock's face (wheel targets, state)
@@ -221,3 +233,6 @@ class FaultySerial:
             self._held.clear()
         if not KINDS[kind].wire:
             self.device.fault_ended(entry.fault, t)
+        if kind == "unplug" and self.present and self._dtr_unplugged is not None:
+            self.device.set_dtr(self._dtr_unplugged, t)
+            self._dtr_unplugged = None
