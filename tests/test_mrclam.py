@@ -46,7 +46,7 @@ def test_loader_reads_plain_files_and_zeroes_stale_commands(tmp_path, d6):
     assert data.counts == mrclam.load(d6).counts
     odo = data.robots[1].odometry
     t_last = odo[-1, 0]
-    cmds = mrclam._commands(odo[:100], odo[0, 0], odo[99, 0] + 5.0, stale_after=1.5)
+    cmds = mrclam.commands(odo[:100], odo[0, 0], odo[99, 0] + 5.0, stale_after=1.5)
     assert cmds[-1] == (pytest.approx(odo[99, 0] + 1.5), 0.0, 0.0)
     assert t_last > odo[99, 0]
     with pytest.raises(mrclam.DatasetError, match="not a directory"):

@@ -103,7 +103,7 @@ def load(directory: str | pathlib.Path) -> MrclamDataset:
     return MrclamDataset(directory, robots, landmarks, barcodes, counts)
 
 
-def _commands(odo: np.ndarray, t0: float, t1: float, stale_after: float) -> list[tuple]:
+def commands(odo: np.ndarray, t0: float, t1: float, stale_after: float) -> list[tuple]:
     """(t, v, ω) inputs within [t0, t1]: held command at t0, zero after stale gaps."""
     t, v, w = odo[:, 0], odo[:, 1], odo[:, 2]
     k = int(np.searchsorted(t, t0, side="right")) - 1
@@ -128,27 +128,34 @@ def events(
     R_landmark,
     R_robot,
     stale_after: float = 1.5,
+    bias_landmark=None,
+    bias_robot=None,
 ) -> list:
     """Estimator events of all robots with t in [t0, t1], in processing order (module doc).
 
     `R_landmark`, `R_robot`: a 2×2 covariance, or a function of the measured range returning one.
+    `bias_landmark`, `bias_robot`: None, or a function of the measured range returning the
+    (range, bearing) bias to subtract from the measurement (a calibrated noise model's).
     """
     R_lm = R_landmark if callable(R_landmark) else (lambda _rng, R=R_landmark: R)
     R_rb = R_robot if callable(R_robot) else (lambda _rng, R=R_robot: R)
     keyed = []
     for n, rd in data.robots.items():
-        for idx, (t, v, w) in enumerate(_commands(rd.odometry, t0, t1, stale_after)):
+        for idx, (t, v, w) in enumerate(commands(rd.odometry, t0, t1, stale_after)):
             keyed.append(((t, 0, n, idx), OdometryInput(n, t, v, w)))
         m = rd.measurements
         inside = np.nonzero((m[:, 0] >= t0) & (m[:, 0] <= t1))[0]
         for idx in inside:
             t, subject, rng, bearing = m[idx]
             subject = int(subject)
-            t, rng, bearing = float(t), float(rng), float(bearing)
+            t, measured, bearing = float(t), float(rng), float(bearing)
+            bias = bias_robot if subject in data.robots else bias_landmark
+            db_r, db_b = bias(measured) if bias is not None else (0.0, 0.0)
+            rng, bearing = measured - db_r, bearing - db_b
             if subject in data.robots:
-                ev = RobotObservation(n, subject, t, rng, bearing, R_rb(rng))
+                ev = RobotObservation(n, subject, t, rng, bearing, R_rb(measured))
             else:
-                ev = LandmarkObservation(n, t, subject, rng, bearing, R_lm(rng))
+                ev = LandmarkObservation(n, t, subject, rng, bearing, R_lm(measured))
             keyed.append(((float(t), 1, n, int(idx)), ev))
     keyed.sort(key=lambda item: item[0])
     return [ev for _, ev in keyed]

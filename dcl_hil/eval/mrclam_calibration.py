@@ -1,104 +1,230 @@
-"""Measurement-noise calibration of a MRCLAM dataset against its ground truth (estimation.md §6.4,
-§9.3): range–bearing residuals of every measurement, per kind (landmark, robot).
+"""Noise calibration of a MRCLAM dataset against its ground truth (estimation.md §6.4, §9.3):
+range–bearing residuals of every measurement per kind (landmark, robot), and the commanded
+velocities against the ground-truth motion. Nothing here looks at any filter's output.
 
-For each kind: σ_r(ρ) = a + b·ρ by least squares on the binned RMS range residual (the camera's
-range error grows with range), the RMS bearing residual, and the lag-1 correlation of successive
-normalized residuals of the same (observer, target) within 1 s. Those correlations are high
-(≈0.95 for range, ≈0.64 for bearing on dataset 6: a barcode seen from a similar place is mis-ranged
-the same way), and a filter that treats them as independent is overconfident. `inflated()`
-multiplies each variance by the AR(1) factor (1+ρ₁)/(1−ρ₁), the ratio of the long-run to the
-one-sample variance of the mean of an AR(1) sequence, so the filter is told the information the
-measurements really carry. Nothing here looks at any filter's output.
+Measurement model per kind (every choice is argued in docs/estimator.md, "Noise model"):
+- outliers: a coarse window (|Δr| < 1 m, |Δb| < 0.3 rad, §9.3) and then a χ²₂(0.999) gate on the
+  residual normalized by the robust model, refitted until the inlier set is stable;
+- bias: range b₀ + b₁·ρ by least squares (a camera's scale error and the barcode sitting ahead of
+  the tracked centre), bearing by the median; both are subtracted from the measurements;
+- scale: σ_r(ρ) = a + c·ρ and σ_b(ρ)² = σ_b₀² + (d/ρ)² fitted to the per-range-bin MAD scale
+  (d: a lateral offset of the barcode centre, which matters most up close);
+- correlation: range–bearing from the normalized residuals (it goes into R's off-diagonal), and
+  the lag-1 correlation ρ₁ of successive residuals of one (observer, target) pair;
+- inflation: the errors of one pair are strongly correlated in time (≈0.96 between successive
+  range residuals on dataset 6: a barcode seen from a similar place is mis-ranged the same way),
+  so a filter that treats them as independent is overconfident. The variance is multiplied by the
+  variance-of-the-mean factor of an AR(1) sequence over the N = memory_s / Δt_pair measurements
+  of the pair that fall within the filter's memory, 1 + 2·Σₖ (1 − k/N)·ρ₁ᵏ, which tends to
+  (1+ρ₁)/(1−ρ₁) for an unbounded memory (the previous model, far too conservative: NEES ≈ 1.1).
 """
 
 from __future__ import annotations
 
 import itertools
-from dataclasses import dataclass
+import math
+from dataclasses import asdict, dataclass
 
 import numpy as np
+from scipy.optimize import nnls
 
 from dcl_hil.datasets.mrclam import MrclamDataset, groundtruth_at
 from dcl_hil.estimator.models import wrap_array
+from dcl_hil.eval.noise_model import KINDS, KindNoise, NoiseModel, OdometryNoise
 
 INLIER_RANGE = 1.0  # m, as in estimation.md §9.3
 INLIER_BEARING = 0.3  # rad
-BINS = (0.0, 2.0, 3.0, 4.0, 6.0, 9.0)
+GATE = 13.8155  # χ²₂(0.999) on the normalized residual
+BINS = (0.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0, 5.0, 6.0, 9.0)  # m
+MIN_BIN = 20  # residuals for a bin's scale to count
+MAD_TO_SIGMA = 1.4826
 
 
 @dataclass(frozen=True)
-class KindNoise:
-    """σ_r(ρ) = sigma_r + sigma_r_per_m·ρ, σ_b, and lag-1 correlations of the residuals."""
+class FitOptions:
+    """How a model is fitted (recorded in its provenance)."""
 
-    sigma_r: float
-    sigma_r_per_m: float
-    sigma_b: float
-    rho_range: float
-    rho_bearing: float
-    count: int
-
-    def inflated(self) -> KindNoise:
-        fr = float(np.sqrt((1 + self.rho_range) / (1 - self.rho_range)))
-        fb = float(np.sqrt((1 + self.rho_bearing) / (1 - self.rho_bearing)))
-        return KindNoise(self.sigma_r * fr, self.sigma_r_per_m * fr, self.sigma_b * fb,
-                         self.rho_range, self.rho_bearing, self.count)  # fmt: skip
-
-    def R(self, rho: float) -> np.ndarray:
-        return np.diag([(self.sigma_r + self.sigma_r_per_m * rho) ** 2, self.sigma_b**2])
+    memory_s: float = 2.0  # filter memory over which correlated residuals are counted
+    pair_gap_s: float = 1.0  # successive residuals of a pair closer than this are "successive"
+    odometry: bool = True  # fit the input noise densities from ground truth too
+    odometry_horizon_s: float = 2.0  # the span over which commanded motion is compared
 
 
 def residuals(data: MrclamDataset, kind: str) -> np.ndarray:
-    """Rows (observer, target, t, ρ, range residual, bearing residual) of inlier measurements."""
+    """Rows (observer, target, t, ρ, range residual, bearing residual) of the measurements of
+    `kind` inside the coarse window, with ground truth at both ends. ρ is the true range: a fit
+    against the measured one, which contains the error, would bias the range-dependent slopes."""
     rows = []
     for n, rd in data.robots.items():
         m = rd.measurements
         is_robot = np.isin(m[:, 1].astype(int), list(data.robots))
-        sel = is_robot if kind == "robot" else ~is_robot
-        m = m[sel]
+        m = m[is_robot if kind == "robot" else ~is_robot]
         if len(m) == 0:
             continue
         pose, mask = groundtruth_at(rd, m[:, 0])
-        target = np.zeros((len(m), 2))
-        for k, subject in enumerate(m[:, 1].astype(int)):
-            if kind == "robot":
-                p, ok = groundtruth_at(data.robots[subject], m[k : k + 1, 0])
-                target[k] = p[0, :2] if ok[0] else np.nan
-            else:
-                target[k] = data.landmarks.get(subject, (np.nan, np.nan))
+        target = np.full((len(m), 2), np.nan)
+        subjects = m[:, 1].astype(int)
+        if kind == "robot":
+            for s in np.unique(subjects):
+                k = subjects == s
+                p, ok = groundtruth_at(data.robots[s], m[k, 0])
+                target[k] = np.where(ok[:, None], p[:, :2], np.nan)
+        else:
+            for s in np.unique(subjects):
+                target[subjects == s] = data.landmarks.get(s, (np.nan, np.nan))
         d = target - pose[:, :2]
         rho = np.hypot(d[:, 0], d[:, 1])
         e_r = m[:, 2] - rho
         e_b = wrap_array(m[:, 3] - (np.arctan2(d[:, 1], d[:, 0]) - pose[:, 2]))
-        ok = mask & np.isfinite(e_r) & (np.abs(e_r) < INLIER_RANGE) & (np.abs(e_b) < INLIER_BEARING)
-        rows.append(
-            np.column_stack([np.full(ok.sum(), n), m[ok, 1], m[ok, 0], rho[ok], e_r[ok], e_b[ok]])
-        )
+        with np.errstate(invalid="ignore"):
+            ok = mask & (np.abs(e_r) < INLIER_RANGE) & (np.abs(e_b) < INLIER_BEARING)
+        rows.append(np.column_stack([np.full(ok.sum(), n), m[ok, 1], m[ok, 0], rho[ok],
+                                     e_r[ok], e_b[ok]]))  # fmt: skip
     return np.concatenate(rows) if rows else np.zeros((0, 6))
 
 
-def _lag1(res: np.ndarray, col: int, scale: np.ndarray) -> float:
-    z = res[:, col] / scale
-    order = np.lexsort((res[:, 2], res[:, 1], res[:, 0]))
-    r, z = res[order], z[order]
-    same = (r[1:, 0] == r[:-1, 0]) & (r[1:, 1] == r[:-1, 1]) & (np.diff(r[:, 2]) < 1.0)
-    return float(np.corrcoef(z[:-1][same], z[1:][same])[0, 1])
+def _mad(x: np.ndarray) -> float:
+    return MAD_TO_SIGMA * float(np.median(np.abs(x - np.median(x))))
 
 
-def calibrate(data: MrclamDataset, kind: str, until: float | None = None) -> KindNoise:
-    """R model for `kind` from the residuals of measurements stamped before `until` (or all)."""
-    res = residuals(data, kind)
-    if until is not None:
-        res = res[res[:, 2] < until]
-    rho, e_r, e_b = res[:, 3], res[:, 4], res[:, 5]
-    centres, rms = [], []
+def _binned_scale(rho: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(bin centre, MAD σ, count) of the range bins holding at least MIN_BIN residuals."""
+    out = []
     for lo, hi in itertools.pairwise(BINS):
         s = (rho >= lo) & (rho < hi)
-        if s.sum() >= 20:
-            centres.append(np.mean(rho[s]))
-            rms.append(np.sqrt(np.mean(e_r[s] ** 2)))
-    b, a = np.polyfit(centres, rms, 1)
-    a, b = max(a, 0.005), max(b, 0.0)
-    sigma_b = float(np.sqrt(np.mean(e_b**2)))
-    rho_r = _lag1(res, 4, a + b * rho)
-    rho_b = _lag1(res, 5, np.full(len(res), sigma_b))
-    return KindNoise(float(a), float(b), sigma_b, rho_r, rho_b, len(res))
+        if s.sum() >= MIN_BIN:
+            out.append((float(np.mean(rho[s])), _mad(e[s]), int(s.sum())))
+    if len(out) < 2:
+        raise ValueError(f"too few residuals to fit a range-dependent scale ({len(rho)})")
+    return tuple(np.array(c) for c in zip(*out, strict=True))
+
+
+def _fit_once(res: np.ndarray, keep: np.ndarray) -> dict:
+    """Bias from the rows `keep` (the gated inliers), robust scale from every row: the MAD is
+    already robust, and a scale refitted on the gated rows alone would shrink at every pass."""
+    rho, e_r, e_b = res[:, 3], res[:, 4], res[:, 5]
+    b1, b0 = np.polyfit(rho[keep], e_r[keep], 1)
+    bearing_bias = float(np.median(e_b[keep]))
+    centre, s_r, count = _binned_scale(rho, e_r - (b0 + b1 * rho))
+    w = np.sqrt(count)
+    (a, c), _ = nnls(np.column_stack([w, w * centre]), w * s_r)
+    a = max(a, 0.005)  # no σ below 5 mm at zero range: the camera is not that good anywhere
+    centre, s_b, count = _binned_scale(rho, e_b - bearing_bias)
+    w = np.sqrt(count)
+    (v0, d2), _ = nnls(np.column_stack([w, w / centre**2]), w * s_b**2)
+    return {"range_bias": float(b0), "range_bias_per_m": float(b1),
+            "bearing_bias": bearing_bias, "sigma_r": float(a), "sigma_r_per_m": float(c),
+            "sigma_b": max(math.sqrt(v0), 1e-4), "sigma_b_offset_m": math.sqrt(d2)}  # fmt: skip
+
+
+def _normalized(res: np.ndarray, p: dict) -> tuple[np.ndarray, np.ndarray]:
+    rho = res[:, 3]
+    z_r = (res[:, 4] - p["range_bias"] - p["range_bias_per_m"] * rho) / (
+        p["sigma_r"] + p["sigma_r_per_m"] * rho
+    )
+    s_b = np.hypot(p["sigma_b"], p["sigma_b_offset_m"] / np.maximum(rho, 0.1))
+    return z_r, (res[:, 5] - p["bearing_bias"]) / s_b
+
+
+def _successive(res: np.ndarray, gap: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """(order, mask of rows whose predecessor is the same pair within `gap`, median Δt)."""
+    order = np.lexsort((res[:, 2], res[:, 1], res[:, 0]))
+    r = res[order]
+    dt = np.diff(r[:, 2])
+    same = (r[1:, 0] == r[:-1, 0]) & (r[1:, 1] == r[:-1, 1]) & (dt < gap)
+    return order, same, float(np.median(dt[same]))
+
+
+def ar1_inflation(rho1: float, n: float) -> float:
+    """Variance of the mean of n AR(1) samples with lag-1 correlation rho1, over σ²/n."""
+    rho1 = min(max(rho1, 0.0), 0.999)
+    if not math.isfinite(n) or n > 1e4:
+        return (1 + rho1) / (1 - rho1)
+    k = np.arange(1, math.ceil(n))
+    return float(1 + 2 * np.sum((1 - k / n) * rho1**k))
+
+
+def fit_kind(res: np.ndarray, options: FitOptions) -> KindNoise:
+    """The KindNoise of residual rows `res` (module doc)."""
+    keep = np.ones(len(res), dtype=bool)
+    for _ in range(10):  # refit the bias on the gated inliers until the set is stable
+        p = _fit_once(res, keep)
+        z_r, z_b = _normalized(res, p)
+        new = z_r**2 + z_b**2 <= GATE
+        if np.array_equal(new, keep):
+            break
+        keep = new
+    z_r, z_b = z_r[keep], z_b[keep]
+    inl = res[keep]
+    order, same, dt_pair = _successive(inl, options.pair_gap_s)
+    zr, zb = z_r[order], z_b[order]
+    rho_r = float(np.corrcoef(zr[:-1][same], zr[1:][same])[0, 1])
+    rho_b = float(np.corrcoef(zb[:-1][same], zb[1:][same])[0, 1])
+    n = options.memory_s / dt_pair
+    return KindNoise(
+        **p,
+        corr_rb=float(np.corrcoef(z_r, z_b)[0, 1]),
+        rho_range=rho_r,
+        rho_bearing=rho_b,
+        inflation_range=ar1_inflation(rho_r, n),
+        inflation_bearing=ar1_inflation(rho_b, n),
+        count=int(keep.sum()),
+        outliers=int((~keep).sum()),
+    )
+
+
+def fit_odometry(data: MrclamDataset, t0: float, t1: float, horizon: float) -> OdometryNoise:
+    """Input noise densities from the commanded motion against ground truth over `horizon` s.
+
+    Over each span of `horizon` s the ground-truth forward displacement (along the mean heading)
+    and heading change are compared with the integrated commands (held, zeroed when stale, as the
+    filters see them); the densities are mean(error²)·horizon. The RMS, not a robust scale: the
+    large errors (the command's lag and scale error while turning) are exactly what Q must cover,
+    not outliers. The heading random walk is left at 0: the ω density covers heading at rest.
+    """
+    from dcl_hil.datasets.mrclam import commands
+
+    step = 0.005
+    e_v, e_w = [], []
+    for rd in data.robots.values():
+        cmds = np.array(commands(rd.odometry, t0, t1, stale_after=1.5))
+        fine = np.arange(t0, t1, step)
+        k = np.searchsorted(cmds[:, 0], fine, side="right") - 1
+        V = np.concatenate([[0.0], np.cumsum(cmds[k, 1] * step)])
+        W = np.concatenate([[0.0], np.cumsum(cmds[k, 2] * step)])
+        start = np.arange(t0, t1 - horizon, horizon)
+        a, ok_a = groundtruth_at(rd, start)
+        b, ok_b = groundtruth_at(rd, start + horizon)
+        i0, i1 = np.searchsorted(fine, start), np.searchsorted(fine, start + horizon)
+        dth = b[:, 2] - a[:, 2]
+        mid = a[:, 2] + dth / 2
+        fwd = (b[:, 0] - a[:, 0]) * np.cos(mid) + (b[:, 1] - a[:, 1]) * np.sin(mid)
+        ok = ok_a & ok_b
+        e_v.append((fwd - (V[i1] - V[i0]))[ok])
+        e_w.append((dth - (W[i1] - W[i0]))[ok])
+
+    def density(e: list) -> float:
+        return math.sqrt(float(np.mean(np.concatenate(e) ** 2)) * horizon)
+
+    return OdometryNoise(density(e_v), density(e_w), 0.0, horizon)
+
+
+def fit(data: MrclamDataset, t0: float, t1: float, options: FitOptions | None = None) -> NoiseModel:
+    """The noise model of `data` fitted on the span [t0, t1) (provenance recorded)."""
+    options = options or FitOptions()
+    kinds = {}
+    for kind in KINDS:
+        res = residuals(data, kind)
+        kinds[kind] = fit_kind(res[(res[:, 2] >= t0) & (res[:, 2] < t1)], options)
+    odometry = fit_odometry(data, t0, t1, options.odometry_horizon_s) if options.odometry else None
+    provenance = {
+        "dataset": data.path.name,
+        "path": str(data.path),
+        "robots": sorted(data.robots),
+        "t0": float(t0),
+        "t1": float(t1),
+        "span_s": float(t1 - t0),
+        "options": asdict(options),
+        "tool": "dcl_hil.eval.mrclam_calibration.fit",
+    }
+    return NoiseModel(kinds, odometry, provenance)

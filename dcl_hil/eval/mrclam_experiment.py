@@ -37,8 +37,9 @@ from dcl_hil.estimator.events import CHI2_2_99, FilterConfig
 from dcl_hil.estimator.messages import StateBroadcast
 from dcl_hil.estimator.models import ProcessNoise
 from dcl_hil.eval.metrics import anees_bounds, bandwidth_reduction, method_metrics, nis_summary
-from dcl_hil.eval.mrclam_calibration import calibrate
-from dcl_hil.eval.replay import replay
+from dcl_hil.eval.mrclam_calibration import FitOptions, fit
+from dcl_hil.eval.noise_model import NoiseModel
+from dcl_hil.eval.replay import Replay, replay
 from dcl_hil.eval.trajectory import Trajectory
 
 REGIMES = {"full": None, "blind": frozenset({1, 2})}
@@ -68,15 +69,20 @@ def run_mrclam(
     protocol: MrclamProtocol | None = None,
     window: tuple[float, float] | None = None,
     data: mrclam.MrclamDataset | None = None,
-    noise: str = "reference",
+    noise: str | NoiseModel = "reference",
     plot_dir=None,
+    fit_options: FitOptions | None = None,
+    progress=None,
 ) -> dict:
     """Metrics JSON for `methods` (default: all) on one sub-dataset.
 
     `window` = (start, end) seconds relative to the common span start (None: the whole span).
-    `plot_dir`: if given, write trajectory and error plots per method there (matplotlib Agg).
+    `noise`: one of NOISE_MODELS, or a saved NoiseModel (its R, biases and, if it has them, its
+    input noise densities replace the protocol's). `fit_options`: how "calibrated"/"holdout" fit.
+    `plot_dir`: if given, write trajectory, error and NEES plots there (eval.mrclam_plots).
+    `progress(method, done, total)`: called as each method consumes its events.
     """
-    if noise not in NOISE_MODELS:
+    if not isinstance(noise, NoiseModel) and noise not in NOISE_MODELS:
         raise ConfigError("noise", f"{noise!r}; choose from {list(NOISE_MODELS)}")
     if regime not in REGIMES:
         raise ConfigError("regime", f"{regime!r}; choose from {sorted(REGIMES)}")
@@ -90,10 +96,15 @@ def run_mrclam(
     if window is not None:
         t0, t1 = t0 + window[0], min(t1, t0 + window[1])
     split = t0 + 0.5 * (t1 - t0) if noise == "holdout" else None
-    calibration, R_landmark, R_robot = _noise_model(data, proto, noise, split)
-    events = mrclam.events(data, t0, t1, R_landmark, R_robot, proto.stale_after)
+    if noise in ("calibrated", "holdout"):
+        noise = fit(data, t0, split if split is not None else t1, fit_options)
+    model = noise if isinstance(noise, NoiseModel) else None
+    events = _events(data, t0, t1, proto, model)
+    odo = model.odometry if model is not None else None
+    sv, sw, srw = (odo.sigma_v, odo.sigma_w, odo.sigma_theta_rw) if odo else (
+        proto.sigma_v, proto.sigma_w, proto.sigma_theta_rw)  # fmt: skip
     config = FilterConfig(
-        noise=ProcessNoise(proto.sigma_v**2, proto.sigma_w**2, proto.sigma_theta_rw**2),
+        noise=ProcessNoise(sv**2, sw**2, srw**2),
         midpoint=proto.midpoint,
         gate=proto.gate,
         input_mode="hold",
@@ -115,7 +126,7 @@ def run_mrclam(
     for name in methods:
         started = time.process_time()
         method = create(name.upper(), initial, t0, config)
-        estimates = replay(method, events, grid)
+        estimates = _replay(method, events, grid, progress)
         key = method.name
         report["cpu_s"][key] = time.process_time() - started
         report["methods"][key] = method_metrics(estimates, scored)
@@ -127,23 +138,47 @@ def run_mrclam(
         if plot_dir is not None:
             tracks[key] = {r: Trajectory(grid, xs, Ps) for r, (xs, Ps) in estimates.items()}
     if plot_dir is not None:
-        _plot(pathlib.Path(plot_dir), data, t0, t1, tracks)
-    report["dataset"] = _dataset_report(
-        data, regime, noise, proto, t0, duration, len(events), split, calibration
-    )
+        _plot(pathlib.Path(plot_dir), data, t0, t1, tracks, split)
+    report["dataset"] = _dataset_report(data, regime, proto, t0, duration, len(events), split)
+    report["dataset"]["noise"] = "reference" if model is None else (
+        model.provenance.get("dataset", "?") if split is None else "holdout")  # fmt: skip
+    report["dataset"]["noise_model"] = None if model is None else model.as_dict()
     return report
+
+
+def _replay(method, events: list, grid: np.ndarray, progress) -> dict:
+    """`replay`, in chunks of events so that `progress(method, done, total)` can follow it."""
+    if progress is None:
+        return replay(method, events, grid)
+    run = Replay(method)
+    run.add_times(grid)
+    chunk = max(len(events) // 100, 1)
+    for k in range(0, len(events), chunk):
+        run.feed(events[k : k + chunk])
+        progress(method.name, min(k + chunk, len(events)), len(events))
+    return run.finish()
+
+
+def _events(data: mrclam.MrclamDataset, t0: float, t1: float, proto: MrclamProtocol, model):
+    """Estimator events with the protocol's R, or with the model's R(ρ) and bias correction."""
+    if model is None:
+
+        def R(rho: float) -> np.ndarray:
+            return np.diag([(proto.sigma_r + proto.sigma_r_per_m * rho) ** 2, proto.sigma_b**2])
+
+        return mrclam.events(data, t0, t1, R, R, proto.stale_after)
+    lm, rb = model.kinds["landmark"], model.kinds["robot"]
+    return mrclam.events(data, t0, t1, lm.R, rb.R, proto.stale_after, lm.bias, rb.bias)
 
 
 def _dataset_report(
     data: mrclam.MrclamDataset,
     regime: str,
-    noise: str,
     proto: MrclamProtocol,
     t0: float,
     duration: float,
     n_events: int,
     split,
-    calibration: dict,
 ) -> dict:
     """What was run on what: the dataset, span, protocol, noise model and bounds."""
     return {
@@ -155,28 +190,13 @@ def _dataset_report(
         "events": n_events,
         "loader_counts": data.counts,
         "protocol": proto.__dict__,
-        "noise": noise,
         "scored_from_t": split,
         "nees_bounds_95_single_run": list(anees_bounds(3, 1)),
         "nees_in_bounds_threshold": float(chi2.ppf(0.95, 3)),
         "landmark_robots": sorted(REGIMES[regime] or data.robots),
         "note": "SL of a robot without landmark access is its dead reckoning; CCL/DCL use "
         "robot-robot measurements only, the -LM variants add landmarks (REGIMES).",
-        "calibration": {k: v.__dict__ for k, v in calibration.items()},
     }
-
-
-def _noise_model(data: mrclam.MrclamDataset, proto: MrclamProtocol, noise: str, split):
-    """(calibration, R_landmark(ρ), R_robot(ρ)): the protocol's R, or R calibrated on the data
-    (up to `split` for the holdout)."""
-    if noise in ("calibrated", "holdout"):
-        calibration = {k: calibrate(data, k, until=split).inflated() for k in ("landmark", "robot")}
-        return calibration, calibration["landmark"].R, calibration["robot"].R
-
-    def R(rho: float) -> np.ndarray:
-        return np.diag([(proto.sigma_r + proto.sigma_r_per_m * rho) ** 2, proto.sigma_b**2])
-
-    return {}, R, R
 
 
 def _comm(method, robots: int, duration: float, proto: MrclamProtocol) -> dict:
@@ -192,15 +212,12 @@ def _comm(method, robots: int, duration: float, proto: MrclamProtocol) -> dict:
     return comm
 
 
-def _plot(out: pathlib.Path, data: mrclam.MrclamDataset, t0: float, t1: float, tracks) -> None:
-    """trajectories.png, errors_robotN.png, nees.png (eval.plots) in the dataset's own extent."""
-    from dcl_hil.eval.plots import save_all
+def _plot(out: pathlib.Path, data: mrclam.MrclamDataset, t0: float, t1: float, tracks, split):
+    """trajectories.png, errors.png, nees.png (eval.mrclam_plots): one panel per method."""
+    from dcl_hil.eval.mrclam_plots import save_mrclam
 
     truth = {}
     for n, rd in data.robots.items():
         gt = rd.groundtruth[(rd.groundtruth[:, 0] >= t0) & (rd.groundtruth[:, 0] <= t1)]
         truth[n] = Trajectory(gt[:, 0], gt[:, 1:4])
-    lm = np.array(list(data.landmarks.values()))
-    xy = np.concatenate([lm, *[t.pose[:, :2] for t in truth.values()]])
-    lo, hi = xy.min(axis=0) - 0.5, xy.max(axis=0) + 0.5
-    save_all(out, truth, tracks, room=(lo[0], lo[1], hi[0], hi[1]), landmarks=lm)
+    save_mrclam(out, truth, tracks, t0, np.array(list(data.landmarks.values())), split)

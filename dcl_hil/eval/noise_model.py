@@ -1,0 +1,190 @@
+"""A fitted measurement- and process-noise model as a versioned YAML file (`dcl_hil.noise/1`).
+
+The file is what `dcl-hil mrclam --fit-noise FILE` writes and `--noise FILE` reads back, so a
+sensor is calibrated once and the model applied to any dataset. Writing uses `yaml.safe_dump`,
+reading `yaml.safe_load`; every field is checked on load and a bad one raises a `ConfigError`
+naming it (`noise.kinds.robot.sigma_b: …`), so the CLI prints one line and exits 2. Unknown keys
+are refused too: a typo must not silently fall back to a default.
+
+Per measurement kind (`landmark`, `robot`) the model holds the range bias b(ρ) = b₀ + b₁·ρ and
+the bearing bias (both subtracted from the measurement), σ_r(ρ) = a + c·ρ, σ_b(ρ) = √(σ_b₀² +
+(d/ρ)²), the range–bearing correlation, the lag-1 correlation of successive residuals of one
+(observer, target) pair and the variance inflation applied for it. What `R(ρ)` returns is the
+inflated covariance the filter is given; the raw σ stay in the file so the inflation is visible.
+"""
+
+from __future__ import annotations
+
+import math
+import pathlib
+from dataclasses import asdict, dataclass, fields
+
+import numpy as np
+import yaml
+
+from dcl_hil.errors import ConfigError
+
+SCHEMA = "dcl_hil.noise/1"
+KINDS = ("landmark", "robot")
+
+
+@dataclass(frozen=True)
+class KindNoise:
+    """The range–bearing noise of one measurement kind (module doc); σ in m and rad."""
+
+    range_bias: float
+    range_bias_per_m: float
+    bearing_bias: float
+    sigma_r: float
+    sigma_r_per_m: float
+    sigma_b: float
+    sigma_b_offset_m: float
+    corr_rb: float
+    rho_range: float
+    rho_bearing: float
+    inflation_range: float
+    inflation_bearing: float
+    count: int
+    outliers: int
+
+    def bias(self, rho: float) -> tuple[float, float]:
+        """(range, bearing) bias expected at measured range ρ, to subtract from the measurement."""
+        return self.range_bias + self.range_bias_per_m * rho, self.bearing_bias
+
+    def raw_sigmas(self, rho: float) -> tuple[float, float]:
+        """(σ_r, σ_b) of one measurement at range ρ, before the inflation."""
+        s_r = self.sigma_r + self.sigma_r_per_m * rho
+        s_b = math.hypot(self.sigma_b, self.sigma_b_offset_m / max(rho, 0.1))
+        return s_r, s_b
+
+    def R(self, rho: float) -> np.ndarray:
+        """The inflated 2×2 covariance over (range, bearing) the filter is given at range ρ."""
+        s_r, s_b = self.raw_sigmas(rho)
+        s_r *= math.sqrt(self.inflation_range)
+        s_b *= math.sqrt(self.inflation_bearing)
+        c = self.corr_rb * s_r * s_b
+        return np.array([[s_r**2, c], [c, s_b**2]])
+
+
+@dataclass(frozen=True)
+class OdometryNoise:
+    """Input noise densities fitted against ground truth (ProcessNoise's σ_v, σ_ω, heading RW)."""
+
+    sigma_v: float
+    sigma_w: float
+    sigma_theta_rw: float
+    horizon_s: float
+
+
+@dataclass(frozen=True)
+class NoiseModel:
+    """Per-kind measurement noise, optional odometry noise, and where it was fitted."""
+
+    kinds: dict[str, KindNoise]
+    odometry: OdometryNoise | None
+    provenance: dict
+
+    def as_dict(self) -> dict:
+        return {
+            "schema": SCHEMA,
+            "kinds": {k: asdict(v) for k, v in self.kinds.items()},
+            "odometry": None if self.odometry is None else asdict(self.odometry),
+            "provenance": self.provenance,
+        }
+
+
+# Fields that must be ≥ 0 (σ, counts, inflation ≥ 1 is checked separately); correlations in (−1, 1).
+_NONNEGATIVE = {"sigma_r", "sigma_r_per_m", "sigma_b", "sigma_b_offset_m", "count", "outliers"}
+_NONNEGATIVE |= {"sigma_v", "sigma_w", "sigma_theta_rw", "horizon_s"}
+_CORRELATIONS = {"corr_rb", "rho_range", "rho_bearing"}
+_INFLATIONS = {"inflation_range", "inflation_bearing"}
+
+
+def dump(model: NoiseModel, path: str | pathlib.Path) -> None:
+    """Write `model` as YAML (safe_dump, plain floats)."""
+    text = yaml.safe_dump(_plain(model.as_dict()), sort_keys=False, default_flow_style=False)
+    pathlib.Path(path).write_text(text)
+
+
+def load(path: str | pathlib.Path) -> NoiseModel:
+    """Read and check a model file; any problem is a ConfigError naming the field."""
+    path = pathlib.Path(path)
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except OSError as exc:
+        raise ConfigError("--noise", f"cannot read {str(path)!r} ({exc.strerror})") from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}" if mark is not None else ""
+        raise ConfigError("--noise", f"{str(path)!r} is not valid YAML{where}") from None
+    return from_dict(doc)
+
+
+def from_dict(doc) -> NoiseModel:
+    """The model in `doc` (a parsed file), every field checked."""
+    _mapping(doc, "noise")
+    _keys(doc, "noise", required={"schema", "kinds", "odometry", "provenance"})
+    if doc["schema"] != SCHEMA:
+        raise ConfigError("noise.schema", f"{doc['schema']!r}; this version reads {SCHEMA!r}")
+    kinds_doc = _mapping(doc["kinds"], "noise.kinds")
+    unknown = sorted(set(kinds_doc) - set(KINDS), key=str)
+    if unknown:
+        raise ConfigError(f"noise.kinds.{unknown[0]}", f"unknown kind; choose from {list(KINDS)}")
+    missing = [k for k in KINDS if k not in kinds_doc]
+    if missing:
+        raise ConfigError(f"noise.kinds.{missing[0]}", "missing")
+    kinds = {k: _record(KindNoise, kinds_doc[k], f"noise.kinds.{k}") for k in KINDS}
+    odometry = None
+    if doc["odometry"] is not None:
+        odometry = _record(OdometryNoise, doc["odometry"], "noise.odometry")
+    provenance = _mapping(doc["provenance"], "noise.provenance")
+    return NoiseModel(kinds, odometry, dict(provenance))
+
+
+def _record(cls, doc, where: str):
+    """An instance of dataclass `cls` from mapping `doc`, every value finite and in range."""
+    _mapping(doc, where)
+    names = [f.name for f in fields(cls)]
+    _keys(doc, where, required=set(names))
+    values = {}
+    for f in fields(cls):
+        value, name = doc[f.name], f"{where}.{f.name}"
+        if f.type == "int":
+            if type(value) is not int:
+                raise ConfigError(name, f"{value!r} is not an integer")
+        elif type(value) not in (int, float) or not math.isfinite(value):
+            raise ConfigError(name, f"{value!r} is not a finite number")
+        if f.name in _NONNEGATIVE and value < 0:
+            raise ConfigError(name, f"{value!r} is negative")
+        if f.name in _CORRELATIONS and not -1 < value < 1:
+            raise ConfigError(name, f"{value!r} is not a correlation in (-1, 1)")
+        if f.name in _INFLATIONS and value < 1:
+            raise ConfigError(name, f"{value!r}: a variance inflation is at least 1")
+        values[f.name] = float(value) if f.type == "float" else value
+    return cls(**values)
+
+
+def _mapping(doc, where: str) -> dict:
+    if not isinstance(doc, dict):
+        raise ConfigError(where, f"expected a mapping, got {type(doc).__name__}")
+    return doc
+
+
+def _keys(doc: dict, where: str, required: set[str]) -> None:
+    extra = sorted(set(doc) - required, key=str)
+    if extra:
+        raise ConfigError(f"{where}.{extra[0]}", "unknown field")
+    missing = sorted(required - set(doc))
+    if missing:
+        raise ConfigError(f"{where}.{missing[0]}", "missing")
+
+
+def _plain(value):
+    """numpy scalars and tuples → plain Python, so safe_dump writes plain YAML."""
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.generic):
+        return value.item()
+    return value

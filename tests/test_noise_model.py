@@ -1,0 +1,158 @@
+"""The saved noise model (eval.noise_model) and its fit (eval.mrclam_calibration): a fit on
+synthetic MRCLAM-shaped data with known noise recovers it, the YAML file round-trips, and every
+kind of bad file is one line naming the field, exit 2, before any dataset is read."""
+
+from __future__ import annotations
+
+import pathlib
+
+import numpy as np
+import pytest
+import yaml
+
+from dcl_hil import cli
+from dcl_hil.datasets.mrclam import MrclamDataset, RobotData
+from dcl_hil.eval import noise_model
+from dcl_hil.eval.mrclam_calibration import FitOptions, ar1_inflation, fit
+
+LANDMARKS = {6: (0.0, 0.0), 7: (4.0, 0.0), 8: (0.0, 4.0), 9: (4.0, 4.0), 10: (2.0, -2.0)}
+SIGMA_R, SIGMA_R_PER_M, SIGMA_B, RANGE_BIAS = 0.02, 0.03, 0.01, 0.04
+SIGMA_V, SIGMA_W = 0.03, 0.06  # m/s/√Hz, rad/s/√Hz
+
+
+def synthetic(seed: int = 1, span: float = 300.0, outliers: float = 0.03) -> MrclamDataset:
+    """Two robots on circles, commands v = 0.1 m/s, ω = ±0.1 rad/s executed with white input
+    noise of known density; 5 Hz landmark and robot measurements with the known σ_r(ρ), σ_b
+    and range bias, and a fraction of gross outliers."""
+    rng = np.random.default_rng(seed)
+    dt = 0.01
+    t = np.arange(0.0, span, dt)
+    robots = {}
+    for n, (w_cmd, start) in {1: (0.1, (2.0, 1.0, 0.0)), 2: (-0.1, (2.0, 3.0, np.pi))}.items():
+        v = 0.1 + rng.normal(0, SIGMA_V / np.sqrt(dt), len(t))
+        w = w_cmd + rng.normal(0, SIGMA_W / np.sqrt(dt), len(t))
+        th = start[2] + np.concatenate([[0.0], np.cumsum(w[:-1] * dt)])
+        x = start[0] + np.concatenate([[0.0], np.cumsum(v[:-1] * np.cos(th[:-1]) * dt)])
+        y = start[1] + np.concatenate([[0.0], np.cumsum(v[:-1] * np.sin(th[:-1]) * dt)])
+        gt = np.column_stack([t, x, y, np.angle(np.exp(1j * th))])
+        odo = np.column_stack([t[::7], np.full(len(t[::7]), 0.1), np.full(len(t[::7]), w_cmd)])
+        robots[n] = RobotData(odo, np.zeros((0, 4)), gt)
+    for n, rd in robots.items():
+        rows = []
+        k = np.arange(0, len(t), 20)  # 5 Hz
+        for subject in [*LANDMARKS, 3 - n]:
+            if subject in LANDMARKS:
+                target = np.tile(LANDMARKS[subject], (len(k), 1))
+            else:
+                target = robots[subject].groundtruth[k, 1:3]
+            pose = rd.groundtruth[k, 1:4]
+            d = target - pose[:, :2]
+            rho = np.hypot(d[:, 0], d[:, 1])
+            r = rho + RANGE_BIAS + rng.normal(0, 1, len(k)) * (SIGMA_R + SIGMA_R_PER_M * rho)
+            b = np.arctan2(d[:, 1], d[:, 0]) - pose[:, 2] + rng.normal(0, SIGMA_B, len(k))
+            bad = rng.random(len(k)) < outliers
+            r[bad] += rng.choice([-1, 1], bad.sum()) * rng.uniform(0.4, 0.9, bad.sum())
+            rows.append(np.column_stack([t[k], np.full(len(k), subject), r, b]))
+        rd.measurements = np.concatenate(rows)
+        rd.measurements = rd.measurements[np.argsort(rd.measurements[:, 0], kind="stable")]
+    return MrclamDataset(pathlib.Path("synthetic"), robots, LANDMARKS, {})
+
+
+@pytest.fixture(scope="module")
+def model() -> noise_model.NoiseModel:
+    data = synthetic()
+    return fit(data, 0.0, 300.0, FitOptions(odometry_horizon_s=1.0))
+
+
+@pytest.mark.parametrize("kind", ["landmark", "robot"])
+def test_fit_recovers_known_noise(model, kind) -> None:
+    k = model.kinds[kind]
+    for rho in (1.0, 3.0):
+        assert k.raw_sigmas(rho)[0] == pytest.approx(SIGMA_R + SIGMA_R_PER_M * rho, rel=0.15)
+        assert k.raw_sigmas(rho)[1] == pytest.approx(SIGMA_B, rel=0.15)
+        assert sum(k.bias(rho)) == pytest.approx(RANGE_BIAS, abs=0.01)
+    assert abs(k.corr_rb) < 0.1 and abs(k.rho_range) < 0.1 and abs(k.rho_bearing) < 0.1
+    assert k.inflation_range < 1.3 and k.inflation_bearing < 1.3  # white noise: ≈ no inflation
+    assert 0.015 < k.outliers / (k.count + k.outliers) < 0.06  # the 3 % gross errors, gated
+
+
+def test_fit_recovers_odometry_density(model) -> None:
+    assert model.odometry.sigma_v == pytest.approx(SIGMA_V, rel=0.15)
+    assert model.odometry.sigma_w == pytest.approx(SIGMA_W, rel=0.15)
+
+
+def test_ar1_inflation_limits() -> None:
+    assert ar1_inflation(0.0, 10) == 1.0
+    assert ar1_inflation(0.9, 1) == 1.0  # one sample in the memory: nothing to correct
+    assert ar1_inflation(0.9, float("inf")) == pytest.approx(19.0)
+    assert ar1_inflation(0.9, 8) < ar1_inflation(0.9, 1e9) == pytest.approx(19.0, rel=1e-3)
+
+
+def test_round_trip(model, tmp_path) -> None:
+    path = tmp_path / "noise.yaml"
+    noise_model.dump(model, path)
+    assert path.read_text().startswith(f"schema: {noise_model.SCHEMA}\n")
+    again = noise_model.load(path)
+    assert again == model
+    for kind in noise_model.KINDS:
+        assert np.array_equal(again.kinds[kind].R(2.5), model.kinds[kind].R(2.5))
+
+
+def _mutations() -> dict[str, tuple]:
+    """name → (function editing the parsed file, the field the error must name)."""
+
+    def setter(path, value):
+        def edit(doc):
+            *parents, last = path
+            for p in parents:
+                doc = doc[p]
+            if value is KeyError:
+                del doc[last]
+            else:
+                doc[last] = value
+
+        return edit
+
+    lm = ("kinds", "landmark")
+    return {
+        "wrong schema": (setter(("schema",), "dcl_hil.noise/2"), "noise.schema"),
+        "missing field": (setter((*lm, "sigma_b"), KeyError), "noise.kinds.landmark.sigma_b"),
+        "missing kind": (setter(("kinds", "robot"), KeyError), "noise.kinds.robot"),
+        "unknown kind": (setter(("kinds", "lidar"), {}), "noise.kinds.lidar"),
+        "unknown field": (setter((*lm, "sigma_x"), 1.0), "noise.kinds.landmark.sigma_x"),
+        "non-finite": (setter((*lm, "sigma_r"), float("nan")), "noise.kinds.landmark.sigma_r"),
+        "infinite": (setter(("odometry", "sigma_v"), float("inf")), "noise.odometry.sigma_v"),
+        "negative σ": (setter(("kinds", "robot", "sigma_b"), -0.01), "noise.kinds.robot.sigma_b"),
+        "string": (setter((*lm, "sigma_r_per_m"), "0.1"), "noise.kinds.landmark.sigma_r_per_m"),
+        "correlation": (setter((*lm, "corr_rb"), 1.5), "noise.kinds.landmark.corr_rb"),
+        "deflation": (setter((*lm, "inflation_range"), 0.5), "noise.kinds.landmark.inflation"),
+        "not a mapping": (lambda doc: doc.__setitem__("kinds", [1, 2]), "noise.kinds"),
+    }
+
+
+@pytest.mark.parametrize("case", list(_mutations()))
+def test_bad_file_is_one_line_naming_the_field(model, tmp_path, capsys, case) -> None:
+    edit, field = _mutations()[case]
+    doc = yaml.safe_load(yaml.safe_dump(noise_model._plain(model.as_dict())))
+    edit(doc)
+    path = tmp_path / "bad.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    # the dataset folder does not exist: the file must be refused before it is looked for
+    assert cli.main(["mrclam", str(tmp_path / "no-dataset"), "--noise", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert err.startswith(f"dcl-hil: error: {field}")
+
+
+@pytest.mark.parametrize("text", ["schema: [unclosed", "just a string", ""])
+def test_unparsable_file_is_one_line(tmp_path, capsys, text) -> None:
+    path = tmp_path / "bad.yaml"
+    path.write_text(text)
+    assert cli.main(["mrclam", str(tmp_path), "--noise", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and ("--noise" in err or "noise:" in err)
+
+
+def test_noise_names_a_missing_file(tmp_path, capsys) -> None:
+    assert cli.main(["mrclam", str(tmp_path), "--noise", str(tmp_path / "nope.yaml")]) == 2
+    assert "--noise" in capsys.readouterr().err
