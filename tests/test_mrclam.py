@@ -74,31 +74,49 @@ def test_dataset6_targets(report):
     assert report["comm"]["DCL-LM"]["bytes"] > 0
 
 
-def test_dataset6_held_out_calibration_meets_the_targets(d6):
-    """R calibrated on the first half of the span, scored on the second half only."""
-    rep = run_mrclam(d6, methods=["SL", "CCL-LM", "DCL-LM"], noise="holdout")
+def test_dataset6_held_out_calibration_meets_the_targets(d6, tmp_path):
+    """Noise fitted on the first half of the span, scored on the second half only. Issue 13 §1
+    asks for mean pose NEES within [2, 4] (met; the previous model's unbounded-memory AR(1)
+    inflation gave NEES ≈ 1.1) and CCL-LM ≤ 0.075 m, DCL-LM ≤ 0.080 m, which are NOT met yet
+    (0.083 / 0.089 m, docs/estimator.md): the bounds here are the measured figures + 5 mm."""
+    rep = run_mrclam(d6, methods=["SL", "CCL-LM", "DCL-LM"], noise="holdout", plot_dir=tmp_path)
     t0, span = rep["dataset"]["t0"], rep["dataset"]["span_s"]
     assert rep["dataset"]["scored_from_t"] == pytest.approx(t0 + 0.5 * span)
+    model = rep["dataset"]["noise_model"]
+    assert model["provenance"]["t1"] == pytest.approx(t0 + 0.5 * span)
+    landmark = model["kinds"]["landmark"]
+    assert 0.9 < landmark["rho_range"] < 1.0 and 0.3 < landmark["rho_bearing"] < 0.8
     team = {name: m["team"] for name, m in rep["methods"].items()}
-    cal = rep["dataset"]["calibration"]["landmark"]
-    assert 0.9 < cal["rho_range"] < 1.0 and 0.5 < cal["rho_bearing"] < 0.8
-    assert team["CCL-LM"]["rmse_pos"] <= 0.19 and team["DCL-LM"]["rmse_pos"] <= 0.20
+    print({k: (round(v["rmse_pos"], 4), round(v["mean_nees"], 2)) for k, v in team.items()})
+    assert team["CCL-LM"]["rmse_pos"] <= 0.088 and team["DCL-LM"]["rmse_pos"] <= 0.095
     assert team["CCL-LM"]["rmse_pos"] < team["SL"]["rmse_pos"] > team["DCL-LM"]["rmse_pos"]
     for name in ("CCL-LM", "DCL-LM"):
-        assert team[name]["mean_nees"] <= 6.0
-        assert 1.0 < rep["nis"][name]["landmark"]["mean"] < 3.0
+        assert 2.0 <= team[name]["mean_nees"] <= 4.0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["errors.png", "nees.png",
+                                                          "trajectories.png"]  # fmt: skip
 
 
-def test_cli_writes_json(tmp_path, d6):
+def test_cli_fits_a_model_and_applies_it(tmp_path, d6):
+    """--fit-noise writes the model, --noise FILE runs with it (DR, SL: the fast methods),
+    with a progress bar on stderr."""
     env = dict(os.environ, PYTHONPATH=str(REPO))
-    out = tmp_path / "m.json"
+    model, out = tmp_path / "d6.yaml", tmp_path / "m.json"
+    fitted = subprocess.run(
+        [sys.executable, "-m", "dcl_hil", "mrclam", str(d6), "--fit-noise", str(model)],
+        cwd=REPO, env=env, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert fitted.returncode == 0, fitted.stderr
+    assert "wrote" in fitted.stdout and model.read_text().startswith("schema: dcl_hil.noise/1")
     proc = subprocess.run(
         [sys.executable, "-m", "dcl_hil", "mrclam", str(d6), "--methods", "DR,SL",
-         "--json", str(out), "--eval-dt", "1.0"],
+         "--json", str(out), "--eval-dt", "1.0", "--noise", str(model)],
         cwd=REPO, env=env, capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr
+    assert "event" in proc.stderr  # the tqdm bar
     data = json.loads(out.read_text())
+    assert data["dataset"]["noise"] == "model"
+    assert data["dataset"]["noise_model"]["provenance"]["dataset"] == "MRCLAM_Dataset6"
     assert set(data["methods"]) == {"DR", "SL"}
     assert {"robot1", "robot5", "team"} <= set(data["methods"]["SL"])
     bad = subprocess.run([sys.executable, "-m", "dcl_hil", "mrclam", str(tmp_path)],

@@ -44,7 +44,7 @@ MAD_TO_SIGMA = 1.4826
 class FitOptions:
     """How a model is fitted (recorded in its provenance)."""
 
-    memory_s: float = 2.0  # filter memory over which correlated residuals are counted
+    memory_s: float = 4.0  # filter memory over which correlated residuals are counted
     pair_gap_s: float = 1.0  # successive residuals of a pair closer than this are "successive"
     odometry: bool = True  # fit the input noise densities from ground truth too
     odometry_horizon_s: float = 2.0  # the span over which commanded motion is compared
@@ -88,23 +88,22 @@ def _mad(x: np.ndarray) -> float:
 
 
 def _binned_scale(rho: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(bin centre, MAD σ, count) of the range bins holding at least MIN_BIN residuals."""
+    """(bin centre, RMS, count) of the range bins holding at least MIN_BIN residuals."""
     out = []
     for lo, hi in itertools.pairwise(BINS):
         s = (rho >= lo) & (rho < hi)
         if s.sum() >= MIN_BIN:
-            out.append((float(np.mean(rho[s])), _mad(e[s]), int(s.sum())))
+            out.append((float(np.mean(rho[s])), float(np.sqrt(np.mean(e[s] ** 2))), int(s.sum())))
     if len(out) < 2:
         raise ValueError(f"too few residuals to fit a range-dependent scale ({len(rho)})")
     return tuple(np.array(c) for c in zip(*out, strict=True))
 
 
-def _fit_once(res: np.ndarray, keep: np.ndarray) -> dict:
-    """Bias from the rows `keep` (the gated inliers), robust scale from every row: the MAD is
-    already robust, and a scale refitted on the gated rows alone would shrink at every pass."""
+def _fit_once(res: np.ndarray) -> dict:
+    """Bias and RMS scale of the rows `res` (the current inliers)."""
     rho, e_r, e_b = res[:, 3], res[:, 4], res[:, 5]
-    b1, b0 = np.polyfit(rho[keep], e_r[keep], 1)
-    bearing_bias = float(np.median(e_b[keep]))
+    b1, b0 = np.polyfit(rho, e_r, 1)
+    bearing_bias = float(np.median(e_b))
     centre, s_r, count = _binned_scale(rho, e_r - (b0 + b1 * rho))
     w = np.sqrt(count)
     (a, c), _ = nnls(np.column_stack([w, w * centre]), w * s_r)
@@ -146,9 +145,12 @@ def ar1_inflation(rho1: float, n: float) -> float:
 
 def fit_kind(res: np.ndarray, options: FitOptions) -> KindNoise:
     """The KindNoise of residual rows `res` (module doc)."""
-    keep = np.ones(len(res), dtype=bool)
-    for _ in range(10):  # refit the bias on the gated inliers until the set is stable
-        p = _fit_once(res, keep)
+    # Start from the MAD (robust to the outliers), then refit the RMS on the gated inliers until
+    # the set is stable: σ is the RMS of what the gate keeps, i.e. of what a filter would fuse.
+    e_r, e_b = res[:, 4], res[:, 5]
+    keep = (np.abs(e_r - np.median(e_r)) < 3 * _mad(e_r)) & (np.abs(e_b) < 3 * _mad(e_b) + 0.01)
+    for _ in range(20):
+        p = _fit_once(res[keep])
         z_r, z_b = _normalized(res, p)
         new = z_r**2 + z_b**2 <= GATE
         if np.array_equal(new, keep):

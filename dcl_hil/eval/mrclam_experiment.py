@@ -96,6 +96,7 @@ def run_mrclam(
     if window is not None:
         t0, t1 = t0 + window[0], min(t1, t0 + window[1])
     split = t0 + 0.5 * (t1 - t0) if noise == "holdout" else None
+    label = noise if isinstance(noise, str) else "model"
     if noise in ("calibrated", "holdout"):
         noise = fit(data, t0, split if split is not None else t1, fit_options)
     model = noise if isinstance(noise, NoiseModel) else None
@@ -140,8 +141,7 @@ def run_mrclam(
     if plot_dir is not None:
         _plot(pathlib.Path(plot_dir), data, t0, t1, tracks, split)
     report["dataset"] = _dataset_report(data, regime, proto, t0, duration, len(events), split)
-    report["dataset"]["noise"] = "reference" if model is None else (
-        model.provenance.get("dataset", "?") if split is None else "holdout")  # fmt: skip
+    report["dataset"]["noise"] = label
     report["dataset"]["noise_model"] = None if model is None else model.as_dict()
     return report
 
