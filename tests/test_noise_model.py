@@ -67,7 +67,7 @@ def model() -> noise_model.NoiseModel:
 @pytest.mark.parametrize("kind", ["landmark", "robot"])
 def test_fit_recovers_known_noise(model, kind) -> None:
     k = model.kinds[kind]
-    for rho in (1.0, 3.0):
+    for rho in (1.0, 3.0) if kind == "landmark" else (2.0, 3.0):  # where that kind has data
         assert k.raw_sigmas(rho)[0] == pytest.approx(SIGMA_R + SIGMA_R_PER_M * rho, rel=0.15)
         assert k.raw_sigmas(rho)[1] == pytest.approx(SIGMA_B, rel=0.15)
         assert sum(k.bias(rho)) == pytest.approx(RANGE_BIAS, abs=0.01)
