@@ -90,6 +90,7 @@ def plot_nees(path, truth, tracks, t0: float, scored_from: float | None) -> None
             ax.axhline(b, color="k", ls="--", lw=0.8)
         ax.axhline(3.0, color="k", lw=0.8, label="expected 3")
         ax.set_yscale("log")
+        ax.set_ylim(1e-3, None)  # the first seconds at rest sit near 1e-6 and would squash it
         ax.set_title(method)
         ax.set_xlabel("time from start [s]")
         ax.set_ylabel("pose NEES")
