@@ -41,9 +41,10 @@ def test_predict_equals_motion_and_process_cov(midpoint):
     for _ in range(300):
         x, P = rng.normal(size=3) * 5, _spd(rng, 3, rng.uniform(1e-4, 1.0))
         v, w, dt = rng.normal(), rng.normal(), rng.uniform(1e-3, 0.5)
-        noise = ProcessNoise(rng.uniform(1e-4, 0.1), rng.uniform(1e-4, 0.1), rng.uniform(0, 1e-2))
+        noise = ProcessNoise(rng.uniform(1e-4, 0.1), rng.uniform(1e-4, 0.1), rng.uniform(0, 1e-2),
+                             *rng.uniform(0, 1e-2, 4) * (rng.random() < 0.5))  # fmt: skip
         x_ref, F_ref, G = motion(x, v, w, dt, midpoint)
-        P_ref = symmetrize(F_ref @ P @ F_ref.T + process_cov(G, dt, noise))
+        P_ref = symmetrize(F_ref @ P @ F_ref.T + process_cov(G, dt, noise, v, w))
         x_new, P_new, F = predict(x, P, v, w, dt, midpoint, noise)
         np.testing.assert_array_equal(x_new, x_ref)
         np.testing.assert_array_equal(F, F_ref)
@@ -118,3 +119,18 @@ def test_ccl_counts_upload_bytes_of_the_encoded_messages():
         assert message == dataclasses.replace(DetectionUpload.from_event(ev, 5), dst=3)
         assert len(message.to_bytes()) == DetectionUpload.size()
     assert len(upload(events[0], 1, 0).to_bytes()) == OdometryUpload.size()
+
+
+def test_motion_dependent_noise_is_variance_per_metre_and_per_radian():
+    """q(V, ω) = q + a·|V| + b·|ω|: at rest only the constant density; driving d metres and
+    turning φ radians adds a·d and b·φ to the input variance, however the span is cut."""
+    noise = ProcessNoise(1e-4, 4e-4, 0.0, q_v_per_v=2e-3, q_w_per_w=5e-3)
+    assert noise.densities(0.0, 0.0) == (1e-4, 4e-4)
+    for steps in (1, 7):
+        dt = 2.0 / steps
+        x, P = np.zeros(3), np.zeros((3, 3))
+        for _ in range(steps):
+            x, P, _ = predict(x, P, 0.0, -0.3, dt, True, noise)  # turning on the spot
+        assert P[2, 2] == pytest.approx(4e-4 * 2.0 + 5e-3 * 0.6, rel=1e-12)
+    x, P, _ = predict(np.zeros(3), np.zeros((3, 3)), 0.5, 0.0, 2.0, True, noise)
+    assert P[0, 0] == pytest.approx((1e-4 + 2e-3 * 0.5) * 2.0, rel=1e-12)  # G_V = Δt along x

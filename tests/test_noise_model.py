@@ -4,6 +4,7 @@ kind of bad file is one line naming the field, exit 2, before any dataset is rea
 
 from __future__ import annotations
 
+import itertools
 import pathlib
 
 import numpy as np
@@ -13,39 +14,51 @@ import yaml
 from dcl_hil import cli
 from dcl_hil.datasets.mrclam import MrclamDataset, RobotData
 from dcl_hil.eval import noise_model
-from dcl_hil.eval.mrclam_calibration import FitOptions, ar1_inflation, fit
+from dcl_hil.eval.mrclam_calibration import FitOptions, fit, window_inflation
 
 LANDMARKS = {6: (0.0, 0.0), 7: (4.0, 0.0), 8: (0.0, 4.0), 9: (4.0, 4.0), 10: (2.0, -2.0)}
 SIGMA_R, SIGMA_R_PER_M, SIGMA_B, RANGE_BIAS = 0.02, 0.03, 0.01, 0.04
-SIGMA_V, SIGMA_W = 0.03, 0.06  # m/s/√Hz, rad/s/√Hz
+SIGMA_V, SIGMA_W = 0.02, 0.02  # m/s/√Hz, rad/s/√Hz, at rest
+VAR_V_PER_M, VAR_W_PER_RAD = 4e-4, 0.004  # m² per metre driven, rad² per radian turned
+LAG, LATENCY = 0.2, 0.04  # s: commands act this much late; images are taken this much early
 
 
 def synthetic(seed: int = 1, span: float = 300.0, outliers: float = 0.03) -> MrclamDataset:
-    """Two robots on circles, commands v = 0.1 m/s, ω = ±0.1 rad/s executed with white input
-    noise of known density; 5 Hz landmark and robot measurements with the known σ_r(ρ), σ_b
-    and range bias, and a fraction of gross outliers."""
+    """Two robots turning one way at commands that change every 3 s (V in {0.05, 0.1} m/s,
+    |ω| in {0.1, 0.3} rad/s: they stay among the landmarks), executed LAG s late with white input noise whose density grows with
+    |V| and |ω| as in ProcessNoise; 5 Hz landmark and robot measurements of the pose LATENCY s
+    before their stamp, with the known σ_r(ρ), σ_b, range bias and a fraction of gross outliers."""
     rng = np.random.default_rng(seed)
     dt = 0.01
     t = np.arange(0.0, span, dt)
     robots = {}
-    for n, (w_cmd, start) in {1: (0.1, (2.0, 1.0, 0.0)), 2: (-0.1, (2.0, 3.0, np.pi))}.items():
-        v = 0.1 + rng.normal(0, SIGMA_V / np.sqrt(dt), len(t))
-        w = w_cmd + rng.normal(0, SIGMA_W / np.sqrt(dt), len(t))
+    for n, start in {1: (2.0, 1.0, 0.0), 2: (2.0, 3.0, np.pi)}.items():
+        stamps = np.arange(0.0, span, 0.14)
+        segment = (stamps // 3).astype(int)
+        v_seg = rng.choice([0.05, 0.1], segment.max() + 1)
+        w_seg = rng.choice([0.1, 0.3], segment.max() + 1) * (1 if n == 1 else -1)
+        odo = np.column_stack([stamps, v_seg[segment], w_seg[segment]])
+        k = np.clip(np.searchsorted(stamps, t - LAG, side="right") - 1, 0, None)
+        v_cmd, w_cmd = odo[k, 1] * (t >= LAG), odo[k, 2] * (t >= LAG)
+        q_v = SIGMA_V**2 + VAR_V_PER_M * np.abs(v_cmd)
+        q_w = SIGMA_W**2 + VAR_W_PER_RAD * np.abs(w_cmd)
+        v = v_cmd + rng.normal(0, 1, len(t)) * np.sqrt(q_v / dt)
+        w = w_cmd + rng.normal(0, 1, len(t)) * np.sqrt(q_w / dt)
         th = start[2] + np.concatenate([[0.0], np.cumsum(w[:-1] * dt)])
         x = start[0] + np.concatenate([[0.0], np.cumsum(v[:-1] * np.cos(th[:-1]) * dt)])
         y = start[1] + np.concatenate([[0.0], np.cumsum(v[:-1] * np.sin(th[:-1]) * dt)])
         gt = np.column_stack([t, x, y, np.angle(np.exp(1j * th))])
-        odo = np.column_stack([t[::7], np.full(len(t[::7]), 0.1), np.full(len(t[::7]), w_cmd)])
         robots[n] = RobotData(odo, np.zeros((0, 4)), gt)
+    lat = round(LATENCY / dt)  # the pose an image at stamp t[k] shows: t[k − lat]
     for n, rd in robots.items():
         rows = []
-        k = np.arange(0, len(t), 20)  # 5 Hz
+        k = np.arange(lat, len(t), 20)  # 5 Hz
         for subject in [*LANDMARKS, 3 - n]:
             if subject in LANDMARKS:
                 target = np.tile(LANDMARKS[subject], (len(k), 1))
             else:
-                target = robots[subject].groundtruth[k, 1:3]
-            pose = rd.groundtruth[k, 1:4]
+                target = robots[subject].groundtruth[k - lat, 1:3]
+            pose = rd.groundtruth[k - lat, 1:4]
             d = target - pose[:, :2]
             rho = np.hypot(d[:, 0], d[:, 1])
             r = rho + RANGE_BIAS + rng.normal(0, 1, len(k)) * (SIGMA_R + SIGMA_R_PER_M * rho)
@@ -60,8 +73,8 @@ def synthetic(seed: int = 1, span: float = 300.0, outliers: float = 0.03) -> Mrc
 
 @pytest.fixture(scope="module")
 def model() -> noise_model.NoiseModel:
-    data = synthetic()
-    return fit(data, 0.0, 300.0, FitOptions(odometry_horizon_s=1.0))
+    data = synthetic(span=600.0)
+    return fit(data, 0.0, 600.0, FitOptions(odometry_horizon_s=2.0))
 
 
 @pytest.mark.parametrize("kind", ["landmark", "robot"])
@@ -77,15 +90,33 @@ def test_fit_recovers_known_noise(model, kind) -> None:
 
 
 def test_fit_recovers_odometry_density(model) -> None:
-    assert model.odometry.sigma_v == pytest.approx(SIGMA_V, rel=0.15)
-    assert model.odometry.sigma_w == pytest.approx(SIGMA_W, rel=0.15)
+    """The densities and their growth with the motion, in the filter's units (a density is the
+    variance over a span divided by its length: the span is 2 s so that a wrong power of it
+    shows)."""
+    noise = model.odometry.process_noise()
+    for v, w in itertools.product((0.05, 0.1), (0.1, 0.3)):
+        q_v, q_w = noise.densities(v, w)
+        assert q_v == pytest.approx(SIGMA_V**2 + VAR_V_PER_M * v, rel=0.25)
+        assert q_w == pytest.approx(SIGMA_W**2 + VAR_W_PER_RAD * w, rel=0.25)
 
 
-def test_ar1_inflation_limits() -> None:
-    assert ar1_inflation(0.0, 10) == 1.0
-    assert ar1_inflation(0.9, 1) == 1.0  # one sample in the memory: nothing to correct
-    assert ar1_inflation(0.9, float("inf")) == pytest.approx(19.0)
-    assert ar1_inflation(0.9, 8) < ar1_inflation(0.9, 1e9) == pytest.approx(19.0, rel=1e-3)
+def test_fit_recovers_the_lags(model) -> None:
+    """The commands' delay and the camera's latency, from ground truth alone."""
+    assert model.command_lag_s == pytest.approx(LAG, abs=0.03)
+    assert model.camera_latency_s == pytest.approx(LATENCY, abs=0.01)
+
+
+def test_window_inflation_counts_the_correlated_measurements() -> None:
+    """White residuals: no inflation; a pair's error held over its 4 s window (8 measurements
+    0.5 s apart): the variance of their sum is 8× that of independent ones."""
+    rng = np.random.default_rng(3)
+    t = np.arange(0.0, 400.0, 0.5)
+    res = np.column_stack([np.ones(len(t)), np.full(len(t), 7.0), t])
+    assert window_inflation(res, rng.normal(size=len(t)), 4.0) == pytest.approx(1.0, abs=0.15)
+    held = np.repeat(rng.normal(size=len(t) // 8), 8)
+    assert window_inflation(res, held, 4.0) == pytest.approx(8.0)
+    two_pairs = np.vstack([res, res + [1, 0, 0]])  # a second observer: its own windows
+    assert window_inflation(two_pairs, np.concatenate([held, -held]), 4.0) == pytest.approx(8.0)
 
 
 def test_round_trip(model, tmp_path) -> None:

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import gzip
 import pathlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -159,6 +159,21 @@ def events(
             keyed.append(((float(t), 1, n, int(idx)), ev))
     keyed.sort(key=lambda item: item[0])
     return [ev for _, ev in keyed]
+
+
+def retimed(data: MrclamDataset, command_lag: float, camera_latency: float) -> MrclamDataset:
+    """A copy of `data` whose command stamps are moved `command_lag` s later (when the motion they
+    cause happens) and whose measurement stamps are moved `camera_latency` s earlier (when the
+    image was taken); ground truth is the reference clock and stays as it is."""
+    if command_lag == 0.0 and camera_latency == 0.0:
+        return data
+    robots = {}
+    for n, rd in data.robots.items():
+        odo, m = rd.odometry.copy(), rd.measurements.copy()
+        odo[:, 0] += command_lag
+        m[:, 0] -= camera_latency
+        robots[n] = RobotData(odo, m, rd.groundtruth)
+    return replace(data, robots=robots)
 
 
 def groundtruth_at(

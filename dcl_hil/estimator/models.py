@@ -41,20 +41,41 @@ class ProcessNoise:
     covariance Q = diag(q_v, q_w)/Δt (the variance of a white-noise average over Δt), i.e. the
     rule "a partial step δ of an encoder interval Δt_E gets Q·(Δt_E/δ)" of estimation.md §1.1.
     q_theta [rad²/s] is an optional heading random walk added directly to Σ_θθ.
+
+    Wheel slip and command tracking errors grow with the motion (the odometry error model of
+    Borenstein and Kelly: variance per metre driven and per radian turned), so each density may
+    grow with the step's |V| and |ω|: q_v(V, ω) = q_v + q_v_per_v·|V| + q_v_per_w·|ω|, likewise
+    q_w. Over a step the added variance is then q_v·Δt + q_v_per_v·(distance) + q_v_per_w·(angle
+    turned). All four default to 0 (a constant density, the paper's model).
     """
 
     q_v: float
     q_w: float
     q_theta: float = 0.0
+    q_v_per_v: float = 0.0  # [m²/s per m/s] = forward variance per metre driven
+    q_v_per_w: float = 0.0  # [m²/s per rad/s] = forward variance per radian turned
+    q_w_per_v: float = 0.0  # [rad²/s per m/s] = heading variance per metre driven
+    q_w_per_w: float = 0.0  # [rad²/s per rad/s] = heading variance per radian turned
+
+    def densities(self, v: float, w: float) -> tuple[float, float]:
+        """(q_v, q_w) for a step with inputs V = v, ω = w."""
+        if not (self.q_v_per_v or self.q_v_per_w or self.q_w_per_v or self.q_w_per_w):
+            return self.q_v, self.q_w
+        av, aw = abs(v), abs(w)
+        return (
+            self.q_v + self.q_v_per_v * av + self.q_v_per_w * aw,
+            self.q_w + self.q_w_per_v * av + self.q_w_per_w * aw,
+        )
 
     @classmethod
     def per_sample(cls, sigma_v: float, sigma_w: float, dt: float, q_theta: float = 0.0):
         """The paper's Q = diag(σ_V², σ_ω²) for input samples that are averages over `dt` s."""
         return cls(sigma_v**2 * dt, sigma_w**2 * dt, q_theta)
 
-    def input_cov(self, dt: float) -> np.ndarray:
-        """Q for a step of `dt` > 0 s."""
-        return np.array([[self.q_v / dt, 0.0], [0.0, self.q_w / dt]])
+    def input_cov(self, dt: float, v: float = 0.0, w: float = 0.0) -> np.ndarray:
+        """Q for a step of `dt` > 0 s with inputs V = v, ω = w."""
+        q_v, q_w = self.densities(v, w)
+        return np.array([[q_v / dt, 0.0], [0.0, q_w / dt]])
 
 
 def motion(
@@ -101,7 +122,8 @@ def predict(
     a, b = -vdt * s, vdt * c  # f = ∂x⁺/∂θ
     g0, g1 = dt * c, dt * s  # g_V = ∂x⁺/∂V = (g0, g1, 0)
     k0, k1, k2 = -h * s, h * c, dt  # g_ω = ∂x⁺/∂ω
-    qv, qw = noise.q_v / dt, noise.q_w / dt  # Q = diag(q_v, q_w)/Δt
+    qv, qw = noise.densities(v, w)
+    qv, qw = qv / dt, qw / dt  # Q = diag(q_v, q_w)/Δt
     q01 = p01 + a * p12 + b * p02 + a * b * p22 + qv * g0 * g1 + qw * k0 * k1
     q02 = p02 + a * p22 + qw * k0 * k2
     q12 = p12 + b * p22 + qw * k1 * k2
@@ -116,11 +138,14 @@ def predict(
     return x_new, P_new, F
 
 
-def process_cov(G: np.ndarray, dt: float, noise: ProcessNoise) -> np.ndarray:
-    """G Q Gᵀ (paper eq. 2) plus the optional heading random walk, for a step of `dt` s."""
+def process_cov(
+    G: np.ndarray, dt: float, noise: ProcessNoise, v: float = 0.0, w: float = 0.0
+) -> np.ndarray:
+    """G Q Gᵀ (paper eq. 2) plus the optional heading random walk, for a step of `dt` s with
+    inputs V = v, ω = w."""
     if dt <= 0.0:
         return np.zeros((3, 3))
-    Qx = G @ noise.input_cov(dt) @ G.T
+    Qx = G @ noise.input_cov(dt, v, w) @ G.T
     Qx[2, 2] += noise.q_theta * dt
     return Qx
 

@@ -28,7 +28,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 from scipy.optimize import nnls
 
-from dcl_hil.datasets.mrclam import MrclamDataset, groundtruth_at
+from dcl_hil.datasets.mrclam import MrclamDataset, groundtruth_at, retimed
 from dcl_hil.estimator.models import wrap_array
 from dcl_hil.eval.noise_model import KINDS, KindNoise, NoiseModel, OdometryNoise
 
@@ -125,22 +125,27 @@ def _normalized(res: np.ndarray, p: dict) -> tuple[np.ndarray, np.ndarray]:
     return z_r, (res[:, 5] - p["bearing_bias"]) / s_b
 
 
-def _successive(res: np.ndarray, gap: float) -> tuple[np.ndarray, np.ndarray, float]:
-    """(order, mask of rows whose predecessor is the same pair within `gap`, median Δt)."""
+def _successive(res: np.ndarray, gap: float) -> tuple[np.ndarray, np.ndarray]:
+    """(order, mask of rows whose predecessor is the same pair within `gap`)."""
     order = np.lexsort((res[:, 2], res[:, 1], res[:, 0]))
     r = res[order]
     dt = np.diff(r[:, 2])
     same = (r[1:, 0] == r[:-1, 0]) & (r[1:, 1] == r[:-1, 1]) & (dt < gap)
-    return order, same, float(np.median(dt[same]))
+    return order, same
 
 
-def ar1_inflation(rho1: float, n: float) -> float:
-    """Variance of the mean of n AR(1) samples with lag-1 correlation rho1, over σ²/n."""
-    rho1 = min(max(rho1, 0.0), 0.999)
-    if not math.isfinite(n) or n > 1e4:
-        return (1 + rho1) / (1 - rho1)
-    k = np.arange(1, math.ceil(n))
-    return float(1 + 2 * np.sum((1 - k / n) * rho1**k))
+def window_inflation(res: np.ndarray, z: np.ndarray, memory: float) -> float:
+    """How much the variance of a sum of one pair's normalized residuals `z` over `memory` s
+    exceeds that of as many independent ones: Σ_w (Σ_{i∈w} z_i)² / Σ_w n_w, over windows w of
+    `memory` s per (observer, target) pair, relative to mean(z²). Measured, not modelled: the
+    correlation of these errors is not AR(1) (dataset 6's bearing residuals keep ≈0.45 at 4 s
+    where an AR(1) of their lag-1 value 0.55 is at 0.0001), and the windows hold the
+    measurements a pair really has, not a continuous stream."""
+    key = res[:, 0] * 1000 + res[:, 1]
+    window = np.floor((res[:, 2] - res[:, 2].min()) / memory)
+    _, cell = np.unique(np.column_stack([key, window]), axis=0, return_inverse=True)
+    sums = np.bincount(cell.ravel(), weights=z)
+    return max(float(np.sum(sums**2) / len(z) / np.mean(z**2)), 1.0)
 
 
 def fit_kind(res: np.ndarray, options: FitOptions) -> KindNoise:
@@ -158,67 +163,123 @@ def fit_kind(res: np.ndarray, options: FitOptions) -> KindNoise:
         keep = new
     z_r, z_b = z_r[keep], z_b[keep]
     inl = res[keep]
-    order, same, dt_pair = _successive(inl, options.pair_gap_s)
+    order, same = _successive(inl, options.pair_gap_s)
     zr, zb = z_r[order], z_b[order]
     rho_r = float(np.corrcoef(zr[:-1][same], zr[1:][same])[0, 1])
     rho_b = float(np.corrcoef(zb[:-1][same], zb[1:][same])[0, 1])
-    n = options.memory_s / dt_pair
     return KindNoise(
         **p,
         corr_rb=float(np.corrcoef(z_r, z_b)[0, 1]),
         rho_range=rho_r,
         rho_bearing=rho_b,
-        inflation_range=ar1_inflation(rho_r, n),
-        inflation_bearing=ar1_inflation(rho_b, n),
+        inflation_range=window_inflation(inl, z_r, options.memory_s),
+        inflation_bearing=window_inflation(inl, z_b, options.memory_s),
         count=int(keep.sum()),
         outliers=int((~keep).sum()),
     )
 
 
-def fit_odometry(data: MrclamDataset, t0: float, t1: float, horizon: float) -> OdometryNoise:
-    """Input noise densities from the commanded motion against ground truth over `horizon` s.
-
-    Over each span of `horizon` s the ground-truth forward displacement (along the mean heading)
-    and heading change are compared with the integrated commands (held, zeroed when stale, as the
-    filters see them); the densities are mean(error²)·horizon. The RMS, not a robust scale: the
-    large errors (the command's lag and scale error while turning) are exactly what Q must cover,
-    not outliers. The heading random walk is left at 0: the ω density covers heading at rest.
-    """
+def _integrated_commands(data: MrclamDataset, t0: float, t1: float) -> list:
+    """Per robot (fine grid, ∫V, ∫ω, ∫|V|, ∫|ω|) of the commands as the filters see them (held,
+    zeroed when stale), from 0.5 s before t0 so that a lag of up to 0.5 s can be evaluated."""
     from dcl_hil.datasets.mrclam import commands
 
     step = 0.005
-    e_v, e_w = [], []
+    out = []
     for rd in data.robots.values():
-        cmds = np.array(commands(rd.odometry, t0, t1, stale_after=1.5))
-        fine = np.arange(t0, t1, step)
-        k = np.searchsorted(cmds[:, 0], fine, side="right") - 1
-        V = np.concatenate([[0.0], np.cumsum(cmds[k, 1] * step)])
-        W = np.concatenate([[0.0], np.cumsum(cmds[k, 2] * step)])
+        cmds = np.array(commands(rd.odometry, t0 - 0.5, t1, stale_after=1.5))
+        fine = np.arange(t0 - 0.5, t1 + step, step)
+        k = np.searchsorted(cmds[:, 0], fine[:-1], side="right") - 1
+        v, w = cmds[k, 1] * step, cmds[k, 2] * step
+        out.append((fine, *(np.concatenate([[0.0], np.cumsum(c)]) for c in (v, w, abs(v), abs(w)))))
+    return out
+
+
+def _command_errors(data: MrclamDataset, t0: float, t1: float, horizon: float, lag: float = 0.0,
+                    integrals: list | None = None) -> np.ndarray:  # fmt: skip
+    """Rows (forward error, heading error, distance, angle) per span of `horizon` s: the
+    ground-truth forward displacement (along the mean heading) and heading change against the
+    commands integrated over the span, `lag` s earlier, with the commanded distance ∫|V| and
+    angle ∫|ω| over the span."""
+    integrals = integrals or _integrated_commands(data, t0, t1)
+    rows = []
+    for rd, (fine, *cumulative) in zip(data.robots.values(), integrals, strict=True):
         start = np.arange(t0, t1 - horizon, horizon)
         a, ok_a = groundtruth_at(rd, start)
         b, ok_b = groundtruth_at(rd, start + horizon)
-        i0, i1 = np.searchsorted(fine, start), np.searchsorted(fine, start + horizon)
-        dth = b[:, 2] - a[:, 2]
+        V, W, S, A = (np.interp(start + horizon - lag, fine, c) - np.interp(start - lag, fine, c)
+                      for c in cumulative)  # fmt: skip
+        dth = wrap_array(b[:, 2] - a[:, 2])
         mid = a[:, 2] + dth / 2
         fwd = (b[:, 0] - a[:, 0]) * np.cos(mid) + (b[:, 1] - a[:, 1]) * np.sin(mid)
-        ok = ok_a & ok_b
-        e_v.append((fwd - (V[i1] - V[i0]))[ok])
-        e_w.append((dth - (W[i1] - W[i0]))[ok])
+        rows.append(np.column_stack([fwd - V, dth - W, S, A])[ok_a & ok_b])
+    return np.concatenate(rows)
 
-    def density(e: list) -> float:
-        return math.sqrt(float(np.mean(np.concatenate(e) ** 2)) * horizon)
 
-    return OdometryNoise(density(e_v), density(e_w), 0.0, horizon)
+def fit_command_lag(data: MrclamDataset, t0: float, t1: float) -> float:
+    """The delay [s] between a command's stamp and the motion it causes (drive and controller
+    lag): the shift in [0, 0.5] s, to 10 ms, that minimizes the heading error of the integrated
+    commands over 1 s spans (dataset 6: ≈0.2 s, which halves the heading error variance)."""
+    integrals = _integrated_commands(data, t0, t1)
+    lags = np.arange(0.0, 0.505, 0.01)
+    cost = [np.sum(_command_errors(data, t0, t1, 1.0, lag, integrals)[:, 1] ** 2) for lag in lags]
+    return float(lags[int(np.argmin(cost))])
+
+
+def fit_camera_latency(data: MrclamDataset, t0: float, t1: float) -> float:
+    """How long before its stamp a measurement's image was taken [s]: the slope of the landmark
+    bearing residual on the observer's true turn rate ω (a late stamp shows as a bearing error
+    ω·latency), by least squares with an intercept, refitted on the rows within 3 MAD of the
+    line (trimming on the residual itself would flatten the slope)."""
+    res = residuals(data, "landmark")
+    res = res[(res[:, 2] >= t0) & (res[:, 2] < t1)]
+    omega = np.empty(len(res))
+    for n in np.unique(res[:, 0]):
+        s = res[:, 0] == n
+        before, _ = groundtruth_at(data.robots[int(n)], res[s, 2] - 0.05)
+        after, _ = groundtruth_at(data.robots[int(n)], res[s, 2] + 0.05)
+        omega[s] = (after[:, 2] - before[:, 2]) / 0.1
+    design = np.column_stack([np.ones(len(res)), omega])
+    keep = np.ones(len(res), dtype=bool)
+    for _ in range(3):
+        coef, *_ = np.linalg.lstsq(design[keep], res[keep, 5])
+        e = res[:, 5] - design @ coef
+        keep = np.abs(e - np.median(e)) < 3 * _mad(e)
+    return float(coef[1])
+
+
+def fit_odometry(data: MrclamDataset, t0: float, t1: float, horizon: float, lag: float = 0.0
+) -> OdometryNoise:  # fmt: skip
+    """Input noise densities of the commands (`lag`: their fitted delay, recorded) over spans of
+    `horizon` s. Slip and command tracking errors grow with the motion, so each squared error is
+    fitted (non-negative least squares) as q·T + a·(distance commanded) + b·(angle commanded),
+    the terms of ProcessNoise's q(V, ω) = q + a·|V| + b·|ω| integrated over the span. Ordinary
+    least squares on the squared errors, not a robust fit: the large errors while turning are
+    exactly what Q must cover, not outliers. The heading random walk is left at 0.
+    """
+    e_v, e_w, dist, angle = _command_errors(data, t0, t1, horizon).T
+    design = np.column_stack([np.full(len(dist), horizon), dist, angle])
+    (q_v, v_per_v, v_per_w), _ = nnls(design, e_v**2)
+    (q_w, w_per_v, w_per_w), _ = nnls(design, e_w**2)
+    return OdometryNoise(
+        math.sqrt(q_v), math.sqrt(q_w), 0.0, horizon, lag,
+        float(v_per_v), float(v_per_w), float(w_per_v), float(w_per_w),
+    )  # fmt: skip
 
 
 def fit(data: MrclamDataset, t0: float, t1: float, options: FitOptions | None = None) -> NoiseModel:
     """The noise model of `data` fitted on the span [t0, t1) (provenance recorded)."""
     options = options or FitOptions()
+    latency = fit_camera_latency(data, t0, t1)
+    lag = fit_command_lag(data, t0, t1) if options.odometry else 0.0
+    data = retimed(data, lag, latency)  # the residuals below are those the filters will see
     kinds = {}
     for kind in KINDS:
         res = residuals(data, kind)
         kinds[kind] = fit_kind(res[(res[:, 2] >= t0) & (res[:, 2] < t1)], options)
-    odometry = fit_odometry(data, t0, t1, options.odometry_horizon_s) if options.odometry else None
+    odometry = None
+    if options.odometry:
+        odometry = fit_odometry(data, t0, t1, options.odometry_horizon_s, lag)
     provenance = {
         "dataset": data.path.name,
         "path": str(data.path),
@@ -229,4 +290,4 @@ def fit(data: MrclamDataset, t0: float, t1: float, options: FitOptions | None = 
         "options": asdict(options),
         "tool": "dcl_hil.eval.mrclam_calibration.fit",
     }
-    return NoiseModel(kinds, odometry, provenance)
+    return NoiseModel(kinds, odometry, provenance, latency)

@@ -100,12 +100,14 @@ def run_mrclam(
     if noise in ("calibrated", "holdout"):
         noise = fit(data, t0, split if split is not None else t1, fit_options)
     model = noise if isinstance(noise, NoiseModel) else None
+    if model is not None:  # the stamps the model was fitted with
+        data = mrclam.retimed(data, model.command_lag_s, model.camera_latency_s)
     events = _events(data, t0, t1, proto, model)
     odo = model.odometry if model is not None else None
-    sv, sw, srw = (odo.sigma_v, odo.sigma_w, odo.sigma_theta_rw) if odo else (
-        proto.sigma_v, proto.sigma_w, proto.sigma_theta_rw)  # fmt: skip
     config = FilterConfig(
-        noise=ProcessNoise(sv**2, sw**2, srw**2),
+        noise=odo.process_noise()
+        if odo
+        else ProcessNoise(proto.sigma_v**2, proto.sigma_w**2, proto.sigma_theta_rw**2),  # fmt: skip
         midpoint=proto.midpoint,
         gate=proto.gate,
         input_mode="hold",

@@ -23,6 +23,7 @@ import numpy as np
 import yaml
 
 from dcl_hil.errors import ConfigError
+from dcl_hil.estimator.models import ProcessNoise
 
 SCHEMA = "dcl_hil.noise/1"
 KINDS = ("landmark", "robot")
@@ -74,6 +75,18 @@ class OdometryNoise:
     sigma_w: float
     sigma_theta_rw: float
     horizon_s: float
+    command_lag_s: float  # commands take effect this much after their stamp (moved in the filter)
+    var_v_per_m: float  # forward variance [m²] per metre driven (ProcessNoise.q_v_per_v)
+    var_v_per_rad: float  # forward variance [m²] per radian turned (q_v_per_w)
+    var_w_per_m: float  # heading variance [rad²] per metre driven (q_w_per_v)
+    var_w_per_rad: float  # heading variance [rad²] per radian turned (q_w_per_w)
+
+    def process_noise(self) -> ProcessNoise:
+        """The filters' ProcessNoise: densities growing with |V| and |ω|."""
+        return ProcessNoise(
+            self.sigma_v**2, self.sigma_w**2, self.sigma_theta_rw**2,
+            self.var_v_per_m, self.var_v_per_rad, self.var_w_per_m, self.var_w_per_rad,
+        )  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -83,10 +96,16 @@ class NoiseModel:
     kinds: dict[str, KindNoise]
     odometry: OdometryNoise | None
     provenance: dict
+    camera_latency_s: float = 0.0  # images are taken this much before their stamp
+
+    @property
+    def command_lag_s(self) -> float:
+        return 0.0 if self.odometry is None else self.odometry.command_lag_s
 
     def as_dict(self) -> dict:
         return {
             "schema": SCHEMA,
+            "camera_latency_s": self.camera_latency_s,
             "kinds": {k: asdict(v) for k, v in self.kinds.items()},
             "odometry": None if self.odometry is None else asdict(self.odometry),
             "provenance": self.provenance,
@@ -95,7 +114,15 @@ class NoiseModel:
 
 # Fields that must be ≥ 0 (σ, counts, inflation ≥ 1 is checked separately); correlations in (−1, 1).
 _NONNEGATIVE = {"sigma_r", "sigma_r_per_m", "sigma_b", "sigma_b_offset_m", "count", "outliers"}
-_NONNEGATIVE |= {"sigma_v", "sigma_w", "sigma_theta_rw", "horizon_s"}
+_NONNEGATIVE |= {
+    "sigma_v",
+    "sigma_w",
+    "sigma_theta_rw",
+    "horizon_s",
+    "var_v_per_m",
+    "var_v_per_rad",
+}
+_NONNEGATIVE |= {"var_w_per_m", "var_w_per_rad"}
 _CORRELATIONS = {"corr_rb", "rho_range", "rho_bearing"}
 _INFLATIONS = {"inflation_range", "inflation_bearing"}
 
@@ -123,9 +150,12 @@ def load(path: str | pathlib.Path) -> NoiseModel:
 def from_dict(doc) -> NoiseModel:
     """The model in `doc` (a parsed file), every field checked."""
     _mapping(doc, "noise")
-    _keys(doc, "noise", required={"schema", "kinds", "odometry", "provenance"})
+    _keys(doc, "noise", required={"schema", "camera_latency_s", "kinds", "odometry", "provenance"})
     if doc["schema"] != SCHEMA:
         raise ConfigError("noise.schema", f"{doc['schema']!r}; this version reads {SCHEMA!r}")
+    latency = doc["camera_latency_s"]
+    if type(latency) not in (int, float) or not math.isfinite(latency):
+        raise ConfigError("noise.camera_latency_s", f"{latency!r} is not a finite number")
     kinds_doc = _mapping(doc["kinds"], "noise.kinds")
     unknown = sorted(set(kinds_doc) - set(KINDS), key=str)
     if unknown:
@@ -138,7 +168,7 @@ def from_dict(doc) -> NoiseModel:
     if doc["odometry"] is not None:
         odometry = _record(OdometryNoise, doc["odometry"], "noise.odometry")
     provenance = _mapping(doc["provenance"], "noise.provenance")
-    return NoiseModel(kinds, odometry, dict(provenance))
+    return NoiseModel(kinds, odometry, dict(provenance), float(latency))
 
 
 def _record(cls, doc, where: str):
