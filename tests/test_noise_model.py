@@ -25,8 +25,8 @@ LAG, LATENCY = 0.2, 0.04  # s: commands act this much late; images are taken thi
 
 def synthetic(seed: int = 1, span: float = 300.0, outliers: float = 0.03) -> MrclamDataset:
     """Two robots turning one way at commands that change every 3 s (V in {0.05, 0.1} m/s,
-    |ω| in {0.1, 0.3} rad/s: they stay among the landmarks), executed LAG s late with white input noise whose density grows with
-    |V| and |ω| as in ProcessNoise; 5 Hz landmark and robot measurements of the pose LATENCY s
+    |ω| in {0.1, 0.3} rad/s: they stay among the landmarks), executed LAG s late with white
+    input noise whose density grows with |V| and |ω| as in ProcessNoise; 5 Hz landmark and robot measurements of the pose LATENCY s
     before their stamp, with the known σ_r(ρ), σ_b, range bias and a fraction of gross outliers."""
     rng = np.random.default_rng(seed)
     dt = 0.01
@@ -115,7 +115,9 @@ def test_window_inflation_counts_the_correlated_measurements() -> None:
     assert window_inflation(res, rng.normal(size=len(t)), 4.0) == pytest.approx(1.0, abs=0.15)
     held = np.repeat(rng.normal(size=len(t) // 8), 8)
     assert window_inflation(res, held, 4.0) == pytest.approx(8.0)
-    two_pairs = np.vstack([res, res + [1, 0, 0]])  # a second observer: its own windows
+    two_pairs = np.vstack(
+        [res, res + np.array([1.0, 0.0, 0.0])]
+    )  # a second observer: its own windows
     assert window_inflation(two_pairs, np.concatenate([held, -held]), 4.0) == pytest.approx(8.0)
 
 

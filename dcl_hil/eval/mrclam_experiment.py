@@ -103,11 +103,11 @@ def run_mrclam(
     if model is not None:  # the stamps the model was fitted with
         data = mrclam.retimed(data, model.command_lag_s, model.camera_latency_s)
     events = _events(data, t0, t1, proto, model)
-    odo = model.odometry if model is not None else None
+    noise = ProcessNoise(proto.sigma_v**2, proto.sigma_w**2, proto.sigma_theta_rw**2)
+    if model is not None and model.odometry is not None:
+        noise = model.odometry.process_noise()
     config = FilterConfig(
-        noise=odo.process_noise()
-        if odo
-        else ProcessNoise(proto.sigma_v**2, proto.sigma_w**2, proto.sigma_theta_rw**2),  # fmt: skip
+        noise=noise,
         midpoint=proto.midpoint,
         gate=proto.gate,
         input_mode="hold",
