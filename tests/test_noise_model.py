@@ -26,8 +26,9 @@ LAG, LATENCY = 0.2, 0.04  # s: commands act this much late; images are taken thi
 def synthetic(seed: int = 1, span: float = 300.0, outliers: float = 0.03) -> MrclamDataset:
     """Two robots turning one way at commands that change every 3 s (V in {0.05, 0.1} m/s,
     |ω| in {0.1, 0.3} rad/s: they stay among the landmarks), executed LAG s late with white
-    input noise whose density grows with |V| and |ω| as in ProcessNoise; 5 Hz landmark and robot measurements of the pose LATENCY s
-    before their stamp, with the known σ_r(ρ), σ_b, range bias and a fraction of gross outliers."""
+    input noise whose density grows with |V| and |ω| as in ProcessNoise; 5 Hz landmark and
+    robot measurements of the pose LATENCY s before their stamp, with the known σ_r(ρ), σ_b,
+    range bias and a fraction of gross outliers."""
     rng = np.random.default_rng(seed)
     dt = 0.01
     t = np.arange(0.0, span, dt)
