@@ -75,7 +75,7 @@ def synthetic(seed: int = 1, span: float = 300.0, outliers: float = 0.03) -> Mrc
 @pytest.fixture(scope="module")
 def model() -> noise_model.NoiseModel:
     data = synthetic(span=600.0)
-    return fit(data, 0.0, 600.0, FitOptions(odometry_horizon_s=2.0))
+    return fit(data, 0.0, 600.0, FitOptions(memory_s=2.0))
 
 
 @pytest.mark.parametrize("kind", ["landmark", "robot"])
@@ -116,9 +116,7 @@ def test_window_inflation_counts_the_correlated_measurements() -> None:
     assert window_inflation(res, rng.normal(size=len(t)), 4.0) == pytest.approx(1.0, abs=0.15)
     held = np.repeat(rng.normal(size=len(t) // 8), 8)
     assert window_inflation(res, held, 4.0) == pytest.approx(8.0)
-    two_pairs = np.vstack(
-        [res, res + np.array([1.0, 0.0, 0.0])]
-    )  # a second observer: its own windows
+    two_pairs = np.vstack([res, res + np.array([1.0, 0.0, 0.0])])  # a second observer
     assert window_inflation(two_pairs, np.concatenate([held, -held]), 4.0) == pytest.approx(8.0)
 
 
@@ -161,6 +159,9 @@ def _mutations() -> dict[str, tuple]:
         "correlation": (setter((*lm, "corr_rb"), 1.5), "noise.kinds.landmark.corr_rb"),
         "deflation": (setter((*lm, "inflation_range"), 0.5), "noise.kinds.landmark.inflation"),
         "not a mapping": (lambda doc: doc.__setitem__("kinds", [1, 2]), "noise.kinds"),
+        "latency": (setter(("camera_latency_s",), "30 ms"), "noise.camera_latency_s"),
+        "no latency": (setter(("camera_latency_s",), KeyError), "noise.camera_latency_s"),
+        "negative rate": (setter(("odometry", "var_w_per_rad"), -1.0), "noise.odometry.var_w"),
     }
 
 

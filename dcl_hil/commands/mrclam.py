@@ -98,9 +98,12 @@ def _fit(args: argparse.Namespace) -> int:
     if model.odometry is not None:
         o = model.odometry
         print(
-            f"odometry: σ_v {o.sigma_v:.3f} m/s/√Hz, σ_ω {o.sigma_w:.3f} rad/s/√Hz "
-            f"(over {o.horizon_s:g} s)"
+            f"odometry: σ_v {o.sigma_v:.3f} m/s/√Hz, σ_ω {o.sigma_w:.3f} rad/s/√Hz at rest, "
+            f"+{o.var_v_per_m:.2g} m²/m, +{o.var_v_per_rad:.2g} m²/rad, "
+            f"+{o.var_w_per_m:.2g} rad²/m, +{o.var_w_per_rad:.2g} rad²/rad "
+            f"(over {o.horizon_s:g} s); commands lag {o.command_lag_s:.2f} s"
         )
+    print(f"camera latency {model.camera_latency_s * 1e3:.0f} ms")
     print(f"wrote {path} ({noise_model.SCHEMA}, fitted on {t1 - t0:.0f} s of {data.path.name})")
     return 0
 

@@ -11,12 +11,16 @@ Measurement model per kind (every choice is argued in docs/estimator.md, "Noise 
   (d: a lateral offset of the barcode centre, which matters most up close);
 - correlation: range–bearing from the normalized residuals (it goes into R's off-diagonal), and
   the lag-1 correlation ρ₁ of successive residuals of one (observer, target) pair;
+- timing: the commands' delay (they act ≈0.2 s after their stamp) and the camera's latency (an
+  image is ≈30 ms older than its stamp), fitted first; the rest is fitted on the retimed data;
 - inflation: the errors of one pair are strongly correlated in time (≈0.96 between successive
   range residuals on dataset 6: a barcode seen from a similar place is mis-ranged the same way),
-  so a filter that treats them as independent is overconfident. The variance is multiplied by the
-  variance-of-the-mean factor of an AR(1) sequence over the N = memory_s / Δt_pair measurements
-  of the pair that fall within the filter's memory, 1 + 2·Σₖ (1 − k/N)·ρ₁ᵏ, which tends to
-  (1+ρ₁)/(1−ρ₁) for an unbounded memory (the previous model, far too conservative: NEES ≈ 1.1).
+  so a filter that treats them as independent is overconfident. The variance is multiplied by
+  the measured ratio of the variance of a pair's summed residuals within the filter's memory
+  (`memory_s`) to that of as many independent ones (`window_inflation`);
+- odometry: input densities growing with |V| and |ω|, fitted on spans of the same memory (the
+  commands' errors are correlated in time too: a white density measured over a shorter span
+  than the filter relies on the commands is too small).
 """
 
 from __future__ import annotations
@@ -44,10 +48,9 @@ MAD_TO_SIGMA = 1.4826
 class FitOptions:
     """How a model is fitted (recorded in its provenance)."""
 
-    memory_s: float = 4.0  # filter memory over which correlated residuals are counted
+    memory_s: float = 8.0  # filter memory: correlated residuals and command errors over it
     pair_gap_s: float = 1.0  # successive residuals of a pair closer than this are "successive"
     odometry: bool = True  # fit the input noise densities from ground truth too
-    odometry_horizon_s: float = 2.0  # the span over which commanded motion is compared
 
 
 def residuals(data: MrclamDataset, kind: str) -> np.ndarray:
@@ -279,7 +282,7 @@ def fit(data: MrclamDataset, t0: float, t1: float, options: FitOptions | None = 
         kinds[kind] = fit_kind(res[(res[:, 2] >= t0) & (res[:, 2] < t1)], options)
     odometry = None
     if options.odometry:
-        odometry = fit_odometry(data, t0, t1, options.odometry_horizon_s, lag)
+        odometry = fit_odometry(data, t0, t1, options.memory_s, lag)
     provenance = {
         "dataset": data.path.name,
         "path": str(data.path),
