@@ -76,9 +76,10 @@ def test_dataset6_targets(report):
 
 def test_dataset6_held_out_calibration_meets_the_targets(d6, tmp_path):
     """Noise fitted on the first half of the span, scored on the second half only. Issue 13 §1
-    asks for mean pose NEES within [2, 4] (met; the previous model's unbounded-memory AR(1)
-    inflation gave NEES ≈ 1.1) and CCL-LM ≤ 0.075 m, DCL-LM ≤ 0.080 m, which are NOT met yet
-    (0.083 / 0.089 m, docs/estimator.md): the bounds here are the measured figures + 5 mm."""
+    asks for mean pose NEES within [2, 4] (met; main's unbounded-memory AR(1) inflation gave
+    NEES ≈ 1.1) and CCL-LM ≤ 0.075 m, DCL-LM ≤ 0.080 m, which are NOT met (≈0.079 / 0.081 m,
+    docs/estimator.md; main: 0.080 / 0.085): the bounds here are the measured figures + 3 mm,
+    below main's DCL-LM figure and the previous model's (0.083 / 0.089)."""
     rep = run_mrclam(d6, methods=["SL", "CCL-LM", "DCL-LM"], noise="holdout", plot_dir=tmp_path)
     t0, span = rep["dataset"]["t0"], rep["dataset"]["span_s"]
     assert rep["dataset"]["scored_from_t"] == pytest.approx(t0 + 0.5 * span)
@@ -86,9 +87,11 @@ def test_dataset6_held_out_calibration_meets_the_targets(d6, tmp_path):
     assert model["provenance"]["t1"] == pytest.approx(t0 + 0.5 * span)
     landmark = model["kinds"]["landmark"]
     assert 0.9 < landmark["rho_range"] < 1.0 and 0.3 < landmark["rho_bearing"] < 0.8
+    assert 0.15 <= model["odometry"]["command_lag_s"] <= 0.3  # ≈0.23 s
+    assert 0.015 <= model["camera_latency_s"] <= 0.045  # ≈30 ms
     team = {name: m["team"] for name, m in rep["methods"].items()}
     print({k: (round(v["rmse_pos"], 4), round(v["mean_nees"], 2)) for k, v in team.items()})
-    assert team["CCL-LM"]["rmse_pos"] <= 0.088 and team["DCL-LM"]["rmse_pos"] <= 0.095
+    assert team["CCL-LM"]["rmse_pos"] <= 0.082 and team["DCL-LM"]["rmse_pos"] <= 0.084
     assert team["CCL-LM"]["rmse_pos"] < team["SL"]["rmse_pos"] > team["DCL-LM"]["rmse_pos"]
     for name in ("CCL-LM", "DCL-LM"):
         assert 2.0 <= team[name]["mean_nees"] <= 4.0
