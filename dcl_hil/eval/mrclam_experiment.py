@@ -8,10 +8,10 @@ the common ground-truth span (772 s on dataset 6); measurements applied at their
 rounded to a grid); evaluation on a uniform grid of `eval_dt` (0.1 s) with ground-truth dropouts
 longer than 0.5 s masked. `regime="blind"`: only robots 1 and 2 use landmarks.
 
-`noise="calibrated"` (reported separately, it is tuned on the same data): R per measurement kind
-from `mrclam_calibration` — range σ growing linearly with range and the RMS bearing residual,
-measured against ground truth, with each variance inflated for the measured lag-1 correlation of
-successive residuals. Everything else stays as in the reference protocol. `noise="holdout"` is
+`noise="calibrated"` (reported separately, it is tuned on the same data): the noise model of
+`mrclam_calibration`, fitted against ground truth — the commands' lag and the camera's latency
+(applied to the stamps), per kind biases and R(ρ) inflated for the measured correlation of a
+pair's errors within the filter's memory, and input noise densities growing with |V| and |ω|. `noise="holdout"` is
 the honest version: R is calibrated on the first half of the span only, and the metrics score
 only the second half (the filters still run over the whole span).
 

@@ -9,8 +9,10 @@ are refused too: a typo must not silently fall back to a default.
 Per measurement kind (`landmark`, `robot`) the model holds the range bias b(ρ) = b₀ + b₁·ρ and
 the bearing bias (both subtracted from the measurement), σ_r(ρ) = a + c·ρ, σ_b(ρ) = √(σ_b₀² +
 (d/ρ)²), the range–bearing correlation, the lag-1 correlation of successive residuals of one
-(observer, target) pair and the variance inflation applied for it. What `R(ρ)` returns is the
-inflated covariance the filter is given; the raw σ stay in the file so the inflation is visible.
+(observer, target) pair and the variance inflation applied for their correlation in time. What
+`R(ρ)` returns is the inflated covariance the filter is given; the raw σ stay in the file so the
+inflation is visible. The odometry part holds the input noise densities, their growth with |V|
+and |ω| and the commands' lag; `camera_latency_s` is how much older an image is than its stamp.
 """
 
 from __future__ import annotations
