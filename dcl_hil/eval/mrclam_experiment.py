@@ -11,9 +11,9 @@ longer than 0.5 s masked. `regime="blind"`: only robots 1 and 2 use landmarks.
 `noise="calibrated"` (reported separately, it is tuned on the same data): the noise model of
 `mrclam_calibration`, fitted against ground truth — the commands' lag and the camera's latency
 (applied to the stamps), per kind biases and R(ρ) inflated for the measured correlation of a
-pair's errors within the filter's memory, and input noise densities growing with |V| and |ω|. `noise="holdout"` is
-the honest version: R is calibrated on the first half of the span only, and the metrics score
-only the second half (the filters still run over the whole span).
+pair's errors within the filter's memory, and input noise densities growing with |V| and |ω|.
+`noise="holdout"` is the honest version: the model is fitted on the first half of the span only,
+and the metrics score only the second half (the filters still run over the whole span).
 
 Method names follow the paper: CCL/DCL fuse robot–robot measurements only, the -LM variants
 add the static landmarks; NAIVE uses both. In MRCLAM every robot carries the camera, so every
