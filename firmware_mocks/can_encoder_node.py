@@ -7,11 +7,18 @@ sent as their low 24 bits. `latch_age` is the real delay from latch to queuing (
 plus optional uniform latch jitter).
 
 Lockstep: `transmit(t)` returns the frames queued up to `t` (timestamps = queue times), in order,
-without threads; `send_due(bus, t)` sends them on any python-can bus. Faults: `drop_next(n)` and
-`drop_probability` (frames lost, seq still advances), `reset_counters(t)` (zero + sticky flag
-bit 2), `set_encoder_fault(left, right)` (flags bits 0/1), `reboot(t)` (uptime, seq and counters
-restart), `bus_off(t, duration)` (silent; frames meant for that time are lost and TX overflow,
-bit 3, is raised).
+without threads; `send_due(bus, t)` sends them on any python-can bus. `set_encoder_fault(left,
+right)` sets flags bits 0/1.
+
+Faults (`firmware_mocks.faults`, through `fault_started` / `fault_ended`; `faults.can.FaultyCanNode`
+schedules them and adds the bus-side kinds `drop`, `stall`, `late`):
+
+- `bus_off`: the controller left the bus: frames latched while it lasts are lost (their seq numbers
+  used up, counted in `fault_counters["bus_off_frames"]`) and TX overflow (flag bit 3) is raised;
+- `reboot` (instant): the firmware restarts: uptime, both seq numbers and the counters from 0;
+- `counter_reset` (instant): the counters restart from 0 and the sticky flag bit 2 is set;
+- `stuck`: the counts freeze while the wheels turn (a lost encoder signal, silent: no flag); at the
+  end counting resumes from the frozen value, so the distance turned meanwhile is never seen.
 
 Host clock jumps: the node publishes on its own clock whether or not anyone listens, so frames it
 queued while the host's clock jumped (lockstep stalled, a caller passing a far later `t`) were on
@@ -26,13 +33,18 @@ wheel's encoder counts backward.
 
 from __future__ import annotations
 
+import collections
 import math
 import random
+from typing import TYPE_CHECKING
 
 import can
 
 from dcl_hil.drivers.encoder import can_codec as codec
 from firmware_mocks.device import WheelSource
+
+if TYPE_CHECKING:
+    from firmware_mocks.faults.schedule import Fault
 
 
 class CanEncoderNode:
@@ -62,16 +74,16 @@ class CanEncoderNode:
         self.supply_voltage = supply_voltage
         self.invert = invert
         self.max_catch_up = max_catch_up
-        self.drop_probability = 0.0
         self._rng = random.Random(seed)
-        self._drop = 0
-        self._bus_off_until = -math.inf
+        self._bus_off = 0  # bus_off faults in progress
+        self._stuck = 0  # stuck faults in progress
+        self._frozen = (0, 0)  # raw counts when the counters stuck
         self.fault_flags = 0
-        self.dropped = 0
+        self.fault_counters: collections.Counter[str] = collections.Counter()
         self.skipped = 0
-        self.reboot(boot_time)
+        self._boot(boot_time)
 
-    def reboot(self, t: float) -> None:
+    def _boot(self, t: float) -> None:
         """Start (or restart) the firmware at `t`: uptime, sequence numbers and counters from 0."""
         self.boot_time = t
         self._k_ticks = 1
@@ -79,16 +91,33 @@ class CanEncoderNode:
         self.ticks_seq = 0
         self.status_seq = 0
         self.fault_flags &= codec.FLAG_LEFT_FAULT | codec.FLAG_RIGHT_FAULT
-        self._offset = self._raw_counts(t)
+        self._offset = self._counting(t)
 
     # -- faults ---------------------------------------------------------------------------------
-    def drop_next(self, n: int) -> None:
-        """Lose the next `n` WHEEL_TICKS frames (their seq numbers are used up)."""
-        self._drop += n
+    def fault_started(self, fault: Fault, t: float) -> None:
+        kind = fault.kind
+        if kind == "bus_off":
+            self._bus_off += 1
+        elif kind == "reboot":
+            self._boot(t)
+        elif kind == "counter_reset":
+            self._offset = self._counting(t)
+            self.fault_flags |= codec.FLAG_COUNTER_RESET
+        elif kind == "stuck":
+            if not self._stuck:
+                self._frozen = self._raw_counts(t)
+            self._stuck += 1
 
-    def reset_counters(self, t: float) -> None:
-        self._offset = self._raw_counts(t)
-        self.fault_flags |= codec.FLAG_COUNTER_RESET
+    def fault_ended(self, fault: Fault, t: float) -> None:
+        if fault.kind == "bus_off":
+            self._bus_off -= 1
+        elif fault.kind == "stuck":
+            self._stuck -= 1
+            if not self._stuck:  # resume from the frozen counts
+                now = self._raw_counts(t)
+                self._offset = tuple(
+                    o + n - f for o, n, f in zip(self._offset, now, self._frozen, strict=True)
+                )
 
     def set_encoder_fault(self, left: bool, right: bool) -> None:
         self.fault_flags &= ~(codec.FLAG_LEFT_FAULT | codec.FLAG_RIGHT_FAULT)
@@ -96,13 +125,10 @@ class CanEncoderNode:
             codec.FLAG_RIGHT_FAULT if right else 0
         )
 
-    def bus_off(self, t: float, duration: float) -> None:
-        self._bus_off_until = t + duration
-
     # -- lockstep -------------------------------------------------------------------------------
     def counts(self, t: float) -> tuple[int, int]:
         """(left, right) wide counters at `t`."""
-        raw = self._raw_counts(t)
+        raw = self._counting(t)
         return raw[0] - self._offset[0], raw[1] - self._offset[1]
 
     def transmit(self, t: float) -> list[can.Message]:
@@ -123,7 +149,8 @@ class CanEncoderNode:
             age = self.queue_delay
             left, right = self.counts(latch)
             seq, self.ticks_seq = self.ticks_seq, (self.ticks_seq + 1) % 256
-            if self._lost(latch + age):
+            if self._bus_off:
+                self._lost()
                 continue
             due.append(
                 (latch + age, codec.encode_ticks(left, right, seq, age, timestamp=latch + age))
@@ -131,7 +158,8 @@ class CanEncoderNode:
         while (ts := self.boot_time + self._k_status * self.status_period) <= t:
             self._k_status += 1
             seq, self.status_seq = self.status_seq, (self.status_seq + 1) % 256
-            if ts < self._bus_off_until:
+            if self._bus_off:
+                self._lost()
                 continue
             uptime = round((ts - self.boot_time) * 1e3)
             msg = codec.encode_status(uptime, self.fault_flags, self.supply_voltage, seq, ts)
@@ -157,17 +185,14 @@ class CanEncoderNode:
             k_next += 1
         return k_next - k
 
-    def _lost(self, t_queue: float) -> bool:
-        if t_queue < self._bus_off_until:
-            self.fault_flags |= codec.FLAG_TX_OVERFLOW
-        elif self._drop > 0:
-            self._drop -= 1
-        elif self.drop_probability and self._rng.random() < self.drop_probability:
-            pass
-        else:
-            return False
-        self.dropped += 1
-        return True
+    def _lost(self) -> None:
+        """A frame queued while bus-off: lost, and the TX overflow flag raised."""
+        self.fault_flags |= codec.FLAG_TX_OVERFLOW
+        self.fault_counters["bus_off_frames"] += 1
+
+    def _counting(self, t: float) -> tuple[int, int]:
+        """The raw counts the counters hold at `t`: frozen while `stuck`."""
+        return self._frozen if self._stuck else self._raw_counts(t)
 
     def _raw_counts(self, t: float) -> tuple[int, int]:
         scale = self.counts_per_rev / (2.0 * math.pi)

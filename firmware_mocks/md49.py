@@ -10,8 +10,8 @@ What it does, from the reference (§2, §3.1, §8.3):
   power level, speed follows `no_load_rpm` · output/127 through a first-order lag `motor_tau`;
 - the 2 s serial timeout (any complete valid command refreshes it [INF]); on expiry the outputs and
   the speed registers go to stop;
-- error bits: under 16 V / over 30 V from `set_volts` (with the doc's 18 V / 28 V release), latched
-  short/trip bits from `inject_error`; a faulted motor stops;
+- error bits: under 16 V / over 30 V of the supply (with the doc's 18 V / 28 V release), short/trip
+  bits latched until a power cycle; a faulted motor stops;
 - encoder counters: `floor(motor-side angle · CPR / 2π)` from a `WheelSource` (or from the board's
   own integrated speeds when no source is given), zeroed by RESET ENCODERS, int32-wrapped on the
   wire;
@@ -25,15 +25,36 @@ backward for a positive output (mirror-mounted). `wheel_speed_targets(t)` return
 output-shaft rad/s, positive = rolling the robot forward, after all of the above — a simulated
 robot's wheel joints follow it. Choice [INF]: SET MODE resets both speed registers to the new mode's
 stop value, so a mode change never reinterprets an old byte as full speed.
+
+Faults (`firmware_mocks.faults`, through `fault_started` / `fault_ended`; wrap the board in a
+`FaultySerial` to schedule them; `fault_counters` says what they cost):
+
+- `no_reply`: the board's receiver hears nothing: commands are neither answered nor applied, so they
+  do not refresh the 2 s timeout either (a longer silence stops the motors, as on a real board whose
+  RX line is cut); replies not yet on the wire when it starts are lost;
+- `short_reply{keep}`: every reply latched while it lasts is cut to its first `keep` bytes;
+- `voltage{volts}`: the supply sags (or surges) to `volts` (the latest such fault wins); the error
+  bits set and release at the doc's thresholds; at the end the supply is back at `volts` given here;
+- `motor_fault{motor, fault}`: MOTOR k SHORT / TRIP is latched and motor k stops; the end of the
+  fault (the short gone) does not clear it: per the doc only a power cycle (`unplug`) does;
+- `timeout` (instant): the 2 s watchdog fires now, exactly as on expiry (not when the host
+  disabled it, nor twice);
+- `unplug`: power off (outputs stop, no answers); at the end the board powers on in its power-on
+  state: registers at their defaults, error bits cleared, encoders at zero, timeout timer restarted.
 """
 
 from __future__ import annotations
 
+import collections
 import math
+from typing import TYPE_CHECKING
 
 from dcl_hil.drivers.encoder import md49_protocol as p
 from dcl_hil.transport.uart import byte_time
 from firmware_mocks.device import WheelSource
+
+if TYPE_CHECKING:
+    from firmware_mocks.faults.schedule import Fault
 
 TICK = 0.016  # acceleration step period [s]
 RPM_TO_RAD_S = 2.0 * math.pi / 60.0
@@ -72,7 +93,23 @@ class MD49Board:
         self.no_load_rpm = no_load_rpm
         self.motor_tau = motor_tau
         self.serial_timeout = serial_timeout
+        self.nominal_volts = volts
         self.parser = p.CommandParser()
+        self.volts = volts
+        self._sags: list[Fault] = []  # voltage faults in progress, oldest first
+        self._keep: list[int] = []  # short_reply faults in progress: bytes each lets through
+        self._deaf = 0  # no_reply faults in progress
+        self._powered = True
+        self._angle = [0.0, 0.0]  # motor shaft angles [rad] (motor order)
+        self._t = 0.0
+        self.timeouts = 0
+        self.speed_commands = 0
+        self.fault_counters: collections.Counter[str] = collections.Counter()
+        self._offset = [0, 0]  # a new board counts the wheel source's angles as they are
+        self._power_on()
+
+    def _power_on(self) -> None:
+        """The board's state when power comes (at construction and at the end of an `unplug`)."""
         # registers
         self.mode = 0
         self.accel = 5
@@ -82,19 +119,14 @@ class MD49Board:
         self.speed2 = p.stop_byte(0)
         self._latched_errors = 0
         self._volt_error = 0
-        self.volts = 0.0
-        self.set_volts(volts)
-        # motor state (motor order, signed units / motor-shaft rad/s / rad)
+        self._set_volts(self._supply())
+        # motor state (motor order, signed units / motor-shaft rad/s)
         self.output = [0, 0]
         self._omega = [0.0, 0.0]
-        self._angle = [0.0, 0.0]
-        self._offset = [0, 0]
-        self._t = 0.0
-        self._tick = 1  # index of the next 16 ms ramp tick
-        self._last_command = 0.0
+        self._tick = math.floor(self._t / TICK + 1e-9) + 1  # index of the next 16 ms ramp tick
+        self._last_command = self._t
         self._timed_out = False
         self._outbox: list[tuple[float, bytes]] = []
-        self.timeouts = 0
         self._targets_key: tuple | None = None
         self._targets_value = (0, 0)
         # quiet: settled with the regulator on, so until `_quiet_until` (the serial timeout) only
@@ -104,10 +136,12 @@ class MD49Board:
         self._quiet_omega = (0.0, 0.0)
         self._wheels_now: tuple[float, float] | None = None  # wheel_speed_targets of _omega
         self._coasted = False  # quiet steps taken since `_tick` was last brought up to date
-        self.speed_commands = 0
 
     # -- SerialDevice ---------------------------------------------------------------------------
     def receive(self, data: bytes, t: float) -> None:
+        if self._deaf:
+            self.fault_counters["no_reply_host_bytes"] += len(data)
+            return
         bt = byte_time(self.baudrate)
         n = len(data)
         for event in self.parser.feed(data):
@@ -158,8 +192,8 @@ class MD49Board:
             p.wrap_int32(raw[1] - self._offset[1]),
         )
 
-    def set_volts(self, volts: float) -> None:
-        """Battery voltage; sets/clears UNDER 16V (release ≥ 18 V) and OVER 30V (release ≤ 28 V)."""
+    def _set_volts(self, volts: float) -> None:
+        """Supply voltage; sets/clears UNDER 16V (release ≥ 18 V) and OVER 30V (release ≤ 28 V)."""
         self._quiet_until = -math.inf
         self.volts = volts
         if volts < 16.0:
@@ -171,14 +205,65 @@ class MD49Board:
         elif volts <= 28.0:
             self._volt_error &= ~p.ERR_OVER_30V
 
-    def inject_error(self, bits: int) -> None:
-        """Latch MOTOR SHORT / TRIP bits (until a new board is made: a power cycle)."""
-        self._quiet_until = -math.inf
-        self._latched_errors |= bits & 0x3C
+    def _supply(self) -> float:
+        """The supply voltage: the latest voltage fault in progress, else the nominal one."""
+        return float(self._sags[-1].params["volts"]) if self._sags else self.nominal_volts
 
     @property
     def error_byte(self) -> int:
         return self._volt_error | self._latched_errors
+
+    # -- fault hooks (see the module docstring) -------------------------------------------------
+    def fault_started(self, fault: Fault, t: float) -> None:
+        self._advance(max(t, self._t))
+        self._quiet_until = -math.inf
+        kind, params = fault.kind, fault.params
+        if kind == "no_reply":
+            self._deaf += 1
+            lost = [chunk for chunk in self._outbox if chunk[0] >= t]
+            self._outbox = self._outbox[: len(self._outbox) - len(lost)]
+            self.fault_counters["no_reply_replies_lost"] += len(lost)
+        elif kind == "short_reply":
+            self._keep.append(int(params["keep"]))
+        elif kind == "voltage":
+            self._sags.append(fault)
+            self._set_volts(self._supply())
+        elif kind == "motor_fault":
+            bit = {
+                (1, "short"): p.ERR_MOTOR1_SHORT,
+                (2, "short"): p.ERR_MOTOR2_SHORT,
+                (1, "trip"): p.ERR_MOTOR1_TRIP,
+                (2, "trip"): p.ERR_MOTOR2_TRIP,
+            }[(params["motor"], params["fault"])]
+            self._latched_errors |= bit
+        elif kind == "timeout":
+            if self._powered and self.timeout_enabled and not self._timed_out:
+                self._time_out()
+        elif kind == "unplug":
+            self._powered = False
+            self._outbox.clear()
+            self.output = [0, 0]
+            if self.regulator:
+                self._omega = [0.0, 0.0]
+        self._wheels_now = None
+
+    def fault_ended(self, fault: Fault, t: float) -> None:
+        self._advance(max(t, self._t))
+        self._quiet_until = -math.inf
+        kind = fault.kind
+        if kind == "no_reply":
+            self._deaf -= 1
+        elif kind == "short_reply":
+            self._keep.remove(int(fault.params["keep"]))
+        elif kind == "voltage":
+            self._sags.remove(fault)
+            self._set_volts(self._supply())
+        elif kind == "unplug":
+            self._powered = True
+            self.parser.power_off()
+            self._power_on()
+            self._offset = self._raw_counts(self._t)  # the encoders count from 0
+        self._wheels_now = None
 
     # -- command handling -----------------------------------------------------------------------
     def _apply(self, command: p.Command, data: int | None) -> None:
@@ -190,7 +275,12 @@ class MD49Board:
         C = p.Command
         if command in p.REPLY_LENGTH:
             reply = p.encode_reply(command, self._register(command))
-            self._outbox.append((self._t + self.turnaround, reply))
+            if self._keep:
+                keep = min(self._keep)
+                self.fault_counters["short_reply_cut_bytes"] += max(len(reply) - keep, 0)
+                reply = reply[:keep]
+            if reply:
+                self._outbox.append((self._t + self.turnaround, reply))
             if quiet:  # a query changes no register: still settled, until the new timeout
                 self._quiet_until = self._expiry()
         elif command is C.SET_SPEED_1:
@@ -253,14 +343,14 @@ class MD49Board:
         """
         key = (
             self._volt_error, self._timed_out, self.speed1, self.speed2, self.mode,
-            self.turn_sign, self._latched_errors,
+            self.turn_sign, self._latched_errors, self._powered,
         )  # fmt: skip
         if key != self._targets_key:
             self._targets_key, self._targets_value = key, self._targets()
         return self._targets_value
 
     def _targets(self) -> tuple[int, int]:
-        if self._volt_error or self._timed_out:
+        if self._volt_error or self._timed_out or not self._powered:
             return 0, 0
         s1 = p.signed_speed(self.speed1, self.mode)
         s2 = p.signed_speed(self.speed2, self.mode)
@@ -294,7 +384,7 @@ class MD49Board:
         )
 
     def _expiry(self) -> float:
-        if not self.timeout_enabled or self._timed_out:
+        if not self.timeout_enabled or self._timed_out or not self._powered:
             return math.inf
         return self._last_command + self.serial_timeout
 
@@ -320,12 +410,7 @@ class MD49Board:
             self._integrate(t_next - self._t)
             self._t = t_next
             if self._t >= self._expiry():
-                self._timed_out = True
-                self.timeouts += 1
-                self.speed1 = self.speed2 = p.stop_byte(self.mode)
-                self.output = [0, 0]
-                if self.regulator:
-                    self._omega = [0.0, 0.0]
+                self._time_out()
             if settled:
                 self._tick = max(self._tick, math.floor(self._t / TICK + 1e-9) + 1)
             elif self._t >= t_tick:
@@ -335,6 +420,15 @@ class MD49Board:
             self._quiet_until = self._expiry()
             self._quiet_omega = (self._omega_target(0), self._omega_target(1))
             self._wheels_now = self._wheel_speeds()
+
+    def _time_out(self) -> None:
+        """The serial watchdog fires: outputs and speed registers to stop."""
+        self._timed_out = True
+        self.timeouts += 1
+        self.speed1 = self.speed2 = p.stop_byte(self.mode)
+        self.output = [0, 0]
+        if self.regulator:
+            self._omega = [0.0, 0.0]
 
     def _ramp(self) -> None:
         for k, target in enumerate(self.targets()):

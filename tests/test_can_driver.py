@@ -19,6 +19,7 @@ from dcl_hil.transport import SimClock
 from dcl_hil.transport.can_bus import SimCanNetwork
 from firmware_mocks.analytic_sources import AnalyticWheels
 from firmware_mocks.can_encoder_node import CanEncoderNode
+from firmware_mocks.faults import FaultyCanNode
 
 RATE = 2336 * 2 * 3.141592653589793 / 980 * 0.5  # half full speed [rad/s]
 
@@ -29,7 +30,7 @@ def sim():
     clock = SimClock(step=1e-3)
     network = SimCanNetwork(lambda: clock.now)
     node_bus, host_bus = network.bus(), network.bus()
-    node = CanEncoderNode(AnalyticWheels(RATE, -RATE / 2))
+    node = FaultyCanNode(CanEncoderNode(AnalyticWheels(RATE, -RATE / 2)))
     clock.add_ticker(lambda now: node.send_due(node_bus, now))
     yield clock, node, CanWheelEncoder(host_bus)
     node_bus.shutdown()
@@ -76,7 +77,7 @@ def test_counts_match_the_floored_wheel_angles(sim):
 def test_lost_frames_are_counted_and_lose_no_distance(sim):
     clock, node, driver = sim
     run(clock, driver, 0.5)
-    node.drop_next(3)
+    node.inject("drop", clock.now, duration=0.6, rate=1.0)  # three WHEEL_TICKS
     samples = run(clock, driver, 1.5)
     assert driver.lost == 3
     seqs = [s.seq for s in samples]
@@ -97,7 +98,7 @@ def test_duplicates_are_ignored(sim):
 def test_counter_reset_flag_forces_a_rebaseline(sim):
     clock, node, driver = sim
     run(clock, driver, 1.5)
-    node.reset_counters(clock.now)
+    node.inject("counter_reset", clock.now)
     samples = run(clock, driver, 1.5)
     flagged = [s for s in samples if s.flags & DISCONTINUITY]
     assert len(flagged) == 1  # caught by the jump check; the later status flag is not a second one
@@ -121,7 +122,7 @@ def test_a_small_reset_is_caught_by_the_status_flag():
 def test_reboot_forces_a_rebaseline(sim):
     clock, node, driver = sim
     run(clock, driver, 2.5)
-    node.reboot(clock.now)
+    node.inject("reboot", clock.now)
     samples = run(clock, driver, 2.5)
     assert sum(bool(s.flags & DISCONTINUITY) for s in samples) == 1
 
@@ -153,7 +154,7 @@ def test_encoder_fault_flags_reach_the_samples(sim):
 def test_bus_off_loses_frames_not_distance_and_raises_tx_overflow(sim):
     clock, node, driver = sim
     run(clock, driver, 1.2)
-    node.bus_off(clock.now, 0.5)
+    node.inject("bus_off", clock.now, duration=0.5)
     samples = run(clock, driver, 1.5)
     assert driver.lost == 3
     assert driver.status.flags & can_codec.FLAG_TX_OVERFLOW
@@ -289,4 +290,4 @@ def test_a_host_clock_jump_sends_the_last_second_not_the_backlog(sim):
     # the seq numbers of the skipped frames are used up: the driver sees the gap
     assert [t.seq for t in ticks] == [(11_994 + k) % 256 for k in range(6)]
     assert ticks[-1].left == can_codec.wrap_int24(node.counts(12_000 * node.ticks_period)[0])
-    assert node.dropped == 0
+    assert node.stats()["dropped_frames"] == node.stats()["bus_off_frames"] == 0

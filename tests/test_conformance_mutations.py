@@ -6,7 +6,8 @@ mock's own hooks, or a link that breaks the line — and exactly the checks it m
 other check must still pass (so a row also proves the checks are specific). The serial rows run
 in lockstep (simulated time, the same probes and link code as in real time), which keeps the
 whole table to seconds; `test_conformance_realtime.py` repeats two rows over real endpoints.
-A fault kind (e.g. from fault schedules) is one more row: a device factory and its failures.
+Every MD49 and CAN fault kind of `firmware_mocks.faults` has a row: the device served with that
+fault scheduled (`md49_with` / `can_with`), as `dcl-hil serve encoders --faults` would serve it.
 """
 
 from __future__ import annotations
@@ -32,13 +33,14 @@ from conformance_mutants import (
 
 from dcl_hil.conformance import PortLink, check_lidar, check_md49
 from dcl_hil.conformance import can as can_checks
+from dcl_hil.conformance import md49 as md49_checks
 from dcl_hil.conformance.links import POLL
-from dcl_hil.drivers.encoder import md49_protocol as mp
 from dcl_hil.drivers.rplidar.protocol import encode_express_scan, encode_motor_pwm
 from dcl_hil.transport.lockstep import SerialLink, lockstep_port
 from dcl_hil.transport.wire import SimClock, TimedWire
 from firmware_mocks.analytic_sources import AnalyticWheels, RectangularRoom
 from firmware_mocks.can_encoder_node import CanEncoderNode
+from firmware_mocks.faults import FaultyCanNode, FaultySerial, parse_schedule
 from firmware_mocks.md49 import MD49Board
 from firmware_mocks.rplidar_a2 import A2M8_LEGACY, RplidarA2
 
@@ -145,19 +147,14 @@ def test_lidar_checks_fail_exactly_where_the_device_breaks(row):
 
 
 # -- MD49 ---------------------------------------------------------------------------------
-def sagging_battery():
-    board = MD49Board()
-    board.set_volts(15.0)
-    return board
-
-
-def tripped_motor_1():
-    board = MD49Board()
-    board.inject_error(mp.ERR_MOTOR1_TRIP)
-    return board
+def md49_with(**entry):
+    """An MD49 board served with one scheduled fault (`entry` as in a --faults file)."""
+    return lambda: FaultySerial(MD49Board(), "md49", parse_schedule([{"device": "md49", **entry}]))
 
 
 MOTION = {"md49.encoder_counting", "md49.timeout", "md49.timeout_disabled"}
+# The probes' timeline in simulated time (quick run): the SET checks around 0.5 s, RESET
+# ENCODERS and encoder counting from 1 s, the unattended 2 s watchdog wait from 3.3 s.
 
 MD49_ROWS = [
     Row("healthy MD49", MD49Board, quick=False),
@@ -165,12 +162,49 @@ MD49_ROWS = [
     Row("truncated reply", ShortVi, frozenset({"md49.get_vi"})),
     Row("never times out", lambda: MD49Board(serial_timeout=math.inf), frozenset({"md49.timeout"})),
     Row(
-        "battery below 16 V",
-        sagging_battery,
+        "battery below 16 V (voltage)",
+        md49_with(at=0.0, kind="voltage", volts=15.0),
         frozenset({"md49.get_volts", "md49.get_error", *MOTION}),
         quick=False,
     ),
-    Row("motor 1 tripped", tripped_motor_1, frozenset({"md49.get_error", "md49.encoder_counting"})),
+    Row(
+        "supply above 30 V (voltage)",
+        md49_with(at=0.0, kind="voltage", volts=31.0),
+        frozenset({"md49.get_volts", "md49.get_error", "md49.encoder_counting", "md49.timeout"}),
+    ),
+    Row(
+        "motor 1 tripped (motor_fault)",
+        md49_with(at=0.0, kind="motor_fault", motor=1, fault="trip"),
+        frozenset({"md49.get_error", "md49.encoder_counting"}),
+    ),
+    Row(
+        "deaf for 0.3 s (no_reply): SET commands unheard, not only unanswered",
+        md49_with(at=0.5, duration=0.3, kind="no_reply"),
+        frozenset({"md49.set_speed_1", "md49.set_acceleration"}),
+    ),
+    Row(
+        "silent board (no_reply)",
+        md49_with(at=0.0, kind="no_reply"),
+        frozenset(md49_checks.CHECKS) - {"md49.timeout_disabled"},  # not in a quick run
+    ),
+    Row(
+        "replies cut to 1 byte (short_reply)",
+        md49_with(at=0.0, kind="short_reply", keep=1),
+        frozenset(
+            {"md49.get_encoder_1", "md49.get_encoder_2", "md49.get_encoders", "md49.get_vi"}
+            | {"md49.reset_encoders", "md49.encoder_counting", "md49.timeout"}
+        ),
+    ),
+    Row(
+        "watchdog fires early (timeout)",
+        md49_with(at=4.0, kind="timeout"),
+        frozenset({"md49.timeout"}),
+    ),
+    Row(
+        "power cycled during encoder counting (unplug)",
+        md49_with(at=1.0, duration=0.3, kind="unplug"),
+        frozenset({"md49.reset_encoders", "md49.encoder_counting"}),
+    ),
     Row(
         "faster than the line",
         lambda: MD49Board(turnaround=0.0002),
@@ -206,36 +240,54 @@ def wheels():
     return AnalyticWheels.from_rim_speeds(0.2, 0.3)
 
 
+def can_with(**entry):
+    """A CAN node served with one scheduled fault (`entry` as in a --faults file)."""
+    schedule = parse_schedule([{"device": "can", **entry}])
+    return lambda: FaultyCanNode(CanEncoderNode(wheels()), schedule)
+
+
 TICKS = {f"can.wheel_ticks.{c}" for c in ("frames", "period", "seq", "signals", "counts")}
 CAN_ROWS = [
     ("healthy node", lambda: CanEncoderNode(wheels()), (), set()),
     ("seq skips", lambda: SkippingSeq(wheels()), (), {"can.wheel_ticks.seq"}),
     ("extended IDs", lambda: ExtendedIds(wheels()), (), TICKS),
     (
-        "frames dropped",
-        lambda: CanEncoderNode(wheels()),
-        [(1.2, lambda n, t: n.drop_next(3))],
+        "3 frames dropped (drop)",
+        can_with(at=1.2, duration=0.5, kind="drop", rate=1.0),
+        (),
+        {"can.wheel_ticks.seq"},
+    ),
+    (
+        "adapter FIFO of 1 frame overflows (stall)",
+        can_with(at=1.2, duration=0.5, kind="stall", fifo=1),
+        (),
         {"can.wheel_ticks.seq"},
     ),
     (
         "bus off",
-        lambda: CanEncoderNode(wheels()),
-        [(1.2, lambda n, t: n.bus_off(t, 0.5))],
+        can_with(at=1.2, duration=0.5, kind="bus_off"),
+        (),
         {"can.wheel_ticks.seq", "can.wheel_status.flags"},
     ),
     (
         "counter reset",
-        lambda: CanEncoderNode(wheels()),
-        [(1.5, lambda n, t: n.reset_counters(t))],
+        can_with(at=1.5, kind="counter_reset"),
+        (),
         {"can.wheel_ticks.counts", "can.wheel_status.flags"},
     ),
     (
         "reboot",
-        lambda: CanEncoderNode(wheels()),
-        [(1.5, lambda n, t: n.reboot(t))],  # counts restart too, but within what a wheel turns
+        can_with(at=1.45, kind="reboot"),  # counts restart too, but within what a wheel turns
+        (),
         {"can.wheel_ticks.seq"}
         | {"can.wheel_status.seq", "can.wheel_status.uptime", "can.wheel_status.period"},
     ),
+    # What a listener cannot tell without the node's clock or the wheels' truth: a stall its
+    # adapter buffers whole, frames late by a constant delay, counters frozen for a while. These
+    # rows pin that down (a check that starts catching them must be added to these rows).
+    ("stall held in the FIFO", can_with(at=1.2, duration=0.5, kind="stall"), (), set()),
+    ("frames 50 ms late", can_with(at=0.0, kind="late", delay=0.05), (), set()),
+    ("counters stuck for 1 s", can_with(at=1.0, duration=1.0, kind="stuck"), (), set()),
     (
         "encoder fault flag",
         lambda: CanEncoderNode(wheels()),

@@ -10,6 +10,7 @@ from dcl_hil.drivers.encoder import md49_protocol as p
 from dcl_hil.drivers.encoder.md49_protocol import Command as C
 from firmware_mocks.analytic_sources import AnalyticWheels
 from firmware_mocks.device import SerialDevice
+from firmware_mocks.faults import FaultySerial
 from firmware_mocks.md49 import TICK, MD49Board
 from tests.md49_harness import StaticWheels, lockstep
 
@@ -175,15 +176,18 @@ def test_unknown_commands_do_not_refresh_the_timeout():
 
 def test_undervoltage_and_latched_faults_set_error_bits_and_stop_outputs():
     board = MD49Board()
+    faulty = FaultySerial(board, "md49")
     board.receive(b"\x00\x38\x00\x31\xff\x00\x32\xff", 0.0)
-    board.set_volts(15.0)
+    faulty.inject("voltage", 0.0, duration=0.1, volts=15.0)
     assert exchange(board, b"\x00\x2d", 1) == b"\x80"
     assert board.targets() == (0, 0)
-    board.set_volts(17.0)
+    faulty.inject("voltage", 0.05, duration=0.01, volts=17.0)
     assert board.error_byte == p.ERR_UNDER_16V  # releases only at 18 V
-    board.set_volts(24.0)
-    board.inject_error(p.ERR_MOTOR2_TRIP)
-    assert board.error_byte == 0x08
+    faulty.transmit(0.2)  # both sags over: back at the nominal 24 V
+    assert (board.volts, board.error_byte) == (24.0, 0)
+    faulty.inject("motor_fault", 0.2, duration=0.1, motor=2, fault="trip")
+    faulty.transmit(0.5)
+    assert board.error_byte == 0x08  # latched: the end of the fault does not clear it
     assert board.targets() == (127, 0)
 
 

@@ -4,7 +4,9 @@ Every robot has an MD49 board (it drives the motors whatever carries the counts)
 scenario mounts one, and a CAN wheel-tick node when `encoders.transport` is `can`. The factory is a
 plain function of a `DeviceContext` so tests and tools can swap in other devices (any object that
 follows `firmware_mocks.device.SerialDevice`; the MD49 one must also expose
-`wheel_speed_targets(t) -> (left, right)` output-shaft rad/s).
+`wheel_speed_targets(t) -> (left, right)` output-shaft rad/s). The CAN node is wrapped in the
+robot's entries of `ctx.faults` (`FaultyCanNode`, logging to `ctx.fault_log`), so its faults are
+also there to `inject` from Python on the lockstep bench.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import can
 
 from dcl_hil.scenario import Robot, Scenario
 from firmware_mocks.device import RangeSource, SerialDevice, WheelSource
+from firmware_mocks.faults import Fault, FaultLog
 
 
 class TickNode(Protocol):
@@ -40,6 +43,8 @@ class DeviceContext:
     lidar_source: RangeSource | None
     wheel_source: WheelSource
     seed: int
+    faults: tuple[Fault, ...] = ()
+    fault_log: FaultLog | None = None
 
 
 @dataclass
@@ -79,11 +84,18 @@ def mock_devices(ctx: DeviceContext) -> RobotDevices:
     can_node = None
     if enc.transport == "can":
         from firmware_mocks.can_encoder_node import CanEncoderNode
+        from firmware_mocks.faults import FaultyCanNode
 
-        can_node = CanEncoderNode(
-            ctx.wheel_source,
-            counts_per_rev=enc.counts_per_rev,
-            ticks_period=1.0 / enc.rate_hz,
+        can_node = FaultyCanNode(
+            CanEncoderNode(
+                ctx.wheel_source,
+                counts_per_rev=enc.counts_per_rev,
+                ticks_period=1.0 / enc.rate_hz,
+                seed=ctx.seed,
+            ),
+            ctx.faults,
+            robot=ctx.robot.name,
             seed=ctx.seed,
+            log=ctx.fault_log,
         )
     return RobotDevices(md49=md49, lidar=lidar, can_node=can_node)

@@ -5,9 +5,11 @@
     lidar.inject("stall", t=3.0, duration=1.5)              # the same faults from Python
 
 `kinds.KINDS` lists every kind, its devices and parameters; `serial.FaultySerial` applies them
-between a serial mock and its transport; `timeline.FaultTimeline` orders them in time.
+between a serial mock and its transport, `can.FaultyCanNode` between the CAN node and its bus;
+`timeline.FaultTimeline` orders them in time.
 """
 
+from firmware_mocks.faults.can import FaultyCanNode
 from firmware_mocks.faults.kinds import KINDS, kinds_of
 from firmware_mocks.faults.log import FaultLog
 from firmware_mocks.faults.schedule import Fault, load_schedule, make_fault, parse_schedule
@@ -21,6 +23,7 @@ __all__ = [
     "FaultHooks",
     "FaultLog",
     "FaultTimeline",
+    "FaultyCanNode",
     "FaultySerial",
     "kinds_of",
     "load_schedule",

@@ -13,24 +13,23 @@ RFC 2217 endpoint), so every transport gets the same faults:
 
 Nothing is lost uncounted: `stats()` says how many bytes each fault changed, so that
 device_bytes − dropped − stall_lost − unplugged_device + inserted + burst = handed_on + `held`
-(+ what waits for the next `transmit`).
+(+ what waits for the next `transmit`); the device's own `fault_counters` are in `stats()` too.
 From Python: `inject(kind, t, duration=None, **params)` and `clear(t)`.
 """
 
 from __future__ import annotations
 
-import collections
+import math
 from collections.abc import Sequence
-from typing import Any
 
 import numpy as np
 
 from firmware_mocks.device import SerialDevice
 from firmware_mocks.faults import wire
-from firmware_mocks.faults.kinds import KINDS
 from firmware_mocks.faults.log import FaultLog
-from firmware_mocks.faults.schedule import Fault, make_fault
-from firmware_mocks.faults.timeline import ActiveFault, FaultTimeline
+from firmware_mocks.faults.schedule import Fault
+from firmware_mocks.faults.timeline import ActiveFault
+from firmware_mocks.faults.wrapper import FaultWrapper
 
 STAT_KEYS = (
     "device_bytes",  # bytes the device put on its UART
@@ -46,8 +45,10 @@ STAT_KEYS = (
 )
 
 
-class FaultySerial:
+class FaultySerial(FaultWrapper):
     """`device` with `schedule` applied from device time `t0` (see the module docstring)."""
+
+    STAT_KEYS = STAT_KEYS
 
     def __init__(
         self,
@@ -60,13 +61,7 @@ class FaultySerial:
         t0: float = 0.0,
         log: FaultLog | None = None,
     ) -> None:
-        self.device = device
-        self.device_name, self.robot = device_name, robot
-        for fault in schedule:
-            self._check(fault)
-        mine = [f for f in schedule if f.device == device_name and f.robot == robot]
-        self.timeline = FaultTimeline(mine, seed=seed, t0=t0, log=log)
-        self.counters: collections.Counter[str] = collections.Counter()
+        super().__init__(device, device_name, schedule, robot=robot, seed=seed, t0=t0, log=log)
         self._pending: list[tuple[float, bytes]] = []
         self._held = bytearray()
         self._fifo = 0
@@ -95,33 +90,16 @@ class FaultySerial:
         if self.present:
             self.device.set_dtr(level, t)
 
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self.device, name)  # the rest of the mock's face (wheel targets, state)
+    def next_ready(self) -> float:
+        """When the device's next output or the next fault transition is due, so a transport
+        that skips idle services (`SerialLink.idle`) still applies each one on time."""
+        device = getattr(self.device, "next_ready", None)
+        return min(self.timeline.next_at(), -math.inf if device is None else device())
 
-    # -- faults from Python -------------------------------------------------------------------
-    def inject(self, kind: str, t: float, duration: float | None = None, **params: Any) -> Fault:
-        """Start a fault of `kind` at device time `t` (checked like a schedule entry)."""
-        fault = make_fault(
-            kind,
-            self.device_name,
-            t - self.timeline.t0,
-            duration,
-            self.robot,
-            params,
-            robots=None if self.robot is None else (self.robot,),
-        )
-        self._check(fault)
+    def wheel_speed_targets(self, t: float) -> tuple[float, float]:
+        """A motor board's wheel targets after the faults due by `t` (asked every step)."""
         self._advance(t)
-        self.timeline.add(fault)
-        self._advance(t)
-        return fault
-
-    def clear(self, t: float) -> None:
-        """End every fault in progress at `t` (ones scheduled later still start)."""
-        self._advance(t)
-        self._collect(t)
-        for when, entry, _ in self.timeline.end_all(t):
-            self._end(when, entry)
+        return self.device.wheel_speed_targets(t)
 
     @property
     def present(self) -> bool:
@@ -129,57 +107,21 @@ class FaultySerial:
         return self.timeline.any("unplug") is None
 
     @property
-    def fault_log(self) -> list[dict[str, Any]]:
-        return [
-            e
-            for e in self.timeline.log.events
-            if e["device"] == self.device_name and e["robot"] == self.robot
-        ]
-
-    @property
     def held(self) -> int:
         """Bytes waiting in the adapter FIFO of a stall in progress."""
         return len(self._held)
 
-    def stats(self) -> dict[str, int]:
-        out = dict.fromkeys(STAT_KEYS, 0)
-        out.update(self.counters)
-        return out
-
     # -- internals ----------------------------------------------------------------------------
-    def _check(self, fault: Fault) -> None:
-        spec = KINDS[fault.kind]
-        if fault.device != self.device_name or spec.wire:
-            return
-        if not hasattr(self.device, "fault_started"):
-            raise TypeError(f"{type(self.device).__name__} has no fault hooks for {fault.kind!r}")
-
-    def _advance(self, t: float) -> None:
-        """Apply every transition due by `t`, each at its own time: output readied before it
-        passes the faults active until then, output readied at or after it those after."""
-        while self.timeline.next_at() <= t:
-            when = self.timeline.next_at()
-            chunks = self._from_device(when)
-            for chunk in chunks:
-                if chunk[0] < when:
-                    self._pass(*chunk)
-            for at, entry, phase in self.timeline.due(when):
-                (self._start if phase == "start" else self._end)(at, entry)
-            for chunk in chunks:
-                if chunk[0] >= when:
-                    self._pass(*chunk)
-
-    def _collect(self, t: float) -> None:
-        """The device's output up to `t`, through the faults active now."""
-        for chunk in self._from_device(t):
-            self._pass(*chunk)
-
     def _from_device(self, t: float) -> list[tuple[float, bytes]]:
         chunks = self.device.transmit(t)
         self.counters["device_bytes"] += sum(len(data) for _, data in chunks)
         return chunks
 
-    def _pass(self, t_ready: float, data: bytes) -> None:
+    def _ready(self, item: tuple[float, bytes]) -> float:
+        return item[0]
+
+    def _pass(self, item: tuple[float, bytes]) -> None:
+        t_ready, data = item
         if not self.present:
             self.counters["unplugged_device_bytes"] += len(data)
             return
@@ -210,8 +152,7 @@ class FaultySerial:
         elif kind == "unplug":
             self.counters["stall_lost_bytes"] += len(self._held)
             self._held.clear()
-        if not KINDS[kind].wire:
-            self.device.fault_started(entry.fault, t)
+        self._hook_started(t, entry)
 
     def _end(self, t: float, entry: ActiveFault) -> None:
         kind = entry.fault.kind
@@ -219,5 +160,4 @@ class FaultySerial:
             self.counters["stall_held_bytes"] += len(self._held)
             self._pending.append((t, bytes(self._held)))
             self._held.clear()
-        if not KINDS[kind].wire:
-            self.device.fault_ended(entry.fault, t)
+        self._hook_ended(t, entry)

@@ -251,7 +251,8 @@ class CommandParser(_Accounting):
 
     `commands` counts complete commands. Rejection reasons: `hunt` (a byte between frames that is
     not a sync), `repeated_sync` (a sync followed by another sync: the later one opens the frame),
-    `unknown_command` (an unknown command byte and the sync before it). `buffered` is the open
+    `unknown_command` (an unknown command byte and the sync before it), `power_off` (the open
+    frame when the board lost power). `buffered` is the open
     frame (sync, command byte): at most 2 bytes.
     """
 
@@ -295,6 +296,11 @@ class CommandParser(_Accounting):
                 self._pending = None
                 self._complete(3)
         return events
+
+    def power_off(self) -> None:
+        """Forget the open frame (the board lost power): its bytes count as `power_off`."""
+        self._reject("power_off", self._state)
+        self._state, self._pending = self._WAIT_SYNC, None
 
     def _complete(self, size: int) -> None:
         self.commands += 1
