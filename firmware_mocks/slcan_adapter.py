@@ -12,12 +12,18 @@ and counted; a line longer than any command (`MAX_LINE`) is not buffered, only c
 at another bitrate than the emulated bus sees no frames, as on a real bus.
 
 No threads: the caller runs `service(now)` from a real-time loop.
+
+`link=PATH` keeps a symlink to the pty at PATH (as `socat` does with `link=`), so a client can be
+configured with a fixed device path; it is removed on `close` (if it still points here). An
+existing symlink at PATH is replaced (a stale one from a killed run); anything else there is
+refused (`FileExistsError`).
 """
 
 from __future__ import annotations
 
 import errno
 import os
+import pathlib
 import tty
 
 import can
@@ -35,6 +41,14 @@ BITRATES = {
 }
 OK, ERROR = b"\r", b"\a"
 MAX_LINE = 64  # characters; the longest SLCAN command (`T` + 8 id + dlc + 16 data) has 26
+
+
+def replace_symlink(link: pathlib.Path, target: str) -> None:
+    """Point `link` at `target` atomically (a client never sees it missing or half made)."""
+    tmp = link.with_name(f".{link.name}.{os.getpid()}.tmp")
+    tmp.unlink(missing_ok=True)
+    tmp.symlink_to(target)
+    tmp.replace(link)
 
 
 def frame_line(msg: can.Message) -> bytes:
@@ -69,13 +83,20 @@ def parse_frame(line: str) -> can.Message:
 class SlcanAdapter:
     """The adapter (see module docstring). `bus_bitrate` is the emulated bus's bit rate."""
 
-    def __init__(self, *, bus_bitrate: int = 500_000) -> None:
+    def __init__(
+        self, *, bus_bitrate: int = 500_000, link: str | os.PathLike[str] | None = None
+    ) -> None:
+        self.link = None if link is None else pathlib.Path(link)
+        if self.link is not None and self.link.exists() and not self.link.is_symlink():
+            raise FileExistsError(f"{self.link} exists and is not a symlink: not replacing it")
         master, slave = os.openpty()
         tty.setraw(slave)
         self.path = os.ttyname(slave)
         os.close(slave)  # the path stays openable while the master is open
         os.set_blocking(master, False)
         self._master: int | None = master
+        if self.link is not None:
+            replace_symlink(self.link, self.path)
         self.bus_bitrate = bus_bitrate
         self.bitrate: int | None = None
         self.is_open = False
@@ -145,6 +166,8 @@ class SlcanAdapter:
         if self._master is not None:
             os.close(self._master)
             self._master = None
+        if self.link is not None and self.link.is_symlink() and os.readlink(self.link) == self.path:
+            self.link.unlink()  # unless another run has taken it over
 
     def __enter__(self) -> SlcanAdapter:
         return self

@@ -28,12 +28,13 @@ def check_tcp_port(port: int | None, field: str = "--rfc2217-port") -> None:
 
 
 def open_endpoint(
-    device: SerialDevice, rfc2217_port: int | None, field: str = "--rfc2217-port"
+    device: SerialDevice, rfc2217_port: int | None, field: str = "--rfc2217-port", **options
 ) -> SerialEndpoint:
-    """A `SerialEndpoint` on 127.0.0.1; a port in use or forbidden is a `ConfigError`."""
+    """A `SerialEndpoint` on 127.0.0.1 (`options` passed on); a port in use or forbidden is a
+    `ConfigError`."""
     check_tcp_port(rfc2217_port, field)
     try:
-        return SerialEndpoint(device, rfc2217_port=rfc2217_port)
+        return SerialEndpoint(device, rfc2217_port=rfc2217_port, **options)
     except OSError as exc:
         raise ConfigError(
             field, f"cannot listen on 127.0.0.1:{rfc2217_port}: {exc.strerror or exc}"

@@ -3,25 +3,37 @@ time, on an analytic wheel source turning at `--speed L,R` rim speeds [m/s].
 
 With `--md49`, once a host sends SET SPEED the board's commanded wheel speeds (after its mode,
 ramp, regulator and timeout logic) drive the wheels, so both encoders see what the host commanded.
+
+`--faults FILE` schedules faults of the served devices (`device: md49` or `can`, no `robot`; time
+0 is when the ports file is written); `--fault-log FILE` gets a JSON line per start and end;
+`--link PATH` keeps a stable symlink to the pty (to the SLCAN pty with `--can`, the MD49 pty with
+`--md49`; serving both, PATH is a folder holding `md49` and `can`). The MD49 link needs a
+`SerialEndpoint` that takes `link=`; where it does not, `--link` for the MD49 is a one-line error.
 """
 
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import math
+import pathlib
+from collections.abc import Sequence
 
 from dcl_hil.commands._serving import (
+    add_fault_options,
     check_duration,
     check_tcp_port,
+    load_faults,
     open_endpoint,
     print_stats,
     stop_on_sigterm,
 )
-from dcl_hil.emulator.serial_endpoint import RealtimeLoop, write_ports_file
+from dcl_hil.emulator.serial_endpoint import RealtimeLoop, SerialEndpoint, write_ports_file
 from dcl_hil.errors import ConfigError
 from firmware_mocks.analytic_sources import AnalyticWheels
 from firmware_mocks.can_encoder_node import CanEncoderNode
+from firmware_mocks.faults import Fault, FaultLog, FaultyCanNode, FaultySerial
 from firmware_mocks.md49 import MD49Board
 from firmware_mocks.slcan_adapter import SlcanAdapter
 
@@ -36,6 +48,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--baud", type=int, default=38400, choices=(9600, 38400), help="MD49 jumper")
     p.add_argument("--rfc2217-port", type=int, default=0, help="TCP port (0: any free)")
     p.add_argument("--period", type=float, default=0.0005, help="service period [s]")
+    p.add_argument("--seed", type=int, default=0, help="seed of the faults' random draws")
+    add_fault_options(
+        p, "stable symlink to the pty (serving both devices: a folder with md49 and can links)"
+    )
     p.set_defaults(func=run)
 
 
@@ -49,6 +65,52 @@ def parse_speed(text: str) -> tuple[float, float]:
     return left, right
 
 
+def check_served(schedule: Sequence[Fault], served: Sequence[str], source: str) -> None:
+    """Every entry is for a device being served (the schedule file itself is already checked)."""
+    for i, fault in enumerate(schedule):
+        if fault.device not in served:
+            raise ConfigError(
+                f"{source}[{i}].device",
+                f"{fault.device} is not served here (serving: {', '.join(served)})",
+            )
+
+
+def link_paths(link: str | None, served: Sequence[str]) -> dict[str, pathlib.Path | None]:
+    """Each served device's pty link: PATH itself for one device, PATH/<device> for both."""
+    if link is None:
+        return dict.fromkeys(served)
+    if len(served) == 1:
+        return {served[0]: pathlib.Path(link)}
+    folder = pathlib.Path(link)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError("--link", f"cannot make the folder {link!r}: {exc.strerror}") from None
+    return {name: folder / name for name in served}
+
+
+def md49_endpoint(
+    device: FaultySerial, rfc2217_port: int, link: pathlib.Path | None
+) -> SerialEndpoint:
+    """The MD49's pty + RFC 2217 endpoint, with its pty link (see `check_md49_link`)."""
+    if link is None:
+        return open_endpoint(device, rfc2217_port)
+    return open_endpoint(device, rfc2217_port, link=str(link))
+
+
+def check_md49_link() -> None:
+    """The MD49 pty link is the endpoint's (it follows the pty through an `unplug`)."""
+    if "link" not in inspect.signature(SerialEndpoint).parameters:
+        raise ConfigError("--link", "this build's SerialEndpoint cannot link the MD49 pty")
+
+
+def slcan_adapter(link: pathlib.Path | None) -> SlcanAdapter:
+    try:
+        return SlcanAdapter(link=link)
+    except OSError as exc:
+        raise ConfigError("--link", f"cannot link {str(link)!r}: {exc}") from None
+
+
 def serve(
     *,
     md49: bool,
@@ -60,23 +122,36 @@ def serve(
     rfc2217_port: int = 0,
     period: float = 0.0005,
     on_sigterm: bool = False,
+    faults: Sequence[Fault] = (),
+    fault_log: FaultLog | None = None,
+    link: str | None = None,
+    seed: int = 0,
+    faults_source: str = "faults",
 ) -> dict[str, dict[str, str]]:
     """Serve until `duration` (or Ctrl-C); return the endpoint map that was published."""
     check_duration(duration)
     check_tcp_port(rfc2217_port)
     if not period > 0:
         raise ConfigError("--period", f"must be > 0 s, got {period!r}")
+    served = [name for name, on in (("md49", md49), ("can", can)) if on]
+    check_served(faults, served, faults_source)
+    if md49 and link is not None:
+        check_md49_link()
+    links = link_paths(link, served)
+    log = fault_log if fault_log is not None else FaultLog()
     wheels = AnalyticWheels.from_rim_speeds(*speed)
     loop = RealtimeLoop(period)
     endpoints: dict[str, dict[str, str]] = {}
-    closers = []
+    closers = [log.close]
     stats = {}
     if md49:
-        board = MD49Board(wheels, baudrate=baudrate)
-        endpoint = open_endpoint(board, rfc2217_port)
+        board = FaultySerial(
+            MD49Board(wheels, baudrate=baudrate), "md49", faults, seed=seed, log=log
+        )
+        endpoint = md49_endpoint(board, rfc2217_port, links["md49"])
         closers.append(endpoint.close)
         endpoints["md49"] = dict(endpoint.endpoints)
-        stats["md49"] = endpoint.stats
+        stats["md49"] = lambda: {**endpoint.stats(), **board.stats()}
 
         def serve_md49(now: float) -> None:
             endpoint.service(now)
@@ -85,11 +160,13 @@ def serve(
 
         loop.add(serve_md49)
     if can:
-        node = CanEncoderNode(wheels)
-        adapter = SlcanAdapter()
+        node = FaultyCanNode(CanEncoderNode(wheels), faults, seed=seed, log=log)
+        adapter = slcan_adapter(links["can"])
         closers.append(adapter.close)
         endpoints["can"] = {"slcan": adapter.path}
-        stats["can"] = lambda: {**adapter.stats(), "frames_skipped": node.skipped}
+        if adapter.link is not None:
+            endpoints["can"]["link"] = str(adapter.link)
+        stats["can"] = lambda: {**adapter.stats(), **node.stats(), "frames_skipped": node.skipped}
 
         def serve_can(now: float) -> None:
             adapter.service(now)  # host frames have no listener on this bus
@@ -113,6 +190,7 @@ def serve(
 
 def run(args: argparse.Namespace) -> int:
     both = not (args.md49 or args.can)
+    faults, fault_log = load_faults(args)
     serve(
         md49=args.md49 or both,
         can=args.can or both,
@@ -123,5 +201,10 @@ def run(args: argparse.Namespace) -> int:
         rfc2217_port=args.rfc2217_port,
         period=args.period,
         on_sigterm=True,
+        faults=faults,
+        fault_log=fault_log,
+        link=args.link,
+        seed=args.seed,
+        faults_source=pathlib.Path(args.faults).name if args.faults else "faults",
     )
     return 0

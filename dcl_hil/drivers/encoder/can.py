@@ -7,11 +7,13 @@ WHEEL_TICKS. `poll()` drains what the bus has now without blocking (lockstep); `
 - Lost frames: `gap = (seq − last_seq) % 256`; gap 0 is a duplicate (ignored), gap > 1 counts
   gap − 1 lost frames. Counts are cumulative, so no distance is lost: the next delta spans the gap.
   Past 255 lost frames seq aliases, so when latch times are over 40 s apart the gap comes from them.
-- Discontinuities: a delta larger than `margin × max_count_rate × max(Δt, gap · period)`, a node
-  reboot (WHEEL_STATUS uptime going down) or a rising edge of the sticky counter-reset flag flags
-  the next sample `DISCONTINUITY` (odometry re-baselines instead of computing a delta across). A
-  status-reported event already caught by the jump check since the previous status is not flagged
-  twice. A reboot restarts seq, so the frames it seems to skip are counted in `lost` once [INF].
+- Discontinuities: a delta larger than `margin × max_count_rate × max(Δt, gap · period)`, a seq
+  that ran ahead of the time that passed (more than twice the periods in Δt, plus one: a reboot
+  restarted the numbering, seen at its first frame whatever the counts), a node reboot (WHEEL_STATUS
+  uptime going down) or a rising edge of the sticky counter-reset flag flags the next sample
+  `DISCONTINUITY` (odometry re-baselines instead of computing a delta across; `restarts` counts
+  the seq restarts, which are not lost frames). A status-reported event already caught since the
+  previous status is not flagged twice. `ticks_period` is the node's WHEEL_TICKS period.
 - Time: `stamp` is the frame's receive timestamp (whatever clock the bus stamps with: `time.time()`
   for slcan/virtual/socketcan, simulated time for `dcl_hil.transport.can_bus`); `device_time`
   = stamp − latch_age − `t_bus` (one 8-byte frame at 500 kbit/s ≈ 0.25 ms).
@@ -55,8 +57,14 @@ class CanWheelEncoder:
         t_bus: float = 0.25e-3,
         timeout: float = 1.0,
         name: str | None = None,
+        ticks_period: float = TICKS_PERIOD,
     ) -> None:
-        for field, value in (("max_count_rate", max_count_rate), ("margin", margin)):
+        positive = {
+            "max_count_rate": max_count_rate,
+            "margin": margin,
+            "ticks_period": ticks_period,
+        }
+        for field, value in positive.items():
             if not (math.isfinite(value) and value > 0):
                 raise ConfigError(field, f"must be a finite number > 0, got {value!r}")
         for field, value in (("t_bus", t_bus), ("timeout", timeout)):
@@ -68,6 +76,7 @@ class CanWheelEncoder:
         self.margin = margin
         self.t_bus = t_bus
         self.timeout = timeout
+        self.ticks_period = ticks_period
         self.status: can_codec.StatusFrame | None = None
         self._last: WheelTicks | None = None
         self._rebaseline = True
@@ -75,6 +84,7 @@ class CanWheelEncoder:
         self.frames = 0
         self.samples_out = 0
         self.lost = 0
+        self.restarts = 0
         self.duplicates = 0
         self.discontinuities = 0
         self.status_frames = 0
@@ -142,9 +152,12 @@ class CanWheelEncoder:
                 return None
             if gap is None:  # stamps so far apart that their distance overflows
                 self._rebaseline = True
+            elif dt <= SEQ_ALIAS_TIME and gap > 2 * max(round(dt / self.ticks_period), 1) + 1:
+                self.restarts += 1  # seq ran ahead of time: the node restarted its numbering
+                self._rebaseline = True
             else:
                 self.lost += gap - 1
-                allowed = self.margin * self.max_count_rate * max(dt, gap * TICKS_PERIOD)
+                allowed = self.margin * self.max_count_rate * max(dt, gap * self.ticks_period)
                 dl = count_delta(frame.left, last.left, 24)
                 dr = count_delta(frame.right, last.right, 24)
                 if max(abs(dl), abs(dr)) > allowed:
@@ -169,10 +182,9 @@ class CanWheelEncoder:
         self.samples_out += 1
         return ticks
 
-    @staticmethod
-    def _gap(dseq: int, dt: float) -> int | None:
+    def _gap(self, dseq: int, dt: float) -> int | None:
         """Frames from the last sample to this one (0: a duplicate); None if `dt` overflowed."""
-        periods = dt / TICKS_PERIOD
+        periods = dt / self.ticks_period
         if not math.isfinite(periods):
             return None
         gap = dseq % 256

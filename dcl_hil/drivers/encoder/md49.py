@@ -7,6 +7,9 @@ with `serial.serial_for_url`, or an already open port object with the pyserial s
 One poll: flush stale input (counted as rejected: a late reply would otherwise shift every later
 reading undetectably) → write `00 25` → read exactly 8 bytes → decode `>ii`. A short read is a
 miss, never a partial decode; misses are retried, then the port is reopened, then `EncoderTimeout`.
+A silence that long (lockstep: more than `retries` polls in a row unanswered) may have been a power
+cycle, after which the counters restart at 0, so the next sample re-baselines (`DISCONTINUITY`)
+as after a reopen (reference §3.2); shorter silences lose no distance (the counts are cumulative).
 
 Times come from `clock` (default `time.monotonic`). A sample's `stamp` is the arrival of its last
 byte (`port.last_arrival_time()` when the port offers it, else `clock()` after the read);
@@ -70,6 +73,7 @@ class MD49:
         self.mode = 0  # the speed encoding `set_speeds` uses; `set_mode`/`speeds` update it
         self._deadline = float("inf")
         self._rebaseline = True
+        self._silent = 0  # lockstep polls unanswered in a row
         self._owns_port = isinstance(port, str)
         if self._owns_port:
             try:
@@ -200,7 +204,7 @@ class MD49:
     def start_read_encoders(self) -> None:
         """Flush and write GET ENCODERS; `collect()` returns the sample when it has arrived."""
         if self.reader.pending is not None:
-            self.reader.abandon()
+            self._missed()
         try:
             self._flush()
         except OSError:
@@ -225,10 +229,19 @@ class MD49:
             return None
         reply = self.reader.next_reply()
         if reply is not None:
+            self._silent = 0
             return self._ticks(reply)
         if self.clock() >= self._deadline:
-            self.reader.abandon()
+            self._missed()
         return None
+
+    def _missed(self) -> None:
+        """The pending poll got no complete reply; as many in a row as the blocking path retries
+        before it reopens may have been a power cycle: re-baseline then as well."""
+        self.reader.abandon()
+        self._silent += 1
+        if self._silent > self.retries:
+            self._rebaseline = True
 
     @property
     def pending(self) -> bool:
