@@ -7,9 +7,16 @@ with `serial.serial_for_url`, or an already open port object with the pyserial s
 One poll: flush stale input (counted as rejected: a late reply would otherwise shift every later
 reading undetectably) → write `00 25` → read exactly 8 bytes → decode `>ii`. A short read is a
 miss, never a partial decode; misses are retried, then the port is reopened, then `EncoderTimeout`.
-A silence that long (lockstep: more than `retries` polls in a row unanswered) may have been a power
-cycle, after which the counters restart at 0, so the next sample re-baselines (`DISCONTINUITY`)
-as after a reopen (reference §3.2); shorter silences lose no distance (the counts are cumulative).
+
+Power cycles (reference §3.2: re-baseline after a reconnect that may have been one). The counters
+are cumulative, so a lost reply loses no distance; but a board that lost power counts from 0 again.
+After a reopen or a silence as long as the retries (lockstep: more than `retries` polls in a row
+unanswered) the next sample is a suspect: it keeps the baseline only when both readings are too
+far from 0 to be counts since a power-on (|count| > the bound below) and its delta is within the
+bound; otherwise it re-baselines (`DISCONTINUITY`: the distance over the outage is lost, never
+turned into a jump). Any delta beyond `margin × max_count_rate × max(Δt, period)` (more than the
+wheels can turn) re-baselines too: a brown-out between two polls the port did not show.
+`discontinuities` counts the re-baselines after the first sample.
 
 Times come from `clock` (default `time.monotonic`). A sample's `stamp` is the arrival of its last
 byte (`port.last_arrival_time()` when the port offers it, else `clock()` after the read);
@@ -32,7 +39,7 @@ from typing import Any
 import serial
 
 from dcl_hil.drivers.encoder import md49_protocol as p
-from dcl_hil.drivers.encoder.emg49 import DISCONTINUITY
+from dcl_hil.drivers.encoder.emg49 import DISCONTINUITY, count_delta
 from dcl_hil.drivers.encoder.errors import EncoderDisconnected, EncoderTimeout, EncoderUsageError
 from dcl_hil.errors import ConfigError
 from dcl_hil.samples import WheelTicks
@@ -56,13 +63,19 @@ class MD49:
         backoff: float = 0.1,
         clock: Callable[[], float] = time.monotonic,
         sleep: Callable[[float], None] = time.sleep,
+        max_count_rate: float = 2336.0,
+        margin: float = 2.0,
     ) -> None:
-        if not (math.isfinite(rate_hz) and rate_hz > 0):
-            raise ConfigError("rate_hz", f"must be a finite poll rate > 0 Hz, got {rate_hz!r}")
+        positive = {"rate_hz": rate_hz, "max_count_rate": max_count_rate, "margin": margin}
+        for field, value in positive.items():
+            if not (math.isfinite(value) and value > 0):
+                raise ConfigError(field, f"must be a finite number > 0, got {value!r}")
         self.url = port if isinstance(port, str) else getattr(port, "name", repr(port))
         self.baudrate = baudrate
         self.timeout = timeout
         self.period = 1.0 / rate_hz
+        self.max_count_rate = max_count_rate
+        self.margin = margin
         self.retries = retries
         self.reopen_attempts = reopen_attempts
         self.backoff = backoff
@@ -73,6 +86,9 @@ class MD49:
         self.mode = 0  # the speed encoding `set_speeds` uses; `set_mode`/`speeds` update it
         self._deadline = float("inf")
         self._rebaseline = True
+        self._suspect = False  # the board may have been power-cycled since the last sample
+        self._last: WheelTicks | None = None
+        self.discontinuities = 0
         self._silent = 0  # lockstep polls unanswered in a row
         self._owns_port = isinstance(port, str)
         if self._owns_port:
@@ -91,7 +107,7 @@ class MD49:
         return serial.serial_for_url(self.url, baudrate=self.baudrate, timeout=self.timeout)
 
     def reopen(self) -> None:
-        """Close and reopen the port with growing back-off; the next sample re-baselines."""
+        """Close and reopen the port with growing back-off; the next sample is a suspect."""
         last: Exception | None = None
         for attempt in range(self.reopen_attempts):
             with contextlib.suppress(OSError):
@@ -103,7 +119,7 @@ class MD49:
                 else:
                     self._port.open()
                 self.reconnects += 1
-                self._rebaseline = True
+                self._suspect = True
                 self.reader.abandon()
                 return
             except OSError as exc:  # SerialException included
@@ -237,11 +253,11 @@ class MD49:
 
     def _missed(self) -> None:
         """The pending poll got no complete reply; as many in a row as the blocking path retries
-        before it reopens may have been a power cycle: re-baseline then as well."""
+        before it reopens may have been a power cycle, as a reopen may."""
         self.reader.abandon()
         self._silent += 1
         if self._silent > self.retries:
-            self._rebaseline = True
+            self._suspect = True
 
     @property
     def pending(self) -> bool:
@@ -274,9 +290,13 @@ class MD49:
     def _ticks(self, reply: p.Reply) -> WheelTicks:
         latch = reply.t_request + p.request_length(reply.command) * byte_time(self.baudrate)
         left, right = reply.value  # type: ignore[misc]
-        flags = DISCONTINUITY if self._rebaseline else 0
-        self._rebaseline = False
-        return WheelTicks(
+        last = self._last
+        flags = 0
+        if last is None or self._rebaseline or not self._continues(last, left, right, latch):
+            flags = DISCONTINUITY
+            self.discontinuities += int(last is not None)
+        self._rebaseline = self._suspect = False
+        self._last = WheelTicks(
             stamp=reply.t_arrival,
             left=left,
             right=right,
@@ -284,6 +304,16 @@ class MD49:
             device_time=latch,
             flags=flags,
         )
+        return self._last
+
+    def _continues(self, last: WheelTicks, left: int, right: int, latch: float) -> bool:
+        """Whether (left, right) at `latch` can follow `last` without a power cycle between."""
+        dt = 0.0 if last.device_time is None else latch - last.device_time
+        bound = self.margin * self.max_count_rate * max(dt, self.period)
+        moved = max(abs(count_delta(left, last.left, 32)), abs(count_delta(right, last.right, 32)))
+        if moved > bound:  # more than the wheels can turn: the counters restarted
+            return False
+        return not self._suspect or max(abs(left), abs(right)) > bound
 
     def _flush(self) -> None:
         """Drop what is waiting by reading it: pyserial's RFC 2217 `reset_input_buffer` waits
