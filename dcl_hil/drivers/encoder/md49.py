@@ -7,6 +7,8 @@ with `serial.serial_for_url`, or an already open port object with the pyserial s
 One poll: flush stale input (counted as rejected: a late reply would otherwise shift every later
 reading undetectably) → write `00 25` → read exactly 8 bytes → decode `>ii`. A short read is a
 miss, never a partial decode; misses are retried, then the port is reopened, then `EncoderTimeout`.
+After a miss the next blocking request first waits one `timeout` for the rest of the missed reply
+and drops it (the flush alone cannot catch bytes still in flight on a slow link).
 
 Power cycles (reference §3.2: re-baseline after a reconnect that may have been one). The counters
 are cumulative, so a lost reply loses no distance; but a board that lost power counts from 0 again.
@@ -45,6 +47,7 @@ from dcl_hil.errors import ConfigError
 from dcl_hil.samples import WheelTicks
 from dcl_hil.transport.uart import byte_time
 
+MAX_LATE_BYTES = 64  # a drain after a miss reads at most this (a late reply is at most 8)
 CHECK = "check the 24 V supply, the TX/RX wiring and the baud jumper (38400 fitted, 9600 removed)"
 
 
@@ -90,6 +93,7 @@ class MD49:
         self._last: WheelTicks | None = None
         self.discontinuities = 0
         self._silent = 0  # lockstep polls unanswered in a row
+        self._late = False  # a reply missed: its bytes may still come
         self._owns_port = isinstance(port, str)
         if self._owns_port:
             try:
@@ -255,6 +259,7 @@ class MD49:
         """The pending poll got no complete reply; as many in a row as the blocking path retries
         before it reopens may have been a power cycle, as a reopen may."""
         self.reader.abandon()
+        self._late = True
         self._silent += 1
         if self._silent > self.retries:
             self._suspect = True
@@ -271,6 +276,8 @@ class MD49:
                 self.reopen()
             try:
                 for _ in range(self.retries + 1):
+                    if self._late:
+                        self._drain()
                     self._flush()
                     self._write(self.reader.request(command, self.clock()))
                     data = self._port.read(size)
@@ -279,8 +286,10 @@ class MD49:
                     if reply is not None:
                         return reply
                     self.reader.abandon()
+                    self._late = True
             except OSError:  # SerialException, or EIO from an ioctl on a vanished device
                 self.reader.abandon()
+                self._late = True
         raise EncoderTimeout(
             f"MD49 on {self.url} at {self.baudrate} baud: no complete {command.name} reply "
             f"within {self.timeout} s ({self.retries + 1} tries, {self.reopen_attempts} reopens); "
@@ -314,6 +323,14 @@ class MD49:
         if moved > bound:  # more than the wheels can turn: the counters restarted
             return False
         return not self._suspect or max(abs(left), abs(right)) > bound
+
+    def _drain(self) -> None:
+        """After a miss the rest of that reply may still be on its way (a slow link, bytes the
+        device sent before a reopen): wait one timeout and drop what comes, so it is never read
+        as the next reply — MD49 replies carry no sync to tell (reference §3.2)."""
+        late = self._port.read(MAX_LATE_BYTES)
+        self.reader.discard(len(late))
+        self._late = False
 
     def _flush(self) -> None:
         """Drop what is waiting by reading it: pyserial's RFC 2217 `reset_input_buffer` waits
