@@ -41,6 +41,7 @@ COUNTS_PER_S = RIM / 0.0625 * 980 / (2 * 3.141592653589793)  # 2246
 PERIOD = 1.0 / 6.0
 EDGE = 0.15
 RUN = 10.0  # s of observation
+SERVICE = 0.002  # s: the servers' service period (three of them share the CPU with the clients)
 # After a silence the MD49 driver keeps its baseline only when the counts cannot be counts since a
 # power-on (> 2 × 2336 counts/s × the gap): each silent fault starts late enough for that.
 MD49_FAULTS = [
@@ -71,6 +72,7 @@ def start(tmp, name: str, device: str, faults: list[dict]) -> tuple[subprocess.P
     if device == "can":
         args += ["--link", str(folder / "slcan")]
     args += ["--ports-file", str(folder / "ports.json"), "--duration", str(RUN + 3)]
+    args += ["--period", str(SERVICE)]
     proc = subprocess.Popen(
         [
             sys.executable,
@@ -96,10 +98,20 @@ def wait_ports(server: dict) -> None:
     while not ports.exists():
         if server["proc"].poll() is not None or time.monotonic() > deadline:
             server["proc"].kill()
-            pytest.fail(f"serve encoders did not start: {server['proc'].communicate()[1].decode()}")
-        time.sleep(0.01)
+            raise RuntimeError(f"serve encoders did not start: {server['proc'].communicate()[1]}")
+        time.sleep(0.005)
     server["ports"] = json.loads(ports.read_text())
     server["t0"] = os.stat(ports).st_mtime
+
+
+def observe(server: dict, watch, *args) -> None:
+    """In a thread: as soon as this server is up, watch it (an error is kept for the tests)."""
+    out = args[-1]
+    try:
+        wait_ports(server)
+        watch(server, *args)
+    except Exception as exc:  # reported by the fixture, not lost in the thread
+        out["error"] = repr(exc)
 
 
 def watch_md49(server: dict, url_key: str, out: dict) -> None:
@@ -110,6 +122,7 @@ def watch_md49(server: dict, url_key: str, out: dict) -> None:
     url = server["ports"]["md49"][url_key]
     md49 = MD49(url, timeout=timeout, retries=0, reopen_attempts=1, backoff=0.02)
     commanded = False
+    out["connected"] = time.time() - t0
     with md49:
         while (now := time.time() - t0) < RUN:
             if now > COMMAND_AT and not commanded:
@@ -165,18 +178,21 @@ def observed(tmp_path_factory):
         )
     }
     try:
-        for server in servers.values():
-            wait_ports(server)
         records: dict[str, dict] = {name: {} for name in servers}
         threads = [
-            threading.Thread(target=watch_md49, args=(servers[k], k, records[k]))
+            threading.Thread(target=observe, args=(servers[k], watch_md49, k, records[k]))
             for k in ("pty", "rfc2217")
         ]
-        threads.append(threading.Thread(target=watch_can, args=(servers["can"], records["can"])))
+        threads.append(
+            threading.Thread(target=observe, args=(servers["can"], watch_can, records["can"]))
+        )
         for thread in threads:
             thread.start()
         for thread in threads:
-            thread.join(timeout=RUN + 20)
+            thread.join(timeout=RUN + 30)
+        errors = {name: r["error"] for name, r in records.items() if "error" in r}
+        if errors:
+            pytest.fail(f"observing the servers failed: {errors}")
         for name, server in servers.items():
             records[name]["server"] = server
         yield records
@@ -196,15 +212,20 @@ def outside(t: float, windows) -> bool:
 
 
 # -- MD49 -------------------------------------------------------------------------------------
-def answers(rec, what: str, start: float, end: float) -> list:
-    """Values of the `what` requests answered within (start, end) ± EDGE (by when they ended)."""
-    return [v for _, t, w, v in rec if w == what and v is not None and inside(t, start, end)]
+def answers(rec, what: str | None, start: float, end: float) -> list:
+    """Values of the `what` requests (None: any) answered within (start, end) ± EDGE, by when
+    they ended."""
+    return [
+        v for _, t, w, v in rec if what in (w, None) and v is not None and inside(t, start, end)
+    ]
 
 
-def silent(rec, what: str, start: float, end: float) -> bool:
-    """`what` was being asked during the window (a request may outlast it: the driver's retries
-    and reopens) and no answer came within it."""
-    asked = [t for t, t_end, w, _ in rec if w == what and t < end - EDGE and t_end > start + EDGE]
+def silent(rec, what: str | None, start: float, end: float) -> bool:
+    """`what` (None: anything) was being asked during the window (a request may outlast it: the
+    driver's retries and reopens) and no answer came within it."""
+    asked = [
+        t for t, t_end, w, _ in rec if what in (w, None) and t < end - EDGE and t_end > start + EDGE
+    ]
     return bool(asked) and not answers(rec, what, start, end)
 
 
@@ -217,13 +238,15 @@ def show(rec, start: float, end: float) -> str:
 @pytest.mark.parametrize("transport", ["pty", "rfc2217"])
 def test_md49_kinds_are_seen_by_the_driver(observed, transport):
     rec = observed[transport]["md49"]
+    connected = observed[transport]["connected"]
+    assert connected < 2.0 - EDGE, f"the client could open the port only at {connected:.1f} s"
     # short_reply keep 1: GET ENCODERS (8 bytes) fails, GET VOLTS (1 byte) is whole
     assert silent(rec, "ticks", 2.0, 3.0), show(rec, 2.0, 3.0)
     whole = set(answers(rec, "volts", 2.0, 3.0))
     # (over RFC 2217 the driver's reopen after the miss may outlast the window: nothing asked)
     assert whole == {24} if transport == "pty" else whole <= {24}
     # no_reply: nothing answers
-    assert silent(rec, "volts", 3.6, 4.6), show(rec, 3.6, 4.6)
+    assert silent(rec, None, 3.6, 4.6), show(rec, 3.6, 4.6)
     # voltage: 15 V and UNDER 16V, then back
     assert set(answers(rec, "volts", 5.0, 5.8)) == {15}
     assert set(answers(rec, "error", 5.0, 5.8)) == {p.ERR_UNDER_16V}
@@ -232,7 +255,7 @@ def test_md49_kinds_are_seen_by_the_driver(observed, transport):
     assert set(answers(rec, "error", 6.2, 7.0)) == {p.ERR_MOTOR2_SHORT}
     assert set(answers(rec, "error", 8.0, RUN)) == {0}
     # unplug: silence, then the power-on state (encoders from 0)
-    assert silent(rec, "ticks", 7.0, 8.0), show(rec, 7.0, 8.0)
+    assert silent(rec, None, 7.0, 8.0), show(rec, 7.0, 8.0)
     t, first = next((t, v) for _, t, w, v in rec if w == "ticks" and v is not None and t > 8.0)
     assert first.flags & DISCONTINUITY
     assert 0 <= first.left <= COUNTS_PER_S * (t - 8.0 + EDGE)
@@ -271,11 +294,11 @@ def test_the_fault_log_has_the_schedule_times(observed, name):
     starts = [(e["kind"], e["t"]) for e in events if e["phase"] == "start"]
     assert [k for k, _ in starts] == [f["kind"] for f in faults]
     for (_, t), fault in zip(starts, faults, strict=True):
-        assert abs(t - fault["at"]) <= 0.0005  # one service period
+        assert abs(t - fault["at"]) <= SERVICE  # within one service period
     ends = {e["kind"]: e["t"] for e in events if e["phase"] == "end"}
     for fault in faults:
         if "duration" in fault:
-            assert abs(ends[fault["kind"]] - fault["at"] - fault["duration"]) <= 0.0005
+            assert abs(ends[fault["kind"]] - fault["at"] - fault["duration"]) <= SERVICE
     assert all(e["device"] == faults[0]["device"] and e["robot"] is None for e in events)
 
 
