@@ -104,3 +104,19 @@ def test_frame_line_and_parse_frame_are_inverse():
     ):
         back = parse_frame(frame_line(msg)[:-1].decode())
         assert back.equals(msg, timestamp_delta=None)
+
+
+def test_link_follows_the_pty_refuses_a_file_and_goes_away_on_close(tmp_path):
+    link = tmp_path / "slcan0"
+    link.symlink_to("/dev/null")  # a stale link from a killed run is replaced
+    with SlcanAdapter(link=link) as adapter:
+        assert os.readlink(link) == adapter.path
+        fd = os.open(link, os.O_RDWR | os.O_NOCTTY)  # clients open the link
+        tty.setraw(fd)
+        assert talk(adapter, fd, b"V\r", 6)[0] == b"V1013\r"
+        os.close(fd)
+    assert not os.path.lexists(link)
+    (tmp_path / "file").write_text("mine")
+    with pytest.raises(FileExistsError, match="not a symlink"):
+        SlcanAdapter(link=tmp_path / "file")
+    assert (tmp_path / "file").read_text() == "mine"

@@ -200,3 +200,42 @@ def test_slcan_line_without_end_is_not_buffered():
         finally:
             os.close(fd)
         assert adapter.stats()["overlong_lines"] == 1
+
+
+@pytest.mark.parametrize(
+    ("entry", "served", "message"),
+    [
+        (
+            "{at: 1, device: lidar, kind: stall}",
+            "--can",
+            "f.yaml[0].device: lidar is not served here",
+        ),
+        ("{at: 1, device: md49, kind: no_reply}", "--can", "f.yaml[0].device: md49 is not served"),
+        ("{at: 1, device: can, kind: drop, robot: r1}", "--can", "f.yaml[0].robot: only `dcl-hil"),
+        (
+            "{at: 1, device: can, kind: late, delay: -1}",
+            "--can",
+            "f.yaml[0].delay: -1 must be >= 0",
+        ),
+        (
+            "{at: 1, device: md49, kind: short_reply, keep: 9}",
+            "--md49",
+            "f.yaml[0].keep: 9 must be",
+        ),
+    ],
+)
+def test_serve_encoders_refuses_a_bad_fault_schedule_in_one_line(tmp_path, entry, served, message):
+    (tmp_path / "f.yaml").write_text(f"- {entry}\n")
+    command = ["serve", "encoders", served, "--faults", "f.yaml", "--duration", "1"]
+    proc = subprocess.run(
+        [sys.executable, "-m", "dcl_hil", *command, "--ports-file", "ports.json"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=tmp_path,
+        env={**os.environ, "PYTHONPATH": str(REPO)},
+    )
+    assert proc.returncode == 2 and proc.stdout == ""
+    [line] = proc.stderr.strip().splitlines()
+    assert line.startswith(f"dcl-hil: error: {message}")
+    assert not (tmp_path / "ports.json").exists()  # nothing was served
