@@ -34,7 +34,8 @@ Faults (`firmware_mocks.faults`, through `fault_started` / `fault_ended`; wrap t
   RX line is cut); replies not yet on the wire when it starts are lost;
 - `short_reply{keep}`: every reply latched while it lasts is cut to its first `keep` bytes;
 - `voltage{volts}`: the supply sags (or surges) to `volts` (the latest such fault wins); the error
-  bits set and release at the doc's thresholds; at the end the supply is back at `volts` given here;
+  bits set and release at the doc's thresholds; at the end the supply is back at the nominal
+  `volts` the board was made with;
 - `motor_fault{motor, fault}`: MOTOR k SHORT / TRIP is latched and motor k stops; the end of the
   fault (the short gone) does not clear it: per the doc only a power cycle (`unplug`) does;
 - `timeout` (instant): the 2 s watchdog fires now, exactly as on expiry (not when the host
