@@ -12,6 +12,7 @@ transition (within `EDGE`) are not judged: the host's clock and the loop's diffe
 from __future__ import annotations
 
 import contextlib
+import inspect
 import itertools
 import json
 import os
@@ -31,10 +32,15 @@ from dcl_hil.drivers.encoder.can import CanWheelEncoder
 from dcl_hil.drivers.encoder.emg49 import DISCONTINUITY
 from dcl_hil.drivers.encoder.errors import EncoderError
 from dcl_hil.drivers.encoder.md49 import MD49
+from dcl_hil.emulator.serial_endpoint import SerialEndpoint
 from tests.conftest import REPO
 from tests.fault_odometry import integrate
 
 pytestmark = pytest.mark.realtime
+
+# Where SerialEndpoint keeps a pty link (`--link`), the MD49 pty client opens the link: an unplug
+# may give the board another pty, as udev may give a re-plugged adapter another ttyUSB.
+MD49_LINKS = "link" in inspect.signature(SerialEndpoint).parameters
 
 RIM = 0.9  # m/s, both wheels (near the EMG49's top speed, so its counters are far from 0 soon)
 COUNTS_PER_S = RIM / 0.0625 * 980 / (2 * 3.141592653589793)  # 2246
@@ -69,8 +75,8 @@ def start(tmp, name: str, device: str, faults: list[dict]) -> tuple[subprocess.P
     folder.mkdir()
     (folder / "faults.yaml").write_text(yaml.safe_dump(faults))
     args = ["--faults", str(folder / "faults.yaml"), "--fault-log", str(folder / "log.jsonl")]
-    if device == "can":
-        args += ["--link", str(folder / "slcan")]
+    if device == "can" or MD49_LINKS:
+        args += ["--link", str(folder / f"{device}-link")]
     args += ["--ports-file", str(folder / "ports.json"), "--duration", str(RUN + 3)]
     args += ["--period", str(SERVICE)]
     proc = subprocess.Popen(
@@ -119,7 +125,8 @@ def watch_md49(server: dict, url_key: str, out: dict) -> None:
     Each record: (time the request went out, time it ended, what, value or None if it failed)."""
     t0, rec = server["t0"], out.setdefault("md49", [])
     timeout = 0.05 if url_key == "pty" else 0.2  # RFC 2217 replies take a few polls of pyserial
-    url = server["ports"]["md49"][url_key]
+    ports = server["ports"]["md49"]
+    url = ports.get("link", ports["pty"]) if url_key == "pty" else ports[url_key]
     md49 = MD49(url, timeout=timeout, retries=0, reopen_attempts=1, backoff=0.02)
     commanded = False
     out["connected"] = time.time() - t0
