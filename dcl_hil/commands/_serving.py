@@ -60,7 +60,8 @@ def open_endpoint(
     field: str = "--rfc2217-port",
     link: pathlib.Path | None = None,
 ) -> SerialEndpoint:
-    """A `SerialEndpoint` on 127.0.0.1; a port in use or forbidden is a `ConfigError`."""
+    """A `SerialEndpoint` on 127.0.0.1 (with a `link` to its pty); a port in use or forbidden is
+    a `ConfigError`."""
     check_tcp_port(rfc2217_port, field)
     try:
         return SerialEndpoint(device, rfc2217_port=rfc2217_port, link=link)

@@ -10,6 +10,7 @@ Faults: `mock_devices` serves the lidar and the MD49 through `FaultySerial` with
 schedule, so the same faults reach every transport (lockstep wires, ptys, RFC 2217) and
 `inject` works on every device. A schedule entry without `robot` applies to every robot; each
 device draws from its own seed (the trial seed, the robot, the device), so runs stay deterministic.
+The CAN node is wrapped likewise (`FaultyCanNode`).
 """
 
 from __future__ import annotations
@@ -18,13 +19,13 @@ import dataclasses
 import zlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import can
 
 from dcl_hil.scenario import Robot, Scenario
 from firmware_mocks.device import RangeSource, SerialDevice, WheelSource
-from firmware_mocks.faults import Fault, FaultLog, FaultySerial
+from firmware_mocks.faults import Fault, FaultLog, FaultyCanNode, FaultySerial
 
 
 class TickNode(Protocol):
@@ -51,7 +52,7 @@ class DeviceContext:
     faults: Sequence[Fault] = ()  # the schedule (entries for any robot and device)
     fault_log: FaultLog | None = None  # shared by every device of the bench
 
-    def faulty(self, device: SerialDevice, name: str) -> FaultySerial:
+    def faulty(self, device: Any, name: str) -> FaultySerial | FaultyCanNode:
         """`device` seen through this robot's part of the schedule."""
         robot = self.robot.name
         mine = [
@@ -60,6 +61,8 @@ class DeviceContext:
             if f.device == name and f.robot in (None, robot)
         ]
         seed = zlib.crc32(f"{self.seed}/{robot}/{name}".encode())
+        if name == "can":
+            return FaultyCanNode(device, mine, robot=robot, seed=seed, log=self.fault_log)
         return FaultySerial(device, name, mine, robot=robot, seed=seed, log=self.fault_log)
 
 
@@ -101,11 +104,14 @@ def mock_devices(ctx: DeviceContext) -> RobotDevices:
     if enc.transport == "can":
         from firmware_mocks.can_encoder_node import CanEncoderNode
 
-        can_node = CanEncoderNode(
-            ctx.wheel_source,
-            counts_per_rev=enc.counts_per_rev,
-            ticks_period=1.0 / enc.rate_hz,
-            seed=ctx.seed,
+        can_node = ctx.faulty(
+            CanEncoderNode(
+                ctx.wheel_source,
+                counts_per_rev=enc.counts_per_rev,
+                ticks_period=1.0 / enc.rate_hz,
+                seed=ctx.seed,
+            ),
+            "can",
         )
     return RobotDevices(
         md49=ctx.faulty(md49, "md49"),
