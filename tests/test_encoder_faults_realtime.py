@@ -12,7 +12,6 @@ transition (within `EDGE`) are not judged: the host's clock and the loop's diffe
 from __future__ import annotations
 
 import contextlib
-import inspect
 import itertools
 import json
 import os
@@ -32,7 +31,6 @@ from dcl_hil.drivers.encoder.can import CanWheelEncoder
 from dcl_hil.drivers.encoder.emg49 import DISCONTINUITY
 from dcl_hil.drivers.encoder.errors import EncoderError
 from dcl_hil.drivers.encoder.md49 import MD49
-from dcl_hil.emulator.serial_endpoint import SerialEndpoint
 from tests.conftest import REPO
 from tests.fault_odometry import integrate
 
@@ -40,7 +38,6 @@ pytestmark = pytest.mark.realtime
 
 # Where SerialEndpoint keeps a pty link (`--link`), the MD49 pty client opens the link: an unplug
 # may give the board another pty, as udev may give a re-plugged adapter another ttyUSB.
-MD49_LINKS = "link" in inspect.signature(SerialEndpoint).parameters
 
 RIM = 0.9  # m/s, both wheels (near the EMG49's top speed, so its counters are far from 0 soon)
 COUNTS_PER_S = RIM / 0.0625 * 980 / (2 * 3.141592653589793)  # 2246
@@ -75,8 +72,7 @@ def start(tmp, name: str, device: str, faults: list[dict]) -> tuple[subprocess.P
     folder.mkdir()
     (folder / "faults.yaml").write_text(yaml.safe_dump(faults))
     args = ["--faults", str(folder / "faults.yaml"), "--fault-log", str(folder / "log.jsonl")]
-    if device == "can" or MD49_LINKS:
-        args += ["--link", str(folder / f"{device}-link")]
+    args += ["--link", str(folder / f"{device}-link")]
     args += ["--ports-file", str(folder / "ports.json"), "--duration", str(RUN + 3)]
     args += ["--period", str(SERVICE)]
     proc = subprocess.Popen(

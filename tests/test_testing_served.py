@@ -3,8 +3,6 @@ injected at the device's time and seen from outside, the ground truth, nothing l
 
 from __future__ import annotations
 
-import importlib.util
-import inspect
 import os
 import threading
 import time
@@ -14,7 +12,6 @@ import serial
 
 from dcl_hil.drivers.encoder.md49 import MD49
 from dcl_hil.drivers.rplidar import RPLidar
-from dcl_hil.emulator.serial_endpoint import SerialEndpoint
 from dcl_hil.errors import ConfigError
 from dcl_hil.testing import emulated_can_node, emulated_md49, emulated_rplidar
 from firmware_mocks.faults import Fault, make_fault
@@ -22,8 +19,6 @@ from firmware_mocks.faults import Fault, make_fault
 pytestmark = pytest.mark.realtime
 SCAN_AT_660 = bytes([0xA5, 0xF0, 0x02, 0x94, 0x02, 0xC1, 0xA5, 0x20])
 COUNTS_PER_M = 980 / (0.125 * 3.141592653589793)
-HAS_LINK = "link" in inspect.signature(SerialEndpoint).parameters  # lidarfaults' endpoint
-HAS_CAN_FAULTS = importlib.util.find_spec("firmware_mocks.faults.can") is not None  # encfaults'
 
 
 def open_fds() -> int:
@@ -187,7 +182,6 @@ def test_inject_is_checked_like_a_schedule_entry():
         assert [e["phase"] for e in lidar.fault_log] == ["start", "end"]
 
 
-@pytest.mark.skipif(not HAS_LINK, reason="needs SerialEndpoint(link=) from the lidarfaults branch")
 def test_the_link_points_at_the_pty(tmp_path):
     link = tmp_path / "ttyLIDAR"
     with emulated_rplidar(link=link) as lidar:
@@ -196,7 +190,6 @@ def test_the_link_points_at_the_pty(tmp_path):
             assert driver.info().model == 0x28
 
 
-@pytest.mark.skipif(not HAS_CAN_FAULTS, reason="needs firmware_mocks.faults.can (encfaults)")
 def test_the_can_node_is_heard_by_python_can_and_records_its_frames():
     import can
 

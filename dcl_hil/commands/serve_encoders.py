@@ -7,14 +7,12 @@ ramp, regulator and timeout logic) drive the wheels, so both encoders see what t
 `--faults FILE` schedules faults of the served devices (`device: md49` or `can`, no `robot`; time
 0 is when the ports file is written); `--fault-log FILE` gets a JSON line per start and end;
 `--link PATH` keeps a stable symlink to the pty (to the SLCAN pty with `--can`, the MD49 pty with
-`--md49`; serving both, PATH is a folder holding `md49` and `can`). The MD49 link needs a
-`SerialEndpoint` that takes `link=`; where it does not, `--link` for the MD49 is a one-line error.
+`--md49`; serving both, PATH is a folder holding `md49` and `can`).
 """
 
 from __future__ import annotations
 
 import argparse
-import inspect
 import json
 import math
 import pathlib
@@ -29,7 +27,7 @@ from dcl_hil.commands._serving import (
     print_stats,
     stop_on_sigterm,
 )
-from dcl_hil.emulator.serial_endpoint import RealtimeLoop, SerialEndpoint, write_ports_file
+from dcl_hil.emulator.serial_endpoint import RealtimeLoop, write_ports_file
 from dcl_hil.errors import ConfigError
 from firmware_mocks.analytic_sources import AnalyticWheels
 from firmware_mocks.can_encoder_node import CanEncoderNode
@@ -89,21 +87,6 @@ def link_paths(link: str | None, served: Sequence[str]) -> dict[str, pathlib.Pat
     return {name: folder / name for name in served}
 
 
-def md49_endpoint(
-    device: FaultySerial, rfc2217_port: int, link: pathlib.Path | None
-) -> SerialEndpoint:
-    """The MD49's pty + RFC 2217 endpoint, with its pty link (see `check_md49_link`)."""
-    if link is None:
-        return open_endpoint(device, rfc2217_port)
-    return open_endpoint(device, rfc2217_port, link=str(link))
-
-
-def check_md49_link() -> None:
-    """The MD49 pty link is the endpoint's (it follows the pty through an `unplug`)."""
-    if "link" not in inspect.signature(SerialEndpoint).parameters:
-        raise ConfigError("--link", "this build's SerialEndpoint cannot link the MD49 pty")
-
-
 def slcan_adapter(link: pathlib.Path | None) -> SlcanAdapter:
     try:
         return SlcanAdapter(link=link)
@@ -135,8 +118,6 @@ def serve(
         raise ConfigError("--period", f"must be > 0 s, got {period!r}")
     served = [name for name, on in (("md49", md49), ("can", can)) if on]
     check_served(faults, served, faults_source)
-    if md49 and link is not None:
-        check_md49_link()
     links = link_paths(link, served)
     log = fault_log if fault_log is not None else FaultLog()
     wheels = AnalyticWheels.from_rim_speeds(*speed)
@@ -148,7 +129,7 @@ def serve(
         board = FaultySerial(
             MD49Board(wheels, baudrate=baudrate), "md49", faults, seed=seed, log=log
         )
-        endpoint = md49_endpoint(board, rfc2217_port, links["md49"])
+        endpoint = open_endpoint(board, rfc2217_port, link=links["md49"])  # follows an unplug
         closers.append(endpoint.close)
         endpoints["md49"] = dict(endpoint.endpoints)
         stats["md49"] = lambda: {**endpoint.stats(), **board.stats()}
