@@ -320,7 +320,7 @@ def emulated_can_node(
     with contextlib.ExitStack() as stack:
         log = _open_log(fault_log, stack)
         sent = Recording(node, entry=frame_entry)
-        faulty = FaultyCanNode(sent, "can", schedule, seed=seed, log=log)
+        faulty = FaultyCanNode(sent, schedule, seed=seed, log=log)
         bus = Recording(faulty, entry=frame_entry)
         options = {} if link is None else {"link": link}
         adapter = stack.enter_context(SlcanAdapter(bus_bitrate=bitrate, **options))
