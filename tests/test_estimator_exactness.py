@@ -234,7 +234,7 @@ def test_t4_loops_three_robots_stay_pd_and_within_bounds():
     assert pd_ok
     ablation, _ = monte_carlo(
         ["DCL-LM"], 5, 3, 150, lambda k: cycle[k % 3], landmark_robots=(1,),
-        options={"DCL-LM": {"third_party_scaling": False}},
+        options={"DCL-LM": {"third_party": "none"}},
     )  # fmt: skip
     print("ANEES loops DCL-LM:", result, "without step 4:", ablation, "bounds", (lo, hi))
     cfg = config()

@@ -84,9 +84,14 @@ from dcl_hil.estimator.messages import (
     APPLIED,
     FACTOR_VALID,
     NODE_IDS,
+    NOTIFIED,
+    REPORT,
+    SET,
     BeliefSnapshot,
+    CrossFactor,
     JointReply,
     ObservationNotice,
+    ThirdPartyUpdate,
     decode,
     from_ns,
     is_node_id,
@@ -107,6 +112,7 @@ from dcl_hil.estimator.validate import pollable
 STALE = 0x04  # BeliefSnapshot flag: the observed robot has moved past t and cannot answer
 BUSY = 0x08  # BeliefSnapshot flag: the observed robot has another exchange open
 REFUSED = 0x10  # BeliefSnapshot flag: its belief predicted to t would not be healthy
+THIRD_PARTY = ("exact", "luft", "none")  # DCL(third_party=…), estimation.md §2.1 step 4
 
 
 @dataclass
@@ -121,6 +127,7 @@ class Pending:
     z: np.ndarray | None = None
     R: np.ndarray | None = None
     log: list = field(default_factory=list)
+    rows: dict = field(default_factory=dict)  # exact mode: the partner's factors σ_jk, or k → I
 
 
 class Factors:
@@ -181,6 +188,7 @@ class Agent:
         # about a time it has already passed (link latency). Cleared when an exchange completes.
         self.history: list[tuple] = []
         self.exchanges = 0  # completed exchanges this robot took part in, observer or observed
+        self.last_joint_t = -np.inf  # time of its newest joint update (exact mode: conflicts)
 
     # -- state snapshot for replay ---------------------------------------------------------------
     def checkpoint(self) -> dict:
@@ -282,7 +290,7 @@ class DCL(TeamMethod):
         use_landmarks: bool | None = None,
         link=None,
         reply_timeout: float = 1.0,
-        third_party_scaling: bool = True,
+        third_party: str = "exact",
         history_s: float | None = None,
         cross0: Mapping[tuple[int, int], np.ndarray] | None = None,
         local: Iterable[int] | None = None,
@@ -312,13 +320,15 @@ class DCL(TeamMethod):
         if history_s is None:
             history_s = 0.0 if link is None else reply_timeout
         self.history_s = history_s
-        self.third_party_scaling = third_party_scaling
+        if third_party not in THIRD_PARTY:
+            raise ConfigError("third_party", f"{third_party!r}; choose from {list(THIRD_PARTY)}")
+        self.third_party = third_party
         self._seq = 0
         self._now = self.t0  # the newest event time the link was polled at
         self._open: list[Agent] = []  # agents that may have an exchange open
         self.comm: dict[str, float] = {
             "messages": 0, "bytes": 0, "exchanges": 0, "ci": 0, "busy": 0,
-            "timeouts": 0, "ignored": 0,
+            "timeouts": 0, "ignored": 0, "conflicts": 0,
         }  # fmt: skip
         self.bytes_by_type: dict[str, int] = {}
 
@@ -410,6 +420,8 @@ class DCL(TeamMethod):
         for kind, ev, landmark in log:
             if kind == "odometry":
                 self._advance(agent.clock, ev, agent.propagate)
+            elif kind == "factors":
+                apply_third_party(agent, ev)
             else:
                 self._private(agent, ev, landmark, count=False)
 
@@ -445,6 +457,8 @@ class DCL(TeamMethod):
                     ObservationNotice: self._on_notice,
                     BeliefSnapshot: self._on_snapshot,
                     JointReply: self._on_reply,
+                    CrossFactor: self._on_cross_factor,
+                    ThirdPartyUpdate: self._on_third_party,
                 }[type(msg)]
                 handler(self.agents[dst], msg, t_arrival)  # answered on arrival
 
@@ -502,11 +516,14 @@ class DCL(TeamMethod):
                     self._open.append(j)
                     x, P = j.x.copy(), j.P.copy()
                     sigma = j.sigma.get(msg.src, np.zeros((3, 3))).copy()
+                    rows = self._third_party_rows(j, msg.src)
                     j.pending.log = log
                 else:
                     flags |= REFUSED  # its belief at t would not be healthy
                 self._replay(j, log)
         if not flags & (BUSY | STALE | REFUSED):
+            for k, s_jk in rows:  # before the snapshot: the observer needs them at the update
+                self._send(CrossFactor(j.id, msg.src, msg.seq, msg.t_ns, REPORT, k, s_jk), now)
             values = {"x": tuple(x), "P": tri(P), "sigma": tuple(sigma.reshape(-1))}
         else:
             values = {}
@@ -526,21 +543,21 @@ class DCL(TeamMethod):
             return
         live_log = p.log
         i.restore(p.checkpoint)
-        applied, xj, Pjj = self._joint(i, msg, p)
+        applied, xj, Pjj, notified = self._joint(i, msg, p, now)
         self._replay(i, live_log)
         i.history.clear()
-        flags = APPLIED if applied else 0
+        flags = (APPLIED if applied else 0) | (NOTIFIED if notified else 0)
         reply = JointReply(i.id, msg.src, msg.seq, msg.t_ns, x=tuple(xj), P=tri(Pjj), flags=flags)
         self._send(reply, now)
 
-    def _joint(self, i: Agent, msg: BeliefSnapshot, p: Pending):
-        """Steps 3–5 at the observer; returns (applied, x_j⁺, Σ_jj⁺)."""
+    def _joint(self, i: Agent, msg: BeliefSnapshot, p: Pending, now: float):
+        """Steps 3–5 at the observer; returns (applied, x_j⁺, Σ_jj⁺, third parties notified)."""
         j = msg.src
         xj, Pjj = np.array(msg.x), untri(msg.P)
         model = relative_model(i.x, xj)
         if model is None:
             self.accounting.reject("robot", "geometry")
-            return False, xj, Pjj
+            return False, xj, Pjj, False
         z_hat, H1, H2 = model
         r = innovation(p.z, z_hat)
         R = np.asarray(p.R, dtype=float)
@@ -557,7 +574,7 @@ class DCL(TeamMethod):
         prior[:3, :3], prior[:3, 3:], prior[3:, :3], prior[3:, 3:] = A, Pij, Pij.T, B
         if not is_pd(prior):
             self.accounting.count("robot", "not_pd")
-            return False, xj, Pjj
+            return False, xj, Pjj, False
         H = np.empty((2, 6))
         H[:, :3], H[:, 3:] = H1, H2
         PHt = prior @ H.T
@@ -566,23 +583,88 @@ class DCL(TeamMethod):
         self.accounting.nis["robot"].append(d2)
         if not passes_gate(d2, self.config.gate):
             self.accounting.count("robot", "gated")
-            return False, xj, Pjj
+            return False, xj, Pjj, False
         K = PHt @ S_inv
         post = joseph(prior, K, H, R)
         x = np.concatenate([i.x, xj]) + K @ r
         x[2], x[5] = wrap(x[2]), wrap(x[5])
         if not (pose_ok(x[:3], post[:3, :3]) and pose_ok(x[3:], post[3:, 3:])):
             self.accounting.reject("robot", "covariance")
-            return False, xj, Pjj
+            return False, xj, Pjj, False
         i.x, i.P = x[:3], post[:3, :3]
-        if self.third_party_scaling:
+        notified = False
+        if self.third_party == "exact" and not use_ci:
+            notified = self._notify_third_parties(i, j, K, H1, H2, p, msg, now)
+        elif self.third_party != "none":
             i.scale_factors(Pii, exclude=(j,))
         i.sigma[j] = post[:3, 3:].copy()
         i.invalid.discard(j)
+        i.last_joint_t = p.t
         self.accounting.count("robot", "fused")
         self.comm["exchanges"] += 1
         i.exchanges += 1
-        return True, x[3:], post[3:, 3:]
+        return True, x[3:], post[3:, 3:], notified
+
+    # -- exact third-party bookkeeping (third_party="exact") -------------------------------------
+    def _third_party_rows(self, j: Agent, observer: int) -> list:
+        """The observed robot's factors σ_jk (k ≠ observer) at t, for CrossFactor reports."""
+        if self.third_party != "exact":
+            return []
+        return [
+            (k, tuple(j.sigma.stack[n].reshape(-1)))
+            for k, n in j.sigma.ids.items()
+            if k != observer
+        ]
+
+    def _on_cross_factor(self, a: Agent, msg: CrossFactor, now: float) -> None:
+        """A factor report (at the observer) or a "set σ_jk ← I" (at the observed) for the open
+        exchange: kept with it until the snapshot or the reply."""
+        p = a.pending
+        role = "observer" if msg.kind == REPORT else "observed"
+        if p is None or p.role != role or p.seq != msg.seq or p.partner != msg.src:
+            self.comm["ignored"] += 1
+            return
+        p.rows[msg.other] = np.array(msg.sigma).reshape(3, 3)
+
+    def _notify_third_parties(self, i: Agent, j: int, K, H1, H2, p: Pending, msg, now) -> bool:
+        """The Schmidt rows of i and j for every third party k, sent to k; i keeps σ_ik ← I.
+
+        Centralized (Schmidt) update, k outside the pair: Σ_ik⁺ = A_iΣ_ik + B_iΣ_jk and
+        Σ_jk⁺ = B_jΣ_ik + A_jΣ_jk with A_i = I − K_iH_i, B_i = −K_iH_j (and i ↔ j). Luft's
+        step 4 replaces Σ_jk by Σ_jiΣ_ii⁻¹Σ_ik, and drops Σ_jk⁺ for i's partners k altogether;
+        in a loop that is double counting. Here k gets Mᵀ-terms built from σ_ik and σ_jk, so
+        that with σ_ik = σ_jk = I afterwards the products σ_ik σ_kiᵀ are the Schmidt blocks.
+        """
+        others = [k for k in i.sigma.ids if k != j]
+        others += [k for k in p.rows if k not in i.sigma.ids and k != i.id]
+        if not others:
+            return False
+        zero, eye = np.zeros((3, 3)), np.eye(3)
+        Ki, Kj = K[:3], K[3:]
+        Ai, Bi = eye - Ki @ H1, -Ki @ H2
+        Aj, Bj = eye - Kj @ H2, -Kj @ H1
+        for k in others:
+            s_ik, s_jk = i.sigma.get(k, zero), p.rows.get(k, zero)
+            M = np.concatenate([s_ik.T @ Ai.T, s_jk.T @ Bi.T, s_ik.T @ Bj.T, s_jk.T @ Aj.T])
+            self._send(ThirdPartyUpdate(i.id, k, msg.seq, msg.t_ns, j, tuple(M.reshape(-1))), now)
+            i.sigma[k] = eye
+            if k not in p.rows:  # j has no factor for k yet: it must hold I from now on
+                self._send(
+                    CrossFactor(i.id, j, msg.seq, msg.t_ns, SET, k, tuple(eye.reshape(-1))), now
+                )
+        return True
+
+    def _on_third_party(self, k: Agent, msg: ThirdPartyUpdate, now: float) -> None:
+        """Apply the observer's Schmidt rows, unless k's own factors moved on in the meantime
+        (an exchange of its own after t, or one open): then both pairs fall back to CI."""
+        if k.pending is not None or msg.t < k.last_joint_t - TIME_EPS:
+            self.comm["conflicts"] += 1
+            k.invalid.update((msg.src, msg.partner))
+            return
+        apply_third_party(k, msg)
+        self._record(
+            k, "factors", _Arrival(now, msg), None, k.checkpoint() if self.history_s else None
+        )
 
     def _on_reply(self, j: Agent, msg: JointReply, now: float) -> None:
         p = j.pending
@@ -601,10 +683,15 @@ class DCL(TeamMethod):
         j.restore(p.checkpoint)
         P_prior = j.P
         j.x, j.P = x, P
-        if self.third_party_scaling:
+        if msg.flags & NOTIFIED:  # the observer sent k its rows: σ_jk ← I for every partner k
+            eye = np.eye(3)
+            for k in [*j.sigma.ids, *p.rows]:
+                j.sigma[k] = eye
+        elif self.third_party != "none":
             j.scale_factors(P_prior, exclude=(msg.src,))
         j.sigma[msg.src] = np.eye(3)
         j.invalid.discard(msg.src)
+        j.last_joint_t = p.t
         self._replay(j, live_log)
         j.history.clear()
         j.exchanges += 1
@@ -613,6 +700,25 @@ class DCL(TeamMethod):
         """Σ_ab = σ_ab σ_baᵀ as the two agents would rebuild it (both hosted here; tests)."""
         zero = np.zeros((3, 3))
         return self.agents[a].sigma.get(b, zero) @ self.agents[b].sigma.get(a, zero).T
+
+
+@dataclass(frozen=True)
+class _Arrival:
+    """A ThirdPartyUpdate as a logged local event: replayed in arrival order."""
+
+    t: float
+    msg: ThirdPartyUpdate
+
+
+def apply_third_party(k: Agent, update) -> None:
+    """σ_ki ← σ_ki M1 + σ_kj M2, σ_kj ← σ_ki M3 + σ_kj M4 (i the sender, j its partner)."""
+    msg = update.msg if isinstance(update, _Arrival) else update
+    M1, M2, M3, M4 = np.array(msg.M).reshape(4, 3, 3)
+    zero = np.zeros((3, 3))
+    s_ki, s_kj = k.sigma.get(msg.src, zero), k.sigma.get(msg.partner, zero)
+    new_i, new_j = s_ki @ M1 + s_kj @ M2, s_ki @ M3 + s_kj @ M4  # both from the old factors
+    k.sigma[msg.src] = new_i
+    k.sigma[msg.partner] = new_j
 
 
 class DCLLM(DCL):

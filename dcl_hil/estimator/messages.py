@@ -12,6 +12,12 @@ DCL exchange (Luft 2018 Algorithm 3, estimation.md §2.1), observer i measured r
   ObservationNotice  i → j   "send me your belief at t"                      header only
   BeliefSnapshot     j → i   x_j, Σ_jj (upper triangle), σ_ji (3×3), flags   18 scalars
   JointReply         i → j   x_j⁺, Σ_jj⁺ (upper triangle), flags             9 scalars
+Exact third-party bookkeeping (`DCL(third_party="exact")`, only when a participant has third
+parties, so a two-robot team sends none of these):
+  CrossFactor        j → i   one of j's factors σ_jk (k ≠ i), before the snapshot  10 scalars
+                     i → j   "set σ_jk ← I": j is now correlated with i's partner k
+  ThirdPartyUpdate   i → k   M1…M4: k sets σ_ki ← σ_ki M1 + σ_kj M2,              36 scalars
+                             σ_kj ← σ_ki M3 + σ_kj M4 (the Schmidt rows of i and j)
 Baselines, encoded the same way:
   StateBroadcast     i → all x_i, Σ_ii (full 3×3) — continuous broadcast     12 scalars
   OdometryUpload     i → centre (v, ω) — CCL streaming                        2 scalars
@@ -37,6 +43,8 @@ _TRI = np.triu_indices(3)
 # flags
 FACTOR_VALID = 0x01  # BeliefSnapshot: σ_ji is trustworthy (no lost reply since the last exchange)
 APPLIED = 0x02  # JointReply: the update was applied (otherwise gated/refused: keep your belief)
+NOTIFIED = 0x04  # JointReply: third parties were notified: reset your factors to I (exact mode)
+REPORT, SET = 0, 1  # CrossFactor.kind
 
 
 # |t| below this is carried exactly as int64 nanoseconds (±292 years around the epoch)
@@ -158,6 +166,39 @@ class JointReply(_Message):
 
 
 @dataclass(frozen=True, slots=True)
+class CrossFactor(_Message):
+    TYPE: ClassVar[int] = 7
+    BODY: ClassVar[struct.Struct] = struct.Struct("<BH9d")
+
+    kind: int = REPORT
+    other: int = 0
+    sigma: tuple[float, ...] = (0.0,) * 9
+
+    def _body(self) -> tuple:
+        return (self.kind, self.other, *self.sigma)
+
+    @classmethod
+    def _from_body(cls, head, body):
+        return cls(**head, kind=body[0], other=body[1], sigma=body[2:])
+
+
+@dataclass(frozen=True, slots=True)
+class ThirdPartyUpdate(_Message):
+    TYPE: ClassVar[int] = 8
+    BODY: ClassVar[struct.Struct] = struct.Struct("<H36d")
+
+    partner: int = 0  # j, the observer's partner (the observer is src)
+    M: tuple[float, ...] = (0.0,) * 36  # M1, M2, M3, M4, each 3×3 row major
+
+    def _body(self) -> tuple:
+        return (self.partner, *self.M)
+
+    @classmethod
+    def _from_body(cls, head, body):
+        return cls(**head, partner=body[0], M=body[1:])
+
+
+@dataclass(frozen=True, slots=True)
 class StateBroadcast(_Message):
     TYPE: ClassVar[int] = 4
     BODY: ClassVar[struct.Struct] = struct.Struct("<12d")
@@ -234,6 +275,8 @@ MESSAGE_TYPES = {
         StateBroadcast,
         OdometryUpload,
         DetectionUpload,
+        CrossFactor,
+        ThirdPartyUpdate,
     )
 }
 
