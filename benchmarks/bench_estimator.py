@@ -81,10 +81,12 @@ def _agent_cost(dcl, n: int) -> float:
         snap = BeliefSnapshot(2, 1, k, 0, x=tuple(j.x), P=tri(j.P), sigma=sigma)
         pending = Pending("observer", 2, k, 0.0, {}, np.array([5.0, 0.1]), R)
         P_prior = j.P
-        _, xj, Pjj = dcl._joint(i, snap, pending)
+        _, xj, Pjj, notified = dcl._joint(i, snap, pending, 0.0)  # sends k its Schmidt rows
         j.x, j.P = xj, Pjj
-        j.scale_factors(P_prior, exclude=(1,))
+        if not notified:
+            j.scale_factors(P_prior, exclude=(1,))
         j.sigma[1] = np.eye(3)
+        dcl.link.deliver(np.inf)  # drop the third-party messages: the link is not measured
     return (time.perf_counter() - started) / REPS
 
 
@@ -138,7 +140,11 @@ def run() -> dict[str, float]:
     def dcl_agent() -> float:
         return _agent_cost(create("DCL", _team(N), 0.0, cfg), N)
 
+    def dcl_agent_10() -> float:
+        return _agent_cost(create("DCL", _team(10), 0.0, cfg), 10)
+
     figures = {
+        "dcl_agent_update_growth_100_over_10": _median_ratio(dcl_agent, dcl_agent_10),
         "dcl_agent_vs_ccl_update_speedup_100_robots": _median_ratio(ccl_step, dcl_agent),
         "dcl_agent_vs_ccl_single_update_speedup_100_robots": _median_ratio(ccl_one, dcl_agent),
         "dcl_team_sim_vs_ccl_update_speedup_100_robots": _median_ratio(ccl_one, dcl_team),

@@ -1,0 +1,94 @@
+"""DCL with three or more robots meeting in loops (issue 13 §2).
+
+Luft's step 4 (estimation.md §2.1) approximates the third-party cross-covariances and leaves
+the correlations a joint update creates between one participant and the other's partners
+unrepresented; in a loop the next exchange fuses them as independent and NEES grows without
+bound. `third_party="exact"` (the default) sends each third party the Schmidt rows instead.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dcl_hil.estimator import create
+from dcl_hil.eval.metrics import anees_bounds, errors, nees
+from dcl_hil.eval.replay import replay
+from tests.estimator_sim import simulate
+from tests.test_estimator_exactness import DT, config, max_diff, run_all
+
+RING = [(1, 2), (2, 3), (3, 1)]
+
+
+def ring(k: int) -> list:
+    """Relative-only loop: one encounter every other step, around the ring 1→2→3→1."""
+    return [RING[(k // 2) % 3]] if k % 2 == 0 else []
+
+
+def anees_last_quarter(name: str, runs: int, steps: int, **options) -> float:
+    cfg = config(gate=None)
+    out = []
+    for seed in range(runs):
+        sim = simulate(np.random.default_rng(100 + seed), 3, steps, DT, cfg, ring)
+        m = create(name, sim.initial, 0.0, cfg, **options)
+        est = replay(m, sim.events, sim.times)
+        eps = np.mean([nees(errors(est[r][0], sim.truth[r]), est[r][1]) for r in m.robots], axis=0)
+        out.append(eps[-steps // 4 :])
+    return float(np.mean(out))
+
+
+def test_loops_three_robots_relative_only_nees_stays_inside_bounds():
+    """Old DCL (Luft's approximation): ANEES over the last quarter ≈ 5.7 against CCL's ≈ 2.9,
+    and it keeps growing with the length of the run."""
+    runs, steps = 8, 400
+    lo, hi = anees_bounds(3, runs * steps // 4)
+    result = {
+        "CCL": anees_last_quarter("CCL", runs, steps),
+        "DCL": anees_last_quarter("DCL", runs, steps),
+        "DCL luft": anees_last_quarter("DCL", runs, steps, third_party="luft"),
+    }
+    print("ANEES, last quarter, 3-robot ring:", result, "single-run-step bounds", (lo, hi))
+    assert result["DCL"] <= 1.3 * result["CCL"]  # the CCL's own linearization drift, not more
+    assert result["DCL"] < 4.0
+    assert result["DCL luft"] > 4.5  # the approximation is still selectable, and still wrong
+
+
+@pytest.mark.parametrize(
+    "schedule",
+    [
+        {3: [(1, 2)], 6: [(2, 3)], 9: [(1, 3)]},  # the loop: 3 got 1's information through 2
+        {3: [(1, 2)], 6: [(2, 3)], 9: [(1, 2)], 12: [(2, 3)]},  # repeated encounters
+    ],
+)
+def test_loops_dcl_equals_schmidt_ccl(schedule):
+    """Beliefs and every cross-covariance equal the Schmidt-CCL oracle (Luft: off by ~1e-2)."""
+    cfg = config()
+    sim = simulate(np.random.default_rng(9), 3, 15, DT, cfg, lambda k: schedule.get(k, []))
+    m = run_all(["DCL", "SCHMIDT-CCL"], sim, cfg)
+    assert max_diff(m["DCL"], m["SCHMIDT-CCL"], (1, 2, 3)) < 1e-9
+    for a, b in [(1, 2), (1, 3), (2, 3)]:
+        np.testing.assert_allclose(
+            m["DCL"].cross_covariance(a, b), m["SCHMIDT-CCL"].covariance(a, b), atol=1e-12, rtol=0
+        )
+    luft = run_all(["DCL"], sim, cfg, DCL={"third_party": "luft"})["DCL"]
+    assert max_diff(luft, m["SCHMIDT-CCL"], (1, 2, 3)) > 1e-6
+
+
+def test_five_robots_with_landmarks_equal_schmidt_and_count_the_extra_messages():
+    pairs = [(1, 2), (2, 3), (3, 4), (4, 5), (5, 1), (3, 1), (2, 4)]
+    cfg = config()
+    sim = simulate(np.random.default_rng(9), 5, 60, DT, cfg,
+                   lambda k: [pairs[k % 7], pairs[(3 * k + 1) % 7][::-1]],
+                   landmark_robots=(1,))  # fmt: skip
+    m = run_all(["DCL-LM", "SCHMIDT-CCL"], sim, cfg, **{"SCHMIDT-CCL": {"use_landmarks": True}})
+    assert max_diff(m["DCL-LM"], m["SCHMIDT-CCL"], range(1, 6)) < 1e-9
+    comm = m["DCL-LM"].comm_stats()
+    assert comm["bytes_ThirdPartyUpdate"] > 0 and comm["bytes_CrossFactor"] > 0
+    assert comm["conflicts"] == 0 and comm["ci"] == 0
+
+
+def test_unknown_third_party_mode_is_a_config_error():
+    from dcl_hil.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="third_party"):
+        create("DCL", {1: (np.zeros(3), np.eye(3))}, 0.0, config(), third_party="tree")
