@@ -25,15 +25,16 @@ counted. Issue 6: an estimator worker running beside the physics needs this well
 
 from __future__ import annotations
 
+import copy
 import pathlib
 import time
 
 import numpy as np
 
 from dcl_hil.estimator import METHODS, create
-from dcl_hil.estimator.dcl import Pending
+from dcl_hil.estimator.dcl import DCL, Pending
 from dcl_hil.estimator.events import FilterConfig, OdometryInput, RobotObservation
-from dcl_hil.estimator.messages import BeliefSnapshot, tri
+from dcl_hil.estimator.messages import FactorSnapshot, decode, from_ns, to_ns, tri
 
 DATA = (
     pathlib.Path(__file__).resolve().parents[2] / "shared" / "data" / "mrclam" / "MRCLAM_Dataset6"
@@ -71,22 +72,31 @@ def _team_cost(method, n: int, predicted: int = 1, reps: int = REPS) -> float:
 
 
 def _agent_cost(dcl, n: int) -> float:
-    """Seconds per DCL agent prediction + joint update (observer) + step 7 (observed)."""
-    _warm(dcl, n)
+    """Seconds per exchange of the agents' own work: the observer's prediction + joint update
+    (building and encoding the third-party broadcast in exact mode), the observed robot's
+    snapshot (rows encoded, decoded by the observer) and its step 7, and one third party's
+    decode and row update, that third party hosted on its own node as in a deployment."""
+    t = _warm(dcl, n)
     i, j = dcl.agents[1], dcl.agents[2]
+    third = DCL({3: dcl.initial[3]}, 0.0, dcl.config, local={3})
+    third.agents[3] = copy.deepcopy(dcl.agents[3])  # its factors and pair versions after _warm
+    t_ns = to_ns(t)
     started = time.perf_counter()
     for k in range(REPS):
         i.propagate(0.01, 0.1, 0.01)
+        version, rows = dcl._snapshot_rows(j, 1)
         sigma = tuple(j.sigma.get(1, np.zeros((3, 3))).reshape(-1))
-        snap = BeliefSnapshot(2, 1, k, 0, x=tuple(j.x), P=tri(j.P), sigma=sigma)
-        pending = Pending("observer", 2, k, 0.0, {}, np.array([5.0, 0.1]), R)
+        snap = FactorSnapshot(2, 1, k, t_ns, x=tuple(j.x), P=tri(j.P), sigma=sigma,
+                              version=version, rows=rows)  # fmt: skip
+        snap = decode(snap.to_bytes())
+        pending = Pending("observer", 2, k, from_ns(t_ns), {}, np.array([5.0, 0.1]), R)
         P_prior = j.P
-        _, xj, Pjj, notified = dcl._joint(i, snap, pending, 0.0)  # sends k its Schmidt rows
+        _, xj, Pjj, new_ids = dcl._joint(i, snap, pending, 0.0)
         j.x, j.P = xj, Pjj
-        if not notified:
-            j.scale_factors(P_prior, exclude=(1,))
-        j.sigma[1] = np.eye(3)
-        dcl.link.deliver(np.inf)  # drop the third-party messages: the link is not measured
+        dcl._observed_factors(j, 1, P_prior, new_ids)
+        for _, _, _, payload in dcl.link.deliver(np.inf):  # the broadcast, at robot 3's node
+            third._on_third_party(decode(payload), t)
+    assert not any(third.comm[k] for k in ("conflicts", "gaps", "tainted")) and not dcl.comm["ci"]
     return (time.perf_counter() - started) / REPS
 
 

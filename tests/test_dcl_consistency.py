@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from dcl_hil.estimator import create
+from dcl_hil.estimator.events import RobotObservation
 from dcl_hil.eval.metrics import anees_bounds, errors, nees
 from dcl_hil.eval.replay import replay
 from tests.estimator_sim import simulate
@@ -83,8 +84,11 @@ def test_five_robots_with_landmarks_equal_schmidt_and_count_the_extra_messages()
     m = run_all(["DCL-LM", "SCHMIDT-CCL"], sim, cfg, **{"SCHMIDT-CCL": {"use_landmarks": True}})
     assert max_diff(m["DCL-LM"], m["SCHMIDT-CCL"], range(1, 6)) < 1e-9
     comm = m["DCL-LM"].comm_stats()
-    assert comm["bytes_ThirdPartyUpdate"] > 0 and comm["bytes_CrossFactor"] > 0
-    assert comm["conflicts"] == 0 and comm["ci"] == 0
+    assert comm["bytes_ThirdPartyUpdate"] > 0 and comm["bytes_FactorSnapshot"] > 0
+    assert comm["conflicts"] == comm["gaps"] == comm["tainted"] == comm["ci"] == 0
+    # one broadcast per exchange, whatever the team: notice, snapshot, reply, rows
+    measured = sum(isinstance(ev, RobotObservation) for ev in sim.events)
+    assert comm["messages"] <= 4 * measured
 
 
 def test_unknown_third_party_mode_is_a_config_error():

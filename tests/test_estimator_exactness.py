@@ -219,8 +219,9 @@ def test_monte_carlo_naive_is_overconfident():
 
 
 def test_t4_loops_three_robots_stay_pd_and_within_bounds():
-    """Loop (12)(23)(13) repeated, landmarks for robot 1: DCL is approximate here, but every
-    rebuilt pair covariance stays positive definite and the ANEES stays inside the bounds.
+    """Loop (12)(23)(13) repeated, landmarks for robot 1: every rebuilt pair covariance stays
+    positive definite and the ANEES stays inside the bounds. DCL-LM (exact third-party
+    bookkeeping, issue 13 §2) equals the Schmidt-CCL oracle; the optimal CCL-LM differs.
 
     The ablation without Luft's third-party scaling (step 4) is run too; in this scenario it was
     *not* overconfident (ANEES ≈ 3.1 vs 3.4 with scaling), so we only check that it changes the
@@ -242,10 +243,9 @@ def test_t4_loops_three_robots_stay_pd_and_within_bounds():
                    landmark_robots=(1,))  # fmt: skip
     oracles = run_all(["DCL-LM", "CCL-LM", "SCHMIDT-CCL"], sim, cfg,
                       **{"SCHMIDT-CCL": {"use_landmarks": True}})  # fmt: skip
-    for name in ("CCL-LM", "SCHMIDT-CCL"):  # approximate here: report the distance, both > 0
-        distance = max_diff(oracles["DCL-LM"], oracles[name], (1, 2, 3))
-        print(f"loops: max |DCL-LM − {name}| = {distance:.3g}")
-        assert distance > 1e-9
+    gap = {name: max_diff(oracles["DCL-LM"], oracles[name], (1, 2, 3)) for name in oracles}
+    print("loops: max |DCL-LM − oracle|:", gap)
+    assert gap["SCHMIDT-CCL"] < 1e-9 < gap["CCL-LM"]
     assert lo <= result["DCL-LM"] <= hi
     assert ablation["DCL-LM"] != pytest.approx(result["DCL-LM"], abs=1e-3)
 

@@ -82,13 +82,17 @@ from dcl_hil.estimator.events import (
 from dcl_hil.estimator.link import DirectLink
 from dcl_hil.estimator.messages import (
     APPLIED,
+    BROADCAST,
     FACTOR_VALID,
+    ID_ROW,
     NODE_IDS,
     NOTIFIED,
-    REPORT,
-    SET,
+    ROW_INVALID,
+    SNAPSHOT_ROW,
+    UPDATE_ROW,
     BeliefSnapshot,
-    CrossFactor,
+    FactorReply,
+    FactorSnapshot,
     JointReply,
     ObservationNotice,
     ThirdPartyUpdate,
@@ -112,7 +116,9 @@ from dcl_hil.estimator.validate import pollable
 STALE = 0x04  # BeliefSnapshot flag: the observed robot has moved past t and cannot answer
 BUSY = 0x08  # BeliefSnapshot flag: the observed robot has another exchange open
 REFUSED = 0x10  # BeliefSnapshot flag: its belief predicted to t would not be healthy
-THIRD_PARTY = ("exact", "luft", "none")  # DCL(third_party=…), estimation.md §2.1 step 4
+THIRD_PARTY = ("exact", "luft", "none")
+EYE3 = np.eye(3)
+EYE3.flags.writeable = False  # DCL(third_party=…), estimation.md §2.1 step 4
 
 
 @dataclass
@@ -127,20 +133,30 @@ class Pending:
     z: np.ndarray | None = None
     R: np.ndarray | None = None
     log: list = field(default_factory=list)
-    rows: dict = field(default_factory=dict)  # exact mode: the partner's factors σ_jk, or k → I
 
 
 class Factors:
     """An agent's cross-covariance factors σ_ij, stacked (M×3×3) so that the prediction and the
-    Λ-scalings are one batched matmul whatever the team size."""
+    Λ-scalings are one batched matmul whatever the team size. `arr` holds the ids in slot order
+    and `ver` each pair's version: the third-party updates of the pair since its last exchange
+    (exact mode), which both ends count and compare to detect a lost or reordered update."""
 
     def __init__(self) -> None:
         self.ids: dict[int, int] = {}
         self.stack = np.zeros((0, 3, 3))
+        self.arr = np.zeros(0, dtype=np.int64)
+        self.ver = np.zeros(0, dtype=np.int64)
 
     def get(self, j: int, default=None):
         k = self.ids.get(j)
         return default if k is None else self.stack[k]
+
+    def version(self, j: int) -> int:
+        k = self.ids.get(j)
+        return 0 if k is None else int(self.ver[k])
+
+    def set_version(self, j: int, v: int) -> None:
+        self.ver[self.ids[j]] = v
 
     def __contains__(self, j: int) -> bool:
         return j in self.ids
@@ -148,10 +164,30 @@ class Factors:
     def __setitem__(self, j: int, value: np.ndarray) -> None:
         k = self.ids.get(j)
         if k is None:
-            self.ids[j] = len(self.ids)
-            self.stack = np.concatenate([self.stack, np.asarray(value, dtype=float)[None]])
-        else:
-            self.stack[k] = value
+            k = self.ensure(np.array([j]))[0]
+        self.stack[k] = value
+
+    def positions(self, ids: np.ndarray) -> np.ndarray:
+        """The slot of each id, −1 where absent (vectorized: no per-id Python)."""
+        if not len(self.arr):
+            return np.full(len(ids), -1, dtype=np.int64)
+        order = np.argsort(self.arr)
+        ranked = self.arr[order]
+        at = np.minimum(np.searchsorted(ranked, ids), len(ranked) - 1)
+        return np.where(ranked[at] == ids, order[at], -1)
+
+    def ensure(self, ids: np.ndarray) -> np.ndarray:
+        """The slots of `ids`, adding the missing ones (factor 0, version 0)."""
+        pos = self.positions(ids)
+        new = pos < 0
+        if new.any():
+            start, added = len(self.arr), np.asarray(ids, dtype=np.int64)[new]
+            self.arr = np.concatenate([self.arr, added])
+            self.stack = np.concatenate([self.stack, np.zeros((len(added), 3, 3))])
+            self.ver = np.concatenate([self.ver, np.zeros(len(added), dtype=np.int64)])
+            self.ids.update(zip(added.tolist(), range(start, len(self.arr)), strict=True))
+            pos[new] = np.arange(start, len(self.arr))
+        return pos
 
     def left_multiply(self, M: np.ndarray, exclude: tuple[int, ...] = ()) -> None:
         """σ_ij ← M σ_ij for every j not in `exclude`."""
@@ -168,7 +204,7 @@ class Factors:
     def copy(self) -> Factors:
         out = Factors()
         out.ids = dict(self.ids)
-        out.stack = self.stack.copy()
+        out.stack, out.arr, out.ver = self.stack.copy(), self.arr.copy(), self.ver.copy()
         return out
 
 
@@ -328,7 +364,7 @@ class DCL(TeamMethod):
         self._open: list[Agent] = []  # agents that may have an exchange open
         self.comm: dict[str, float] = {
             "messages": 0, "bytes": 0, "exchanges": 0, "ci": 0, "busy": 0,
-            "timeouts": 0, "ignored": 0, "conflicts": 0,
+            "timeouts": 0, "ignored": 0, "conflicts": 0, "gaps": 0, "tainted": 0,
         }  # fmt: skip
         self.bytes_by_type: dict[str, int] = {}
 
@@ -421,7 +457,7 @@ class DCL(TeamMethod):
             if kind == "odometry":
                 self._advance(agent.clock, ev, agent.propagate)
             elif kind == "factors":
-                apply_third_party(agent, ev)
+                self._apply_row(agent, ev, live=False)
             else:
                 self._private(agent, ev, landmark, count=False)
 
@@ -441,7 +477,7 @@ class DCL(TeamMethod):
             if not batch:
                 return handled
             for t_arrival, _, dst, payload in batch:
-                if dst not in self.agents:
+                if dst not in self.agents and dst != BROADCAST:
                     raise EstimatorError(
                         f"link delivered a message for robot {dst} to the DCL hosting "
                         f"{self.robots}: give each node its own endpoint (dcl_hil.link.LinkHub)"
@@ -453,13 +489,22 @@ class DCL(TeamMethod):
                 except MessageFormatError:
                     self.comm["ignored"] += 1
                     continue
+                if dst == BROADCAST:
+                    if isinstance(msg, ThirdPartyUpdate):
+                        self._on_third_party(msg, t_arrival)
+                    else:
+                        self.comm["ignored"] += 1
+                    continue
                 handler = {
                     ObservationNotice: self._on_notice,
                     BeliefSnapshot: self._on_snapshot,
+                    FactorSnapshot: self._on_snapshot,
                     JointReply: self._on_reply,
-                    CrossFactor: self._on_cross_factor,
-                    ThirdPartyUpdate: self._on_third_party,
-                }[type(msg)]
+                    FactorReply: self._on_reply,
+                }.get(type(msg))
+                if handler is None:  # e.g. a ThirdPartyUpdate addressed to one robot
+                    self.comm["ignored"] += 1
+                    continue
                 handler(self.agents[dst], msg, t_arrival)  # answered on arrival
 
     def flush(self, now: float) -> None:
@@ -516,18 +561,19 @@ class DCL(TeamMethod):
                     self._open.append(j)
                     x, P = j.x.copy(), j.P.copy()
                     sigma = j.sigma.get(msg.src, np.zeros((3, 3))).copy()
-                    rows = self._third_party_rows(j, msg.src)
+                    version, rows = self._snapshot_rows(j, msg.src)
                     j.pending.log = log
                 else:
                     flags |= REFUSED  # its belief at t would not be healthy
                 self._replay(j, log)
+        cls = BeliefSnapshot
         if not flags & (BUSY | STALE | REFUSED):
-            for k, s_jk in rows:  # before the snapshot: the observer needs them at the update
-                self._send(CrossFactor(j.id, msg.src, msg.seq, msg.t_ns, REPORT, k, s_jk), now)
             values = {"x": tuple(x), "P": tri(P), "sigma": tuple(sigma.reshape(-1))}
+            if version or len(rows):  # exact mode with third parties (never with two robots)
+                cls, values = FactorSnapshot, {**values, "version": version, "rows": rows}
         else:
             values = {}
-        self._send(BeliefSnapshot(j.id, msg.src, msg.seq, msg.t_ns, flags=flags, **values), now)
+        self._send(cls(j.id, msg.src, msg.seq, msg.t_ns, flags=flags, **values), now)
 
     def _on_snapshot(self, i: Agent, msg: BeliefSnapshot, now: float) -> None:
         p = i.pending
@@ -543,25 +589,36 @@ class DCL(TeamMethod):
             return
         live_log = p.log
         i.restore(p.checkpoint)
-        applied, xj, Pjj, notified = self._joint(i, msg, p, now)
+        applied, xj, Pjj, new_ids = self._joint(i, msg, p, now)
         self._replay(i, live_log)
         i.history.clear()
-        flags = (APPLIED if applied else 0) | (NOTIFIED if notified else 0)
-        reply = JointReply(i.id, msg.src, msg.seq, msg.t_ns, x=tuple(xj), P=tri(Pjj), flags=flags)
+        values = {"x": tuple(xj), "P": tri(Pjj), "flags": APPLIED if applied else 0}
+        if new_ids is None:
+            reply = JointReply(i.id, msg.src, msg.seq, msg.t_ns, **values)
+        else:  # third parties notified: j resets its factors and takes i's partners it lacked
+            values["flags"] |= NOTIFIED
+            rows = np.zeros(len(new_ids), ID_ROW)
+            rows["id"] = new_ids
+            reply = FactorReply(i.id, msg.src, msg.seq, msg.t_ns, **values, rows=rows)
         self._send(reply, now)
 
     def _joint(self, i: Agent, msg: BeliefSnapshot, p: Pending, now: float):
-        """Steps 3–5 at the observer; returns (applied, x_j⁺, Σ_jj⁺, third parties notified)."""
+        """Steps 3–5 at the observer; returns (applied, x_j⁺, Σ_jj⁺, new_ids): new_ids is None
+        unless third parties were notified (exact mode), then the ids of i's partners that j
+        reported no factor for."""
         j = msg.src
         xj, Pjj = np.array(msg.x), untri(msg.P)
         model = relative_model(i.x, xj)
         if model is None:
             self.accounting.reject("robot", "geometry")
-            return False, xj, Pjj, False
+            return False, xj, Pjj, None
         z_hat, H1, H2 = model
         r = innovation(p.z, z_hat)
         R = np.asarray(p.R, dtype=float)
         use_ci = j in i.invalid or not (msg.flags & FACTOR_VALID)
+        if i.sigma.version(j) != getattr(msg, "version", 0):  # a third-party update went missing
+            self.comm["gaps"] += 1
+            use_ci = True
         Pii = i.P
         if use_ci:
             w = ci_weight(Pii, Pjj, H1, H2, R)
@@ -574,7 +631,7 @@ class DCL(TeamMethod):
         prior[:3, :3], prior[:3, 3:], prior[3:, :3], prior[3:, 3:] = A, Pij, Pij.T, B
         if not is_pd(prior):
             self.accounting.count("robot", "not_pd")
-            return False, xj, Pjj, False
+            return False, xj, Pjj, None
         H = np.empty((2, 6))
         H[:, :3], H[:, 3:] = H1, H2
         PHt = prior @ H.T
@@ -583,88 +640,127 @@ class DCL(TeamMethod):
         self.accounting.nis["robot"].append(d2)
         if not passes_gate(d2, self.config.gate):
             self.accounting.count("robot", "gated")
-            return False, xj, Pjj, False
+            return False, xj, Pjj, None
         K = PHt @ S_inv
         post = joseph(prior, K, H, R)
         x = np.concatenate([i.x, xj]) + K @ r
         x[2], x[5] = wrap(x[2]), wrap(x[5])
         if not (pose_ok(x[:3], post[:3, :3]) and pose_ok(x[3:], post[3:, 3:])):
             self.accounting.reject("robot", "covariance")
-            return False, xj, Pjj, False
+            return False, xj, Pjj, None
         i.x, i.P = x[:3], post[:3, :3]
-        notified = False
-        if self.third_party == "exact" and not use_ci:
-            notified = self._notify_third_parties(i, j, K, H1, H2, p, msg, now)
+        new_ids = None
+        if self.third_party == "exact":  # exact also after CI: the rows are linear in the gain
+            new_ids = self._notify_third_parties(i, j, np.eye(6) - K @ H, msg, now)
         elif self.third_party != "none":
             i.scale_factors(Pii, exclude=(j,))
         i.sigma[j] = post[:3, 3:].copy()
+        i.sigma.set_version(j, 0)
         i.invalid.discard(j)
         i.last_joint_t = p.t
         self.accounting.count("robot", "fused")
         self.comm["exchanges"] += 1
         i.exchanges += 1
-        return True, x[3:], post[3:, 3:], notified
+        return True, x[3:], post[3:, 3:], new_ids
 
     # -- exact third-party bookkeeping (third_party="exact") -------------------------------------
-    def _third_party_rows(self, j: Agent, observer: int) -> list:
-        """The observed robot's factors σ_jk (k ≠ observer) at t, for CrossFactor reports."""
+    def _snapshot_rows(self, j: Agent, observer: int) -> tuple[int, np.ndarray]:
+        """j's pair version with the observer and its other factors σ_jk as snapshot rows."""
+        f = j.sigma
         if self.third_party != "exact":
-            return []
-        return [
-            (k, tuple(j.sigma.stack[n].reshape(-1)))
-            for k, n in j.sigma.ids.items()
-            if k != observer
-        ]
+            return 0, np.zeros(0, SNAPSHOT_ROW)
+        mask = f.arr != observer
+        rows = np.zeros(int(mask.sum()), SNAPSHOT_ROW)
+        rows["id"], rows["ver"], rows["sigma"] = f.arr[mask], f.ver[mask], f.stack[mask]
+        if j.invalid:
+            rows["flags"] = member(rows["id"], j.invalid) * ROW_INVALID
+        return f.version(observer), rows
 
-    def _on_cross_factor(self, a: Agent, msg: CrossFactor, now: float) -> None:
-        """A factor report (at the observer) or a "set σ_jk ← I" (at the observed) for the open
-        exchange: kept with it until the snapshot or the reply."""
-        p = a.pending
-        role = "observer" if msg.kind == REPORT else "observed"
-        if p is None or p.role != role or p.seq != msg.seq or p.partner != msg.src:
-            self.comm["ignored"] += 1
-            return
-        p.rows[msg.other] = np.array(msg.sigma).reshape(3, 3)
+    def _notify_third_parties(self, i: Agent, j: int, T, msg, now) -> np.ndarray | None:
+        """Broadcast the Schmidt rows of i and j for every third party k in one message; i
+        keeps σ_ik ← I. Returns the ids of i's partners j had no factor for (None: no third
+        parties, nothing sent).
 
-    def _notify_third_parties(self, i: Agent, j: int, K, H1, H2, p: Pending, msg, now) -> bool:
-        """The Schmidt rows of i and j for every third party k, sent to k; i keeps σ_ik ← I.
-
-        Centralized (Schmidt) update, k outside the pair: Σ_ik⁺ = A_iΣ_ik + B_iΣ_jk and
-        Σ_jk⁺ = B_jΣ_ik + A_jΣ_jk with A_i = I − K_iH_i, B_i = −K_iH_j (and i ↔ j). Luft's
-        step 4 replaces Σ_jk by Σ_jiΣ_ii⁻¹Σ_ik, and drops Σ_jk⁺ for i's partners k altogether;
-        in a loop that is double counting. Here k gets Mᵀ-terms built from σ_ik and σ_jk, so
-        that with σ_ik = σ_jk = I afterwards the products σ_ik σ_kiᵀ are the Schmidt blocks.
+        The pair's update is linear, [x_i; x_j]⁺ = T[x_i; x_j] + Kz with T = I − KH, so for k
+        outside the pair the centralized (Schmidt) rows are [Σ_ik; Σ_jk]⁺ = T[Σ_ik; Σ_jk].
+        Luft's step 4 instead replaces Σ_jk by Σ_jiΣ_ii⁻¹Σ_ik and drops Σ_jk⁺ for i's
+        partners that j never met; in a loop that is double counting. Here k gets T and σ_ik,
+        σ_jk, rebuilds Σ_ki = σ_kiσ_ikᵀ and Σ_kj, and with σ_ik = σ_jk = I afterwards keeps
+        σ_ki ← Σ_ki⁺, σ_kj ← Σ_kj⁺. T is also right after a CI prior (the bound only changes K).
         """
-        others = [k for k in i.sigma.ids if k != j]
-        others += [k for k in p.rows if k not in i.sigma.ids and k != i.id]
-        if not others:
-            return False
-        zero, eye = np.zeros((3, 3)), np.eye(3)
-        Ki, Kj = K[:3], K[3:]
-        Ai, Bi = eye - Ki @ H1, -Ki @ H2
-        Aj, Bj = eye - Kj @ H2, -Kj @ H1
-        for k in others:
-            s_ik, s_jk = i.sigma.get(k, zero), p.rows.get(k, zero)
-            M = np.concatenate([s_ik.T @ Ai.T, s_jk.T @ Bi.T, s_ik.T @ Bj.T, s_jk.T @ Aj.T])
-            self._send(ThirdPartyUpdate(i.id, k, msg.seq, msg.t_ns, j, tuple(M.reshape(-1))), now)
-            i.sigma[k] = eye
-            if k not in p.rows:  # j has no factor for k yet: it must hold I from now on
-                self._send(
-                    CrossFactor(i.id, j, msg.seq, msg.t_ns, SET, k, tuple(eye.reshape(-1))), now
-                )
-        return True
+        f = i.sigma
+        theirs = msg.rows if isinstance(msg, FactorSnapshot) and len(msg.rows) else None
+        if theirs is not None:
+            slots_j = f.ensure(theirs["id"])  # zero factors where i had none
+        at = np.flatnonzero(f.arr != j)  # the third parties: i's partners and j's
+        if not len(at):
+            return None
+        ids = f.arr[at]
+        if theirs is not None:  # j's rows within `ids`: their slots, j's own slot left out
+            js = f.ids.get(j)
+            at_j = slots_j if js is None else slots_j - (slots_j > js)
+        rows = np.zeros(len(ids), UPDATE_ROW)
+        rows["id"], rows["ver_i"], rows["s_i"] = ids, f.ver[at], f.stack[at]
+        if theirs is not None:
+            rows["ver_j"][at_j], rows["s_j"][at_j] = theirs["ver"], theirs["sigma"]
+            rows["flags"][at_j] = theirs["flags"]
+        if i.invalid:
+            rows["flags"] |= member(ids, i.invalid) * ROW_INVALID
+        gains = tuple(T.reshape(-1).tolist())
+        self._send(ThirdPartyUpdate(i.id, BROADCAST, msg.seq, msg.t_ns, j, gains, rows), now)
+        f.stack[at] = EYE3
+        f.ver[at] += 1
+        if theirs is None:
+            return ids
+        new = np.ones(len(ids), dtype=bool)
+        new[at_j] = False
+        return ids[new]
 
-    def _on_third_party(self, k: Agent, msg: ThirdPartyUpdate, now: float) -> None:
-        """Apply the observer's Schmidt rows, unless k's own factors moved on in the meantime
-        (an exchange of its own after t, or one open): then both pairs fall back to CI."""
-        if k.pending is not None or msg.t < k.last_joint_t - TIME_EPS:
-            self.comm["conflicts"] += 1
-            k.invalid.update((msg.src, msg.partner))
+    def _on_third_party(self, msg: ThirdPartyUpdate, now: float) -> None:
+        """A broadcast of Schmidt rows: each hosted third party takes its own row (O(1) work
+        per agent; the message is decoded once, as a numpy view)."""
+        ids = msg.rows["id"]
+        sel = np.flatnonzero(member(ids, self.robots))
+        if not len(sel):
             return
-        apply_third_party(k, msg)
-        self._record(
-            k, "factors", _Arrival(now, msg), None, k.checkpoint() if self.history_s else None
-        )
+        T = np.array(msg.gains).reshape(6, 6)
+        rows = msg.rows[sel]
+        s = np.stack([rows["s_i"], rows["s_j"]], axis=1).swapaxes(-1, -2)  # σ_ikᵀ, σ_jkᵀ
+        for n, k in enumerate(ids[sel].tolist()):
+            row = _Row(now, msg.t, msg.src, msg.partner, int(rows["ver_i"][n]),
+                       int(rows["ver_j"][n]), int(rows["flags"][n]), s[n], T)  # fmt: skip
+            agent = self.agents[k]
+            before = agent.checkpoint() if self.history_s else None
+            self._apply_row(agent, row, live=True)
+            self._record(agent, "factors", row, None, before)
+
+    def _apply_row(self, k: Agent, row: _Row, live: bool) -> None:
+        """Take a third party's row, or mark both pairs invalid (their next exchange with k falls
+        back to CI) if it cannot be trusted: k's own factors moved on since (`conflicts`: an
+        exchange of k's own after t, or one open), a version does not follow on from k's
+        (`gaps`: an update to k was lost or overtaken), or the row's pair was already invalid
+        (`tainted`). Either way k's pair versions follow the senders'. `live=False`: a replay,
+        not counted again."""
+        f = k.sigma
+        a, b = f.ids.get(row.src), f.ids.get(row.partner)
+        if a is None or b is None:
+            a, b = f.ensure(np.array([row.src, row.partner])).tolist()
+        seen = [int(f.ver[a]), int(f.ver[b])]
+        f.ver[a], f.ver[b] = row.ver_i + 1, row.ver_j + 1
+        reason = None
+        if row.t_joint < k.last_joint_t - TIME_EPS or (live and k.pending is not None):
+            reason = "conflicts"
+        elif seen != [row.ver_i, row.ver_j]:
+            reason = "gaps"
+        elif row.flags & ROW_INVALID or row.src in k.invalid or row.partner in k.invalid:
+            reason = "tainted"
+        if reason is not None:
+            if live:
+                self.comm[reason] += 1
+            k.invalid.update((row.src, row.partner))
+            return
+        prior = np.matmul(f.stack[[a, b]], row.s).transpose(1, 0, 2).reshape(3, 6)
+        f.stack[[a, b]] = (prior @ row.T.T).reshape(3, 2, 3).transpose(1, 0, 2)  # [Σ_ki Σ_kj]⁺
 
     def _on_reply(self, j: Agent, msg: JointReply, now: float) -> None:
         p = j.pending
@@ -683,18 +779,32 @@ class DCL(TeamMethod):
         j.restore(p.checkpoint)
         P_prior = j.P
         j.x, j.P = x, P
-        if msg.flags & NOTIFIED:  # the observer sent k its rows: σ_jk ← I for every partner k
-            eye = np.eye(3)
-            for k in [*j.sigma.ids, *p.rows]:
-                j.sigma[k] = eye
-        elif self.third_party != "none":
-            j.scale_factors(P_prior, exclude=(msg.src,))
-        j.sigma[msg.src] = np.eye(3)
-        j.invalid.discard(msg.src)
+        new_ids = None
+        if msg.flags & NOTIFIED:  # the observer sent the rows
+            new_ids = msg.rows["id"] if isinstance(msg, FactorReply) else np.zeros(0, np.int64)
+        self._observed_factors(j, msg.src, P_prior, new_ids)
         j.last_joint_t = p.t
         self._replay(j, live_log)
         j.history.clear()
         j.exchanges += 1
+
+    def _observed_factors(self, j: Agent, observer: int, P_prior, new_ids) -> None:
+        """Step 4 at the observed robot: exact mode (`new_ids` not None, the observer notified
+        the third parties) σ_jk ← I and one more pair version for every partner k of j's and
+        of the observer's (`new_ids`: those j had no factor for); Luft's σ_jk ← Λ_jσ_jk
+        otherwise. Then σ_ji ← I and the pair's version back to 0."""
+        f = j.sigma
+        if new_ids is not None:
+            if len(new_ids):
+                f.ensure(np.asarray(new_ids, dtype=np.int64))
+            others = f.arr != observer
+            f.stack[others] = EYE3
+            f.ver[others] += 1
+        elif self.third_party != "none":
+            j.scale_factors(P_prior, exclude=(observer,))
+        j.sigma[observer] = EYE3
+        f.set_version(observer, 0)
+        j.invalid.discard(observer)
 
     def cross_covariance(self, a: int, b: int) -> np.ndarray:
         """Σ_ab = σ_ab σ_baᵀ as the two agents would rebuild it (both hosted here; tests)."""
@@ -702,23 +812,29 @@ class DCL(TeamMethod):
         return self.agents[a].sigma.get(b, zero) @ self.agents[b].sigma.get(a, zero).T
 
 
+def member(ids: np.ndarray, pool: Iterable[int]) -> np.ndarray:
+    """`np.isin(ids, pool)` for small integer pools, without isin's fixed overhead."""
+    ref = np.sort(np.fromiter(pool, dtype=np.int64))
+    if not len(ref):
+        return np.zeros(len(ids), dtype=bool)
+    return ref[np.minimum(np.searchsorted(ref, ids), len(ref) - 1)] == ids
+
+
 @dataclass(frozen=True)
-class _Arrival:
-    """A ThirdPartyUpdate as a logged local event: replayed in arrival order."""
+class _Row:
+    """One third party k's share of a ThirdPartyUpdate, kept as a logged local event (replayed
+    in arrival order `t`): sender i, its partner j, their pair versions, flags, s = (σ_ikᵀ,
+    σ_jkᵀ) and the pair's T = I − KH."""
 
     t: float
-    msg: ThirdPartyUpdate
-
-
-def apply_third_party(k: Agent, update) -> None:
-    """σ_ki ← σ_ki M1 + σ_kj M2, σ_kj ← σ_ki M3 + σ_kj M4 (i the sender, j its partner)."""
-    msg = update.msg if isinstance(update, _Arrival) else update
-    M1, M2, M3, M4 = np.array(msg.M).reshape(4, 3, 3)
-    zero = np.zeros((3, 3))
-    s_ki, s_kj = k.sigma.get(msg.src, zero), k.sigma.get(msg.partner, zero)
-    new_i, new_j = s_ki @ M1 + s_kj @ M2, s_ki @ M3 + s_kj @ M4  # both from the old factors
-    k.sigma[msg.src] = new_i
-    k.sigma[msg.partner] = new_j
+    t_joint: float
+    src: int
+    partner: int
+    ver_i: int
+    ver_j: int
+    flags: int
+    s: np.ndarray
+    T: np.ndarray
 
 
 class DCLLM(DCL):

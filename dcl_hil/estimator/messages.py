@@ -4,20 +4,27 @@ Every message starts with the same 18-byte header
 
     version u8 | type u8 | src u16 | dst u16 | seq u32 | t int64 [ns]
 
-followed by a fixed float64 body. `to_bytes()` is the only encoder and `from_bytes()` (or
-`decode()` for any type) the only decoder; both refuse a wrong length, version or type with
-`MessageFormatError`. Bytes on the link are counted as `len(msg.to_bytes())`.
+followed by a fixed body (and, for the three row-carrying types, n rows). `to_bytes()` is the
+only encoder and `from_bytes()` (or `decode()` for any type) the only decoder; both refuse a wrong
+length, version or type with `MessageFormatError`. Bytes on the link are counted as
+`len(msg.to_bytes())`.
 
 DCL exchange (Luft 2018 Algorithm 3, estimation.md §2.1), observer i measured robot j at t:
   ObservationNotice  i → j   "send me your belief at t"                      header only
   BeliefSnapshot     j → i   x_j, Σ_jj (upper triangle), σ_ji (3×3), flags   18 scalars
   JointReply         i → j   x_j⁺, Σ_jj⁺ (upper triangle), flags             9 scalars
-Exact third-party bookkeeping (`DCL(third_party="exact")`, only when a participant has third
-parties, so a two-robot team sends none of these):
-  CrossFactor        j → i   one of j's factors σ_jk (k ≠ i), before the snapshot  10 scalars
-                     i → j   "set σ_jk ← I": j is now correlated with i's partner k
-  ThirdPartyUpdate   i → k   M1…M4: k sets σ_ki ← σ_ki M1 + σ_kj M2,              36 scalars
-                             σ_kj ← σ_ki M3 + σ_kj M4 (the Schmidt rows of i and j)
+Exact third-party bookkeeping (`DCL(third_party="exact")`): variable-length extensions, used
+only when a participant has third parties (a two-robot team never sends them, so its bytes are
+unchanged); each carries a fixed part then n packed rows (numpy structured arrays, no per-row
+Python on either end):
+  FactorSnapshot     j → i   a BeliefSnapshot + j's pair version with i + one row per factor
+                             σ_jk (k ≠ i): id, pair version, flags, σ_jk     163+6 B + 79 B·n
+  ThirdPartyUpdate   i → all the pair's T = I − KH (6×6) + one row per third party k: id,
+                             i's and j's pair versions with k, flags, σ_ik, σ_jk
+                             (k sets [σ_ki σ_kj] ← [σ_kiσ_ikᵀ σ_kjσ_jkᵀ] Tᵀ)
+                                                                             310 B + 155 B·n
+  FactorReply        i → j   a JointReply + the ids of i's partners j had no factor for
+                                                                             93 B + 2 B·n
 Baselines, encoded the same way:
   StateBroadcast     i → all x_i, Σ_ii (full 3×3) — continuous broadcast     12 scalars
   OdometryUpload     i → centre (v, ω) — CCL streaming                        2 scalars
@@ -27,7 +34,7 @@ Baselines, encoded the same way:
 from __future__ import annotations
 
 import struct
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import ClassVar
 
 import numpy as np
@@ -44,7 +51,7 @@ _TRI = np.triu_indices(3)
 FACTOR_VALID = 0x01  # BeliefSnapshot: σ_ji is trustworthy (no lost reply since the last exchange)
 APPLIED = 0x02  # JointReply: the update was applied (otherwise gated/refused: keep your belief)
 NOTIFIED = 0x04  # JointReply: third parties were notified: reset your factors to I (exact mode)
-REPORT, SET = 0, 1  # CrossFactor.kind
+ROW_INVALID = 0x01  # row flags: this pair's cross-covariance is not trustworthy (fall back to CI)
 
 
 # |t| below this is carried exactly as int64 nanoseconds (±292 years around the epoch)
@@ -116,13 +123,40 @@ class _Message:
             raise MessageFormatError(
                 f"{cls.__name__}: {len(data)} bytes, expected {cls.size()} (header+body)"
             )
+        return cls._from_body(cls._head(data), cls.BODY.unpack_from(data, HEADER.size))
+
+    @classmethod
+    def _head(cls, data: bytes) -> dict:
         version, mtype, src, dst, seq, t_ns = HEADER.unpack_from(data)
         if version != VERSION:
             raise MessageFormatError(f"{cls.__name__}: version {version}, expected {VERSION}")
         if mtype != cls.TYPE:
             raise MessageFormatError(f"{cls.__name__}: type byte {mtype}, expected {cls.TYPE}")
-        head = {"src": src, "dst": dst, "seq": seq, "t_ns": t_ns}
-        return cls._from_body(head, cls.BODY.unpack_from(data, HEADER.size))
+        return {"src": src, "dst": dst, "seq": seq, "t_ns": t_ns}
+
+
+class _Rows:
+    """Mixin: a fixed body whose last field is the row count n, then n `ROW`-typed rows."""
+
+    ROW: ClassVar[np.dtype]
+
+    def to_bytes(self) -> bytes:
+        return _Message.to_bytes(self) + np.ascontiguousarray(self.rows, self.ROW).tobytes()
+
+    @classmethod
+    def from_bytes(cls, data: bytes):
+        fixed = cls.size()
+        if len(data) < fixed:
+            raise MessageFormatError(f"{cls.__name__}: {len(data)} bytes, shorter than {fixed}")
+        head, body = cls._head(data), cls.BODY.unpack_from(data, HEADER.size)
+        n = body[-1]
+        if len(data) != fixed + n * cls.ROW.itemsize:
+            raise MessageFormatError(
+                f"{cls.__name__}: {len(data)} bytes, expected {fixed} + {n} rows of "
+                f"{cls.ROW.itemsize}"
+            )
+        rows = np.frombuffer(data, cls.ROW, count=n, offset=fixed)
+        return cls._from_body(head, body[:-1], rows)
 
 
 @dataclass(frozen=True, slots=True)
@@ -165,37 +199,73 @@ class JointReply(_Message):
         return cls(**head, flags=body[0], x=body[1:4], P=body[4:10])
 
 
-@dataclass(frozen=True, slots=True)
-class CrossFactor(_Message):
+SNAPSHOT_ROW = np.dtype([("id", "<u2"), ("ver", "<u4"), ("flags", "u1"), ("sigma", "<f8", (3, 3))])
+UPDATE_ROW = np.dtype(
+    [("id", "<u2"), ("ver_i", "<u4"), ("ver_j", "<u4"), ("flags", "u1"),
+     ("s_i", "<f8", (3, 3)), ("s_j", "<f8", (3, 3))]
+)  # fmt: skip
+ID_ROW = np.dtype([("id", "<u2")])
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class FactorSnapshot(_Rows, BeliefSnapshot):
+    """A BeliefSnapshot with j's pair version `version` (third-party updates of the pair i–j
+    since its last exchange) and j's other factors as rows (exact third-party bookkeeping)."""
+
     TYPE: ClassVar[int] = 7
-    BODY: ClassVar[struct.Struct] = struct.Struct("<BH9d")
+    BODY: ClassVar[struct.Struct] = struct.Struct("<B18dIH")
+    ROW: ClassVar[np.dtype] = SNAPSHOT_ROW
 
-    kind: int = REPORT
-    other: int = 0
-    sigma: tuple[float, ...] = (0.0,) * 9
+    version: int = 0
+    rows: np.ndarray = field(default_factory=lambda: np.zeros(0, SNAPSHOT_ROW))
 
     def _body(self) -> tuple:
-        return (self.kind, self.other, *self.sigma)
+        return (*BeliefSnapshot._body(self), self.version, len(self.rows))
 
     @classmethod
-    def _from_body(cls, head, body):
-        return cls(**head, kind=body[0], other=body[1], sigma=body[2:])
+    def _from_body(cls, head, body, rows):
+        plain = BeliefSnapshot._from_body.__func__(BeliefSnapshot, head, body[:19])
+        return cls(**head, flags=plain.flags, x=plain.x, P=plain.P, sigma=plain.sigma,
+                   version=body[19], rows=rows)  # fmt: skip
 
 
-@dataclass(frozen=True, slots=True)
-class ThirdPartyUpdate(_Message):
+@dataclass(frozen=True, slots=True, eq=False)
+class ThirdPartyUpdate(_Rows, _Message):
+    """Observer i's Schmidt rows after its joint update with `partner` j, broadcast to all: the
+    pair's T = I − KH and one row per third party k (σ_ik, σ_jk, pair versions, flags)."""
+
     TYPE: ClassVar[int] = 8
-    BODY: ClassVar[struct.Struct] = struct.Struct("<H36d")
+    BODY: ClassVar[struct.Struct] = struct.Struct("<H36dH")
+    ROW: ClassVar[np.dtype] = UPDATE_ROW
 
-    partner: int = 0  # j, the observer's partner (the observer is src)
-    M: tuple[float, ...] = (0.0,) * 36  # M1, M2, M3, M4, each 3×3 row major
+    partner: int = 0
+    gains: tuple[float, ...] = (0.0,) * 36  # T = I − KH, 6×6 row major
+    rows: np.ndarray = field(default_factory=lambda: np.zeros(0, UPDATE_ROW))
 
     def _body(self) -> tuple:
-        return (self.partner, *self.M)
+        return (self.partner, *self.gains, len(self.rows))
 
     @classmethod
-    def _from_body(cls, head, body):
-        return cls(**head, partner=body[0], M=body[1:])
+    def _from_body(cls, head, body, rows):
+        return cls(**head, partner=body[0], gains=body[1:], rows=rows)
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class FactorReply(_Rows, JointReply):
+    """A JointReply (NOTIFIED) with the ids of the observer's partners j had no factor for."""
+
+    TYPE: ClassVar[int] = 9
+    BODY: ClassVar[struct.Struct] = struct.Struct("<B9dH")
+    ROW: ClassVar[np.dtype] = ID_ROW
+
+    rows: np.ndarray = field(default_factory=lambda: np.zeros(0, ID_ROW))
+
+    def _body(self) -> tuple:
+        return (*JointReply._body(self), len(self.rows))
+
+    @classmethod
+    def _from_body(cls, head, body, rows):
+        return cls(**head, flags=body[0], x=body[1:4], P=body[4:10], rows=rows)
 
 
 @dataclass(frozen=True, slots=True)
@@ -275,8 +345,9 @@ MESSAGE_TYPES = {
         StateBroadcast,
         OdometryUpload,
         DetectionUpload,
-        CrossFactor,
+        FactorSnapshot,
         ThirdPartyUpdate,
+        FactorReply,
     )
 }
 

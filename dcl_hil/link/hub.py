@@ -2,8 +2,10 @@
 
 A lockstep run hosts every node (and the CCL centre) in one process but must keep them as
 separate as processes on a `ZenohLink`: `LinkHub(inner).endpoint(local)` gives a `Link` whose
-`deliver(now)` returns only messages addressed to `local`. Whichever endpoint polls first drains
-the inner link and parks the others' messages until they poll (callers' `now` must not decrease).
+`deliver(now)` returns only messages addressed to `local`, and every message addressed to
+`BROADCAST` (0xFFFF: DCL's third-party rows), once per endpoint. Whichever endpoint polls first
+drains the inner link and parks the others' messages until they poll (callers' `now` must not
+decrease).
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ from __future__ import annotations
 from collections.abc import Iterable
 from typing import Any
 
+from dcl_hil.estimator.messages import BROADCAST
 from dcl_hil.link.memory import Delivery
 
 
@@ -34,6 +37,10 @@ class LinkHub:
 
     def _drain(self, now: float) -> None:
         for delivery in self.inner.deliver(now):
+            if delivery[2] == BROADCAST:
+                for ep in dict.fromkeys(self._owner.values()):
+                    ep.parked.append(delivery)
+                continue
             owner = self._owner.get(delivery[2])
             (self.unrouted if owner is None else owner.parked).append(delivery)
 
