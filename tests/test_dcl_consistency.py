@@ -8,13 +8,18 @@ bound. `third_party="exact"` (the default) sends each third party the Schmidt ro
 
 from __future__ import annotations
 
+from collections import Counter
+
 import numpy as np
 import pytest
 
 from dcl_hil.estimator import create
 from dcl_hil.estimator.events import RobotObservation
+from dcl_hil.estimator.link import DirectLink
+from dcl_hil.estimator.messages import ThirdPartyUpdate
 from dcl_hil.eval.metrics import anees_bounds, errors, nees
 from dcl_hil.eval.replay import replay
+from dcl_hil.link import InMemoryLink, LinkConfig
 from tests.estimator_sim import simulate
 from tests.test_estimator_exactness import DT, config, max_diff, run_all
 
@@ -96,3 +101,53 @@ def test_unknown_third_party_mode_is_a_config_error():
 
     with pytest.raises(ConfigError, match="third_party"):
         create("DCL", {1: (np.zeros(3), np.eye(3))}, 0.0, config(), third_party="tree")
+
+
+def test_a_lost_third_party_update_is_detected_and_both_pairs_fall_back_to_ci():
+    """(1,2), then (2,3) whose broadcast to robot 1 is lost, then (1,3): robot 3's pair version
+    with 1 is ahead of robot 1's, so 1 fuses with CI instead of trusting Σ_13 = 0, and robot 2
+    sees 1's stale version in the rows and marks its pairs with 1 and 3 for CI too."""
+    cfg = config()
+    schedule = {3: [(1, 2)], 6: [(2, 3)], 9: [(1, 3)]}
+    sim = simulate(np.random.default_rng(9), 3, 12, DT, cfg, lambda k: schedule.get(k, []))
+    updates = []
+
+    def first_update(src, dst, payload, t) -> bool:
+        if payload[1] != ThirdPartyUpdate.TYPE:
+            return False
+        updates.append(src)
+        return updates == [2]  # (2,3)'s, while (1,3)'s goes through
+
+    lost = DirectLink(drop=first_update)
+    m = create("DCL", sim.initial, 0.0, cfg, link=lost)
+    for ev in sim.events:
+        m.process(ev)
+    assert lost.dropped == 1 and updates == [2, 1]
+    assert m.comm["gaps"] == 2 and m.comm["ci"] == 1
+    assert m.agents[2].invalid == {1, 3}
+    intact = create("DCL", sim.initial, 0.0, cfg, link=DirectLink())
+    for ev in sim.events:
+        intact.process(ev)
+    assert intact.comm["gaps"] == intact.comm["ci"] == 0
+
+
+def test_nees_stays_bounded_when_the_link_loses_and_reorders_messages():
+    """The 3-robot ring over a lossy, jittery, reordering link: every lost or overtaken update
+    is caught by the pair versions (or the reply timeout) and that pair's next exchange uses CI:
+    ANEES ≈ 1.9 (conservative). Without the versions (the previous exact mode) lost rows left
+    pairs silently wrong: ANEES ≈ 6.7 on the same runs."""
+    cfg = config(gate=None)
+    runs, steps = 6, 300
+    link = LinkConfig(loss=0.05, latency_s=0.02, jitter_s=0.05, reorder=True)
+    out, comm = [], Counter()
+    for seed in range(runs):
+        sim = simulate(np.random.default_rng(100 + seed), 3, steps, DT, cfg, ring)
+        m = create("DCL", sim.initial, 0.0, cfg, link=InMemoryLink(link, seed=seed))
+        est = replay(m, sim.events, sim.times)
+        eps = np.mean([nees(errors(est[r][0], sim.truth[r]), est[r][1]) for r in m.robots], axis=0)
+        out.append(eps[-steps // 4 :])
+        comm.update(m.comm)
+    anees = float(np.mean(out))
+    print("ANEES, last quarter, lossy ring:", anees, dict(comm))
+    assert comm["gaps"] > 0 and comm["ci"] > 0 and comm["timeouts"] > 0
+    assert anees < 4.0

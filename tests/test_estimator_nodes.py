@@ -14,7 +14,7 @@ from dcl_hil.estimator.events import (
     OdometryInput,
     RobotObservation,
 )
-from dcl_hil.estimator.messages import ObservationNotice
+from dcl_hil.estimator.messages import BROADCAST, ObservationNotice
 from dcl_hil.estimator.models import ProcessNoise
 from dcl_hil.link import InMemoryLink, LinkConfig, LinkHub
 from tests.estimator_sim import simulate
@@ -175,3 +175,95 @@ def test_two_nodes_over_zenoh_equal_the_team_dcl():
         np.testing.assert_allclose(node.estimate(r)[0], team.estimate(r)[0], rtol=0, atol=1e-9)
         np.testing.assert_allclose(node.estimate(r)[1], team.estimate(r)[1], rtol=0, atol=1e-9)
     assert sum(n.accounting.counts["robot"]["fused"] for n in nodes.values()) > 20
+
+
+def test_three_nodes_route_third_party_rows_through_the_hub_and_equal_schmidt_ccl():
+    """The loop (12)(31)(23) with one node per robot: each exchange's ThirdPartyUpdate is one
+    broadcast that the hub hands to every endpoint, and every node's factors rebuild the
+    centralized (Schmidt) cross-covariances of the pairs it is part of."""
+    sim = _sim()
+    hub = LinkHub(InMemoryLink(LinkConfig()))
+    nodes = {r: DCLLM({r: sim.initial[r]}, 0.0, CFG, link=hub.endpoint({r}), local={r})
+             for r in sim.initial}  # fmt: skip
+    for ev in sim.events:
+        nodes[owner(ev)].process(ev)
+        settle(nodes.values(), ev.t, hub.next_arrival)
+    oracle = create("SCHMIDT-CCL", sim.initial, 0.0, CFG, use_landmarks=True)
+    for ev in sim.events:
+        oracle.process(ev)
+    for a, b in [(1, 2), (1, 3), (2, 3)]:
+        sa, sb = nodes[a].agents[a].sigma.get(b), nodes[b].agents[b].sigma.get(a)
+        np.testing.assert_allclose(sa @ sb.T, oracle.covariance(a, b), rtol=0, atol=1e-12)
+    for r, node in nodes.items():
+        np.testing.assert_allclose(node.estimate(r)[1], oracle.estimate(r)[1], rtol=0, atol=1e-12)
+    broadcasts = [hub.stats[(r, BROADCAST)] for r in nodes]
+    assert all(d.offered_msgs > 20 and d.delivered_msgs == d.offered_msgs for d in broadcasts)
+    assert not hub.unrouted
+    assert not any(n.comm[k] for n in nodes.values() for k in ("gaps", "conflicts", "ci"))
+
+
+@pytest.mark.realtime
+def test_three_nodes_over_zenoh_exchange_third_party_rows_and_equal_the_team_dcl():
+    """Three Zenoh sessions (loopback), a loop schedule: each node subscribes to the broadcast
+    key as well as its own, so every exchange's rows reach both other nodes; after each event
+    the test waits until every broadcast has arrived, so the order is the instant-link one."""
+    import socket
+    import time
+
+    from dcl_hil.link.zenoh_link import ZenohLink
+
+    loop = {1: [(1, 2)], 3: [(2, 3)], 5: [(3, 1)]}
+    sim = simulate(np.random.default_rng(3), 3, 48, 0.125, CFG, lambda k: loop.get(k % 6, []))
+    ports = []
+    for _ in range(3):
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            ports.append(s.getsockname()[1])
+    now = [0.0]
+    clock = lambda: now[0]  # noqa: E731
+    eps = [f"tcp/127.0.0.1:{p}" for p in ports]
+    with (
+        ZenohLink([1], listen=[eps[0]], clock=clock) as l1,
+        ZenohLink([2], listen=[eps[1]], connect=eps[:1], clock=clock) as l2,
+        ZenohLink([3], listen=[eps[2]], connect=eps[:2], clock=clock) as l3,
+    ):
+        links = {1: l1, 2: l2, 3: l3}
+        deadline = time.monotonic() + 10.0
+        while not all(links[b].deliver(0.0) for b in (2, 3)):  # until the sessions have met
+            assert time.monotonic() < deadline, "zenoh peers did not connect within 10 s"
+            for b in (2, 3):
+                l1.send(1, b, b"hello", 0.0)
+            time.sleep(0.05)
+        time.sleep(0.2)
+        for link in links.values():
+            link.deliver(0.0)
+
+        def settled() -> bool:
+            if any(a.pending for n in nodes.values() for a in n.agents.values()):
+                return False
+            return all(links[r].stats[(src, BROADCAST)].delivered_msgs
+                       == links[src].stats[(src, BROADCAST)].offered_msgs
+                       for src in links for r in links if r != src)  # fmt: skip
+
+        nodes = {r: DCL({r: sim.initial[r]}, 0.0, CFG, link=link, local={r})
+                 for r, link in links.items()}  # fmt: skip
+        for ev in sim.events:
+            now[0] = ev.t
+            nodes[owner(ev)].process(ev)
+            deadline = time.monotonic() + 5.0
+            while not settled():
+                assert time.monotonic() < deadline, "an exchange did not complete over zenoh"
+                for n in nodes.values():
+                    n.poll(ev.t)
+                time.sleep(0.001)
+            for n in nodes.values():
+                n.poll(ev.t)
+    team = create("DCL", sim.initial, 0.0, CFG)
+    for ev in sim.events:
+        team.process(ev)
+    for r, node in nodes.items():
+        np.testing.assert_allclose(node.estimate(r)[0], team.estimate(r)[0], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(node.estimate(r)[1], team.estimate(r)[1], rtol=0, atol=1e-9)
+    rows = [n.comm_stats().get("bytes_ThirdPartyUpdate", 0) for n in nodes.values()]
+    assert all(rows) and sum(rows) == team.comm_stats()["bytes_ThirdPartyUpdate"]
+    assert not any(n.comm[k] for n in nodes.values() for k in ("gaps", "conflicts", "ci"))

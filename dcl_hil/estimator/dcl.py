@@ -673,7 +673,7 @@ class DCL(TeamMethod):
         rows = np.zeros(int(mask.sum()), SNAPSHOT_ROW)
         rows["id"], rows["ver"], rows["sigma"] = f.arr[mask], f.ver[mask], f.stack[mask]
         if j.invalid:
-            rows["flags"] = member(rows["id"], j.invalid) * ROW_INVALID
+            rows["flags"][member(rows["id"], j.invalid)] = ROW_INVALID
         return f.version(observer), rows
 
     def _notify_third_parties(self, i: Agent, j: int, T, msg, now) -> np.ndarray | None:
@@ -705,7 +705,7 @@ class DCL(TeamMethod):
             rows["ver_j"][at_j], rows["s_j"][at_j] = theirs["ver"], theirs["sigma"]
             rows["flags"][at_j] = theirs["flags"]
         if i.invalid:
-            rows["flags"] |= member(ids, i.invalid) * ROW_INVALID
+            rows["flags"][member(ids, i.invalid)] |= ROW_INVALID
         gains = tuple(T.reshape(-1).tolist())
         self._send(ThirdPartyUpdate(i.id, BROADCAST, msg.seq, msg.t_ns, j, gains, rows), now)
         f.stack[at] = EYE3

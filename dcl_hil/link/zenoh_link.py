@@ -3,9 +3,10 @@
 Each process opens one Zenoh peer session for the robots it hosts (`local`). A message from src to
 dst is put on key `<prefix>/<dst>/<src>` with the payload bytes unchanged and an 8-byte attachment
 holding the sender's time t (little-endian float64), and a process subscribes to `<prefix>/<r>/*`
-for each local robot r. Defaults are those of a bench: multicast scouting off, explicit
-`tcp/127.0.0.1:PORT` endpoints (`loopback_endpoints`); on a robot team pass the team's
-`tcp/<ip>:<port>` endpoints instead.
+for each local robot r and to `<prefix>/65535/*`, the broadcast address (DCL's third-party rows:
+every process receives each broadcast once, its own included). Defaults are those of a bench:
+multicast scouting off, explicit `tcp/127.0.0.1:PORT` endpoints (`loopback_endpoints`); on a
+robot team pass the team's `tcp/<ip>:<port>` endpoints instead.
 
 [OPEN, chosen] The impairment model, when given, is applied on the receiving side: each arriving
 message is offered to an `InMemoryLink` at its arrival time on this process's clock, and
@@ -29,6 +30,7 @@ from typing import Any
 import zenoh
 
 from dcl_hil.errors import ConfigError
+from dcl_hil.estimator.messages import BROADCAST
 from dcl_hil.link.config import LinkConfig
 from dcl_hil.link.memory import Delivery, InMemoryLink
 from dcl_hil.link.stats import LinkStats
@@ -88,7 +90,7 @@ class ZenohLink:
         self._publishers: dict[tuple[int, int], Any] = {}
         self._subscribers = [
             self._session.declare_subscriber(f"{self.key_prefix}/{r}/*", self._on_sample)
-            for r in self.local
+            for r in (*self.local, BROADCAST)
         ]
 
     def _on_sample(self, sample: Any) -> None:
