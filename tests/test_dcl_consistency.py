@@ -151,3 +151,29 @@ def test_nees_stays_bounded_when_the_link_loses_and_reorders_messages():
     print("ANEES, last quarter, lossy ring:", anees, dict(comm))
     assert comm["gaps"] > 0 and comm["ci"] > 0 and comm["timeouts"] > 0
     assert anees < 4.0
+
+
+def test_row_messages_round_trip_and_refuse_a_wrong_length():
+    from dcl_hil.estimator import messages as m
+    from dcl_hil.estimator.errors import MessageFormatError
+
+    rng = np.random.default_rng(1)
+    rows = np.zeros(3, m.UPDATE_ROW)
+    rows["id"], rows["ver_i"], rows["flags"] = [4, 7, 9], [1, 2, 3], [0, m.ROW_INVALID, 0]
+    rows["s_i"], rows["s_j"] = rng.normal(size=(3, 3, 3)), rng.normal(size=(3, 3, 3))
+    T = tuple(rng.normal(size=36).tolist())
+    update = m.ThirdPartyUpdate(1, m.BROADCAST, 5, 123, 2, T, rows)
+    snap_rows = np.zeros(2, m.SNAPSHOT_ROW)
+    snap_rows["id"], snap_rows["sigma"] = [3, 4], rng.normal(size=(2, 3, 3))
+    snap = m.FactorSnapshot(2, 1, 5, 123, x=(1.0, 2.0, 3.0), version=7, rows=snap_rows)
+    reply = m.FactorReply(1, 2, 5, 123, flags=m.APPLIED | m.NOTIFIED, rows=np.zeros(4, m.ID_ROW))
+    for msg, size in [(update, 310 + 155 * 3), (snap, 169 + 79 * 2), (reply, 93 + 2 * 4)]:
+        data = msg.to_bytes()
+        assert len(data) == size
+        back = m.decode(data)
+        assert type(back) is type(msg) and back.to_bytes() == data
+        with pytest.raises(MessageFormatError, match="rows"):
+            m.decode(data[:-1])
+    back = m.decode(update.to_bytes())
+    np.testing.assert_array_equal(back.rows["s_j"], rows["s_j"])
+    assert back.partner == 2 and back.gains == T and m.decode(snap.to_bytes()).version == 7

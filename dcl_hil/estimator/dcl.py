@@ -725,6 +725,10 @@ class DCL(TeamMethod):
             return
         T = np.array(msg.gains).reshape(6, 6)
         rows = msg.rows[sel]
+        if not (np.isfinite(T).all() and np.isfinite(rows["s_i"]).all()
+                and np.isfinite(rows["s_j"]).all()):  # fmt: skip
+            self.comm["ignored"] += 1  # corrupt: the versions left behind will show it (gaps)
+            return
         s = np.stack([rows["s_i"], rows["s_j"]], axis=1).swapaxes(-1, -2)  # σ_ikᵀ, σ_jkᵀ
         for n, k in enumerate(ids[sel].tolist()):
             row = _Row(now, msg.t, msg.src, msg.partner, int(rows["ver_i"][n]),
