@@ -127,25 +127,31 @@ def test_a_message_for_a_robot_hosted_elsewhere_raises():
         a.poll(0.0)
 
 
+def free_endpoints(n: int) -> list[str]:
+    """n loopback TCP endpoints on ports the OS had free just now."""
+    import socket
+
+    out = []
+    for _ in range(n):
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            out.append(f"tcp/127.0.0.1:{s.getsockname()[1]}")
+    return out
+
+
 @pytest.mark.realtime
 def test_two_nodes_over_zenoh_equal_the_team_dcl():
     """The same split nodes on real Zenoh sessions (loopback). The links' clock is the event
     time, held while an exchange is in transit, so the result is the instant-exchange one."""
-    import socket
     import time
 
     from dcl_hil.link.zenoh_link import ZenohLink
 
     sim = simulate(np.random.default_rng(3), 2, 48, 0.125, CFG, lambda k: [(1, 2)] if k % 2 else
                    [(2, 1)] if k % 3 == 0 else [])  # fmt: skip
-    ports = []
-    for _ in range(2):
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            ports.append(s.getsockname()[1])
     now = [0.0]
     clock = lambda: now[0]  # noqa: E731
-    ep1, ep2 = (f"tcp/127.0.0.1:{p}" for p in ports)
+    ep1, ep2 = free_endpoints(2)
     with (
         ZenohLink([1], listen=[ep1], clock=clock) as l1,
         ZenohLink([2], listen=[ep2], connect=[ep1], clock=clock) as l2,
@@ -207,21 +213,15 @@ def test_three_nodes_over_zenoh_exchange_third_party_rows_and_equal_the_team_dcl
     """Three Zenoh sessions (loopback), a loop schedule: each node subscribes to the broadcast
     key as well as its own, so every exchange's rows reach both other nodes; after each event
     the test waits until every broadcast has arrived, so the order is the instant-link one."""
-    import socket
     import time
 
     from dcl_hil.link.zenoh_link import ZenohLink
 
     loop = {1: [(1, 2)], 3: [(2, 3)], 5: [(3, 1)]}
     sim = simulate(np.random.default_rng(3), 3, 48, 0.125, CFG, lambda k: loop.get(k % 6, []))
-    ports = []
-    for _ in range(3):
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            ports.append(s.getsockname()[1])
     now = [0.0]
     clock = lambda: now[0]  # noqa: E731
-    eps = [f"tcp/127.0.0.1:{p}" for p in ports]
+    eps = free_endpoints(3)
     with (
         ZenohLink([1], listen=[eps[0]], clock=clock) as l1,
         ZenohLink([2], listen=[eps[1]], connect=eps[:1], clock=clock) as l2,
