@@ -261,9 +261,7 @@ def test_three_nodes_over_zenoh_exchange_third_party_rows_and_equal_the_team_dcl
     team = create("DCL", sim.initial, 0.0, CFG)
     for ev in sim.events:
         team.process(ev)
-    for r, node in nodes.items():
-        np.testing.assert_allclose(node.estimate(r)[0], team.estimate(r)[0], rtol=0, atol=1e-9)
-        np.testing.assert_allclose(node.estimate(r)[1], team.estimate(r)[1], rtol=0, atol=1e-9)
+    assert_same(team, nodes, 1e-9)
     rows = [n.comm_stats().get("bytes_ThirdPartyUpdate", 0) for n in nodes.values()]
     assert all(rows) and sum(rows) == team.comm_stats()["bytes_ThirdPartyUpdate"]
     assert not any(n.comm[k] for n in nodes.values() for k in ("gaps", "conflicts", "ci"))
