@@ -7,11 +7,15 @@ and the CCL's 300×300 covariance are both at full size), per filter step of the
 - CCL centre: the predictions of all 100 robots (each robot's odometry reaches the centre every
   step) + one joint relative update, through `process`;
 - DCL agent: the observer's prediction (`Agent.propagate`, all 99 factors) + its joint update
-  (`DCL._joint`: rebuild Σ_ij, PD check, gate, Joseph, third-party scaling) + the observed
-  robot's step 7 (third-party scaling). This is the per-agent computation; it excludes the
-  simulated link and message encoding, whose cost the team-level figure
-  `dcl_team_sim_vs_ccl_update_speedup_100_robots` includes (both agents simulated in one
-  process, three encoded messages).
+  (`DCL._joint`: rebuild Σ_ij, PD check, gate, Joseph, and the third-party step: in the exact
+  mode, the default, building and encoding the one ThirdPartyUpdate broadcast with 98 rows) +
+  the observed robot's snapshot (its 98 factor rows encoded, decoded by the observer) and its
+  step 7 + one third party's decode of the broadcast and row update, on its own node. Luft's
+  mode (`third_party="luft"`) has no rows and no third-party work. It excludes the simulated
+  link, whose cost the team-level figure `dcl_team_sim_vs_ccl_update_speedup_100_robots`
+  includes (the whole team in one process: in the exact mode all 98 third parties' updates).
+`dcl_agent_update_growth_100_over_10`: the DCL agent figure at 100 robots over 10 robots (99
+÷ 9 correlated partners); issue 14 asks ≤ 1.5 (cost independent of the team).
 `dcl_agent_vs_ccl_single_update_speedup_100_robots` charges the CCL with one robot's prediction
 only (the centre's cost per relative measurement, ignoring the other robots' predictions).
 
