@@ -14,7 +14,7 @@ from dcl_hil.estimator.events import (
     OdometryInput,
     RobotObservation,
 )
-from dcl_hil.estimator.messages import BROADCAST, ObservationNotice
+from dcl_hil.estimator.messages import BROADCAST, CENTRE, ObservationNotice
 from dcl_hil.estimator.models import ProcessNoise
 from dcl_hil.link import InMemoryLink, LinkConfig, LinkHub
 from tests.estimator_sim import simulate
@@ -191,9 +191,11 @@ def test_three_nodes_route_third_party_rows_through_the_hub_and_equal_schmidt_cc
     hub = LinkHub(InMemoryLink(LinkConfig()))
     nodes = {r: DCLLM({r: sim.initial[r]}, 0.0, CFG, link=hub.endpoint({r}), local={r})
              for r in sim.initial}  # fmt: skip
+    centre = hub.endpoint({CENTRE}, broadcasts=False)  # e.g. a deployed CCL's: opted out
     for ev in sim.events:
         nodes[owner(ev)].process(ev)
         settle(nodes.values(), ev.t, hub.next_arrival)
+        assert centre.deliver(ev.t) == []
     oracle = create("SCHMIDT-CCL", sim.initial, 0.0, CFG, use_landmarks=True)
     for ev in sim.events:
         oracle.process(ev)

@@ -25,9 +25,10 @@ class LinkHub:
         self._owner: dict[int, HubEndpoint] = {}
         self.unrouted: list[Delivery] = []  # messages for an id no endpoint hosts
 
-    def endpoint(self, local: Iterable[int]) -> HubEndpoint:
-        """A `Link` for the robots (node ids) in `local`; each id belongs to one endpoint."""
-        ep = HubEndpoint(self, frozenset(int(r) for r in local))
+    def endpoint(self, local: Iterable[int], broadcasts: bool = True) -> HubEndpoint:
+        """A `Link` for the robots (node ids) in `local`; each id belongs to one endpoint.
+        `broadcasts=False`: not handed BROADCAST messages (e.g. a deployed CCL's centre)."""
+        ep = HubEndpoint(self, frozenset(int(r) for r in local), broadcasts)
         taken = sorted(r for r in ep.local if r in self._owner)
         if taken:
             raise ValueError(f"robots {taken} already have an endpoint on this hub")
@@ -39,7 +40,8 @@ class LinkHub:
         for delivery in self.inner.deliver(now):
             if delivery[2] == BROADCAST:
                 for ep in dict.fromkeys(self._owner.values()):
-                    ep.parked.append(delivery)
+                    if ep.broadcasts:
+                        ep.parked.append(delivery)
                 continue
             owner = self._owner.get(delivery[2])
             (self.unrouted if owner is None else owner.parked).append(delivery)
@@ -51,9 +53,10 @@ class LinkHub:
 class HubEndpoint:
     """One node's view of a `LinkHub`."""
 
-    def __init__(self, hub: LinkHub, local: frozenset[int]) -> None:
+    def __init__(self, hub: LinkHub, local: frozenset[int], broadcasts: bool = True) -> None:
         self.hub = hub
         self.local = local
+        self.broadcasts = broadcasts
         self.parked: list[Delivery] = []  # arrived, in the inner link's order
 
     def send(self, src: int, dst: int, payload: bytes, t: float) -> None:
