@@ -14,6 +14,13 @@ exchange. Memory per robot: 12 + 9(N−1) floats. Algorithms (estimation.md §2)
        runs the joint Joseph update, scales its third-party factors σ_ik ← Λ_i σ_ik with its prior
        Σ_ii, stores σ_ij ← Σ_ij⁺, writes its belief and sends JointReply(x_j⁺, Σ_jj⁺);
     4. j scales σ_jk ← Λ_j σ_jk (k ∉ {i, j}) with its kept prior, sets σ_ji ← I, writes its belief.
+  That is `third_party="luft"`. The default, "exact", replaces the Λ-scalings of steps 3–4 by
+  the centralized (Schmidt) rows: j's snapshot also carries its factors σ_jk (FactorSnapshot),
+  i broadcasts one ThirdPartyUpdate with T = I − KH and every third party's σ_ik, σ_jk, each
+  third party k updates its two factors, and i and j hold σ_ik = σ_jk = I (docs/estimator.md,
+  "DCL with three or more robots"). Per-pair versions catch a lost or overtaken row: that pair
+  falls back to CI (counted as gaps, conflicts, tainted in `comm_stats`). Two robots have no
+  third parties: the three messages and their bytes are Luft's.
 
 Time and the link. Messages go through `link.send` and come back from `link.deliver(now)`, which
 the team calls after every event (repeatedly, so a zero-latency link finishes the exchange at t).
