@@ -7,11 +7,15 @@ and the CCL's 300×300 covariance are both at full size), per filter step of the
 - CCL centre: the predictions of all 100 robots (each robot's odometry reaches the centre every
   step) + one joint relative update, through `process`;
 - DCL agent: the observer's prediction (`Agent.propagate`, all 99 factors) + its joint update
-  (`DCL._joint`: rebuild Σ_ij, PD check, gate, Joseph, third-party scaling) + the observed
-  robot's step 7 (third-party scaling). This is the per-agent computation; it excludes the
-  simulated link and message encoding, whose cost the team-level figure
-  `dcl_team_sim_vs_ccl_update_speedup_100_robots` includes (both agents simulated in one
-  process, three encoded messages).
+  (`DCL._joint`: rebuild Σ_ij, PD check, gate, Joseph, and the third-party step: in the exact
+  mode, the default, building and encoding the one ThirdPartyUpdate broadcast with 98 rows) +
+  the observed robot's snapshot (its 98 factor rows encoded, decoded by the observer) and its
+  step 7 + one third party's decode of the broadcast and row update, on its own node. Luft's
+  mode (`third_party="luft"`) has no rows and no third-party work. It excludes the simulated
+  link, whose cost the team-level figure `dcl_team_sim_vs_ccl_update_speedup_100_robots`
+  includes (the whole team in one process: in the exact mode all 98 third parties' updates).
+`dcl_agent_update_growth_100_over_10`: the DCL agent figure at 100 robots over 10 robots (99
+÷ 9 correlated partners); issue 14 asks ≤ 1.5 (cost independent of the team).
 `dcl_agent_vs_ccl_single_update_speedup_100_robots` charges the CCL with one robot's prediction
 only (the centre's cost per relative measurement, ignoring the other robots' predictions).
 
@@ -25,15 +29,16 @@ counted. Issue 6: an estimator worker running beside the physics needs this well
 
 from __future__ import annotations
 
+import copy
 import pathlib
 import time
 
 import numpy as np
 
 from dcl_hil.estimator import METHODS, create
-from dcl_hil.estimator.dcl import Pending
+from dcl_hil.estimator.dcl import DCL, Pending
 from dcl_hil.estimator.events import FilterConfig, OdometryInput, RobotObservation
-from dcl_hil.estimator.messages import BeliefSnapshot, tri
+from dcl_hil.estimator.messages import FactorSnapshot, decode, from_ns, to_ns, tri
 
 DATA = (
     pathlib.Path(__file__).resolve().parents[2] / "shared" / "data" / "mrclam" / "MRCLAM_Dataset6"
@@ -71,20 +76,31 @@ def _team_cost(method, n: int, predicted: int = 1, reps: int = REPS) -> float:
 
 
 def _agent_cost(dcl, n: int) -> float:
-    """Seconds per DCL agent prediction + joint update (observer) + step 7 (observed)."""
-    _warm(dcl, n)
+    """Seconds per exchange of the agents' own work: the observer's prediction + joint update
+    (building and encoding the third-party broadcast in exact mode), the observed robot's
+    snapshot (rows encoded, decoded by the observer) and its step 7, and one third party's
+    decode and row update, that third party hosted on its own node as in a deployment."""
+    t = _warm(dcl, n)
     i, j = dcl.agents[1], dcl.agents[2]
+    third = DCL({3: dcl.initial[3]}, 0.0, dcl.config, local={3})
+    third.agents[3] = copy.deepcopy(dcl.agents[3])  # its factors and pair versions after _warm
+    t_ns = to_ns(t)
     started = time.perf_counter()
     for k in range(REPS):
         i.propagate(0.01, 0.1, 0.01)
+        version, rows = dcl._snapshot_rows(j, 1)
         sigma = tuple(j.sigma.get(1, np.zeros((3, 3))).reshape(-1))
-        snap = BeliefSnapshot(2, 1, k, 0, x=tuple(j.x), P=tri(j.P), sigma=sigma)
-        pending = Pending("observer", 2, k, 0.0, {}, np.array([5.0, 0.1]), R)
+        snap = FactorSnapshot(2, 1, k, t_ns, x=tuple(j.x), P=tri(j.P), sigma=sigma,
+                              version=version, rows=rows)  # fmt: skip
+        snap = decode(snap.to_bytes())
+        pending = Pending("observer", 2, k, from_ns(t_ns), {}, np.array([5.0, 0.1]), R)
         P_prior = j.P
-        _, xj, Pjj = dcl._joint(i, snap, pending)
+        _, xj, Pjj, new_ids = dcl._joint(i, snap, pending, 0.0)
         j.x, j.P = xj, Pjj
-        j.scale_factors(P_prior, exclude=(1,))
-        j.sigma[1] = np.eye(3)
+        dcl._observed_factors(j, 1, P_prior, new_ids)
+        for _, _, _, payload in dcl.link.deliver(np.inf):  # the broadcast, at robot 3's node
+            third._on_third_party(decode(payload), t)
+    assert not any(third.comm[k] for k in ("conflicts", "gaps", "tainted")) and not dcl.comm["ci"]
     return (time.perf_counter() - started) / REPS
 
 
@@ -138,7 +154,11 @@ def run() -> dict[str, float]:
     def dcl_agent() -> float:
         return _agent_cost(create("DCL", _team(N), 0.0, cfg), N)
 
+    def dcl_agent_10() -> float:
+        return _agent_cost(create("DCL", _team(10), 0.0, cfg), 10)
+
     figures = {
+        "dcl_agent_update_growth_100_over_10": _median_ratio(dcl_agent, dcl_agent_10),
         "dcl_agent_vs_ccl_update_speedup_100_robots": _median_ratio(ccl_step, dcl_agent),
         "dcl_agent_vs_ccl_single_update_speedup_100_robots": _median_ratio(ccl_one, dcl_agent),
         "dcl_team_sim_vs_ccl_update_speedup_100_robots": _median_ratio(ccl_one, dcl_team),
