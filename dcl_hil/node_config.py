@@ -61,7 +61,8 @@ def landmark_classes(scenario: Scenario) -> dict[int, str]:
 
 
 def front_end(scenario: Scenario, mount) -> FrontEndConfig:
-    """Cylinder classes from the scenario: robot 2's target and the landmark cylinders."""
+    """Cylinder classes from the scenario: the robots' target (the first one's radius) and the
+    landmark cylinders."""
     classes = []
     for robot in scenario.robots:
         if robot.target is not None:
@@ -81,13 +82,18 @@ def front_end(scenario: Scenario, mount) -> FrontEndConfig:
 
 def observer_for(scenario: Scenario, robot: int) -> tuple[CylinderDetector, Observer] | None:
     """Robot `robot`'s front end and association policy if it observes — it carries a lidar and
-    another robot carries the target cylinder — else None."""
+    another robot carries a target cylinder — else None. With one such robot (the paper's
+    robot 2) the observer takes any robot-class candidate for it; with several it needs the
+    neighbours' predictions to tell them apart (`Observer`)."""
     ids = robot_ids(scenario)
     config = next(r for r in scenario.robots if ids[r.name] == robot)
-    target = next((ids[r.name] for r in scenario.robots if r.target is not None), None)
-    if config.lidar is None or target is None or target == robot:
+    targets = [
+        ids[r.name] for r in scenario.robots if r.target is not None and ids[r.name] != robot
+    ]
+    if config.lidar is None or not targets:
         return None
+    observed = targets[0] if len(targets) == 1 else targets
     observer = Observer(
-        robot, target, landmark_map(scenario), landmark_classes=landmark_classes(scenario)
+        robot, observed, landmark_map(scenario), landmark_classes=landmark_classes(scenario)
     )
     return CylinderDetector(front_end(scenario, config.lidar)), observer

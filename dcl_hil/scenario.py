@@ -30,6 +30,7 @@ from dcl_hil._scenario_fields import number as _number
 from dcl_hil._scenario_fields import show as _show
 from dcl_hil._scenario_fields import triple as _triple
 from dcl_hil._scenario_placement import check_start_poses
+from dcl_hil._scenario_team import expand_team
 from dcl_hil._scenario_yaml import read_yaml
 from dcl_hil.errors import ConfigError
 
@@ -313,7 +314,7 @@ class Scenario:
 
 
 # -- limits: a file beyond these is a mistake, refused before any work ------------------------
-MAX_ROBOTS = 14  # one PyBullet collision-group bit each (4 << i within the 16-bit mask)
+MAX_ROBOTS = 16  # one PyBullet collision-group bit each (4 << i, see emulator.robot.ROBOT_MASK)
 MAX_LANDMARKS = 1000
 MAX_OBSTACLES = 1000
 MAX_TRIALS = 1000
@@ -656,8 +657,14 @@ def packaged_scenarios() -> list[str]:
     return sorted(p.stem for p in SCENARIO_DIR.glob("*.yaml"))
 
 
-def load_scenario(name_or_path: str | pathlib.Path = DEFAULT_SCENARIO) -> Scenario:
-    """A packaged scenario by name (`paper-experiment`) or a YAML file by path."""
+def load_scenario(
+    name_or_path: str | pathlib.Path = DEFAULT_SCENARIO, robots: int | None = None
+) -> Scenario:
+    """A packaged scenario by name (`paper-experiment`) or a YAML file by path.
+
+    A file with a `team:` section is a team template (`_scenario_team`): `robots` sets its size
+    (default: the template's). Any other file has its robots listed and refuses `robots`.
+    """
     text = str(name_or_path)
     path = pathlib.Path(text)
     if not (path.suffix in (".yaml", ".yml") or path.exists()):
@@ -669,6 +676,12 @@ def load_scenario(name_or_path: str | pathlib.Path = DEFAULT_SCENARIO) -> Scenar
                 f"({', '.join(packaged_scenarios())})",
             )
     data = read_yaml(path)
+    if isinstance(data, dict) and "team" in data:
+        data = expand_team(data, robots)
+    elif robots is not None:
+        raise ConfigError(
+            "--robots", f"{text!r} lists its robots; --robots applies to a team scenario (team)"
+        )
     return parse_scenario(data, source=str(path))
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from dcl_hil.commands._serving import check_duration, print_stats
+from dcl_hil.commands.options import add_robots
 from dcl_hil.scenario import DEFAULT_SCENARIO, load_scenario
 
 
@@ -22,6 +23,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         default=DEFAULT_SCENARIO,
         help=f"packaged name or YAML path (default {DEFAULT_SCENARIO})",
     )
+    add_robots(p)
     p.add_argument("--trial", type=int, default=0, help="trial index (default 0)")
     p.add_argument("--seed", type=int, default=None, help="noise seed (default: the trial's)")
     p.add_argument(
@@ -33,7 +35,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     check_duration(args.duration)
-    scenario = load_scenario(args.scenario)
+    scenario = load_scenario(args.scenario, args.robots)
     scenario.trial(args.trial)  # a bad index is a one-line ConfigError before any port opens
     from dcl_hil.emulator.realtime import emulate  # pybullet loads only once the input is valid
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 
+from dcl_hil.commands.options import add_robots
 from dcl_hil.link import PRESETS
 from dcl_hil.link.zenoh_link import DEFAULT_BASE_PORT
 from dcl_hil.scenario import DEFAULT_SCENARIO, load_scenario
@@ -37,6 +38,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         default=DEFAULT_SCENARIO,
         help=f"packaged name or YAML path (default {DEFAULT_SCENARIO})",
     )
+    add_robots(p)
     p.add_argument("--trial", type=int, default=0, help="trial index (default 0)")
     p.add_argument(
         "--duration", type=float, default=None, help="seconds to run (default: until Ctrl-C)"
@@ -82,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
     from dcl_hil.node_runtime import NodeSpec, run_node, with_ports_file
 
     spec = NodeSpec(
-        scenario=load_scenario(args.scenario),
+        scenario=load_scenario(args.scenario, args.robots),
         robot=args.robot,
         trial=args.trial,
         lidar=args.lidar,

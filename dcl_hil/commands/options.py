@@ -42,3 +42,10 @@ def check_seed(seed: int | None) -> int | None:
     if seed is not None and not 0 <= seed <= MAX_SEED - MAX_TRIALS:
         raise ConfigError("--seed", f"{seed!r} must be within 0..{MAX_SEED - MAX_TRIALS}")
     return seed
+
+
+def add_robots(parser: argparse.ArgumentParser) -> None:
+    """`--robots N`: the size of a team scenario (`team`), 2 … 16."""
+    parser.add_argument(
+        "--robots", type=int, metavar="N", help="team size of a team scenario (2..16; e.g. team)"
+    )

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from dcl_hil.commands.options import add_methods, check_seed, parse_methods
+from dcl_hil.commands.options import add_methods, add_robots, check_seed, parse_methods
 from dcl_hil.errors import ConfigError
 from dcl_hil.estimator.deployed_ccl import LATE_POLICIES
 from dcl_hil.experiment.outdir import StagedOutput
@@ -21,6 +21,7 @@ from dcl_hil.scenario import load_scenario
 def add_parser(commands: argparse._SubParsersAction) -> None:
     p = commands.add_parser("run", help="run the paper's experiment through the byte path")
     p.add_argument("scenario", nargs="?", default="paper-experiment", help="name or YAML path")
+    add_robots(p)
     p.add_argument(
         "--trials", type=int, help="run the first N of the scenario's trials (default: all)"
     )
@@ -67,7 +68,9 @@ class WriteProgress:
 
 
 def main(args: argparse.Namespace) -> int:
-    scenario = load_scenario(args.scenario)  # mistakes first, before importing PyBullet
+    scenario = load_scenario(
+        args.scenario, args.robots
+    )  # mistakes first, before importing PyBullet
     methods = parse_methods(args.methods)
     link, link_name = resolve_link(args.link, scenario)
     seed = check_seed(args.seed)

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from dcl_hil.commands.options import add_methods, check_seed, parse_methods
+from dcl_hil.commands.options import add_methods, add_robots, check_seed, parse_methods
 from dcl_hil.commands.run import WriteProgress, resolve_link
 from dcl_hil.errors import ConfigError
 from dcl_hil.estimator.deployed_ccl import LATE_POLICIES
@@ -33,6 +33,7 @@ def _floats(field: str, text: str, lo: float, hi: float) -> list[float]:
 def add_parser(commands: argparse._SubParsersAction) -> None:
     p = commands.add_parser("sweep", help="CCL and DCL over a grid of link latency and loss")
     p.add_argument("scenario", nargs="?", default="paper-experiment")
+    add_robots(p)
     p.add_argument("--latency", default="0,0.05,0.2,0.5", help="seconds, comma list")
     p.add_argument("--loss", default="0,0.1,0.3", help="probabilities, comma list")
     p.add_argument("--trials", type=int, help="the first N trials (default 2, or all if fewer)")
@@ -57,7 +58,7 @@ def main(args: argparse.Namespace) -> int:
             "--latency",
             f"{len(latencies)} latencies × {len(losses)} losses is more than {MAX_CELLS} cells",
         )
-    scenario = load_scenario(args.scenario)
+    scenario = load_scenario(args.scenario, args.robots)
     methods = parse_methods(args.methods)
     base, _ = resolve_link(args.link, scenario)
     default_trials = min(2, len(scenario.trials))

@@ -8,8 +8,9 @@ forward (pybullet-notes §7.1). They are built at their *true* radii and track; 
 the nominal ones.
 
 Every link of robot i is in collision group `group` (a bit of its own), so its lidar can cast with
-mask ~group and never see its own body (pybullet-notes §8); masks stay 0xFFFF, so everything still
-collides with everything in PyBullet's default OR filter mode.
+mask ~group and never see its own body (pybullet-notes §8); masks stay `ROBOT_MASK` (every robot's
+bit and the default groups), so everything still collides with everything in PyBullet's default OR
+filter mode.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ GROUND_CLEARANCE = 0.03  # chassis bottom above the floor [m]
 CASTER_RADIUS = 0.02
 CASTER_GAP = 0.0005  # casters hover so the wheels carry the weight; the chassis rocks ≤ 0.2°
 WHEEL_MASS = 0.3
+ROBOT_MASK = (4 << 16) - 1  # groups 1, 2 (PyBullet's) and 4 << i for up to 16 robots
 
 
 class RobotBody:
@@ -117,7 +119,7 @@ class RobotBody:
             self.body, -1, activationState=p.ACTIVATION_STATE_DISABLE_SLEEPING, **shape
         )
         for link in range(-1, n_links):
-            p.setCollisionFilterGroupMask(self.body, link, self.group, 0xFFFF, **shape)
+            p.setCollisionFilterGroupMask(self.body, link, self.group, ROBOT_MASK, **shape)
 
     def set_wheel_speeds(self, left: float, right: float) -> None:
         """Output-shaft velocity targets [rad/s]; the motors use at most `traction.max_torque`."""

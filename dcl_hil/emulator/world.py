@@ -21,7 +21,7 @@ import numpy as np
 
 from dcl_hil.emulator.bullet import pybullet as p
 from dcl_hil.emulator.geometry import static_mesh
-from dcl_hil.emulator.robot import RobotBody
+from dcl_hil.emulator.robot import ROBOT_MASK, RobotBody
 from dcl_hil.scenario import Scenario, Trial
 
 HISTORY_S = 2.0  # how far back sources may ask [s]
@@ -225,7 +225,7 @@ class World:
                 origins[a:b],
                 ends[a:b],
                 numThreads=1,
-                collisionFilterMask=0xFFFF & ~exclude_group,
+                collisionFilterMask=ROBOT_MASK & ~exclude_group,
                 physicsClientId=self.client,
             )
             out[a:b] = [h[2] if h[0] >= 0 else 1.0 for h in hits]

@@ -12,11 +12,11 @@ arrives after that scan's detections), so a `ReorderBuffer` holds them `REORDER_
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 
 from dcl_hil.estimator.events import Event, OdometryInput
 from dcl_hil.estimator.frontend import CylinderDetector
-from dcl_hil.estimator.frontend.observer import Observer
+from dcl_hil.estimator.frontend.observer import Observer, Prediction
 from dcl_hil.samples import Odometry, Scan
 
 REORDER_DELAY = 0.3  # s an event waits for older ones before the robot's own belief takes it
@@ -53,7 +53,8 @@ class Perception:
     robot's events in stamp order; without one the events are only returned. `observer` and its
     `detector` turn scans into observations (they need the belief to gate against); without them
     scans are ignored. `on_fused(event)` is called right after the belief has taken each event,
-    so a caller can read the belief as it was then.
+    so a caller can read the belief as it was then. `neighbours(t)` gives the other robots'
+    predicted beliefs at a scan's time, which an observer of several robots gates against.
     """
 
     def __init__(
@@ -65,12 +66,13 @@ class Perception:
         *,
         delay: float = REORDER_DELAY,
         on_fused: Callable[[Event], None] | None = None,
+        neighbours: Callable[[float], Mapping[int, Prediction]] | None = None,
     ) -> None:
         if observer is not None and (detector is None or belief is None):
             raise ValueError("an observer needs a detector and a belief to gate against")
         self.robot, self.belief = robot, belief
         self.observer, self.detector = observer, detector
-        self.on_fused = on_fused
+        self.on_fused, self.neighbours = on_fused, neighbours
         self._ordered = ReorderBuffer(delay)
 
     def step(self, odometry: Sequence[Odometry], scans: Sequence[Scan], now: float) -> list[Event]:
@@ -85,7 +87,8 @@ class Perception:
                 found = self.detector.detect(scan)
                 t_det = min((d.t for d in found.detections), default=found.stamp)
                 x, P = self.belief.estimate(self.robot, t_det)
-                observations = self.observer.events(found, x, P)
+                around = self.neighbours(t_det) if self.neighbours is not None else None
+                observations = self.observer.events(found, x, P, around)
                 events.extend(observations)
                 self._ordered.push(observations)
         for event in self._ordered.release(now):

@@ -64,23 +64,36 @@ class TrialRecord:
 
 
 class TeamPerception:
-    """Every robot's `Perception`, their events collected for the methods; the observer's belief
+    """Every robot's `Perception`, their events collected for the methods; an observer's belief
     is its own landmark-only filter (SL). `consume` is called once per host-loop iteration and
-    robot, in loop order."""
+    robot, in loop order.
+
+    An observer of several robots gates its robot detections against the neighbours' predicted
+    positions: their own SL beliefs at the scan time, as a pose beacon each robot broadcasts
+    would give them (modelled without delay or loss; a robot that does not observe keeps an SL
+    for this when it has a lidar, else its prediction from odometry: DR)."""
 
     def __init__(self, scenario: Scenario, trial: int) -> None:
         config = filter_config(scenario)
         initial = initial_beliefs(scenario, trial)
         self.robots: dict[int, Perception] = {}
-        for rid in robot_ids(scenario).values():
-            observing = observer_for(scenario, rid)
-            if observing is None:
+        self._beliefs: dict = {}
+        observing = {rid: observer_for(scenario, rid) for rid in robot_ids(scenario).values()}
+        several = any(o is not None and len(o[1].observed) > 1 for o in observing.values())
+        for rid, observes in observing.items():
+            if observes is None and not several:
                 self.robots[rid] = Perception(rid)
-            else:
-                detector, observer = observing
-                belief = create("SL", {rid: initial[rid]}, 0.0, config)
-                self.robots[rid] = Perception(rid, belief, observer, detector)
+                continue
+            method = "SL" if observes is not None else "DR"
+            belief = self._beliefs[rid] = create(method, {rid: initial[rid]}, 0.0, config)
+            detector, observer = observes or (None, None)
+            around = (lambda t, me=rid: self._around(me, t)) if several else None
+            self.robots[rid] = Perception(rid, belief, observer, detector, neighbours=around)
         self.events: list[Event] = []
+
+    def _around(self, me: int, t: float) -> dict:
+        """The other robots' beliefs predicted to `t` (what their beacons say)."""
+        return {j: b.estimate(j, t) for j, b in self._beliefs.items() if j != me}
 
     def consume(self, rid: int, out: NodeOutput, now: float) -> None:
         self.events.extend(self.robots[rid].step(out.odometry, out.scans, now))
@@ -133,10 +146,25 @@ class Hosts:
         self.scans: dict[int, list[Scan]] = {rid: [] for rid in self.nodes}
         self.odometry: dict[int, list] = {rid: [] for rid in self.nodes}
         self._next_host = 0.0
+        self._one_mode_query(scenario.lidar.mode)
         started = bench.now  # one start time for all: a lidar's start request takes sim time
         for node in self.nodes.values():
             node.start(started)
         bench.add_host(self.hook)
+
+    def _one_mode_query(self, name: str) -> None:
+        """With several lidars, ask the first one for the scan mode before any node starts.
+
+        Each node's start would otherwise query its own lidar, one after the other, each query
+        taking simulated time while the boards of the nodes started before wait in mode 1 under
+        the autopilot's mode-0 frames, which drive them backwards. The lidars are one model, so
+        one answer serves every node and no start blocks.
+        """
+        nodes = [node for node in self.nodes.values() if node.lidar is not None]
+        if len(nodes) > 1:
+            mode = next(m for m in nodes[0].lidar.scan_modes() if m.name.lower() == name.lower())
+            for node in nodes:
+                node.lidar_mode = mode
 
     def hook(self, t: float) -> None:
         """Every bench step; the hosts run their loop at `HOST_RATE_HZ`, as a robot's would."""
