@@ -97,3 +97,14 @@ def observer_for(scenario: Scenario, robot: int) -> tuple[CylinderDetector, Obse
         robot, observed, landmark_map(scenario), landmark_classes=landmark_classes(scenario)
     )
     return CylinderDetector(front_end(scenario, config.lidar)), observer
+
+
+def observed_robots(scenario: Scenario) -> list[int]:
+    """The robots some other robot can measure (carry a target another's lidar sees)."""
+    ids = robot_ids(scenario)
+    return sorted({
+        j
+        for r in scenario.robots
+        if (o := observer_for(scenario, ids[r.name])) is not None
+        for j in o[1].observed
+    })  # fmt: skip

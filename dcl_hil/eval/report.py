@@ -43,6 +43,17 @@ NOTES = (
     "0.0054 > 0.037² = 0.0014), so it cannot be an error variance (estimation.md §7.1).",
     "Only robot 1 carries the lidar: SL for robot 2 is its dead reckoning.",
 )
+PAPER_SCENARIO = "paper-experiment"  # the experiment the paper's Table I reports
+TEAM_NOTES = (
+    "Var is our sample variance of the error (estimation.md §7.1).",
+    "Every robot carries a lidar and a target; a robot detection is told apart from the other "
+    "robots by gating on their predicted positions. The team row pools every robot's errors.",
+)
+
+
+def compares_paper(metrics: Mapping[str, Any]) -> bool:
+    """Whether these are the paper's experiment (Table I's values and claims apply)."""
+    return metrics.get("scenario", PAPER_SCENARIO) == PAPER_SCENARIO
 
 
 def ordered_methods(metrics: Mapping[str, Any]) -> list[str]:
@@ -79,18 +90,20 @@ def _render(headers: list[str], rows: list[list[str]], markdown: bool) -> str:
 
 
 def table_i(metrics: Mapping[str, Any], markdown: bool = False) -> str:
-    """Per robot: Table I's six rows for every method, 'ours (paper)'."""
+    """Per robot: Table I's six rows for every method, 'ours (paper)'; for another scenario
+    ours only, per robot and for the team."""
     methods = ordered_methods(metrics)
     headers = ["Robot", "Metric", *methods]
     rows = []
-    for robot in robots(metrics):
+    paper = compares_paper(metrics)
+    for robot in robots(metrics) if paper else [*robots(metrics), "team"]:
         for key in TABLE_I_METRICS:
             d = DIGITS.get(key, 3)
             row = [robot.replace("robot", "Robot "), LABELS[key]]
             for m in methods:
                 cell = _fmt(_get(metrics, m, robot, key), d)
-                paper = PAPER_TABLE_I.get(robot, {}).get(m, {}).get(key)
-                row.append(cell if paper is None else f"{cell} ({paper:.{d}f})")
+                value = PAPER_TABLE_I.get(robot, {}).get(m, {}).get(key) if paper else None
+                row.append(cell if value is None else f"{cell} ({value:.{d}f})")
             rows.append(row)
     return _render(headers, rows, markdown)
 
@@ -235,13 +248,16 @@ def report_markdown(metrics: Mapping[str, Any]) -> str:
 
 def _report(metrics: Mapping[str, Any], markdown: bool) -> str:
     h = (lambda s: f"## {s}") if markdown else (lambda s: f"{s}\n{'=' * len(s)}")
+    paper = compares_paper(metrics)
     notes = [
         f"- {n}" if markdown else textwrap.fill(n, 100, initial_indent="* ", subsequent_indent="  ")
-        for n in NOTES
+        for n in (NOTES if paper else TEAM_NOTES)
     ]
+    head = [h("Table I: ours (paper)"), f"Paper values in parentheses: {PAPER_SOURCE}."]
+    if not paper:
+        head = [h(f"Accuracy: {metrics['scenario']}, every robot and the team")]
     parts = [
-        h("Table I: ours (paper)"),
-        f"Paper values in parentheses: {PAPER_SOURCE}.",
+        *head,
         table_i(metrics, markdown),
         "\n".join(notes),
         h("Consistency"),
@@ -249,9 +265,9 @@ def _report(metrics: Mapping[str, Any], markdown: bool) -> str:
         consistency(metrics, markdown),
         h("Link"),
         link_figures(metrics, markdown),
-        h("Claims"),
-        claims(metrics),
     ]
+    if paper:
+        parts += [h("Claims"), claims(metrics)]
     return "\n\n".join(parts) + "\n"
 
 

@@ -23,6 +23,7 @@ from dcl_hil.experiment.outdir import Writer
 from dcl_hil.experiment.run import pooled_metrics
 from dcl_hil.experiment.trial import TrialRecord, record_trial
 from dcl_hil.link import LinkConfig
+from dcl_hil.node_config import observed_robots
 from dcl_hil.scenario import Scenario
 
 
@@ -52,6 +53,8 @@ def sweep(
         records.append(record_trial(scenario, k, None if seed is None else seed + k))
         if progress:
             progress()
+    # the robots another robot measures: where CCL and DCL differ (the paper's robot 2)
+    observed = observed_robots(scenario)
     cells = []
     for latency in latencies:
         for loss in losses:
@@ -65,7 +68,7 @@ def sweep(
                 per_method[m] = {
                     "rmse_pos": pooled["team"]["rmse_pos"],
                     "mean_nees": pooled["team"]["mean_nees"],
-                    "robot2_rmse_pos": pooled["robot2"]["rmse_pos"],
+                    **{f"robot{r}_rmse_pos": pooled[f"robot{r}"]["rmse_pos"] for r in observed},
                     "fused_robot": sum(
                         res.runs[m].accounting.get("robot", {}).get("fused", 0) for res in results
                     ),

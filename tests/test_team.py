@@ -1,0 +1,165 @@
+"""The `team` scenario: N robots, each with a lidar and a target, through the whole byte path.
+
+What must hold: the template expands and validates for every N in 2..16 and refuses others in one
+line (exit 2); the patrol circles keep clear of pillars, landmarks, walls and each other for any
+seed; a short run of a small team gives every robot finite estimates with DCL exchanging with
+several neighbours, on executed paths that touch nothing; and a robot detection is attributed to
+the neighbour whose predicted position it matches, not to "the" observed robot.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from dcl_hil._scenario_placement import half_extents
+from dcl_hil._scenario_team import expand_team
+from dcl_hil._scenario_yaml import read_yaml
+from dcl_hil.errors import ConfigError
+from dcl_hil.estimator.events import RobotObservation
+from dcl_hil.estimator.frontend.detection import Detection, DetectionStatus, ScanDetections
+from dcl_hil.estimator.frontend.observer import Observer
+from dcl_hil.node_config import observer_for
+from dcl_hil.scenario import SCENARIO_DIR, load_scenario, parse_scenario
+
+TEMPLATE = read_yaml(SCENARIO_DIR / "team.yaml")
+
+
+@pytest.mark.parametrize("n", range(2, 17))
+def test_team_loads_for_every_size(n: int) -> None:
+    s = load_scenario("team", robots=n)
+    assert s.name == f"team-{n}" and len(s.robots) == n
+    assert all(r.lidar is not None and r.target is not None for r in s.robots)
+    assert {r.encoders.transport for r in s.robots} == ({"md49", "can"} if n >= 3 else {"md49"})
+    assert len(s.room.obstacles) == n and len(s.landmarks) == 2 * n
+    for rid in range(1, n + 1):  # every robot observes every other one
+        _, observer = observer_for(s, rid)
+        assert observer.observed == tuple(j for j in range(1, n + 1) if j != rid)
+
+
+@pytest.mark.parametrize("bad", [1, 17, 0, -3])
+def test_team_size_outside_2_to_16_is_refused(bad: int) -> None:
+    with pytest.raises(ConfigError, match="--robots") as err:
+        load_scenario("team", robots=bad)
+    assert "2..16" in str(err.value)
+    with pytest.raises(ConfigError, match="--robots"):
+        load_scenario("paper-experiment", robots=3)  # a scenario that lists its robots
+
+
+@pytest.mark.parametrize(
+    "argv", [["team", "--robots", "17"], ["paper-experiment", "--robots", "2"]]
+)
+def test_cli_bad_team_size_is_one_line_exit_2(argv, tmp_path) -> None:
+    cmd = [sys.executable, "-m", "dcl_hil", "run", *argv, "--out", str(tmp_path / "o")]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.count("\n") == 1 and "--robots" in proc.stderr
+    assert not (tmp_path / "o").exists()
+
+
+def _circles(trial, names):
+    """(centre, radius) of each robot's patrol from its start pose and segments."""
+    out = {}
+    for name in names:
+        pose, segments = trial.initial[name], trial.motion[name]
+        radii = {round(abs(s.v / s.w), 2) for s in segments}
+        assert len(radii) == 1, (name, radii)  # every segment drives the same circle
+        r = abs(segments[0].v / segments[0].w)
+        side = math.copysign(1.0, segments[0].w)  # centre to the left when turning left
+        centre = np.array(
+            [pose.x - side * r * math.sin(pose.theta), pose.y + side * r * math.cos(pose.theta)]
+        )
+        out[name] = (centre, r)
+    return out
+
+
+@pytest.mark.parametrize("n, seed", [(2, 1), (5, 7), (10, 123), (16, 99)])
+def test_patrol_circles_keep_clear_for_any_seed(n: int, seed: int) -> None:
+    data = copy.deepcopy(TEMPLATE)
+    data["protocol"]["seed"] = seed
+    s = parse_scenario(expand_team(data, n))
+    reach = max(math.hypot(*half_extents(r)) for r in s.robots)
+    for trial in s.trials:
+        circles = _circles(trial, [r.name for r in s.robots])
+        for name, (c, r) in circles.items():
+            assert r - reach > s.room.obstacles[0].size_x / math.sqrt(2), name
+            walls = min(c[0], c[1], s.room.width - c[0], s.room.length - c[1])
+            assert walls - r - reach > 0.2, name
+            for lm in s.landmarks:
+                assert math.hypot(*(c - (lm.x, lm.y))) - r - reach - lm.diameter / 2 > 0.1
+            for other, (c2, r2) in circles.items():
+                if other != name:
+                    assert math.hypot(*(c - c2)) - r - r2 - 2 * reach > 0.4, (name, other)
+
+
+def _detection(t: float, x: float, y: float) -> Detection:
+    R = np.diag([0.02**2, math.radians(2.0) ** 2])
+    rng, bearing = math.hypot(x, y), math.atan2(y, x)
+    centre = np.array([x, y])
+    return Detection(
+        t, rng, bearing, R, centre, np.eye(2) * 1e-4, "robot", 0.06, DetectionStatus.OK, 20, 0.003
+    )
+
+
+def test_association_tells_neighbours_apart() -> None:
+    observer = Observer(1, [2, 3, 4], {}, gate=9.21)
+    me, P = np.array([0.0, 0.0, math.pi / 2]), np.diag([1e-3, 1e-3, 1e-4])
+    small = np.diag([2e-3, 2e-3, 1e-3])
+    neighbours = {2: (np.array([2.0, 0.0, 0.0]), small), 3: (np.array([0.0, 3.0, 0.0]), small)}
+    # robot 2 lies on the observer's right (x = 2 in the map = bearing −90°), robot 3 ahead
+    found = ScanDetections(1.0, (_detection(1.0, 0.0, -2.02), _detection(1.0, 2.99, 0.0)))
+    events = observer.events(found, me, P, neighbours)
+    seen = {e.observed: e for e in events if isinstance(e, RobotObservation)}
+    assert set(seen) == {2, 3}  # robot 4 has no prediction: never a candidate
+    assert seen[2].range == pytest.approx(2.02) and seen[3].range == pytest.approx(2.99)
+    # two neighbours side by side within each other's gate: the detection is ambiguous, dropped
+    close = {2: (np.array([2.0, 0.05, 0.0]), small), 3: (np.array([2.0, -0.05, 0.0]), small)}
+    found = ScanDetections(2.0, (_detection(2.0, 0.0, -2.0),))
+    assert observer.events(found, me, P, close) == []
+    assert observer.counts["robot_ambiguous"] == 1
+    # far from every prediction: gated out, not forced onto a robot
+    found = ScanDetections(3.0, (_detection(3.0, -1.5, -1.5),))
+    assert observer.events(found, me, P, neighbours) == []
+    assert observer.counts["robot_gated_out"] == 1
+
+
+def test_short_team_run_through_the_byte_path() -> None:
+    from dcl_hil.experiment.pipeline import run_trial
+    from dcl_hil.link import LinkConfig
+
+    s = load_scenario("team", robots=3)
+    s = dataclasses.replace(s, protocol=dataclasses.replace(s.protocol, steps=60))
+    result = run_trial(s, 0, ["DCL", "CCL", "SL"], LinkConfig.from_scenario(s.link), parallel=False)
+    record = result.record
+    pairs = {(e.observer, e.observed) for e in record.events if isinstance(e, RobotObservation)}
+    assert {o for o, _ in pairs} == {1, 2, 3} or len(pairs) >= 3, pairs  # both ways, several robots
+    assert any(len({j for o, j in pairs if o == i}) >= 2 for i in (1, 2, 3)), pairs
+    for name, run in result.runs.items():
+        for rid, (x, P) in run.estimates.items():
+            assert np.isfinite(x).all() and np.isfinite(P).all(), (name, rid)
+    dcl = result.runs["DCL"]
+    assert dcl.accounting["robot"]["fused"] >= 3
+    assert dcl.comm["messages"] > 0 and dcl.comm["bytes"] > 0
+    # the executed paths touch nothing: pillars, landmarks, walls, other robots
+    truth = result.truth()
+    reach = math.hypot(0.36, 0.24) / 2
+    for rid, pose in truth.items():
+        x, y = pose[:, 0], pose[:, 1]
+        assert min(x.min(), y.min(), s.room.width - x.max(), s.room.length - y.max()) > reach
+        for b in s.room.obstacles:
+            d = np.hypot(
+                np.maximum(abs(x - b.x) - b.size_x / 2, 0),
+                np.maximum(abs(y - b.y) - b.size_y / 2, 0),
+            )
+            assert d.min() > reach + 0.02, rid
+        for lm in s.landmarks:
+            assert np.hypot(x - lm.x, y - lm.y).min() > reach + lm.diameter / 2 + 0.02, rid
+        for other, pose2 in truth.items():
+            if other != rid:
+                assert np.hypot(*(pose[:, :2] - pose2[:, :2]).T).min() > 2 * reach + 0.05
