@@ -132,7 +132,7 @@ def test_short_team_run_through_the_byte_path() -> None:
     from dcl_hil.link import LinkConfig
 
     s = load_scenario("team", robots=3)
-    s = dataclasses.replace(s, protocol=dataclasses.replace(s.protocol, steps=40))
+    s = dataclasses.replace(s, protocol=dataclasses.replace(s.protocol, steps=60))
     result = run_trial(s, 0, ["DCL", "CCL", "SL"], LinkConfig.from_scenario(s.link), parallel=False)
     record = result.record
     pairs = {(e.observer, e.observed) for e in record.events if isinstance(e, RobotObservation)}
