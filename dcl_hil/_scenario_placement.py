@@ -41,6 +41,8 @@ def _corners(x: float, y: float, yaw: float, hx: float, hy: float) -> np.ndarray
 
 def _rects_overlap(a: np.ndarray, b: np.ndarray) -> bool:
     """Separating-axis test of two convex quadrilaterals given by their corners."""
+    if (a.max(axis=0) <= b.min(axis=0)).any() or (b.max(axis=0) <= a.min(axis=0)).any():
+        return False  # apart along x or y (the common case, cheap: teams check many pairs)
     for poly in (a, b):
         edges = np.roll(poly, -1, axis=0) - poly
         for nx, ny in np.column_stack([-edges[:, 1], edges[:, 0]]):

@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from dcl_hil.drivers.encoder.emg49 import Emg49Geometry
+from dcl_hil.estimator.beacons import BeaconLink
 from dcl_hil.estimator.events import FilterConfig
 from dcl_hil.estimator.frontend import CylinderClass, CylinderDetector, FrontEndConfig
 from dcl_hil.estimator.frontend.observer import Observer
@@ -80,18 +81,26 @@ def front_end(scenario: Scenario, mount) -> FrontEndConfig:
     )
 
 
+def observed_by(scenario: Scenario, robot: int) -> tuple[int, ...]:
+    """The robots `robot` can measure: if it carries a lidar, every other robot with a target."""
+    ids = robot_ids(scenario)
+    config = next(r for r in scenario.robots if ids[r.name] == robot)
+    if config.lidar is None:
+        return ()
+    return tuple(
+        ids[r.name] for r in scenario.robots if r.target is not None and ids[r.name] != robot
+    )
+
+
 def observer_for(scenario: Scenario, robot: int) -> tuple[CylinderDetector, Observer] | None:
     """Robot `robot`'s front end and association policy if it observes — it carries a lidar and
     another robot carries a target cylinder — else None. With one such robot (the paper's
     robot 2) the observer takes any robot-class candidate for it; with several it needs the
-    neighbours' predictions to tell them apart (`Observer`)."""
-    ids = robot_ids(scenario)
-    config = next(r for r in scenario.robots if ids[r.name] == robot)
-    targets = [
-        ids[r.name] for r in scenario.robots if r.target is not None and ids[r.name] != robot
-    ]
-    if config.lidar is None or not targets:
+    neighbours' predictions to tell them apart (`Observer`, fed by `beacon_link`)."""
+    targets = observed_by(scenario, robot)
+    if not targets:
         return None
+    config = next(r for r in scenario.robots if robot_ids(scenario)[r.name] == robot)
     observed = targets[0] if len(targets) == 1 else targets
     observer = Observer(
         robot, observed, landmark_map(scenario), landmark_classes=landmark_classes(scenario)
@@ -101,10 +110,16 @@ def observer_for(scenario: Scenario, robot: int) -> tuple[CylinderDetector, Obse
 
 def observed_robots(scenario: Scenario) -> list[int]:
     """The robots some other robot can measure (carry a target another's lidar sees)."""
-    ids = robot_ids(scenario)
-    return sorted({
-        j
-        for r in scenario.robots
-        if (o := observer_for(scenario, ids[r.name])) is not None
-        for j in o[1].observed
-    })  # fmt: skip
+    return sorted({j for rid in robot_ids(scenario).values() for j in observed_by(scenario, rid)})
+
+
+def beacon_link(scenario: Scenario, robot: int, link) -> BeaconLink:
+    """`link` as robot `robot`'s `BeaconLink`: its beacons go to every robot that observes it
+    among several (a lone observed robot needs none: the paper's pair sends no beacon), and
+    the age inflation uses the fastest commanded (|v|, |ω|) of any robot in any trial."""
+    ids = robot_ids(scenario).values()
+    listeners = [j for j in ids if robot in (seen := observed_by(scenario, j)) and len(seen) > 1]
+    segments = [s for trial in scenario.trials for m in trial.motion.values() for s in m]
+    speed = max((abs(s.v) for s in segments), default=0.0)
+    turn = max((abs(s.w) for s in segments), default=0.0)
+    return BeaconLink(link, robot, listeners, speed, turn)

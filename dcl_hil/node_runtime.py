@@ -6,7 +6,9 @@ a `Perception` (front end and `Observer` on the robot carrying the lidar) whose 
 robot's own DCL(-LM) agent (`DCL(initial={id: …}, local={id}, link=…)`), which reaches the other
 robots only through a `ZenohLink`. Its loop runs at `HOST_RATE_HZ`: it services the ports, lets
 the perception feed the agent this robot's events in stamp order once they are `REORDER_DELAY`
-old, and polls the link.
+old, and polls the link. In a team where a robot observes several others, every node also sends
+its pose beacon over that link (`dcl_hil.estimator.beacons`, through `node_config.beacon_link`,
+as the lockstep runner does) and its observer tells neighbours apart by their latest beacons.
 
 Clock. Every time in the node — driver stamps, events, the DCL agent, the link's arrival times —
 is `NodeClock`: `time.monotonic()` minus an epoch (default: the node's start). DCL messages carry
@@ -63,6 +65,7 @@ from dcl_hil.link.zenoh_link import DEFAULT_BASE_PORT, ZenohLink, loopback_endpo
 from dcl_hil.node import NodeOutput, RobotNode
 from dcl_hil.node_config import (
     HOST_RATE_HZ,
+    beacon_link,
     filter_config,
     initial_beliefs,
     observer_for,
@@ -247,10 +250,11 @@ class NodeRuntime:
                 f"{self.endpoints['connect']}): {exc}; check that the listen ports are free"
             ) from exc
         self._stack.callback(self._close_quietly, "link", self.link.close)
+        self.beacons = beacon_link(scenario, self.rid, self.link)  # the agent's link, minus beacons
         config = filter_config(scenario)
         initial = initial_beliefs(scenario, spec.trial)
         self.dcl = create(
-            spec.method, {self.rid: initial[self.rid]}, 0.0, config, link=self.link,
+            spec.method, {self.rid: initial[self.rid]}, 0.0, config, link=self.beacons,
             local={self.rid},
         )  # fmt: skip
         md49 = can = lidar = None
@@ -264,7 +268,10 @@ class NodeRuntime:
             lidar = RPLidar(spec.lidar, baudrate=robot.lidar.baudrate, clock=self.clock)
             self._stack.callback(self._close_quietly, "lidar", lidar.close)
             detector, observer = observer_for(scenario, self.rid) or (None, None)
-        self.perception = Perception(self.rid, self.dcl, observer, detector, on_fused=self._fused)
+        self.perception = Perception(
+            self.rid, self.dcl, observer, detector, on_fused=self._fused,
+            neighbours=self.beacons.around,
+        )  # fmt: skip
         trial = scenario.trials[spec.trial]
         self.node = RobotNode(
             self.rid,
@@ -306,6 +313,8 @@ class NodeRuntime:
             self.counts["odometry"] += len(out.odometry)
             self._last_odometry = self.clock()
         events = self.perception.step(out.odometry, out.scans, now)
+        if self.beacons.due(now):
+            self.beacons.broadcast(*self.dcl.estimate(self.rid, now), now)
         self.counts["scans"] += len(out.scans)
         self.counts["robot_observations"] += sum(isinstance(e, RobotObservation) for e in events)
 
@@ -361,6 +370,7 @@ class NodeRuntime:
             "timeouts": int(comm["timeouts"]),
             "fused": {k: v.get("fused", 0) for k, v in fused.items()},
             "robot_observations": self.counts["robot_observations"],
+            "beacons": {k: self.beacons.counts[k] for k in ("sent", "heard")},
         }
 
     def _received(self) -> int:

@@ -191,3 +191,61 @@ def test_the_readme_node_recipe_has_nothing_to_fill_in() -> None:
         parsed = parser.parse_args(args)
         assert parsed.robot == k and parsed.ports_file == ports
         assert (parsed.lidar, parsed.md49, parsed.can, parsed.epoch) == (None,) * 4
+
+
+def test_team_nodes_tell_neighbours_apart_by_the_beacons_on_their_link() -> None:
+    """Two `NodeRuntime`s of a team of 3 on one epoch, joined by their Zenoh link: robot 2's node
+    sends its pose beacon (through `_consume`, as its loop does), robot 1's DCL agent polls the
+    link and never sees it, and robot 1's observer attributes a detection to robot 2 by it —
+    robot 3, never heard from, is no candidate."""
+    from dcl_hil.estimator.beacons import BEACON_PERIOD_S
+    from dcl_hil.estimator.frontend.detection import ScanDetections
+    from dcl_hil.estimator.messages import StateBroadcast
+    from dcl_hil.node import NodeOutput
+    from tests.test_team import _detection
+
+    scenario = load_scenario("team", robots=3)
+    ports = {r: _free_port() for r in (1, 2)}
+    epoch = time.monotonic()
+    loop = {"md49": "loop://", "lidar": "loop://", "epoch": epoch}
+    connect = {1: [], 2: [f"tcp/127.0.0.1:{ports[1]}"]}
+    specs = [
+        NodeSpec(
+            scenario, robot=r, listen=[f"tcp/127.0.0.1:{ports[r]}"], connect=connect[r], **loop
+        )
+        for r in (1, 2)
+    ]
+    with NodeRuntime(specs[0]) as one, NodeRuntime(specs[1]) as two:
+        assert one.beacons.listeners == (2, 3) and two.beacons.listeners == (1, 3)
+        assert one.perception.neighbours == one.beacons.around  # the lockstep runner's path
+        deadline = time.monotonic() + 10.0
+        while 2 not in one.beacons.latest and time.monotonic() < deadline:
+            two._consume(NodeOutput(), two.clock())  # sends when one period has passed
+            one.dcl.poll(one.clock())
+            time.sleep(0.02)
+        sent = two.beacons.counts["sent"]
+        assert sent >= 2 and sent % 2 == 0  # one copy per listener, at most every period
+        assert two.link.stats.total().offered_bytes == sent * StateBroadcast.size()
+        assert two.estimate(two.clock())["beacons"]["sent"] == sent
+        assert one.dcl.comm["ignored"] == 0 and one.dcl.comm["messages"] == 0
+        t = one.clock()
+        around = one.perception.neighbours(t)
+        assert set(around) == {2}
+        x2, P2 = around[2]
+        np.testing.assert_allclose(x2, initial_pose(scenario, 2), atol=1e-9)  # it stands still
+        age = t - one.beacons.latest[2].t  # constant position, widened for the age
+        assert 0 <= age < BEACON_PERIOD_S + 5.0
+        heard = one.beacons.latest[2]
+        assert P2[0, 0] == pytest.approx(heard.P[0] + (one.beacons.speed * age) ** 2, rel=1e-9)
+        assert P2[2, 2] == pytest.approx(heard.P[8] + (one.beacons.turn * age) ** 2, rel=1e-9)
+        x1, P1 = one.dcl.estimate(1, t)
+        d = x2[:2] - x1[:2]
+        c, s = np.cos(x1[2]), np.sin(x1[2])
+        found = ScanDetections(t, (_detection(t, c * d[0] + s * d[1], -s * d[0] + c * d[1]),))
+        events = one.perception.observer.events(found, x1, P1, around)
+        assert [(e.observer, e.observed) for e in events] == [(1, 2)]
+
+
+def initial_pose(scenario, robot: int) -> np.ndarray:
+    pose = scenario.trials[0].initial[f"robot{robot}"]
+    return np.array([pose.x, pose.y, pose.theta])

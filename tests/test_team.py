@@ -12,8 +12,6 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -22,13 +20,16 @@ from dcl_hil._scenario_placement import half_extents
 from dcl_hil._scenario_team import expand_team
 from dcl_hil._scenario_yaml import read_yaml
 from dcl_hil.errors import ConfigError
+from dcl_hil.estimator.beacons import BEACON_PERIOD_S
 from dcl_hil.estimator.events import RobotObservation
 from dcl_hil.estimator.frontend.detection import Detection, DetectionStatus, ScanDetections
 from dcl_hil.estimator.frontend.observer import Observer
+from dcl_hil.estimator.messages import StateBroadcast
 from dcl_hil.node_config import observer_for
 from dcl_hil.scenario import SCENARIO_DIR, load_scenario, parse_scenario
 
 TEMPLATE = read_yaml(SCENARIO_DIR / "team.yaml")
+STEPS = 60  # of the short run: 10 s, in which every robot of trial 0 meets both others
 
 
 @pytest.mark.parametrize("n", range(2, 17))
@@ -52,12 +53,12 @@ def test_team_size_outside_2_to_16_is_refused(bad: int) -> None:
         load_scenario("paper-experiment", robots=3)  # a scenario that lists its robots
 
 
-def test_cli_bad_team_size_is_one_line_exit_2(tmp_path) -> None:
-    argv = ["team", "--robots", "17"]
-    cmd = [sys.executable, "-m", "dcl_hil", "run", *argv, "--out", str(tmp_path / "o")]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 2, proc.stderr
-    assert proc.stderr.count("\n") == 1 and "--robots" in proc.stderr
+def test_cli_bad_team_size_is_one_line_exit_2(tmp_path, capsys) -> None:
+    from dcl_hil.cli import main
+
+    assert main(["run", "team", "--robots", "17", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--robots" in err, err
     assert not (tmp_path / "o").exists()
 
 
@@ -127,16 +128,24 @@ def test_association_tells_neighbours_apart() -> None:
     assert observer.counts["robot_gated_out"] == 1
 
 
-def test_short_team_run_through_the_byte_path() -> None:
+@pytest.fixture(scope="module")
+def short_run():
+    """Trial 0 of a team of 3 (every robot observes two), 60 steps, through the byte path: the
+    one recording every test below reads."""
     from dcl_hil.experiment.pipeline import run_trial
     from dcl_hil.link import LinkConfig
 
     s = load_scenario("team", robots=3)
-    s = dataclasses.replace(s, protocol=dataclasses.replace(s.protocol, steps=60))
-    result = run_trial(s, 0, ["DCL", "CCL", "SL"], LinkConfig.from_scenario(s.link), parallel=False)
+    s = dataclasses.replace(s, protocol=dataclasses.replace(s.protocol, steps=STEPS))
+    link = LinkConfig.from_scenario(s.link)
+    return s, run_trial(s, 0, ["DCL", "CCL", "SL"], link, parallel=False)
+
+
+def test_short_team_run_through_the_byte_path(short_run) -> None:
+    _, result = short_run
     record = result.record
     pairs = {(e.observer, e.observed) for e in record.events if isinstance(e, RobotObservation)}
-    assert {o for o, _ in pairs} == {1, 2, 3} or len(pairs) >= 3, pairs  # both ways, several robots
+    assert len(pairs) >= 3, pairs  # measurements both ways and to several robots
     assert any(len({j for o, j in pairs if o == i}) >= 2 for i in (1, 2, 3)), pairs
     for name, run in result.runs.items():
         for rid, (x, P) in run.estimates.items():
@@ -144,7 +153,12 @@ def test_short_team_run_through_the_byte_path() -> None:
     dcl = result.runs["DCL"]
     assert dcl.accounting["robot"]["fused"] >= 3
     assert dcl.comm["messages"] > 0 and dcl.comm["bytes"] > 0
-    # the executed paths touch nothing: pillars, landmarks, walls, other robots
+
+
+def test_executed_team_paths_touch_nothing(short_run) -> None:
+    """Pillars, landmarks, walls, other robots — and no robot backs away from its start (the
+    autopilot used to drive a board in signed mode with unsigned bytes: full reverse)."""
+    s, result = short_run
     truth = result.truth()
     reach = math.hypot(0.36, 0.24) / 2
     for rid, pose in truth.items():
@@ -161,3 +175,26 @@ def test_short_team_run_through_the_byte_path() -> None:
         for other, pose2 in truth.items():
             if other != rid:
                 assert np.hypot(*(pose[:, :2] - pose2[:, :2]).T).min() > 2 * reach + 0.05
+        start, rows = s.trials[0].initial[f"robot{rid}"], result.record.truth[rid]
+        early = rows[:, 0] <= 1.0  # the first second: each board in signed mode from its start
+        heading = np.array([math.cos(start.theta), math.sin(start.theta)])
+        along = (rows[early, 1:3] - (start.x, start.y)) @ heading
+        assert along.min() > -0.005, (rid, along.min())  # never reversing
+
+
+def test_the_observers_tell_neighbours_apart_by_their_beacons(short_run) -> None:
+    """Each robot broadcast its pose over the scenario's link model and each observer heard
+    both neighbours; robot detections were attributed with those beacons."""
+    s, result = short_run
+    counts = result.record.counts
+    duration = STEPS * s.protocol.step
+    for rid in (1, 2, 3):
+        sent = counts[f"robot{rid}_beacons_sent"]
+        # two listeners, one beacon per BEACON_PERIOD_S: bounded bytes
+        assert 2 * duration / BEACON_PERIOD_S * 0.8 < sent <= 2 * duration / BEACON_PERIOD_S + 2
+        assert counts[f"robot{rid}_beacons_bytes_sent"] == sent * StateBroadcast.size()
+        assert counts[f"robot{rid}_beacons_heard"] >= 0.8 * sent  # 5 % loss and bursts
+    attributed = sum(counts[f"robot{rid}_robot"] for rid in (1, 2, 3))
+    assert attributed >= 3 and attributed == sum(
+        isinstance(e, RobotObservation) for e in result.record.events
+    )

@@ -7,9 +7,12 @@ own control path: its speed quantization, acceleration ramp and serial timeout.
 
 The autopilot uses the board's power-on settings (mode 0: 128 = stop; motor 1 = left, motor 2 =
 right) and never changes mode, acceleration or timeout, so a host that takes over finds the board as
-it would after power-up, apart from the speeds. The first complete SET SPEED 1 or 2 frame a host
-sends hands control to the host for good. Autopilot frames are injected only while the host's byte
-stream is between frames, so they can never split one of the host's commands.
+it would after power-up, apart from the speeds. The first complete host frame that sets a speed or
+changes what a speed byte means (SET MODE, ENABLE/DISABLE REGULATOR) hands control to the host for
+good: after a SET MODE 1 a mode-0 byte such as 140 (slow forward) reads as −116 (almost full
+reverse), so an autopilot that waited for the host's first speed would drive the robot backwards
+in between. Autopilot frames are injected only while the host's byte stream is between frames, so
+they can never split one of the host's commands.
 """
 
 from __future__ import annotations
@@ -22,6 +25,15 @@ from dcl_hil.drivers.encoder.md49_protocol import CommandParser
 from dcl_hil.emulator.devices import MotorBoard
 
 SET_SPEED = (md49.Command.SET_SPEED_1, md49.Command.SET_SPEED_2_TURN)
+# host commands after which the autopilot's frames would override the host or mean something else
+TAKE_OVER = frozenset(
+    (
+        *SET_SPEED,
+        md49.Command.SET_MODE,
+        md49.Command.ENABLE_REGULATOR,
+        md49.Command.DISABLE_REGULATOR,
+    )
+)
 STOP_MODE0 = md49.stop_byte(0)
 PERIOD = 0.05  # s between autopilot commands
 
@@ -58,7 +70,7 @@ class Autopilot:
     ) -> None:
         self.md49, self.command, self.radius, self.track = md49, command, radius, track
         self._host = CommandParser()  # where the host's byte stream is in the framing
-        self._host_speed_frames = 0
+        self._host_frames = 0  # host frames that take over (TAKE_OVER)
         self.next_drive = 0.0  # no frame before this time (inf once a host has taken over)
         # the board's `next_ready()` (when its queued answer is ready), or now-always (-inf) for
         # boards that do not tell; bound once, as the bench asks every physics step
@@ -67,7 +79,7 @@ class Autopilot:
 
     @property
     def host_in_control(self) -> bool:
-        return self._host_speed_frames > 0
+        return self._host_frames > 0
 
     @property
     def baudrate(self) -> int:
@@ -75,8 +87,8 @@ class Autopilot:
 
     def receive(self, data: bytes, t: float) -> None:
         for event in self._host.feed(data):
-            if event.command in SET_SPEED:
-                self._host_speed_frames += 1
+            if event.command in TAKE_OVER:
+                self._host_frames += 1
         self.md49.receive(data, t)
 
     def transmit(self, t: float) -> list[tuple[float, bytes]]:

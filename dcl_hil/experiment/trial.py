@@ -26,11 +26,14 @@ from dcl_hil.drivers.encoder.can import CanWheelEncoder
 from dcl_hil.drivers.encoder.md49 import MD49
 from dcl_hil.drivers.rplidar.driver import RPLidar
 from dcl_hil.estimator import create
+from dcl_hil.estimator.beacons import BeaconLink
 from dcl_hil.estimator.events import Event
 from dcl_hil.estimator.perception import Perception
+from dcl_hil.link import InMemoryLink, LinkConfig, LinkHub
 from dcl_hil.node import NodeOutput, RobotNode
 from dcl_hil.node_config import (
     HOST_RATE_HZ,
+    beacon_link,
     filter_config,
     initial_beliefs,
     observer_for,
@@ -68,18 +71,24 @@ class TeamPerception:
     is its own landmark-only filter (SL). `consume` is called once per host-loop iteration and
     robot, in loop order.
 
-    An observer of several robots gates its robot detections against the neighbours' predicted
-    positions: their own SL beliefs at the scan time, as a pose beacon each robot broadcasts
-    would give them (modelled without delay or loss; a robot that does not observe keeps an SL
-    for this when it has a lidar, else its prediction from odometry: DR)."""
+    An observer of several robots gates its robot detections against the neighbours' pose
+    beacons (`dcl_hil.estimator.beacons`), as the real-time node does: each robot broadcasts the
+    belief it has on its own — its SL, or DR for a robot without a lidar — over an
+    `InMemoryLink` with the scenario's link model (seeded by the trial), and an observer uses
+    the latest beacon it heard from each neighbour, aged to the scan time."""
 
     def __init__(self, scenario: Scenario, trial: int) -> None:
         config = filter_config(scenario)
         initial = initial_beliefs(scenario, trial)
         self.robots: dict[int, Perception] = {}
         self._beliefs: dict = {}
+        self.beacons: dict[int, BeaconLink] = {}
         observing = {rid: observer_for(scenario, rid) for rid in robot_ids(scenario).values()}
         several = any(o is not None and len(o[1].observed) > 1 for o in observing.values())
+        link = (
+            InMemoryLink(LinkConfig.from_scenario(scenario.link), seed=trial) if several else None
+        )
+        hub = LinkHub(link)
         for rid, observes in observing.items():
             if observes is None and not several:
                 self.robots[rid] = Perception(rid)
@@ -87,22 +96,28 @@ class TeamPerception:
             method = "SL" if observes is not None else "DR"
             belief = self._beliefs[rid] = create(method, {rid: initial[rid]}, 0.0, config)
             detector, observer = observes or (None, None)
-            around = (lambda t, me=rid: self._around(me, t)) if several else None
+            around = None
+            if several:
+                self.beacons[rid] = beacon_link(scenario, rid, hub.endpoint({rid}))
+                around = self.beacons[rid].around
             self.robots[rid] = Perception(rid, belief, observer, detector, neighbours=around)
         self.events: list[Event] = []
 
-    def _around(self, me: int, t: float) -> dict:
-        """The other robots' beliefs predicted to `t` (what their beacons say)."""
-        return {j: b.estimate(j, t) for j, b in self._beliefs.items() if j != me}
-
     def consume(self, rid: int, out: NodeOutput, now: float) -> None:
+        beacons = self.beacons.get(rid)
+        if beacons is not None:
+            beacons.deliver(now)  # hear the neighbours' beacons (nothing else is on this link)
         self.events.extend(self.robots[rid].step(out.odometry, out.scans, now))
+        if beacons is not None and beacons.due(now):
+            beacons.broadcast(*self._beliefs[rid].estimate(rid, now), now)
 
     def counts(self) -> Counter:
         out: Counter = Counter()
         for rid, perception in self.robots.items():
             if perception.observer is not None:
                 out.update({f"robot{rid}_{k}": v for k, v in perception.observer.counts.items()})
+        for rid, beacons in self.beacons.items():
+            out.update({f"robot{rid}_beacons_{k}": v for k, v in beacons.counts.items()})
         return out
 
 
@@ -146,25 +161,10 @@ class Hosts:
         self.scans: dict[int, list[Scan]] = {rid: [] for rid in self.nodes}
         self.odometry: dict[int, list] = {rid: [] for rid in self.nodes}
         self._next_host = 0.0
-        self._one_mode_query(scenario.lidar.mode)
         started = bench.now  # one start time for all: a lidar's start request takes sim time
         for node in self.nodes.values():
             node.start(started)
         bench.add_host(self.hook)
-
-    def _one_mode_query(self, name: str) -> None:
-        """With several lidars, ask the first one for the scan mode before any node starts.
-
-        Each node's start would otherwise query its own lidar, one after the other, each query
-        taking simulated time while the boards of the nodes started before wait in mode 1 under
-        the autopilot's mode-0 frames, which drive them backwards. The lidars are one model, so
-        one answer serves every node and no start blocks.
-        """
-        nodes = [node for node in self.nodes.values() if node.lidar is not None]
-        if len(nodes) > 1:
-            mode = next(m for m in nodes[0].lidar.scan_modes() if m.name.lower() == name.lower())
-            for node in nodes:
-                node.lidar_mode = mode
 
     def hook(self, t: float) -> None:
         """Every bench step; the hosts run their loop at `HOST_RATE_HZ`, as a robot's would."""
