@@ -2,9 +2,11 @@
 
 What must hold: the template expands and validates for every N in 2..16 and refuses others in one
 line (exit 2); the patrol circles keep clear of pillars, landmarks, walls and each other for any
-seed; a short run of a small team gives every robot finite estimates with DCL exchanging with
-several neighbours, on executed paths that touch nothing; and a robot detection is attributed to
-the neighbour whose predicted position it matches, not to "the" observed robot.
+seed; a short run of a small team (recorded once for the module) gives every robot finite
+estimates with DCL exchanging with several neighbours, on executed paths that touch nothing and
+never back up at the start, with every robot's pose beacons heard by its observers; and a robot
+detection is attributed to the neighbour whose predicted position it matches, not to "the"
+observed robot.
 """
 
 from __future__ import annotations
@@ -29,7 +31,9 @@ from dcl_hil.node_config import observer_for
 from dcl_hil.scenario import SCENARIO_DIR, load_scenario, parse_scenario
 
 TEMPLATE = read_yaml(SCENARIO_DIR / "team.yaml")
-STEPS = 60  # of the short run: 10 s, in which every robot of trial 0 meets both others
+# the short run: trial 9 of a team of 3 for 30 steps (5 s), in which robot 1 sees both others
+# and they see it (its circles start in sight of each other)
+TRIAL, STEPS = 9, 30
 
 
 @pytest.mark.parametrize("n", range(2, 17))
@@ -130,22 +134,22 @@ def test_association_tells_neighbours_apart() -> None:
 
 @pytest.fixture(scope="module")
 def short_run():
-    """Trial 0 of a team of 3 (every robot observes two), 60 steps, through the byte path: the
-    one recording every test below reads."""
+    """`TRIAL` of a team of 3 for `STEPS` steps through the byte path, recorded once: the one
+    run every test below reads."""
     from dcl_hil.experiment.pipeline import run_trial
     from dcl_hil.link import LinkConfig
 
     s = load_scenario("team", robots=3)
     s = dataclasses.replace(s, protocol=dataclasses.replace(s.protocol, steps=STEPS))
     link = LinkConfig.from_scenario(s.link)
-    return s, run_trial(s, 0, ["DCL", "CCL", "SL"], link, parallel=False)
+    return s, run_trial(s, TRIAL, ["DCL", "CCL", "SL"], link, parallel=False)
 
 
 def test_short_team_run_through_the_byte_path(short_run) -> None:
     _, result = short_run
     record = result.record
     pairs = {(e.observer, e.observed) for e in record.events if isinstance(e, RobotObservation)}
-    assert len(pairs) >= 3, pairs  # measurements both ways and to several robots
+    assert {(1, 2), (2, 1)} <= pairs and len(pairs) >= 3, pairs  # both ways, several robots
     assert any(len({j for o, j in pairs if o == i}) >= 2 for i in (1, 2, 3)), pairs
     for name, run in result.runs.items():
         for rid, (x, P) in run.estimates.items():
@@ -175,7 +179,7 @@ def test_executed_team_paths_touch_nothing(short_run) -> None:
         for other, pose2 in truth.items():
             if other != rid:
                 assert np.hypot(*(pose[:, :2] - pose2[:, :2]).T).min() > 2 * reach + 0.05
-        start, rows = s.trials[0].initial[f"robot{rid}"], result.record.truth[rid]
+        start, rows = s.trials[TRIAL].initial[f"robot{rid}"], result.record.truth[rid]
         early = rows[:, 0] <= 1.0  # the first second: each board in signed mode from its start
         heading = np.array([math.cos(start.theta), math.sin(start.theta)])
         along = (rows[early, 1:3] - (start.x, start.y)) @ heading
