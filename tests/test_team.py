@@ -202,3 +202,28 @@ def test_the_observers_tell_neighbours_apart_by_their_beacons(short_run) -> None
     assert attributed >= 3 and attributed == sum(
         isinstance(e, RobotObservation) for e in result.record.events
     )
+
+
+def test_beacons_keep_the_newest_count_bad_ones_and_pass_the_rest_on() -> None:
+    from dcl_hil.estimator.beacons import BeaconLink
+    from dcl_hil.estimator.messages import ObservationNotice
+    from dcl_hil.link import InMemoryLink, LinkHub
+
+    hub = LinkHub(InMemoryLink("perfect"))
+    one, two = (BeaconLink(hub.endpoint({r}), r, {1, 2}, 0.3, 0.5) for r in (1, 2))
+    assert one.listeners == (2,) and one.due(0.0)
+    x, P = np.array([1.0, 2.0, 0.5]), np.diag([1e-3, 2e-3, 3e-4])
+    two.broadcast(x, P, 1.0)
+    assert not two.due(1.0 + BEACON_PERIOD_S / 2) and two.due(1.0 + BEACON_PERIOD_S)
+    two.broadcast(x + 0.1, P, 2.0)
+    notice = ObservationNotice(2, 1, 7, 2_000_000_000).to_bytes()
+    two.send(2, 1, notice, 2.0)  # an agent's message: passed on untouched
+    two.send(2, 1, StateBroadcast(2, 0xFFFF, 9, 0).to_bytes()[:-8], 2.0)  # a truncated beacon
+    assert [d[3] for d in one.deliver(2.5)] == [notice]
+    assert one.counts == {"heard": 2, "bad": 1}
+    old = StateBroadcast(2, 0xFFFF, 0, 500_000_000, x=(9.0, 9.0, 0.0), P=(0.0,) * 9)
+    two.send(2, 1, old.to_bytes(), 2.5)  # older than the one held: kept out
+    assert one.deliver(3.0) == [] and one.counts["stale"] == 1
+    (xj, Pj), age = one.around(3.0)[2], 1.0
+    np.testing.assert_allclose(xj, x + 0.1)
+    np.testing.assert_allclose(np.diag(Pj), np.diag(P) + np.array([0.3, 0.3, 0.5]) ** 2 * age**2)
