@@ -23,7 +23,8 @@ def test_packaged_scenarios_load() -> None:
     assert {"paper-experiment", "paper-simulation", "bench-static"} <= set(packaged_scenarios())
     for name in packaged_scenarios():
         s = load_scenario(name)
-        assert s.name == name
+        # a generated team is named by its size (team-4 by default), so its outputs say which
+        assert s.name == (f"{name}-{len(s.robots)}" if name == "team" else name)
         assert len(s.trials) == s.protocol.trials
 
 
