@@ -56,7 +56,7 @@ def _trials(d: dict, n: int) -> None:
         (lambda d: d["landmarks"][0].update(id=70_000), "landmarks[0].id", "maximum 65535"),
         (lambda d: d["room"].update(obstacles=[{"x": 1, "y": 1, "size_x": 0.1, "size_y": 0.1}]
                                     * 1001), "room.obstacles", "at most 1000"),
-        (lambda d: d.update(robots=d["robots"] * 8), "robots", "at most 14"),
+        (lambda d: d.update(robots=d["robots"] * 9), "robots", "at most 16"),
         (lambda d: d["robots"][0]["chassis"].update(mass=1e9), "robots[0].chassis.mass", "<="),
         (lambda d: d["robots"][0].update(name="../../etc"), "robots[0].name", "letters"),
         (lambda d: d.update(name="a/b"), "name", "letters"),
