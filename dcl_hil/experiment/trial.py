@@ -85,10 +85,8 @@ class TeamPerception:
         self.beacons: dict[int, BeaconLink] = {}
         observing = {rid: observer_for(scenario, rid) for rid in robot_ids(scenario).values()}
         several = any(o is not None and len(o[1].observed) > 1 for o in observing.values())
-        link = (
-            InMemoryLink(LinkConfig.from_scenario(scenario.link), seed=trial) if several else None
-        )
-        hub = LinkHub(link)
+        if several:  # the beacons' link (the paper's pair needs none)
+            hub = LinkHub(InMemoryLink(LinkConfig.from_scenario(scenario.link), seed=trial))
         for rid, observes in observing.items():
             if observes is None and not several:
                 self.robots[rid] = Perception(rid)
