@@ -11,6 +11,7 @@ import numpy as np
 
 from dcl_hil.drivers.encoder.emg49 import Emg49Geometry
 from dcl_hil.errors import ConfigError
+from dcl_hil.estimator.beacons import BeaconLink
 from dcl_hil.estimator.events import FilterConfig
 from dcl_hil.estimator.frames import BootstrapConfig
 from dcl_hil.estimator.frontend import CylinderClass, CylinderDetector, FrontEndConfig
@@ -105,7 +106,8 @@ def landmark_classes(scenario: Scenario) -> dict[int, str]:
 
 
 def front_end(scenario: Scenario, mount) -> FrontEndConfig:
-    """Cylinder classes from the scenario: robot 2's target and the landmark cylinders."""
+    """Cylinder classes from the scenario: the robots' target (the first one's radius) and the
+    landmark cylinders."""
     classes = []
     for robot in scenario.robots:
         if robot.target is not None:
@@ -123,20 +125,34 @@ def front_end(scenario: Scenario, mount) -> FrontEndConfig:
     )
 
 
+def observed_by(scenario: Scenario, robot: int) -> tuple[int, ...]:
+    """The robots `robot` can measure: if it carries a lidar, every other robot with a target."""
+    ids = robot_ids(scenario)
+    config = next(r for r in scenario.robots if ids[r.name] == robot)
+    if config.lidar is None:
+        return ()
+    return tuple(
+        ids[r.name] for r in scenario.robots if r.target is not None and ids[r.name] != robot
+    )
+
+
 def observer_for(
     scenario: Scenario, robot: int, use_map: bool = True
 ) -> tuple[CylinderDetector, Observer] | None:
     """Robot `robot`'s front end and association policy if it observes — it carries a lidar and
-    another robot carries the target cylinder — else None. Without `use_map` (a robot in its own
-    frame cannot place the map's landmarks) only the other robot is associated."""
-    ids = robot_ids(scenario)
-    config = next(r for r in scenario.robots if ids[r.name] == robot)
-    target = next((ids[r.name] for r in scenario.robots if r.target is not None), None)
-    if config.lidar is None or target is None or target == robot:
+    another robot carries a target cylinder — else None. With one such robot (the paper's
+    robot 2) the observer takes any robot-class candidate for it; with several it needs the
+    neighbours' predictions to tell them apart (`Observer`, fed by `beacon_link`). Without
+    `use_map` (a robot in its own frame cannot place the map's landmarks) only robots are
+    associated."""
+    targets = observed_by(scenario, robot)
+    if not targets:
         return None
+    config = next(r for r in scenario.robots if robot_ids(scenario)[r.name] == robot)
+    observed = targets[0] if len(targets) == 1 else targets
     observer = Observer(
         robot,
-        target,
+        observed,
         landmark_map(scenario) if use_map else {},
         landmark_classes=landmark_classes(scenario),
     )
@@ -169,3 +185,20 @@ def bootstrap_config(scenario: Scenario) -> BootstrapConfig:
         max_position_std=ALIGN_POSITION_STD_M,
         offset2=(0.0, 0.0) if target is None else (target.x, target.y),
     )
+
+
+def observed_robots(scenario: Scenario) -> list[int]:
+    """The robots some other robot can measure (carry a target another's lidar sees)."""
+    return sorted({j for rid in robot_ids(scenario).values() for j in observed_by(scenario, rid)})
+
+
+def beacon_link(scenario: Scenario, robot: int, link) -> BeaconLink:
+    """`link` as robot `robot`'s `BeaconLink`: its beacons go to every robot that observes it
+    among several (a lone observed robot needs none: the paper's pair sends no beacon), and
+    the age inflation uses the fastest commanded (|v|, |ω|) of any robot in any trial."""
+    ids = robot_ids(scenario).values()
+    listeners = [j for j in ids if robot in (seen := observed_by(scenario, j)) and len(seen) > 1]
+    segments = [s for trial in scenario.trials for m in trial.motion.values() for s in m]
+    speed = max((abs(s.v) for s in segments), default=0.0)
+    turn = max((abs(s.w) for s in segments), default=0.0)
+    return BeaconLink(link, robot, listeners, speed, turn)

@@ -12,6 +12,7 @@ from dcl_hil.commands._serving import (
     load_faults,
     print_stats,
 )
+from dcl_hil.commands.options import add_robots
 from dcl_hil.scenario import DEFAULT_SCENARIO, load_scenario
 
 
@@ -29,6 +30,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
         default=DEFAULT_SCENARIO,
         help=f"packaged name or YAML path (default {DEFAULT_SCENARIO})",
     )
+    add_robots(p)
     p.add_argument("--trial", type=int, default=0, help="trial index (default 0)")
     p.add_argument("--seed", type=int, default=None, help="noise seed (default: the trial's)")
     p.add_argument(
@@ -43,7 +45,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     check_duration(args.duration)
-    scenario = load_scenario(args.scenario)
+    scenario = load_scenario(args.scenario, args.robots)
     scenario.trial(args.trial)  # a bad index is a one-line ConfigError before any port opens
     # entries may name a robot; one without applies to every robot
     schedule, log = load_faults(args, robots=[r.name for r in scenario.robots])

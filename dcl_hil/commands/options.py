@@ -74,3 +74,10 @@ def check_executor(args: argparse.Namespace) -> None:
 
 def executor_from(args: argparse.Namespace) -> Executor:
     return make_executor(args.executor, args.jobs, args.ray_address)
+
+
+def add_robots(parser: argparse.ArgumentParser) -> None:
+    """`--robots N`: the size of a team scenario (`team`), 2 … 16."""
+    parser.add_argument(
+        "--robots", type=int, metavar="N", help="team size of a team scenario (2..16; e.g. team)"
+    )

@@ -13,6 +13,7 @@ from tqdm import tqdm
 from dcl_hil.commands.options import (
     add_executor,
     add_methods,
+    add_robots,
     check_executor,
     check_seed,
     executor_from,
@@ -29,6 +30,7 @@ from dcl_hil.scenario import load_scenario
 def add_parser(commands: argparse._SubParsersAction) -> None:
     p = commands.add_parser("run", help="run the paper's experiment through the byte path")
     p.add_argument("scenario", nargs="?", default="paper-experiment", help="name or YAML path")
+    add_robots(p)
     p.add_argument(
         "--trials", type=int, help="run the first N of the scenario's trials (default: all)"
     )
@@ -85,7 +87,9 @@ class WriteProgress:
 
 
 def main(args: argparse.Namespace) -> int:
-    scenario = load_scenario(args.scenario)  # mistakes first, before importing PyBullet
+    scenario = load_scenario(
+        args.scenario, args.robots
+    )  # mistakes first, before importing PyBullet
     methods = parse_methods(args.methods)
     link, link_name = resolve_link(args.link, scenario)
     seed = check_seed(args.seed)

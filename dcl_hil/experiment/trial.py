@@ -26,11 +26,14 @@ from dcl_hil.drivers.encoder.can import CanWheelEncoder
 from dcl_hil.drivers.encoder.md49 import MD49
 from dcl_hil.drivers.rplidar.driver import RPLidar
 from dcl_hil.estimator import create
+from dcl_hil.estimator.beacons import BeaconLink
 from dcl_hil.estimator.events import Event
 from dcl_hil.estimator.perception import Perception
+from dcl_hil.link import InMemoryLink, LinkConfig, LinkHub
 from dcl_hil.node import NodeOutput, RobotNode
 from dcl_hil.node_config import (
     HOST_RATE_HZ,
+    beacon_link,
     filter_config,
     initial_beliefs,
     observer_for,
@@ -64,32 +67,55 @@ class TrialRecord:
 
 
 class TeamPerception:
-    """Every robot's `Perception`, their events collected for the methods; the observer's belief
+    """Every robot's `Perception`, their events collected for the methods; an observer's belief
     is its own landmark-only filter (SL). `consume` is called once per host-loop iteration and
-    robot, in loop order."""
+    robot, in loop order.
+
+    An observer of several robots gates its robot detections against the neighbours' pose
+    beacons (`dcl_hil.estimator.beacons`), as the real-time node does: each robot broadcasts the
+    belief it has on its own — its SL, or DR for a robot without a lidar — over an
+    `InMemoryLink` with the scenario's link model (seeded by the trial), and an observer uses
+    the latest beacon it heard from each neighbour, aged to the scan time."""
 
     def __init__(self, scenario: Scenario, trial: int) -> None:
         config = filter_config(scenario)
         initial = initial_beliefs(scenario, trial)
         self.robots: dict[int, Perception] = {}
-        for rid in robot_ids(scenario).values():
-            observing = observer_for(scenario, rid)
-            if observing is None:
+        self._beliefs: dict = {}
+        self.beacons: dict[int, BeaconLink] = {}
+        observing = {rid: observer_for(scenario, rid) for rid in robot_ids(scenario).values()}
+        several = any(o is not None and len(o[1].observed) > 1 for o in observing.values())
+        if several:  # the beacons' link (the paper's pair needs none)
+            hub = LinkHub(InMemoryLink(LinkConfig.from_scenario(scenario.link), seed=trial))
+        for rid, observes in observing.items():
+            if observes is None and not several:
                 self.robots[rid] = Perception(rid)
-            else:
-                detector, observer = observing
-                belief = create("SL", {rid: initial[rid]}, 0.0, config)
-                self.robots[rid] = Perception(rid, belief, observer, detector)
+                continue
+            method = "SL" if observes is not None else "DR"
+            belief = self._beliefs[rid] = create(method, {rid: initial[rid]}, 0.0, config)
+            detector, observer = observes or (None, None)
+            around = None
+            if several:
+                self.beacons[rid] = beacon_link(scenario, rid, hub.endpoint({rid}))
+                around = self.beacons[rid].around
+            self.robots[rid] = Perception(rid, belief, observer, detector, neighbours=around)
         self.events: list[Event] = []
 
     def consume(self, rid: int, out: NodeOutput, now: float) -> None:
+        beacons = self.beacons.get(rid)
+        if beacons is not None:
+            beacons.deliver(now)  # hear the neighbours' beacons (nothing else is on this link)
         self.events.extend(self.robots[rid].step(out.odometry, out.scans, now))
+        if beacons is not None and beacons.due(now):
+            beacons.broadcast(*self._beliefs[rid].estimate(rid, now), now)
 
     def counts(self) -> Counter:
         out: Counter = Counter()
         for rid, perception in self.robots.items():
             if perception.observer is not None:
                 out.update({f"robot{rid}_{k}": v for k, v in perception.observer.counts.items()})
+        for rid, beacons in self.beacons.items():
+            out.update({f"robot{rid}_beacons_{k}": v for k, v in beacons.counts.items()})
         return out
 
 
