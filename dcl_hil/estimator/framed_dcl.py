@@ -101,13 +101,13 @@ class FramedDCL(DCL):
             )  # fmt: skip
         super()._send(msg, t)
 
-    def _joint(self, i: Agent, msg: BeliefSnapshot, p: Pending):
+    def _joint(self, i: Agent, msg: BeliefSnapshot, p: Pending, now: float):
         if msg.flags & IN_REFERENCE and i.id in self.aligned_at:
-            return super()._joint(i, msg, p)
+            return super()._joint(i, msg, p, now)
         xj, Pjj = np.array(msg.x), untri(msg.P)
         if i.id not in self.aligned_at:
             self.accounting.count("robot", "unaligned")
-            return False, xj, Pjj
+            return False, xj, Pjj, None
         key = (i.id, msg.src)
         boot = self._boots.setdefault(key, FrameBootstrap(self.bootstrap_config))
         boot.add(MutualObservation(p.t, p.z, np.asarray(p.R, float), i.x.copy(), xj, i.P, Pjj))
@@ -121,13 +121,13 @@ class FramedDCL(DCL):
         self._estimates[key] = replace(estimate, ready=not why, reason=why or "ok")
         if why:
             self.accounting.count("robot", "aligning")
-            return False, xj, Pjj
+            return False, xj, Pjj, None
         i.sigma[msg.src] = P12
         i.invalid.discard(msg.src)
         self.accounting.count("robot", "aligned")
         self.comm["exchanges"] += 1
         i.exchanges += 1
-        return True, x2, P22
+        return True, x2, P22, None
 
     def _on_reply(self, j: Agent, msg: JointReply, now: float) -> None:
         aligning = j.id not in self.aligned_at and j.pending is not None
