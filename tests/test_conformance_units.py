@@ -318,3 +318,26 @@ def test_a_port_that_cannot_be_opened_is_a_failed_run_with_its_report(tmp_path, 
     assert doc["passed"] is False and len(doc["checks"]) == 27
     assert all("cannot open '/dev/ttyNOPE0'" in c["detail"] for c in doc["checks"])
     assert "0/27 checks passed" in capsys.readouterr().out
+
+
+def test_a_stale_a5_5a_before_the_stream_is_not_taken_for_its_descriptor():
+    """The tail of a previous stream, still in flight when a SCAN goes out, holds `A5 5A` by
+    chance: taken for the descriptor, its queued bytes looked 4.6× faster than the line (seen
+    in CI). The stream starts at the expected descriptor; bytes then come at the line rate."""
+    from dcl_hil.conformance.lidar import analyze_stream
+    from dcl_hil.drivers.rplidar import protocol as P
+
+    bt = 10 / 115200
+    stale = bytes(40) + b"\xa5\x5a" + bytes(2000)  # a burst, all at once, right after the write
+    descriptor = P.encode_stream_descriptor(P.AnswerType.MEASUREMENT)
+    nodes = P.encode_nodes([1] + [0] * 199, [10] * 200, list(range(0, 200 * 64, 64)), [999] * 200)
+    t0 = 1.0
+    chunks = [(t0 + 0.001, stale)]
+    t = t0 + 0.001 + len(stale) * bt
+    for k in range(0, len(descriptor + nodes), 50):
+        piece = (descriptor + nodes)[k : k + 50]
+        t += len(piece) * bt
+        chunks.append((t, piece))
+    res = analyze_stream([Capture(t0, tuple(chunks), t + 0.01)], bt, t0, descriptor)
+    assert res.descriptor == descriptor and res.line_share <= 1.0
+    assert analyze_stream([Capture(t0, tuple(chunks), t + 0.01)], bt, t0).line_share > 1.5

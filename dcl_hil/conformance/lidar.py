@@ -540,13 +540,19 @@ class StreamResult:
         return rate, rate / per_rev, per_rev
 
 
-def analyze_stream(caps: list[Capture], byte_time: float, t_window: float) -> StreamResult:
+def analyze_stream(
+    caps: list[Capture], byte_time: float, t_window: float, expected: bytes = b""
+) -> StreamResult:
     """Decode the captures of one stream with the project's decoder (from the descriptor on:
-    stale bytes before it were on the line before the request; `caps[0]` is the request's)."""
+    stale bytes before it were on the line before the request; `caps[0]` is the request's).
+
+    The descriptor is the `expected` one where it came, else the first `A5 5A`: the tail of a
+    previous stream still in flight may hold an `A5 5A` by chance, which must not be taken for
+    this stream's start (its bytes, already queued, would look faster than the line)."""
     res = StreamResult()
     chunks = [c for cap in caps for c in cap.chunks]
     data = b"".join(c for _, c in chunks)
-    skip = data.find(b"\xa5\x5a")
+    skip = data.find(expected) if expected and expected in data else data.find(b"\xa5\x5a")
     if skip < 0:
         return res
     res.descriptor = data[skip : skip + 7]
@@ -593,7 +599,7 @@ def _stream(
         caps.append((yield Exchange(timeout=window, flush=False)))
     caps.append((yield Exchange(encode_request(Command.STOP), timeout=0.06, flush=False)))
     waited = float("inf") if first is None else first - start.t_write
-    res = analyze_stream(caps, ctx.byte_time, t_window)
+    res = analyze_stream(caps, ctx.byte_time, t_window, encode_stream_descriptor(answer_type))
     if res.descriptor:
         ctx.line_shares.append((_hex(request), res.line_share))
     return res, waited
