@@ -341,3 +341,29 @@ def test_a_stale_a5_5a_before_the_stream_is_not_taken_for_its_descriptor():
     res = analyze_stream([Capture(t0, tuple(chunks), t + 0.01)], bt, t0, descriptor)
     assert res.descriptor == descriptor and res.line_share <= 1.0
     assert analyze_stream([Capture(t0, tuple(chunks), t + 0.01)], bt, t0).line_share > 1.5
+
+
+def test_a_stale_a5_5a_neither_ends_the_wait_for_a_stream_nor_dates_its_start():
+    """The same stale tail seen by the probes that wait for a stream: the wait ends on data
+    after the expected descriptor, and the start latency is measured from that descriptor."""
+    from dcl_hil.drivers.rplidar import protocol as P
+
+    bt = 10 / 115200
+    stale = bytes(40) + b"\xa5\x5a" + bytes(2000)
+    descriptor = P.encode_stream_descriptor(P.AnswerType.MEASUREMENT)
+    nodes = P.encode_nodes([1] + [0] * 19, [10] * 20, list(range(0, 20 * 64, 64)), [999] * 20)
+    t0 = 1.0
+    real_at = t0 + 0.5  # the real stream starts half a second after the write
+    ctx = lidar.LidarContext(byte_time=bt)
+    steps = lidar._stream(ctx, P.encode_request(P.Command.SCAN), P.AnswerType.MEASUREMENT, 2, 0.1)
+    first = next(steps)
+    assert not first.done(stale)  # 2 000 bytes after a stale A5 5A: still waiting
+    assert first.done(stale + descriptor + nodes)
+    start = Capture(t0, ((t0 + 0.001, stale), (real_at, descriptor + nodes)), real_at + 0.01)
+    steps.send(start)  # the steady window
+    steps.send(Capture(real_at, (), real_at + 0.1))  # STOP
+    with pytest.raises(StopIteration) as stop:
+        steps.send(Capture(real_at + 0.1, (), real_at + 0.16))
+    res, waited = stop.value.value
+    assert res.descriptor == descriptor
+    assert waited == pytest.approx(real_at - t0)  # not the stale tail's 1 ms

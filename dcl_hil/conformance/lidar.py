@@ -505,13 +505,24 @@ def _scan_request(ctx: LidarContext, mode: ScanMode) -> bytes:
     return encode_express_scan(0 if ctx.legacy else mode.id)
 
 
-def _after_descriptor(buf: bytes) -> int:
-    j = buf.find(b"\xa5\x5a")
+def _descriptor_at(buf: bytes, expected: bytes = b"") -> int:
+    """Where a stream's descriptor starts (-1: nowhere): the `expected` one where it came, else
+    the first `A5 5A`. The tail of a previous stream still in flight may hold an `A5 5A` by
+    chance, which must not be taken for this stream's start."""
+    j = buf.find(expected) if expected else -1
+    return j if j >= 0 else buf.find(b"\xa5\x5a")
+
+
+def _after_descriptor(buf: bytes, expected: bytes = b"") -> int:
+    """Bytes after the stream's descriptor (-1: no descriptor yet)."""
+    j = _descriptor_at(buf, expected)
     return -1 if j < 0 else len(buf) - j - 7
 
 
-def _data_after(n: int) -> Callable[[bytes], bool]:
-    return lambda buf: _after_descriptor(buf) >= n
+def _data_after(n: int, expected: bytes) -> Callable[[bytes], bool]:
+    """Done once `n` data bytes followed the `expected` descriptor (a device that answers with
+    another descriptor runs to the timeout, and its stream is then judged on what came)."""
+    return lambda buf: expected in buf and _after_descriptor(buf, expected) >= n
 
 
 @dataclass(slots=True)
@@ -552,7 +563,7 @@ def analyze_stream(
     res = StreamResult()
     chunks = [c for cap in caps for c in cap.chunks]
     data = b"".join(c for _, c in chunks)
-    skip = data.find(expected) if expected and expected in data else data.find(b"\xa5\x5a")
+    skip = _descriptor_at(data, expected)
     if skip < 0:
         return res
     res.descriptor = data[skip : skip + 7]
@@ -587,19 +598,20 @@ def _stream(
     """Start a stream, measure `window` s of it once data flows, STOP and drain; the result and
     how long the data took to start (inf: it never did)."""
     record = RECORD_LEN.get(answer_type, NODE_LEN)
-    start = yield Exchange(request, timeout=start_timeout, done=_data_after(2 * record))
+    expected = encode_stream_descriptor(answer_type)
+    start = yield Exchange(request, timeout=start_timeout, done=_data_after(2 * record, expected))
     caps = [start]
     t_window = start.t_end
     first = (
-        start.arrival(start.data.find(b"\xa5\x5a") + 8)
-        if _after_descriptor(start.data) > 0
+        start.arrival(_descriptor_at(start.data, expected) + 8)
+        if _after_descriptor(start.data, expected) > 0
         else None
     )
     if first is not None:
         caps.append((yield Exchange(timeout=window, flush=False)))
     caps.append((yield Exchange(encode_request(Command.STOP), timeout=0.06, flush=False)))
     waited = float("inf") if first is None else first - start.t_write
-    res = analyze_stream(caps, ctx.byte_time, t_window, encode_stream_descriptor(answer_type))
+    res = analyze_stream(caps, ctx.byte_time, t_window, expected)
     if res.descriptor:
         ctx.line_shares.append((_hex(request), res.line_share))
     return res, waited
@@ -684,10 +696,11 @@ def _running_stream(ctx: LidarContext) -> Generator[Exchange, Capture, bool]:
     if mode is None:
         return False
     record = RECORD_LEN.get(mode.answer_type, NODE_LEN)
+    expected = encode_stream_descriptor(mode.answer_type)
     cap = yield Exchange(
-        _scan_request(ctx, mode), timeout=START_TIMEOUT, done=_data_after(2 * record)
+        _scan_request(ctx, mode), timeout=START_TIMEOUT, done=_data_after(2 * record, expected)
     )
-    return _after_descriptor(cap.data) >= 2 * record
+    return _after_descriptor(cap.data, expected) >= 2 * record
 
 
 def _stop(ctx: LidarContext) -> Generator[Exchange, Capture, None]:
@@ -741,7 +754,7 @@ def _motor(ctx: LidarContext) -> Generator[Exchange, Capture, None]:
     yield Exchange(encode_motor_pwm(0), timeout=0.05)
     cap = yield Exchange(_scan_request(ctx, mode), timeout=1.2)
     last = cap.last_arrival()
-    data_after = _after_descriptor(cap.data)
+    data_after = _after_descriptor(cap.data, encode_stream_descriptor(mode.answer_type))
     quiet = cap.t_end - (cap.t_write if last is None else last)
     yield Exchange(encode_request(Command.STOP), timeout=0.06, flush=False)
     yield Exchange(encode_motor_pwm(DEFAULT_MOTOR_PWM), timeout=0.05)
