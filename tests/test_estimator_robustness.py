@@ -157,3 +157,19 @@ def test_one_deployed_table_for_the_runner_and_the_registry():
 
     assert evaluate.DEPLOYED is DEPLOYED
     assert DEPLOYED == {"CCL": "CCL-DEPLOYED", "CCL-LM": "CCL-LM-DEPLOYED"}
+
+
+@pytest.mark.parametrize("name", ALL_METHODS)
+@pytest.mark.parametrize("t", [math.nan, math.inf, -math.inf, 1e300, 2e5])
+def test_an_estimate_at_a_time_no_event_may_carry_is_refused_and_changes_nothing(name, t):
+    """Predicted to 1e300 s the belief was inf/NaN; now a ValueError naming the time, like the
+    events refused for "time" and "jump", and the next estimate is the one before."""
+    m = create(name, _initial(), 0.0, CFG)
+    m.process(OdometryInput(1, 0.5, 0.2, 0.0))
+    before = m.estimate(1, 1.0)
+    with pytest.raises(ValueError, match="estimate at t ="):
+        m.estimate(1, t)
+    after = m.estimate(1, 1.0)
+    np.testing.assert_array_equal(before[0], after[0])
+    np.testing.assert_array_equal(before[1], after[1])
+    _healthy(m)

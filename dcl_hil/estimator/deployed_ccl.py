@@ -79,7 +79,7 @@ from dcl_hil.estimator.messages import (
     to_ns,
 )
 from dcl_hil.estimator.team import TIME_EPS
-from dcl_hil.estimator.validate import event_fault, pollable, step_fault
+from dcl_hil.estimator.validate import check_query_time, event_fault, pollable, step_fault
 
 LATE_POLICIES = ("drop", "reprocess")
 _RANK = {OdometryInput: 0, LandmarkObservation: 1, RobotObservation: 2}
@@ -334,6 +334,7 @@ class DeployedCCL:
     def estimate(self, robot: int, t: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """The centre's belief of `robot` at t: what has arrived by t, predicted to t."""
         if t is not None:
+            check_query_time(t, self.centre.filter.filter_time(robot))
             self.poll(t)
         return self.centre.filter.estimate(robot, t)
 

@@ -39,7 +39,13 @@ from dcl_hil.estimator.events import (
     RobotObservation,
 )
 from dcl_hil.estimator.models import predict
-from dcl_hil.estimator.validate import event_fault, measurement_fault, odometry_fault, step_fault
+from dcl_hil.estimator.validate import (
+    check_query_time,
+    event_fault,
+    measurement_fault,
+    odometry_fault,
+    step_fault,
+)
 
 # Events this much older than the filter time still count as "now" (duplicate stamps, and the
 # integer-ns times of DCL messages: at Unix-epoch magnitudes a float64 second has 0.24 µs steps).
@@ -125,10 +131,18 @@ class TeamMethod(ABC):
     def estimate(self, robot: int, t: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Robot's pose and covariance at t (default: its filter time), without changing state.
 
-        A t before the filter time returns the current belief (there is no back-prediction).
+        A t before the filter time returns the current belief (there is no back-prediction);
+        a t no event could carry raises ValueError.
         """
         x, P, clock = self._belief(robot)
-        return predict_pose(x, P, clock, clock.t if t is None else t, self.config)
+        if t is None:
+            t = clock.t
+        check_query_time(t, clock.t)
+        return predict_pose(x, P, clock, t, self.config)
+
+    def filter_time(self, robot: int) -> float:
+        """The time robot's belief is at (its last accepted event's)."""
+        return self._clock(robot).t
 
     def comm_stats(self) -> dict[str, float]:
         """Messages and bytes on the inter-robot link (empty for methods that send nothing)."""

@@ -95,6 +95,16 @@ def step_fault(t: float, filter_t: float) -> str | None:
     return "jump" if t - filter_t > MAX_STEP_S else None
 
 
+def check_query_time(t: float, filter_t: float) -> None:
+    """Refuse an estimate asked for at a time no event may carry: predicted there, the belief
+    would not be finite (a NaN, an infinite or a 1e300 s stamp)."""
+    if time_fault(t) or step_fault(t, filter_t):
+        raise ValueError(
+            f"estimate at t = {t!r} s: the filter is at {filter_t:.6g} s and predicts at most "
+            f"{MAX_STEP_S:.0f} s ahead, within ±{T_LIMIT_S:.3g} s"
+        )
+
+
 def pollable(t: float, polled: float) -> bool:
     """Whether a method may poll its link at event time t, having last polled at `polled`: not
     at a stamp refused for its time, which would time out exchanges and deliver messages early.
