@@ -20,7 +20,7 @@ import math
 from dcl_hil.emulator.bullet import pybullet as p
 from dcl_hil.scenario import Pose2D, Robot
 
-LEFT, RIGHT, CASTER_FRONT, CASTER_REAR = 0, 1, 2, 3  # link indices (4: the cylinder)
+LEFT, RIGHT, CASTER_FRONT, CASTER_REAR, TARGET = 0, 1, 2, 3, 4  # link indices
 GROUND_CLEARANCE = 0.03  # chassis bottom above the floor [m]
 CASTER_RADIUS = 0.02
 CASTER_GAP = 0.0005  # casters hover so the wheels carry the weight; the chassis rocks ≤ 0.2°
@@ -35,7 +35,19 @@ class RobotBody:
         self.client, self.config, self.group = client, robot, group
         w = robot.wheels
         self.axle_height = 0.5 * (w.true_radius("left") + w.true_radius("right"))
+        tg = robot.target
+        # the target's centre in base_link (None without one): rays meet it as an exact cylinder
+        self.target_offset = (
+            None
+            if tg is None
+            else (
+                tg.x,
+                tg.y,
+                GROUND_CLEARANCE + robot.chassis.height + tg.height / 2 - self.axle_height,
+            )
+        )
         base, links = self._shapes(robot)
+        self._box = self._body_box(robot)
         c, s = math.cos(pose.theta / 2), math.sin(pose.theta / 2)
         self.body = p.createMultiBody(
             baseMass=robot.chassis.mass,
@@ -88,9 +100,17 @@ class RobotBody:
             cyl = p.createCollisionShape(
                 p.GEOM_CYLINDER, radius=tg.diameter / 2, height=tg.height, **shape
             )
-            z = GROUND_CLEARANCE + ch.height + tg.height / 2 - self.axle_height
-            links.append((0.2, cyl, [tg.x, tg.y, z], [0, 0, 0, 1], p.JOINT_FIXED))
+            links.append((0.2, cyl, list(self.target_offset), [0, 0, 0, 1], p.JOINT_FIXED))
         return base, links
+
+    def _body_box(self, robot: Robot) -> tuple[float, float, float, float]:
+        """(half length, half width, bottom, top) in base_link of a box holding every link but
+        the target: chassis, wheels and casters."""
+        w, ch = robot.wheels, robot.chassis
+        r = max(w.true_radius("left"), w.true_radius("right"))
+        top = max(GROUND_CLEARANCE + ch.height - self.axle_height, r)
+        half_y = max(ch.width / 2, w.true_track / 2 + w.width / 2)
+        return max(ch.length / 2, r), half_y, -self.axle_height, top
 
     def _dynamics(self, robot: Robot, n_links: int) -> None:
         """Wheel traction, frictionless casters, never asleep, every link in `group`."""
@@ -140,6 +160,20 @@ class RobotBody:
         """Unwrapped joint angles (left, right) [rad]."""
         (ql, *_), (qr, *_) = p.getJointStates(self.body, [LEFT, RIGHT], physicsClientId=self.client)
         return ql, qr
+
+    def body_top(self, z: float, quat: tuple[float, float, float, float]) -> float:
+        """Highest point of every link but the target with base_link at height z and orientation
+        quat (x, y, z, w): a ray above it can meet this robot only at its target."""
+        hx, hy, bottom, top = self._box
+        x, y, qz, w = quat
+        # the box's highest corner, from the world-z row of the rotation
+        rx, ry, rz = 2 * (x * qz - y * w), 2 * (y * qz + x * w), 1 - 2 * (x * x + y * y)
+        return z + hx * abs(rx) + hy * abs(ry) + max(bottom * rz, top * rz)
+
+    def target_pose(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """World position of the target's centre and its orientation (x, y, z, w)."""
+        state = p.getLinkState(self.body, TARGET, physicsClientId=self.client)
+        return state[4], state[5]
 
     def base_pose(self) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
         """World position of base_link and its orientation quaternion (x, y, z, w)."""

@@ -2,6 +2,9 @@
 
 DIRECT mode only (a GUI without X kills the process), a `GEOM_PLANE` floor (driving physics is twice
 as fast as with plane.urdf), and the whole static scene as one triangle mesh (fast ray casts).
+Lidar rays are cast against the static mesh in a ray-only client and against the other robots'
+targets as exact cylinders at their physics poses (`rays`), never paying Bullet's convex cast for
+the caster's own robot; a call whose rays could reach a robot's chassis or wheels is cast here.
 Physics steps at `scenario.physics.rate_hz` (240 Hz by default: 6 Hz encoders fall every 40th step,
 10 Hz scans every 24th). Time is the step count times dt, never the wall clock.
 
@@ -21,11 +24,11 @@ import numpy as np
 
 from dcl_hil.emulator.bullet import pybullet as p
 from dcl_hil.emulator.geometry import static_mesh
+from dcl_hil.emulator.rays import RayScene, batch_fractions
 from dcl_hil.emulator.robot import ROBOT_MASK, RobotBody
 from dcl_hil.scenario import Scenario, Trial
 
 HISTORY_S = 2.0  # how far back sources may ask [s]
-MAX_RAYS = 16383  # rayTestBatch returns nothing at 16384 and raises above (pybullet-notes §3)
 
 
 def _yaw(q: np.ndarray) -> np.ndarray:
@@ -34,20 +37,33 @@ def _yaw(q: np.ndarray) -> np.ndarray:
     return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
+def _quaternion_terms() -> np.ndarray:
+    """M (16, 9) with R.ravel() = I.ravel() + (q ⊗ q).ravel() @ M for a unit quaternion q."""
+    m = np.zeros((4, 4, 9))
+    x, y, z, w = range(4)
+    for k, terms in enumerate(
+        [
+            [(-2, y, y), (-2, z, z)], [(2, x, y), (-2, z, w)], [(2, x, z), (2, y, w)],
+            [(2, x, y), (2, z, w)], [(-2, x, x), (-2, z, z)], [(2, y, z), (-2, x, w)],
+            [(2, x, z), (-2, y, w)], [(2, y, z), (2, x, w)], [(-2, x, x), (-2, y, y)],
+        ]
+    ):  # fmt: skip
+        for coef, i, j in terms:
+            m[i, j, k] = coef
+    return m.reshape(16, 9)
+
+
+_QUAT_TERMS = _quaternion_terms()
+
+
 def rotation_matrices(q: np.ndarray) -> np.ndarray:
-    """Rotation matrices (n, 3, 3) of quaternions (n, 4) in (x, y, z, w) order."""
-    x, y, z, w = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-    r = np.empty((len(q), 3, 3))
-    r[:, 0, 0] = 1 - 2 * (y * y + z * z)
-    r[:, 0, 1] = 2 * (x * y - z * w)
-    r[:, 0, 2] = 2 * (x * z + y * w)
-    r[:, 1, 0] = 2 * (x * y + z * w)
-    r[:, 1, 1] = 1 - 2 * (x * x + z * z)
-    r[:, 1, 2] = 2 * (y * z - x * w)
-    r[:, 2, 0] = 2 * (x * z - y * w)
-    r[:, 2, 1] = 2 * (y * z + x * w)
-    r[:, 2, 2] = 1 - 2 * (x * x + y * y)
-    return r
+    """Rotation matrices (n, 3, 3) of unit quaternions (n, 4) in (x, y, z, w) order.
+
+    One product of the pairwise terms with a constant matrix (a few numpy calls, not forty):
+    every coefficient is ±2 or 0 and each entry sums two terms, so it is exact to the bit the
+    entry-by-entry formula (1 − 2(y² + z²), 2(xy − zw), …)."""
+    qq = (q[:, :, None] * q[:, None, :]).reshape(-1, 16)
+    return (qq @ _QUAT_TERMS + np.eye(3).ravel()).reshape(-1, 3, 3)
 
 
 @dataclass(frozen=True, slots=True)
@@ -125,7 +141,7 @@ class World:
         )
         floor = p.createCollisionShape(p.GEOM_PLANE, **c)
         self.floor = p.createMultiBody(0, floor, **c)
-        vertices, indices = static_mesh(scenario)
+        self._mesh = vertices, indices = static_mesh(scenario)
         room = p.createCollisionShape(
             p.GEOM_MESH, vertices=vertices.tolist(), indices=indices.tolist(), **c
         )
@@ -138,11 +154,20 @@ class World:
         n_hist = max(8, round(HISTORY_S / self.dt))
         names = list(self.robots)
         self.history_steps = n_hist
-        self._pos = {n: np.zeros((n_hist, 3)) for n in names}
-        self._quat = {n: np.zeros((n_hist, 4)) for n in names}
+        self._pos_all = np.zeros((n_hist, len(names), 3))  # every robot's, for `cast`
+        self._quat_all = np.zeros((n_hist, len(names), 4))
+        self._pos = {n: self._pos_all[:, i] for i, n in enumerate(names)}
+        self._quat = {n: self._quat_all[:, i] for i, n in enumerate(names)}
         self._wheels = {n: np.zeros((n_hist, 2)) for n in names}
         self.ground_truth = GroundTruth(names, scenario.physics.ground_truth_hz)
         self._gt_every = round(scenario.physics.rate_hz / scenario.physics.ground_truth_hz)
+        self._rays: RayScene | None = None  # made at the first cast: most robots have no lidar
+        bodies = list(self.robots.values())
+        self._groups = np.array([b.group for b in bodies])
+        self._carriers = [b for b in bodies if b.target_offset is not None]
+        self._others = {b.group: [i for i, o in enumerate(bodies) if o is not b] for b in bodies}
+        self._placed_step = -1  # the step the ray client's targets and `_tops` are at
+        self._tops = [0.0] * len(bodies)
         self._listeners: list[tuple[Callable[[int], None], int]] = []
         self._next_listen = 1 << 62  # the next step some listener is due at
         self._record()
@@ -217,21 +242,42 @@ class World:
 
     # -- sensing ----------------------------------------------------------------------------
     def cast(self, origins: np.ndarray, ends: np.ndarray, exclude_group: int) -> np.ndarray:
-        """Hit fraction along each ray (1.0 for a miss), ignoring bodies in `exclude_group`."""
-        out = np.ones(len(origins))
-        for a in range(0, len(origins), MAX_RAYS):
-            b = min(a + MAX_RAYS, len(origins))
-            hits = p.rayTestBatch(
-                origins[a:b],
-                ends[a:b],
-                numThreads=1,
-                collisionFilterMask=ROBOT_MASK & ~exclude_group,
-                physicsClientId=self.client,
-            )
-            out[a:b] = [h[2] if h[0] >= 0 else 1.0 for h in hits]
-        return out
+        """Hit fraction along each ray (1.0 for a miss), ignoring the robot in `exclude_group`:
+        the static mesh and the other robots' targets in the ray client (`rays`), or everything
+        in the physics client (`cast_bullet`) if a ray could reach the floor or a robot's
+        chassis, wheels or casters (a low mount, a tipped robot)."""
+        if not len(origins):
+            return np.ones(0)
+        self._place()
+        lowest = min(origins[:, 2].min(), ends[:, 2].min())
+        if lowest <= max([0.0] + [self._tops[i] for i in self._others[exclude_group]]):  # 0: floor
+            return self.cast_bullet(origins, ends, exclude_group)
+        return self._rays.cast(origins, ends, ROBOT_MASK & ~exclude_group)
+
+    def cast_bullet(self, origins: np.ndarray, ends: np.ndarray, exclude_group: int) -> np.ndarray:
+        """`cast` in the physics client against every body but the robot in `exclude_group`
+        (Bullet's cylinders, at Bullet's cost)."""
+        return batch_fractions(self.client, origins, ends, ROBOT_MASK & ~exclude_group)
+
+    def _place(self) -> None:
+        """At the first cast of a step: every robot's highest point but its target (`_tops`),
+        and the ray client's targets moved to their PyBullet poses (scalar code: a handful of
+        robots costs less than numpy's calls)."""
+        if self._rays is None:
+            targets = [(b.config.target, b.group) for b in self._carriers]
+            self._rays = RayScene(*self._mesh, targets, ROBOT_MASK)
+        if self._placed_step == self.steps:
+            return
+        k = self.steps % self.history_steps
+        z, quat = self._pos_all[k, :, 2].tolist(), self._quat_all[k].tolist()
+        self._tops = [b.body_top(*a) for b, *a in zip(self.robots.values(), z, quat, strict=True)]
+        self._rays.place([b.target_pose() for b in self._carriers])
+        self._placed_step = self.steps
 
     def close(self) -> None:
+        if self._rays is not None:
+            self._rays.close()
+            self._rays = None
         if self.client >= 0:
             p.disconnect(physicsClientId=self.client)
             self.client = -1
