@@ -78,8 +78,9 @@ def test_another_robots_target_reads_at_its_circles_distance() -> None:
         assert np.max(np.abs(dist - expect)) <= POLYGON * r / 0.6 + 5e-5
         # the target's height: a ray 1 cm over its top passes, 1 cm under it hits
         top = centre[2] + target.height / 2
+        lift = np.array([[0.0, 0.0, 1.0]])
         over, under = (
-            world.cast(o[8:9] + [0, 0, z], o[8:9] + [0, 0, z] + LENGTH * u, own)
+            world.cast(o[8:9] + z * lift, o[8:9] + z * lift + LENGTH * u, own)
             for z in (top + 0.01 - o[8, 2], top - 0.01 - o[8, 2])
         )
         assert over[0] * LENGTH > 1.6 and under[0] * LENGTH == pytest.approx(1.5 - r, abs=1e-3)

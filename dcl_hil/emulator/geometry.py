@@ -4,6 +4,8 @@ Bullet casts rays against a concave triangle mesh (BVH, exact ray–triangle tes
 against primitives, and cylinders are the most expensive primitive (pybullet-notes §4–5). Posts are
 N-gon prisms with vertex radius 2r/(1 + cos(π/N)), which splits the polygon error evenly: a ray
 reads within ±r(1 − cos(π/N))/(1 + cos(π/N)) of the true circle (±0.24 % of r at N = 32).
+The robots' targets are cast the same way: as `Mesh.post` prisms in the ray-only client (`rays`),
+moved to their robots' poses; the physics client keeps them as `GEOM_CYLINDER` links.
 """
 
 from __future__ import annotations

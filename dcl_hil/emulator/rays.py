@@ -11,13 +11,15 @@ The ray client holds:
   triangles, so the same hits;
 - one copy of each robot's target as a `geometry.POST_SIDES`-gon prism with the balanced vertex
   radius (like the posts: a ray reads within ±0.24 % of the radius of the true circle, ±0.14 mm
-  for a 12 cm target, where Bullet's convex cast of the `GEOM_CYLINDER` read up to 6 mm short or
-  long), put in its robot's collision group and moved to the robot's physics pose (`place`)
-  before the rays of a new step;
+  for a 12 cm target, where Bullet's convex cast of the `GEOM_CYLINDER` read up to 7 mm short
+  and caught rays up to 1.3 mm outside its silhouette), put in its robot's collision group and
+  moved to the target's physics pose (`place`) before the rays of a new step;
 - nothing else: no floor and no chassis, wheels or casters, which `World.cast` keeps out of reach
   (a call whose rays could touch them is cast in the physics client instead).
 A lidar casts with its own robot's group masked out, so its own target (the only part of it
-there) never appears in its scan; a miss of that copy's BVH costs little.
+there) never appears in its scan; that copy's BVH costs a ray little. Intersecting the targets
+in numpy instead (exact circles) was measured too: as exact, but its ≈ 40 array calls per lidar
+service cost more than Bullet's BVH test of ten prisms.
 """
 
 from __future__ import annotations

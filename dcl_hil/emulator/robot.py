@@ -10,7 +10,8 @@ the nominal ones.
 Every link of robot i is in collision group `group` (a bit of its own), so its lidar can cast with
 mask ~group and never see its own body (pybullet-notes §8); masks stay `ROBOT_MASK` (every robot's
 bit and the default groups), so everything still collides with everything in PyBullet's default OR
-filter mode.
+filter mode. Lidars normally cast in the world's ray-only client (`rays`), where the target is the
+robot's only part, copied to `target_pose()`; `body_top` says when a ray could reach the rest.
 """
 
 from __future__ import annotations

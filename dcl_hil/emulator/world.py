@@ -2,9 +2,10 @@
 
 DIRECT mode only (a GUI without X kills the process), a `GEOM_PLANE` floor (driving physics is twice
 as fast as with plane.urdf), and the whole static scene as one triangle mesh (fast ray casts).
-Lidar rays are cast against the static mesh in a ray-only client and against the other robots'
-targets as exact cylinders at their physics poses (`rays`), never paying Bullet's convex cast for
-the caster's own robot; a call whose rays could reach a robot's chassis or wheels is cast here.
+Lidar rays are cast in a second, ray-only client (`rays`): the same static mesh and a 32-gon prism
+per robot target, moved to the physics pose of its robot at each step with casts; so no lidar pays
+Bullet's convex cast of its own robot's cylinder. A call whose rays could reach the floor or a
+robot's chassis, wheels or casters (`RobotBody.body_top`) is cast in the physics client instead.
 Physics steps at `scenario.physics.rate_hz` (240 Hz by default: 6 Hz encoders fall every 40th step,
 10 Hz scans every 24th). Time is the step count times dt, never the wall clock.
 
