@@ -37,7 +37,7 @@ class RobotBody:
         w = robot.wheels
         self.axle_height = 0.5 * (w.true_radius("left") + w.true_radius("right"))
         tg = robot.target
-        # the target's centre in base_link (None without one): rays meet it as an exact cylinder
+        # the target's centre in base_link (None without one), its link's origin
         self.target_offset = (
             None
             if tg is None

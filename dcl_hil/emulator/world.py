@@ -164,7 +164,6 @@ class World:
         self._gt_every = round(scenario.physics.rate_hz / scenario.physics.ground_truth_hz)
         self._rays: RayScene | None = None  # made at the first cast: most robots have no lidar
         bodies = list(self.robots.values())
-        self._groups = np.array([b.group for b in bodies])
         self._carriers = [b for b in bodies if b.target_offset is not None]
         self._others = {b.group: [i for i, o in enumerate(bodies) if o is not b] for b in bodies}
         self._placed_step = -1  # the step the ray client's targets and `_tops` are at
