@@ -16,6 +16,8 @@ import sys
 import pytest
 
 from dcl_hil.datasets import mrclam
+from dcl_hil.eval import noise_model
+from dcl_hil.eval.mrclam_calibration import fit
 from dcl_hil.eval.mrclam_experiment import run_mrclam
 from tests.conftest import REPO
 
@@ -76,27 +78,45 @@ def test_dataset6_targets(report):
 
 def test_dataset6_held_out_calibration_meets_the_targets(d6, tmp_path):
     """Noise fitted on the first half of the span, scored on the second half only. Issue 13 §1
-    asks for mean pose NEES within [2, 4] (met; main's unbounded-memory AR(1) inflation gave
-    NEES ≈ 1.1) and CCL-LM ≤ 0.075 m, DCL-LM ≤ 0.080 m, which are NOT met (≈0.079 / 0.081 m,
-    docs/estimator.md; main: 0.080 / 0.085): the bounds here are the measured figures + 3 mm,
-    below main's DCL-LM figure and the previous model's (0.083 / 0.089)."""
+    asks for CCL-LM ≤ 0.075 m, DCL-LM ≤ 0.080 m and mean pose NEES within [2, 4]. Measured
+    0.0560 / 0.0566 m, NEES 3.50 / 3.16 (docs/estimator.md); the bounds are those + 3 mm, below
+    the model without the camera terms (0.0789 / 0.0808 m) and main (0.080 / 0.085 m)."""
     rep = run_mrclam(d6, methods=["SL", "CCL-LM", "DCL-LM"], noise="holdout", plot_dir=tmp_path)
     t0, span = rep["dataset"]["t0"], rep["dataset"]["span_s"]
     assert rep["dataset"]["scored_from_t"] == pytest.approx(t0 + 0.5 * span)
     model = rep["dataset"]["noise_model"]
     assert model["provenance"]["t1"] == pytest.approx(t0 + 0.5 * span)
     landmark = model["kinds"]["landmark"]
-    assert 0.9 < landmark["rho_range"] < 1.0 and 0.3 < landmark["rho_bearing"] < 0.8
+    assert 0.8 < landmark["rho_range"] < 1.0 and 0.3 < landmark["rho_bearing"] < 0.8
+    assert -0.6 < landmark["range_bias_per_m_rad2"] < -0.3  # ≈ −0.45: −10 % at |β| = 0.5 rad
+    assert -0.03 < model["cameras"][4]["bearing_bias"] < -0.015  # robot 4's camera: ≈ −23 mrad
     assert 0.15 <= model["odometry"]["command_lag_s"] <= 0.3  # ≈0.23 s
     assert 0.015 <= model["camera_latency_s"] <= 0.045  # ≈30 ms
     team = {name: m["team"] for name, m in rep["methods"].items()}
     print({k: (round(v["rmse_pos"], 4), round(v["mean_nees"], 2)) for k, v in team.items()})
-    assert team["CCL-LM"]["rmse_pos"] <= 0.082 and team["DCL-LM"]["rmse_pos"] <= 0.084
+    assert team["CCL-LM"]["rmse_pos"] <= 0.059 and team["DCL-LM"]["rmse_pos"] <= 0.060
     assert team["CCL-LM"]["rmse_pos"] < team["SL"]["rmse_pos"] > team["DCL-LM"]["rmse_pos"]
     for name in ("CCL-LM", "DCL-LM"):
         assert 2.0 <= team[name]["mean_nees"] <= 4.0
     assert sorted(p.name for p in tmp_path.iterdir()) == ["errors.png", "nees.png",
                                                           "trajectories.png"]  # fmt: skip
+
+
+def test_a_saved_first_half_model_gives_the_holdout_figures(d6, tmp_path):
+    """Calibrate once, use anywhere: the model `holdout` fits, written to a file and read back,
+    applied with `score="second-half"` gives exactly the holdout figures (on a 120 s window, to
+    keep the suite fast; the full-span figures are in docs/estimator.md)."""
+    data = mrclam.load(d6)
+    window, methods = (0.0, 120.0), ["SL", "CCL-LM"]
+    held = run_mrclam(d6, methods=methods, window=window, data=data, noise="holdout")
+    path = tmp_path / "first-half.yaml"
+    t0 = data.common_span[0]
+    noise_model.dump(fit(data, t0, t0 + 60.0), path)
+    again = run_mrclam(d6, methods=methods, window=window, data=data,
+                       noise=noise_model.load(path), score="second-half")  # fmt: skip
+    assert again["dataset"]["scored_from_t"] == held["dataset"]["scored_from_t"]
+    assert again["dataset"]["noise_model"] == held["dataset"]["noise_model"]
+    assert again["methods"] == held["methods"]
 
 
 def test_cli_fits_a_model_and_applies_it(tmp_path, d6):
@@ -109,7 +129,7 @@ def test_cli_fits_a_model_and_applies_it(tmp_path, d6):
         cwd=REPO, env=env, capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert fitted.returncode == 0, fitted.stderr
-    assert "wrote" in fitted.stdout and model.read_text().startswith("schema: dcl_hil.noise/1")
+    assert "wrote" in fitted.stdout and model.read_text().startswith("schema: dcl_hil.noise/2")
     proc = subprocess.run(
         [sys.executable, "-m", "dcl_hil", "mrclam", str(d6), "--methods", "DR,SL",
          "--json", str(out), "--eval-dt", "1.0", "--noise", str(model)],

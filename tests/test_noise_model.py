@@ -21,14 +21,17 @@ SIGMA_R, SIGMA_R_PER_M, SIGMA_B, RANGE_BIAS = 0.02, 0.03, 0.01, 0.04
 SIGMA_V, SIGMA_W = 0.02, 0.02  # m/s/√Hz, rad/s/√Hz, at rest
 VAR_V_PER_M, VAR_W_PER_RAD = 4e-4, 0.004  # m² per metre driven, rad² per radian turned
 LAG, LATENCY = 0.2, 0.04  # s: commands act this much late; images are taken this much early
+CAMERAS = {1: (0.01, -0.02), 2: (-0.02, 0.03)}  # per robot: bearing error β₀ + k·β [rad]
+RANGE_PER_M_RAD2 = -0.01  # the range scale error grows with bearing² (c₂)
 
 
 def synthetic(seed: int = 1, span: float = 300.0, outliers: float = 0.03) -> MrclamDataset:
     """Two robots turning one way at commands that change every 3 s (V in {0.05, 0.1} m/s,
     |ω| in {0.1, 0.3} rad/s: they stay among the landmarks), executed LAG s late with white
     input noise whose density grows with |V| and |ω| as in ProcessNoise; 5 Hz landmark and
-    robot measurements of the pose LATENCY s before their stamp, with the known σ_r(ρ), σ_b,
-    range bias and a fraction of gross outliers."""
+    robot measurements (within ±1.2 rad of the heading) of the pose LATENCY s before their stamp, with the known σ_r(ρ), σ_b,
+    range bias b₀ + c₂·ρ·β², each robot's camera bearing error (CAMERAS) and a fraction of gross
+    outliers."""
     rng = np.random.default_rng(seed)
     dt = 0.01
     t = np.arange(0.0, span, dt)
@@ -62,11 +65,16 @@ def synthetic(seed: int = 1, span: float = 300.0, outliers: float = 0.03) -> Mrc
             pose = rd.groundtruth[k - lat, 1:4]
             d = target - pose[:, :2]
             rho = np.hypot(d[:, 0], d[:, 1])
-            r = rho + RANGE_BIAS + rng.normal(0, 1, len(k)) * (SIGMA_R + SIGMA_R_PER_M * rho)
-            b = np.arctan2(d[:, 1], d[:, 0]) - pose[:, 2] + rng.normal(0, SIGMA_B, len(k))
+            beta = np.angle(np.exp(1j * (np.arctan2(d[:, 1], d[:, 0]) - pose[:, 2])))
+            r = rho + RANGE_BIAS + RANGE_PER_M_RAD2 * rho * beta**2
+            r += rng.normal(0, 1, len(k)) * (SIGMA_R + SIGMA_R_PER_M * rho)
+            b0, scale = CAMERAS[n]
+            b = beta + b0 + scale * beta + rng.normal(0, SIGMA_B, len(k))
+            b = np.angle(np.exp(1j * b))
+            seen = np.abs(beta) < 1.2  # the camera's field of view
             bad = rng.random(len(k)) < outliers
             r[bad] += rng.choice([-1, 1], bad.sum()) * rng.uniform(0.4, 0.9, bad.sum())
-            rows.append(np.column_stack([t[k], np.full(len(k), subject), r, b]))
+            rows.append(np.column_stack([t[k], np.full(len(k), subject), r, b])[seen])
         rd.measurements = np.concatenate(rows)
         rd.measurements = rd.measurements[np.argsort(rd.measurements[:, 0], kind="stable")]
     return MrclamDataset(pathlib.Path("synthetic"), robots, LANDMARKS, {})
@@ -85,6 +93,9 @@ def test_fit_recovers_known_noise(model, kind) -> None:
         assert k.raw_sigmas(rho)[0] == pytest.approx(SIGMA_R + SIGMA_R_PER_M * rho, rel=0.15)
         assert k.raw_sigmas(rho)[1] == pytest.approx(SIGMA_B, rel=0.15)
         assert sum(k.bias(rho)) == pytest.approx(RANGE_BIAS, abs=0.01)
+    # the robots see each other over a narrower part of the image: c₂ is less well determined
+    tolerance = 0.003 if kind == "landmark" else 0.008
+    assert k.range_bias_per_m_rad2 == pytest.approx(RANGE_PER_M_RAD2, abs=tolerance)
     assert abs(k.corr_rb) < 0.1 and abs(k.rho_range) < 0.1 and abs(k.rho_bearing) < 0.1
     assert k.inflation_range < 1.3 and k.inflation_bearing < 1.3  # white noise: ≈ no inflation
     assert 0.015 < k.outliers / (k.count + k.outliers) < 0.06  # the 3 % gross errors, gated
@@ -99,6 +110,23 @@ def test_fit_recovers_odometry_density(model) -> None:
         q_v, q_w = noise.densities(v, w)
         assert q_v == pytest.approx(SIGMA_V**2 + VAR_V_PER_M * v, rel=0.25)
         assert q_w == pytest.approx(SIGMA_W**2 + VAR_W_PER_RAD * w, rel=0.25)
+
+
+def test_fit_recovers_each_camera(model) -> None:
+    """Each robot's bearing error (mount yaw β₀, focal-length scale k), fitted on both kinds."""
+    assert sorted(model.cameras) == [1, 2]
+    for n, (b0, scale) in CAMERAS.items():
+        assert model.cameras[n].bearing_bias == pytest.approx(b0, abs=0.002)
+        assert model.cameras[n].bearing_scale == pytest.approx(scale, abs=0.003)
+
+
+def test_correct_removes_camera_then_kind_biases(model) -> None:
+    """NoiseModel.correct inverts what the synthetic sensor added (up to k² and the noise)."""
+    beta, rho = np.array([-1.0, 0.0, 2.0]), np.array([1.0, 2.0, 3.0])
+    b0, scale = CAMERAS[2]
+    measured_r = rho + RANGE_BIAS + RANGE_PER_M_RAD2 * rho * beta**2
+    r, b = model.correct(2, np.array([False, True, False]), measured_r, beta + b0 + scale * beta)
+    assert r == pytest.approx(rho, abs=0.015) and b == pytest.approx(beta, abs=0.004)
 
 
 def test_fit_recovers_the_lags(model) -> None:
@@ -147,7 +175,11 @@ def _mutations() -> dict[str, tuple]:
 
     lm = ("kinds", "landmark")
     return {
-        "wrong schema": (setter(("schema",), "dcl_hil.noise/2"), "noise.schema"),
+        "wrong schema": (setter(("schema",), "dcl_hil.noise/3"), "noise.schema"),
+        "no cameras": (setter(("cameras",), KeyError), "noise.cameras"),
+        "camera id": (setter(("cameras", "left"), {}), "noise.cameras.left"),
+        "camera field": (setter(("cameras", "1", "bearing_scale"), None), "noise.cameras.1.bearing"),
+        "/2 field in /1": (lambda doc: doc.__setitem__("schema", noise_model.SCHEMA_1), "noise.cameras"),
         "missing field": (setter((*lm, "sigma_b"), KeyError), "noise.kinds.landmark.sigma_b"),
         "missing kind": (setter(("kinds", "robot"), KeyError), "noise.kinds.robot"),
         "unknown kind": (setter(("kinds", "lidar"), {}), "noise.kinds.lidar"),
@@ -177,6 +209,21 @@ def test_bad_file_is_one_line_naming_the_field(model, tmp_path, capsys, case) ->
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "Traceback" not in err
     assert err.startswith(f"dcl-hil: error: {field}")
+
+
+def test_reads_a_schema_1_file(model, tmp_path) -> None:
+    """A /1 file (no cameras, no bearing-dependent range scale) is still read, as those zero."""
+    doc = noise_model._plain(model.as_dict())
+    doc["schema"] = noise_model.SCHEMA_1
+    del doc["cameras"]
+    for kind in noise_model.KINDS:
+        del doc["kinds"][kind]["range_bias_per_m_rad2"]
+    path = tmp_path / "v1.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    old = noise_model.load(path)
+    assert old.cameras == {} and old.kinds["landmark"].range_bias_per_m_rad2 == 0.0
+    assert old.kinds["robot"].sigma_b == model.kinds["robot"].sigma_b
+    assert old.odometry == model.odometry
 
 
 @pytest.mark.parametrize("text", ["schema: [unclosed", "just a string", ""])

@@ -36,6 +36,10 @@ def add_parser(subparsers) -> None:
                         "--fit-span first-half), write it to FILE (YAML) and stop")  # fmt: skip
     p.add_argument("--fit-span", choices=["all", "first-half"], default="all",
                    help="the part of the span --fit-noise fits on")  # fmt: skip
+    p.add_argument("--score", choices=["all", "second-half"], default="all",
+                   help="score the whole span or only its second half (--noise holdout always "
+                        "scores the second half; with a model fitted by --fit-span first-half "
+                        "this gives the holdout figures again)")  # fmt: skip
     p.add_argument("--eval-dt", type=float, default=0.1, help="evaluation grid step [s]")
     p.add_argument("--quiet", action="store_true", help="no progress bars on stderr")
     p.set_defaults(func=run)
@@ -104,7 +108,10 @@ def _fit(args: argparse.Namespace) -> int:
             f"(over {o.horizon_s:g} s); commands lag {o.command_lag_s:.2f} s"
         )
     print(f"camera latency {model.camera_latency_s * 1e3:.0f} ms")
-    print(f"wrote {path} ({noise_model.SCHEMA}, fitted on {t1 - t0:.0f} s of {data.path.name})")
+    for n, c in model.cameras.items():
+        print(f"camera of robot {n}: bearing {c.bearing_bias * 1e3:+.1f} mrad {c.bearing_scale:+.2%}·β")
+    span = model.provenance["span_s"]
+    print(f"wrote {path} ({noise_model.SCHEMA}, fitted on {span:.0f} s of {data.path.name})")
     return 0
 
 
@@ -146,7 +153,7 @@ def run(args: argparse.Namespace) -> int:
             report = run_mrclam(args.directory, args.regime, methods,
                                 MrclamProtocol(eval_dt=args.eval_dt), noise=noise,
                                 plot_dir=stage.path / "plots" if stage else None,
-                                progress=progress)  # fmt: skip
+                                progress=progress, score=args.score)  # fmt: skip
         except DatasetError as exc:
             raise ConfigError("DIR", str(exc)) from exc
         finally:

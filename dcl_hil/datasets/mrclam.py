@@ -128,14 +128,10 @@ def events(
     R_landmark,
     R_robot,
     stale_after: float = 1.5,
-    bias_landmark=None,
-    bias_robot=None,
 ) -> list:
     """Estimator events of all robots with t in [t0, t1], in processing order (module doc).
 
     `R_landmark`, `R_robot`: a 2×2 covariance, or a function of the measured range returning one.
-    `bias_landmark`, `bias_robot`: None, or a function of the measured range returning the
-    (range, bearing) bias to subtract from the measurement (a calibrated noise model's).
     """
     R_lm = R_landmark if callable(R_landmark) else (lambda _rng, R=R_landmark: R)
     R_rb = R_robot if callable(R_robot) else (lambda _rng, R=R_robot: R)
@@ -148,14 +144,11 @@ def events(
         for idx in inside:
             t, subject, rng, bearing = m[idx]
             subject = int(subject)
-            t, measured, bearing = float(t), float(rng), float(bearing)
-            bias = bias_robot if subject in data.robots else bias_landmark
-            db_r, db_b = bias(measured) if bias is not None else (0.0, 0.0)
-            rng, bearing = measured - db_r, bearing - db_b
+            t, rng, bearing = float(t), float(rng), float(bearing)
             if subject in data.robots:
-                ev = RobotObservation(n, subject, t, rng, bearing, R_rb(measured))
+                ev = RobotObservation(n, subject, t, rng, bearing, R_rb(rng))
             else:
-                ev = LandmarkObservation(n, t, subject, rng, bearing, R_lm(measured))
+                ev = LandmarkObservation(n, t, subject, rng, bearing, R_lm(rng))
             keyed.append(((float(t), 1, n, int(idx)), ev))
     keyed.sort(key=lambda item: item[0])
     return [ev for _, ev in keyed]

@@ -5,8 +5,11 @@ velocities against the ground-truth motion. Nothing here looks at any filter's o
 Measurement model per kind (every choice is argued in docs/estimator.md, "Noise model"):
 - outliers: a coarse window (|Δr| < 1 m, |Δb| < 0.3 rad, §9.3) and then a χ²₂(0.999) gate on the
   residual normalized by the robust model, refitted until the inlier set is stable;
-- bias: range b₀ + b₁·ρ by least squares (a camera's scale error and the barcode sitting ahead of
-  the tracked centre), bearing by the median; both are subtracted from the measurements;
+- camera: per observer, the bearing error β₀ + k·β on the measured bearing β (mount yaw and
+  focal-length scale of that robot's camera), fitted on both kinds and removed first;
+- bias: range b₀ + ρ·(b₁ + c₂·β²) by least squares (a range from apparent size: a scale error
+  that grows towards the image edges, and the barcode sitting ahead of the tracked centre),
+  bearing by the median; all are subtracted from the measurements;
 - scale: σ_r(ρ) = a + c·ρ and σ_b(ρ)² = σ_b₀² + (d/ρ)² fitted to the per-range-bin MAD scale
   (d: a lateral offset of the barcode centre, which matters most up close);
 - correlation: range–bearing from the normalized residuals (it goes into R's off-diagonal), and
@@ -27,14 +30,14 @@ from __future__ import annotations
 
 import itertools
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 from scipy.optimize import nnls
 
-from dcl_hil.datasets.mrclam import MrclamDataset, groundtruth_at, retimed
+from dcl_hil.datasets.mrclam import MrclamDataset, RobotData, groundtruth_at, retimed
 from dcl_hil.estimator.models import wrap_array
-from dcl_hil.eval.noise_model import KINDS, KindNoise, NoiseModel, OdometryNoise
+from dcl_hil.eval.noise_model import KINDS, CameraNoise, KindNoise, NoiseModel, OdometryNoise
 
 INLIER_RANGE = 1.0  # m, as in estimation.md §9.3
 INLIER_BEARING = 0.3  # rad
@@ -42,21 +45,23 @@ GATE = 13.8155  # χ²₂(0.999) on the normalized residual
 BINS = (0.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0, 5.0, 6.0, 9.0)  # m
 MIN_BIN = 20  # residuals for a bin's scale to count
 MAD_TO_SIGMA = 1.4826
+MIN_CAMERA = 100  # residuals of an observer for its camera terms to be fitted
 
 
 @dataclass(frozen=True)
 class FitOptions:
     """How a model is fitted (recorded in its provenance)."""
 
-    memory_s: float = 8.0  # filter memory: correlated residuals and command errors over it
+    memory_s: float = 10.0  # filter memory: correlated residuals and command errors over it
     pair_gap_s: float = 1.0  # successive residuals of a pair closer than this are "successive"
     odometry: bool = True  # fit the input noise densities from ground truth too
 
 
 def residuals(data: MrclamDataset, kind: str) -> np.ndarray:
-    """Rows (observer, target, t, ρ, range residual, bearing residual) of the measurements of
-    `kind` inside the coarse window, with ground truth at both ends. ρ is the true range: a fit
-    against the measured one, which contains the error, would bias the range-dependent slopes."""
+    """Rows (observer, target, t, ρ, range residual, bearing residual, measured bearing) of the
+    measurements of `kind` inside the coarse window, with ground truth at both ends. ρ is the
+    true range: a fit against the measured one, which contains the error, would bias the
+    range-dependent slopes. The measured bearing is where the target was in the image."""
     rows = []
     for n, rd in data.robots.items():
         m = rd.measurements
@@ -82,8 +87,8 @@ def residuals(data: MrclamDataset, kind: str) -> np.ndarray:
         with np.errstate(invalid="ignore"):
             ok = mask & (np.abs(e_r) < INLIER_RANGE) & (np.abs(e_b) < INLIER_BEARING)
         rows.append(np.column_stack([np.full(ok.sum(), n), m[ok, 1], m[ok, 0], rho[ok],
-                                     e_r[ok], e_b[ok]]))  # fmt: skip
-    return np.concatenate(rows) if rows else np.zeros((0, 6))
+                                     e_r[ok], e_b[ok], m[ok, 3]]))  # fmt: skip
+    return np.concatenate(rows) if rows else np.zeros((0, 7))
 
 
 def _mad(x: np.ndarray) -> float:
@@ -104,10 +109,11 @@ def _binned_scale(rho: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, np.ndarra
 
 def _fit_once(res: np.ndarray) -> dict:
     """Bias and RMS scale of the rows `res` (the current inliers)."""
-    rho, e_r, e_b = res[:, 3], res[:, 4], res[:, 5]
-    b1, b0 = np.polyfit(rho, e_r, 1)
+    rho, e_r, e_b, beta = res[:, 3], res[:, 4], res[:, 5], res[:, 6]
+    design = np.column_stack([np.ones(len(rho)), rho, rho * beta**2])
+    (b0, b1, c2), *_ = np.linalg.lstsq(design, e_r)
     bearing_bias = float(np.median(e_b))
-    centre, s_r, count = _binned_scale(rho, e_r - (b0 + b1 * rho))
+    centre, s_r, count = _binned_scale(rho, e_r - design @ (b0, b1, c2))
     w = np.sqrt(count)
     (a, c), _ = nnls(np.column_stack([w, w * centre]), w * s_r)
     a = max(a, 0.005)  # no σ below 5 mm at zero range: the camera is not that good anywhere
@@ -115,15 +121,14 @@ def _fit_once(res: np.ndarray) -> dict:
     w = np.sqrt(count)
     (v0, d2), _ = nnls(np.column_stack([w, w / centre**2]), w * s_b**2)
     return {"range_bias": float(b0), "range_bias_per_m": float(b1),
-            "bearing_bias": bearing_bias, "sigma_r": float(a), "sigma_r_per_m": float(c),
+            "range_bias_per_m_rad2": float(c2), "bearing_bias": bearing_bias, "sigma_r": float(a), "sigma_r_per_m": float(c),
             "sigma_b": max(math.sqrt(v0), 1e-4), "sigma_b_offset_m": math.sqrt(d2)}  # fmt: skip
 
 
 def _normalized(res: np.ndarray, p: dict) -> tuple[np.ndarray, np.ndarray]:
-    rho = res[:, 3]
-    z_r = (res[:, 4] - p["range_bias"] - p["range_bias_per_m"] * rho) / (
-        p["sigma_r"] + p["sigma_r_per_m"] * rho
-    )
+    rho, beta = res[:, 3], res[:, 6]
+    scale = p["range_bias_per_m"] + p["range_bias_per_m_rad2"] * beta**2
+    z_r = (res[:, 4] - p["range_bias"] - scale * rho) / (p["sigma_r"] + p["sigma_r_per_m"] * rho)
     s_b = np.hypot(p["sigma_b"], p["sigma_b_offset_m"] / np.maximum(rho, 0.1))
     return z_r, (res[:, 5] - p["bearing_bias"]) / s_b
 
@@ -229,26 +234,58 @@ def fit_command_lag(data: MrclamDataset, t0: float, t1: float) -> float:
     return float(lags[int(np.argmin(cost))])
 
 
-def fit_camera_latency(data: MrclamDataset, t0: float, t1: float) -> float:
-    """How long before its stamp a measurement's image was taken [s]: the slope of the landmark
-    bearing residual on the observer's true turn rate ω (a late stamp shows as a bearing error
-    ω·latency), by least squares with an intercept, refitted on the rows within 3 MAD of the
-    line (trimming on the residual itself would flatten the slope)."""
-    res = residuals(data, "landmark")
+def _robust_lstsq(design: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Least-squares coefficients of y on `design`, refitted on the rows within 3 MAD of the fit
+    (trimming on y itself would flatten the slopes)."""
+    keep = np.ones(len(y), dtype=bool)
+    for _ in range(3):
+        coef, *_ = np.linalg.lstsq(design[keep], y[keep])
+        e = y - design @ coef
+        keep = np.abs(e - np.median(e)) < 3 * _mad(e)
+    return coef
+
+
+def fit_camera(data: MrclamDataset, t0: float, t1: float) -> tuple[float, dict[int, CameraNoise]]:
+    """(latency [s], per-observer CameraNoise) from the bearing residuals of both kinds in
+    [t0, t1), fitted jointly: e_b = β₀ₙ + kₙ·β + δ·ω, with β the measured bearing and ω the
+    observer's true turn rate. A late stamp shows as a bearing error ω·δ (δ: how long before its
+    stamp the image was taken); a yaw of the camera's mount is β₀, a focal-length error k
+    (dataset 6, robot 4: −20 mrad and +3.5 %). Jointly, because where a turning robot sees its
+    targets in the image correlates with its turn rate: fitted alone, either absorbs the other.
+    One latency for all cameras (same model and software); observers with fewer than
+    MIN_CAMERA rows get no camera terms."""
+    res = np.concatenate([residuals(data, kind) for kind in KINDS])
     res = res[(res[:, 2] >= t0) & (res[:, 2] < t1)]
     omega = np.empty(len(res))
-    for n in np.unique(res[:, 0]):
+    observers = []
+    columns = []
+    for n in map(int, np.unique(res[:, 0])):
         s = res[:, 0] == n
-        before, _ = groundtruth_at(data.robots[int(n)], res[s, 2] - 0.05)
-        after, _ = groundtruth_at(data.robots[int(n)], res[s, 2] + 0.05)
+        before, _ = groundtruth_at(data.robots[n], res[s, 2] - 0.05)
+        after, _ = groundtruth_at(data.robots[n], res[s, 2] + 0.05)
         omega[s] = (after[:, 2] - before[:, 2]) / 0.1
-    design = np.column_stack([np.ones(len(res)), omega])
-    keep = np.ones(len(res), dtype=bool)
-    for _ in range(3):
-        coef, *_ = np.linalg.lstsq(design[keep], res[keep, 5])
-        e = res[:, 5] - design @ coef
-        keep = np.abs(e - np.median(e)) < 3 * _mad(e)
-    return float(coef[1])
+        if s.sum() >= MIN_CAMERA:
+            observers.append(n)
+            columns += [s.astype(float), s * res[:, 6]]
+    # the observers' offsets replace the common intercept
+    intercepts = columns or [np.ones(len(res))]
+    coef = _robust_lstsq(np.column_stack([omega, *intercepts]), res[:, 5])
+    latency, per = float(coef[0]), coef[1:]
+    cameras = {n: CameraNoise(float(per[2 * i]), float(per[2 * i + 1]))
+               for i, n in enumerate(observers)}  # fmt: skip
+    return latency, cameras
+
+
+def calibrated(data: MrclamDataset, model: NoiseModel) -> MrclamDataset:
+    """A copy of `data` whose measurements have the model's camera and kind biases removed
+    (`NoiseModel.correct`), as the filters are to see them."""
+    robots = {}
+    for n, rd in data.robots.items():
+        m = rd.measurements.copy()
+        is_robot = np.isin(m[:, 1].astype(int), list(data.robots))
+        m[:, 2], m[:, 3] = model.correct(n, is_robot, m[:, 2], m[:, 3])
+        robots[n] = RobotData(rd.odometry, m, rd.groundtruth)
+    return replace(data, robots=robots)
 
 
 def fit_odometry(data: MrclamDataset, t0: float, t1: float, horizon: float, lag: float = 0.0
@@ -273,13 +310,19 @@ def fit_odometry(data: MrclamDataset, t0: float, t1: float, horizon: float, lag:
 def fit(data: MrclamDataset, t0: float, t1: float, options: FitOptions | None = None) -> NoiseModel:
     """The noise model of `data` fitted on the span [t0, t1) (provenance recorded)."""
     options = options or FitOptions()
-    latency = fit_camera_latency(data, t0, t1)
+    latency, cameras = fit_camera(data, t0, t1)
     lag = fit_command_lag(data, t0, t1) if options.odometry else 0.0
     data = retimed(data, lag, latency)  # the residuals below are those the filters will see
-    kinds = {}
+    inside = {}
     for kind in KINDS:
         res = residuals(data, kind)
-        kinds[kind] = fit_kind(res[(res[:, 2] >= t0) & (res[:, 2] < t1)], options)
+        inside[kind] = res[(res[:, 2] >= t0) & (res[:, 2] < t1)]
+    for res in inside.values():  # the kinds are fitted on camera-corrected bearings
+        for n, camera in cameras.items():
+            s = res[:, 0] == n
+            res[s, 5] -= camera.bias(res[s, 6])
+            res[s, 6] -= camera.bias(res[s, 6])
+    kinds = {kind: fit_kind(res, options) for kind, res in inside.items()}
     odometry = None
     if options.odometry:
         odometry = fit_odometry(data, t0, t1, options.memory_s, lag)
@@ -293,4 +336,4 @@ def fit(data: MrclamDataset, t0: float, t1: float, options: FitOptions | None = 
         "options": asdict(options),
         "tool": "dcl_hil.eval.mrclam_calibration.fit",
     }
-    return NoiseModel(kinds, odometry, provenance, latency)
+    return NoiseModel(kinds, odometry, provenance, latency, cameras)

@@ -10,7 +10,7 @@ longer than 0.5 s masked. `regime="blind"`: only robots 1 and 2 use landmarks.
 
 `noise="calibrated"` (reported separately, it is tuned on the same data): the noise model of
 `mrclam_calibration`, fitted against ground truth — the commands' lag and the camera's latency
-(applied to the stamps), per kind biases and R(ρ) inflated for the measured correlation of a
+(applied to the stamps), per camera and per kind biases (removed from the measurements) and R(ρ) inflated for the measured correlation of a
 pair's errors within the filter's memory, and input noise densities growing with |V| and |ω|.
 `noise="holdout"` is the honest version: the model is fitted on the first half of the span only,
 and the metrics score only the second half (the filters still run over the whole span).
@@ -37,13 +37,14 @@ from dcl_hil.estimator.events import CHI2_2_99, FilterConfig
 from dcl_hil.estimator.messages import StateBroadcast
 from dcl_hil.estimator.models import ProcessNoise
 from dcl_hil.eval.metrics import anees_bounds, bandwidth_reduction, method_metrics, nis_summary
-from dcl_hil.eval.mrclam_calibration import FitOptions, fit
+from dcl_hil.eval.mrclam_calibration import FitOptions, calibrated, fit
 from dcl_hil.eval.noise_model import NoiseModel
 from dcl_hil.eval.replay import Replay, replay
 from dcl_hil.eval.trajectory import Trajectory
 
 REGIMES = {"full": None, "blind": frozenset({1, 2})}
 NOISE_MODELS = ("reference", "calibrated", "holdout")
+SCORES = ("all", "second-half")
 
 
 @dataclass(frozen=True)
@@ -73,6 +74,7 @@ def run_mrclam(
     plot_dir=None,
     fit_options: FitOptions | None = None,
     progress=None,
+    score: str = "all",
 ) -> dict:
     """Metrics JSON for `methods` (default: all) on one sub-dataset.
 
@@ -81,9 +83,13 @@ def run_mrclam(
     input noise densities replace the protocol's). `fit_options`: how "calibrated"/"holdout" fit.
     `plot_dir`: if given, write trajectory, error and NEES plots there (eval.mrclam_plots).
     `progress(method, done, total)`: called as each method consumes its events.
+    `score`: "all", or "second-half" (what "holdout" does: so that a model fitted on the first
+    half and saved gives the holdout figures again through `noise=<the loaded model>`).
     """
     if not isinstance(noise, NoiseModel) and noise not in NOISE_MODELS:
         raise ConfigError("noise", f"{noise!r}; choose from {list(NOISE_MODELS)}")
+    if score not in SCORES:
+        raise ConfigError("score", f"{score!r}; choose from {list(SCORES)}")
     if regime not in REGIMES:
         raise ConfigError("regime", f"{regime!r}; choose from {sorted(REGIMES)}")
     methods = list(methods or METHODS)
@@ -95,13 +101,13 @@ def run_mrclam(
     t0, t1 = data.common_span
     if window is not None:
         t0, t1 = t0 + window[0], min(t1, t0 + window[1])
-    split = t0 + 0.5 * (t1 - t0) if noise == "holdout" else None
+    split = t0 + 0.5 * (t1 - t0) if noise == "holdout" or score == "second-half" else None
     label = noise if isinstance(noise, str) else "model"
     if noise in ("calibrated", "holdout"):
-        noise = fit(data, t0, split if split is not None else t1, fit_options)
+        noise = fit(data, t0, split if noise == "holdout" else t1, fit_options)
     model = noise if isinstance(noise, NoiseModel) else None
-    if model is not None:  # the stamps the model was fitted with
-        data = mrclam.retimed(data, model.command_lag_s, model.camera_latency_s)
+    if model is not None:  # the stamps the model was fitted with, its biases removed
+        data = calibrated(mrclam.retimed(data, model.command_lag_s, model.camera_latency_s), model)
     events = _events(data, t0, t1, proto, model)
     noise = ProcessNoise(proto.sigma_v**2, proto.sigma_w**2, proto.sigma_theta_rw**2)
     if model is not None and model.odometry is not None:
@@ -162,7 +168,8 @@ def _replay(method, events: list, grid: np.ndarray, progress) -> dict:
 
 
 def _events(data: mrclam.MrclamDataset, t0: float, t1: float, proto: MrclamProtocol, model):
-    """Estimator events with the protocol's R, or with the model's R(ρ) and bias correction."""
+    """Estimator events with the protocol's R, or with the model's R(ρ) (its biases are already
+    removed from `data`: `calibrated`)."""
     if model is None:
 
         def R(rho: float) -> np.ndarray:
@@ -170,7 +177,7 @@ def _events(data: mrclam.MrclamDataset, t0: float, t1: float, proto: MrclamProto
 
         return mrclam.events(data, t0, t1, R, R, proto.stale_after)
     lm, rb = model.kinds["landmark"], model.kinds["robot"]
-    return mrclam.events(data, t0, t1, lm.R, rb.R, proto.stale_after, lm.bias, rb.bias)
+    return mrclam.events(data, t0, t1, lm.R, rb.R, proto.stale_after)
 
 
 def _dataset_report(

@@ -1,4 +1,4 @@
-"""A fitted measurement- and process-noise model as a versioned YAML file (`dcl_hil.noise/1`).
+"""A fitted measurement- and process-noise model as a versioned YAML file (`dcl_hil.noise/2`).
 
 The file is what `dcl-hil mrclam --fit-noise FILE` writes and `--noise FILE` reads back, so a
 sensor is calibrated once and the model applied to any dataset. Writing uses `yaml.safe_dump`,
@@ -6,8 +6,10 @@ reading `yaml.safe_load`; every field is checked on load and a bad one raises a 
 naming it (`noise.kinds.robot.sigma_b: …`), so the CLI prints one line and exits 2. Unknown keys
 are refused too: a typo must not silently fall back to a default.
 
-Per measurement kind (`landmark`, `robot`) the model holds the range bias b(ρ) = b₀ + b₁·ρ and
-the bearing bias (both subtracted from the measurement), σ_r(ρ) = a + c·ρ, σ_b(ρ) = √(σ_b₀² +
+Per observer (`cameras`) the model holds its camera's bearing error β₀ + k·β (mount yaw and
+focal-length scale). Per measurement kind (`landmark`, `robot`) it holds the range bias
+b(ρ, β) = b₀ + ρ·(b₁ + c₂·β²) (a range from apparent size, shrunk towards the image edges) and
+the bearing bias (all subtracted from the measurement), σ_r(ρ) = a + c·ρ, σ_b(ρ) = √(σ_b₀² +
 (d/ρ)²), the range–bearing correlation, the lag-1 correlation of successive residuals of one
 (observer, target) pair and the variance inflation applied for their correlation in time. What
 `R(ρ)` returns is the inflated covariance the filter is given; the raw σ stay in the file so the
@@ -19,7 +21,7 @@ from __future__ import annotations
 
 import math
 import pathlib
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
 import yaml
@@ -27,7 +29,8 @@ import yaml
 from dcl_hil.errors import ConfigError
 from dcl_hil.estimator.models import ProcessNoise
 
-SCHEMA = "dcl_hil.noise/1"
+SCHEMA = "dcl_hil.noise/2"
+SCHEMA_1 = "dcl_hil.noise/1"  # still read: no camera terms, no bearing-dependent range scale
 KINDS = ("landmark", "robot")
 
 
@@ -37,6 +40,7 @@ class KindNoise:
 
     range_bias: float
     range_bias_per_m: float
+    range_bias_per_m_rad2: float  # c₂: the range scale error grows with bearing² (schema /2)
     bearing_bias: float
     sigma_r: float
     sigma_r_per_m: float
@@ -50,9 +54,11 @@ class KindNoise:
     count: int
     outliers: int
 
-    def bias(self, rho: float) -> tuple[float, float]:
-        """(range, bearing) bias expected at measured range ρ, to subtract from the measurement."""
-        return self.range_bias + self.range_bias_per_m * rho, self.bearing_bias
+    def bias(self, rho, bearing=0.0):
+        """(range, bearing) bias expected at measured range ρ and bearing β (floats or arrays),
+        to subtract from the measurement."""
+        scale = self.range_bias_per_m + self.range_bias_per_m_rad2 * np.square(bearing)
+        return self.range_bias + scale * rho, self.bearing_bias
 
     def raw_sigmas(self, rho: float) -> tuple[float, float]:
         """(σ_r, σ_b) of one measurement at range ρ, before the inflation."""
@@ -67,6 +73,17 @@ class KindNoise:
         s_b *= math.sqrt(self.inflation_bearing)
         c = self.corr_rb * s_r * s_b
         return np.array([[s_r**2, c], [c, s_b**2]])
+
+
+@dataclass(frozen=True)
+class CameraNoise:
+    """One observer's camera: bearing error β₀ + k·β (mount yaw, focal-length scale) [rad]."""
+
+    bearing_bias: float
+    bearing_scale: float
+
+    def bias(self, bearing):
+        return self.bearing_bias + self.bearing_scale * bearing
 
 
 @dataclass(frozen=True)
@@ -99,6 +116,20 @@ class NoiseModel:
     odometry: OdometryNoise | None
     provenance: dict
     camera_latency_s: float = 0.0  # images are taken this much before their stamp
+    cameras: dict[int, CameraNoise] = field(default_factory=dict)  # per observer (schema /2)
+
+    def correct(self, observer: int, is_robot: np.ndarray, rng: np.ndarray, bearing: np.ndarray):
+        """(range, bearing) of `observer`'s measurements with the biases removed: its camera's
+        bearing error first, then each kind's range and bearing bias (at the corrected bearing,
+        as they were fitted)."""
+        if observer in self.cameras:
+            bearing = bearing - self.cameras[observer].bias(bearing)
+        out_r, out_b = np.array(rng, dtype=float), np.array(bearing, dtype=float)
+        for kind, sel in (("robot", is_robot), ("landmark", ~is_robot)):
+            d_r, d_b = self.kinds[kind].bias(out_r[sel], out_b[sel])
+            out_r[sel] -= d_r
+            out_b[sel] -= d_b
+        return out_r, out_b
 
     @property
     def command_lag_s(self) -> float:
@@ -108,6 +139,7 @@ class NoiseModel:
         return {
             "schema": SCHEMA,
             "camera_latency_s": self.camera_latency_s,
+            "cameras": {n: asdict(c) for n, c in sorted(self.cameras.items())},
             "kinds": {k: asdict(v) for k, v in self.kinds.items()},
             "odometry": None if self.odometry is None else asdict(self.odometry),
             "provenance": self.provenance,
@@ -152,9 +184,12 @@ def load(path: str | pathlib.Path) -> NoiseModel:
 def from_dict(doc) -> NoiseModel:
     """The model in `doc` (a parsed file), every field checked."""
     _mapping(doc, "noise")
-    _keys(doc, "noise", required={"schema", "camera_latency_s", "kinds", "odometry", "provenance"})
-    if doc["schema"] != SCHEMA:
-        raise ConfigError("noise.schema", f"{doc['schema']!r}; this version reads {SCHEMA!r}")
+    schema = doc.get("schema")
+    if schema not in (SCHEMA, SCHEMA_1):
+        raise ConfigError("noise.schema", f"{schema!r}; this version reads {SCHEMA!r}, {SCHEMA_1!r}")
+    v1 = schema == SCHEMA_1
+    required = {"schema", "camera_latency_s", "kinds", "odometry", "provenance"}
+    _keys(doc, "noise", required=required if v1 else required | {"cameras"})
     latency = doc["camera_latency_s"]
     if type(latency) not in (int, float) or not math.isfinite(latency):
         raise ConfigError("noise.camera_latency_s", f"{latency!r} is not a finite number")
@@ -165,17 +200,32 @@ def from_dict(doc) -> NoiseModel:
     missing = [k for k in KINDS if k not in kinds_doc]
     if missing:
         raise ConfigError(f"noise.kinds.{missing[0]}", "missing")
-    kinds = {k: _record(KindNoise, kinds_doc[k], f"noise.kinds.{k}") for k in KINDS}
+    v1_defaults = {"range_bias_per_m_rad2": 0.0} if v1 else {}
+    kinds = {k: _record(KindNoise, kinds_doc[k], f"noise.kinds.{k}", v1_defaults) for k in KINDS}
+    cameras = {} if v1 else _cameras(doc["cameras"])
     odometry = None
     if doc["odometry"] is not None:
         odometry = _record(OdometryNoise, doc["odometry"], "noise.odometry")
     provenance = _mapping(doc["provenance"], "noise.provenance")
-    return NoiseModel(kinds, odometry, dict(provenance), float(latency))
+    return NoiseModel(kinds, odometry, dict(provenance), float(latency), cameras)
 
 
-def _record(cls, doc, where: str):
-    """An instance of dataclass `cls` from mapping `doc`, every value finite and in range."""
-    _mapping(doc, where)
+def _cameras(doc) -> dict[int, CameraNoise]:
+    """The per-observer camera records; keys are robot ids (YAML writes them as strings)."""
+    out = {}
+    for key, value in _mapping(doc, "noise.cameras").items():
+        try:
+            robot = int(key)
+        except ValueError:
+            raise ConfigError(f"noise.cameras.{key}", "not a robot id") from None
+        out[robot] = _record(CameraNoise, value, f"noise.cameras.{key}")
+    return out
+
+
+def _record(cls, doc, where: str, defaults: dict | None = None):
+    """An instance of dataclass `cls` from mapping `doc`, every value finite and in range;
+    `defaults`: the fields an older schema does not have, and their values."""
+    doc = {**(defaults or {}), **_mapping(doc, where)}
     names = [f.name for f in fields(cls)]
     _keys(doc, where, required=set(names))
     values = {}
