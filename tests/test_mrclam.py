@@ -79,8 +79,9 @@ def test_dataset6_targets(report):
 def test_dataset6_held_out_calibration_meets_the_targets(d6, tmp_path):
     """Noise fitted on the first half of the span, scored on the second half only. Issue 13 §1
     asks for CCL-LM ≤ 0.075 m, DCL-LM ≤ 0.080 m and mean pose NEES within [2, 4]. Measured
-    0.0560 / 0.0566 m, NEES 3.50 / 3.16 (docs/estimator.md); the bounds are those + 3 mm, below
-    the model without the camera terms (0.0789 / 0.0808 m) and main (0.080 / 0.085 m)."""
+    0.0541 / 0.0543 m, NEES 3.35 / 3.00 (docs/estimator.md); the bounds are those + 3 mm, below
+    the model without the camera terms (0.0789 / 0.0808 m), the camera terms with a constant
+    inflation (0.0560 / 0.0566 m) and main (0.080 / 0.085 m)."""
     rep = run_mrclam(d6, methods=["SL", "CCL-LM", "DCL-LM"], noise="holdout", plot_dir=tmp_path)
     t0, span = rep["dataset"]["t0"], rep["dataset"]["span_s"]
     assert rep["dataset"]["scored_from_t"] == pytest.approx(t0 + 0.5 * span)
@@ -88,13 +89,14 @@ def test_dataset6_held_out_calibration_meets_the_targets(d6, tmp_path):
     assert model["provenance"]["t1"] == pytest.approx(t0 + 0.5 * span)
     landmark = model["kinds"]["landmark"]
     assert 0.8 < landmark["rho_range"] < 1.0 and 0.3 < landmark["rho_bearing"] < 0.8
+    assert 0.5 < landmark["corr_range"][-1] < 0.8 and landmark["corr_lags_s"][-1] < 10.0
     assert -0.6 < landmark["range_bias_per_m_rad2"] < -0.3  # ≈ −0.45: −10 % at |β| = 0.5 rad
     assert -0.03 < model["cameras"][4]["bearing_bias"] < -0.015  # robot 4's camera: ≈ −23 mrad
     assert 0.15 <= model["odometry"]["command_lag_s"] <= 0.3  # ≈0.23 s
     assert 0.015 <= model["camera_latency_s"] <= 0.045  # ≈30 ms
     team = {name: m["team"] for name, m in rep["methods"].items()}
     print({k: (round(v["rmse_pos"], 4), round(v["mean_nees"], 2)) for k, v in team.items()})
-    assert team["CCL-LM"]["rmse_pos"] <= 0.059 and team["DCL-LM"]["rmse_pos"] <= 0.060
+    assert team["CCL-LM"]["rmse_pos"] <= 0.057 and team["DCL-LM"]["rmse_pos"] <= 0.0575
     assert team["CCL-LM"]["rmse_pos"] < team["SL"]["rmse_pos"] > team["DCL-LM"]["rmse_pos"]
     for name in ("CCL-LM", "DCL-LM"):
         assert 2.0 <= team[name]["mean_nees"] <= 4.0

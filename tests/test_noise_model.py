@@ -14,7 +14,12 @@ import yaml
 from dcl_hil import cli
 from dcl_hil.datasets.mrclam import MrclamDataset, RobotData
 from dcl_hil.eval import noise_model
-from dcl_hil.eval.mrclam_calibration import FitOptions, fit, window_inflation
+from dcl_hil.eval.mrclam_calibration import (
+    FitOptions,
+    correlation_function,
+    fit,
+    window_inflation,
+)
 
 LANDMARKS = {6: (0.0, 0.0), 7: (4.0, 0.0), 8: (0.0, 4.0), 9: (4.0, 4.0), 10: (2.0, -2.0)}
 SIGMA_R, SIGMA_R_PER_M, SIGMA_B, RANGE_BIAS = 0.02, 0.03, 0.01, 0.04
@@ -29,9 +34,9 @@ def synthetic(seed: int = 1, span: float = 300.0, outliers: float = 0.03) -> Mrc
     """Two robots turning one way at commands that change every 3 s (V in {0.05, 0.1} m/s,
     |ω| in {0.1, 0.3} rad/s: they stay among the landmarks), executed LAG s late with white
     input noise whose density grows with |V| and |ω| as in ProcessNoise; 5 Hz landmark and
-    robot measurements (within ±1.2 rad of the heading) of the pose LATENCY s before their stamp, with the known σ_r(ρ), σ_b,
-    range bias b₀ + c₂·ρ·β², each robot's camera bearing error (CAMERAS) and a fraction of gross
-    outliers."""
+    robot measurements (within ±1.2 rad of the heading) of the pose LATENCY s before their
+    stamp, with the known σ_r(ρ), σ_b, range bias b₀ + c₂·ρ·β², each robot's camera bearing
+    error (CAMERAS) and a fraction of gross outliers."""
     rng = np.random.default_rng(seed)
     dt = 0.01
     t = np.arange(0.0, span, dt)
@@ -98,6 +103,7 @@ def test_fit_recovers_known_noise(model, kind) -> None:
     assert k.range_bias_per_m_rad2 == pytest.approx(RANGE_PER_M_RAD2, abs=tolerance)
     assert abs(k.corr_rb) < 0.1 and abs(k.rho_range) < 0.1 and abs(k.rho_bearing) < 0.1
     assert k.inflation_range < 1.3 and k.inflation_bearing < 1.3  # white noise: ≈ no inflation
+    assert k.corr_lags_s and max(map(abs, k.corr_range + k.corr_bearing)) < 0.1
     assert 0.015 < k.outliers / (k.count + k.outliers) < 0.06  # the 3 % gross errors, gated
 
 
@@ -148,6 +154,37 @@ def test_window_inflation_counts_the_correlated_measurements() -> None:
     assert window_inflation(two_pairs, np.concatenate([held, -held]), 4.0) == pytest.approx(8.0)
 
 
+def test_correlation_function_recovers_a_gauss_markov_error() -> None:
+    """Residuals of a first-order Gauss–Markov error sampled every 0.5 s (lag-1 correlation
+    0.8): the measured correlation at each lag is 0.8^(lag/0.5), up to the memory."""
+    rng = np.random.default_rng(5)
+    t = np.arange(0.0, 2000.0, 0.5)
+    z = np.empty(len(t))
+    z[0] = rng.normal()
+    for i in range(1, len(t)):
+        z[i] = 0.8 * z[i - 1] + 0.6 * rng.normal()
+    res = np.column_stack([np.ones(len(t)), np.full(len(t), 7.0), t])
+    lags, (corr,) = correlation_function(res, [z], memory=4.0)
+    assert max(lags) < 4.0 and len(lags) >= 4
+    assert corr == pytest.approx([0.8 ** (lag / 0.5) for lag in lags], abs=0.06)
+
+
+def test_neighbour_inflation_counts_a_pairs_measurements_within_the_memory(model) -> None:
+    """k_i = 1 + Σ_j ρ̂(|t_i − t_j|) over the pair's other measurements within the memory: one
+    sighting alone gets its raw R; n within the memory at a constant ρ̂ = 0.5 get 1 + 0.5·(n−1)."""
+    from dataclasses import replace
+
+    k = replace(model.kinds["landmark"], corr_lags_s=(0.0, 10.0), corr_range=(0.5, 0.5),
+                corr_bearing=(0.2, 0.2), memory_s=4.0)  # fmt: skip
+    burst = np.array([0.0, 0.5, 1.0, 1.5, 100.0])  # four within 4 s, then one alone
+    k_r, k_b = k.neighbour_inflation(burst)
+    assert k_r == pytest.approx([2.5, 2.5, 2.5, 2.5, 1.0])
+    assert k_b == pytest.approx([1.6, 1.6, 1.6, 1.6, 1.0])
+    R = k.R(2.0, (k_r[0], k_b[0]))
+    s_r, s_b = k.raw_sigmas(2.0)
+    assert R[0, 0] == pytest.approx(2.5 * s_r**2) and R[1, 1] == pytest.approx(1.6 * s_b**2)
+
+
 def test_round_trip(model, tmp_path) -> None:
     path = tmp_path / "noise.yaml"
     noise_model.dump(model, path)
@@ -178,8 +215,17 @@ def _mutations() -> dict[str, tuple]:
         "wrong schema": (setter(("schema",), "dcl_hil.noise/3"), "noise.schema"),
         "no cameras": (setter(("cameras",), KeyError), "noise.cameras"),
         "camera id": (setter(("cameras", "left"), {}), "noise.cameras.left"),
-        "camera field": (setter(("cameras", "1", "bearing_scale"), None), "noise.cameras.1.bearing"),
-        "/2 field in /1": (lambda doc: doc.__setitem__("schema", noise_model.SCHEMA_1), "noise.cameras"),
+        "camera field": (
+            setter(("cameras", "1", "bearing_scale"), None),
+            "noise.cameras.1.bearing",
+        ),
+        "/2 field in /1": (
+            lambda doc: doc.__setitem__("schema", noise_model.SCHEMA_1),
+            "noise.cameras",
+        ),
+        "lags": (setter((*lm, "corr_lags_s"), [1.0, 0.5]), "noise.kinds.landmark.corr_lags_s"),
+        "lag count": (setter((*lm, "corr_range"), [0.5]), "noise.kinds.landmark.corr_range"),
+        "lag values": (setter((*lm, "corr_bearing"), "0.5"), "noise.kinds.landmark.corr_bearing"),
         "missing field": (setter((*lm, "sigma_b"), KeyError), "noise.kinds.landmark.sigma_b"),
         "missing kind": (setter(("kinds", "robot"), KeyError), "noise.kinds.robot"),
         "unknown kind": (setter(("kinds", "lidar"), {}), "noise.kinds.lidar"),
@@ -217,11 +263,13 @@ def test_reads_a_schema_1_file(model, tmp_path) -> None:
     doc["schema"] = noise_model.SCHEMA_1
     del doc["cameras"]
     for kind in noise_model.KINDS:
-        del doc["kinds"][kind]["range_bias_per_m_rad2"]
+        for name in ("range_bias_per_m_rad2", *noise_model.V1_CORRELATION):
+            del doc["kinds"][kind][name]
     path = tmp_path / "v1.yaml"
     path.write_text(yaml.safe_dump(doc))
     old = noise_model.load(path)
     assert old.cameras == {} and old.kinds["landmark"].range_bias_per_m_rad2 == 0.0
+    assert old.kinds["landmark"].corr_lags_s == ()  # its R is the constant inflation
     assert old.kinds["robot"].sigma_b == model.kinds["robot"].sigma_b
     assert old.odometry == model.odometry
 

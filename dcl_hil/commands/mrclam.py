@@ -109,7 +109,8 @@ def _fit(args: argparse.Namespace) -> int:
         )
     print(f"camera latency {model.camera_latency_s * 1e3:.0f} ms")
     for n, c in model.cameras.items():
-        print(f"camera of robot {n}: bearing {c.bearing_bias * 1e3:+.1f} mrad {c.bearing_scale:+.2%}·β")
+        offset, scale = c.bearing_bias * 1e3, c.bearing_scale
+        print(f"camera of robot {n}: bearing error {offset:+.1f} mrad {scale:+.2%}·β")
     span = model.provenance["span_s"]
     print(f"wrote {path} ({noise_model.SCHEMA}, fitted on {span:.0f} s of {data.path.name})")
     return 0

@@ -45,6 +45,7 @@ GATE = 13.8155  # χ²₂(0.999) on the normalized residual
 BINS = (0.0, 1.5, 2.0, 2.5, 3.0, 3.5, 4.0, 5.0, 6.0, 9.0)  # m
 MIN_BIN = 20  # residuals for a bin's scale to count
 MAD_TO_SIGMA = 1.4826
+LAG_EDGES = (0.0, 0.5, 1.0, 2.0, 3.0, 4.0, 6.0, 8.0, 10.0, 12.0, 16.0, 24.0)  # s
 MIN_CAMERA = 100  # residuals of an observer for its camera terms to be fitted
 
 
@@ -121,7 +122,8 @@ def _fit_once(res: np.ndarray) -> dict:
     w = np.sqrt(count)
     (v0, d2), _ = nnls(np.column_stack([w, w / centre**2]), w * s_b**2)
     return {"range_bias": float(b0), "range_bias_per_m": float(b1),
-            "range_bias_per_m_rad2": float(c2), "bearing_bias": bearing_bias, "sigma_r": float(a), "sigma_r_per_m": float(c),
+            "range_bias_per_m_rad2": float(c2), "bearing_bias": bearing_bias,
+            "sigma_r": float(a), "sigma_r_per_m": float(c),
             "sigma_b": max(math.sqrt(v0), 1e-4), "sigma_b_offset_m": math.sqrt(d2)}  # fmt: skip
 
 
@@ -156,6 +158,35 @@ def window_inflation(res: np.ndarray, z: np.ndarray, memory: float) -> float:
     return max(float(np.sum(sums**2) / len(z) / np.mean(z**2)), 1.0)
 
 
+def correlation_function(res: np.ndarray, zs: list[np.ndarray], memory: float) -> tuple:
+    """(lags, [correlation per z in `zs`]) of one pair's normalized residuals against the time
+    between them: mean(z_i·z_j)/mean(z²) over the pairs of measurements of one (observer,
+    target) pair in each LAG_EDGES bin below `memory`, at the bin's mean lag (bins with fewer
+    than MIN_BIN products are left out)."""
+    order = np.lexsort((res[:, 2], res[:, 1], res[:, 0]))
+    key, t = res[order, 0] * 1000 + res[order, 1], res[order, 2]
+    zs = [z[order] for z in zs]
+    edges = np.array([e for e in LAG_EDGES if e < memory] + [memory])
+    lags, counts = np.zeros(len(edges) - 1), np.zeros(len(edges) - 1)
+    sums = [np.zeros(len(edges) - 1) for _ in zs]
+    for k in range(1, len(t)):  # sorted by pair and time: the k-th neighbour is ever further
+        d = t[k:] - t[:-k]
+        near = (key[k:] == key[:-k]) & (d < memory)
+        if not near.any():
+            break
+        b = np.searchsorted(edges, d[near], side="right") - 1
+        lags += np.bincount(b, d[near], len(lags))
+        counts += np.bincount(b, None, len(lags))
+        for total, z in zip(sums, zs, strict=True):
+            total += np.bincount(b, (z[k:] * z[:-k])[near], len(lags))
+    ok = counts >= MIN_BIN
+    corr = [
+        np.clip(total[ok] / counts[ok] / np.mean(z**2), -0.99, 0.99)
+        for total, z in zip(sums, zs, strict=True)
+    ]
+    return tuple(map(float, lags[ok] / counts[ok])), [tuple(map(float, c)) for c in corr]
+
+
 def fit_kind(res: np.ndarray, options: FitOptions) -> KindNoise:
     """The KindNoise of residual rows `res` (module doc)."""
     # Start from the MAD (robust to the outliers), then refit the RMS on the gated inliers until
@@ -175,6 +206,7 @@ def fit_kind(res: np.ndarray, options: FitOptions) -> KindNoise:
     zr, zb = z_r[order], z_b[order]
     rho_r = float(np.corrcoef(zr[:-1][same], zr[1:][same])[0, 1])
     rho_b = float(np.corrcoef(zb[:-1][same], zb[1:][same])[0, 1])
+    lags, (corr_r, corr_b) = correlation_function(inl, [z_r, z_b], options.memory_s)
     return KindNoise(
         **p,
         corr_rb=float(np.corrcoef(z_r, z_b)[0, 1]),
@@ -184,6 +216,10 @@ def fit_kind(res: np.ndarray, options: FitOptions) -> KindNoise:
         inflation_bearing=window_inflation(inl, z_b, options.memory_s),
         count=int(keep.sum()),
         outliers=int((~keep).sum()),
+        corr_lags_s=lags,
+        corr_range=corr_r,
+        corr_bearing=corr_b,
+        memory_s=options.memory_s,
     )
 
 

@@ -10,8 +10,9 @@ longer than 0.5 s masked. `regime="blind"`: only robots 1 and 2 use landmarks.
 
 `noise="calibrated"` (reported separately, it is tuned on the same data): the noise model of
 `mrclam_calibration`, fitted against ground truth — the commands' lag and the camera's latency
-(applied to the stamps), per camera and per kind biases (removed from the measurements) and R(ρ) inflated for the measured correlation of a
-pair's errors within the filter's memory, and input noise densities growing with |V| and |ω|.
+(applied to the stamps), per camera and per kind biases (removed from the measurements), R(ρ)
+and each measurement's inflation for its correlation with the same pair's measurements within
+the filter's memory, and input noise densities growing with |V| and |ω|.
 `noise="holdout"` is the honest version: the model is fitted on the first half of the span only,
 and the metrics score only the second half (the filters still run over the whole span).
 
@@ -25,7 +26,7 @@ from __future__ import annotations
 import pathlib
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.stats import chi2
@@ -33,7 +34,12 @@ from scipy.stats import chi2
 from dcl_hil.datasets import mrclam
 from dcl_hil.errors import ConfigError
 from dcl_hil.estimator import METHODS, create
-from dcl_hil.estimator.events import CHI2_2_99, FilterConfig
+from dcl_hil.estimator.events import (
+    CHI2_2_99,
+    FilterConfig,
+    LandmarkObservation,
+    RobotObservation,
+)
 from dcl_hil.estimator.messages import StateBroadcast
 from dcl_hil.estimator.models import ProcessNoise
 from dcl_hil.eval.metrics import anees_bounds, bandwidth_reduction, method_metrics, nis_summary
@@ -177,7 +183,30 @@ def _events(data: mrclam.MrclamDataset, t0: float, t1: float, proto: MrclamProto
 
         return mrclam.events(data, t0, t1, R, R, proto.stale_after)
     lm, rb = model.kinds["landmark"], model.kinds["robot"]
-    return mrclam.events(data, t0, t1, lm.R, rb.R, proto.stale_after)
+    events = mrclam.events(data, t0, t1, lm.R, rb.R, proto.stale_after)
+    return _inflated_per_measurement(events, model)
+
+
+def _inflated_per_measurement(events: list, model: NoiseModel) -> list:
+    """`events` with each measurement's R inflated by its own factors (KindNoise.
+    neighbour_inflation over the stamps of its observer–target pair) instead of the kind's
+    constant ones, for the kinds whose model has a correlation function (schema /2)."""
+    pairs: dict = {}
+    for i, ev in enumerate(events):
+        if isinstance(ev, LandmarkObservation):
+            pairs.setdefault(("landmark", ev.robot, ev.landmark), []).append(i)
+        elif isinstance(ev, RobotObservation):
+            pairs.setdefault(("robot", ev.observer, ev.observed), []).append(i)
+    events = list(events)
+    for (kind, _, _), index in pairs.items():
+        noise = model.kinds[kind]
+        if not noise.corr_lags_s:
+            continue
+        k_r, k_b = noise.neighbour_inflation(np.array([events[i].t for i in index]))
+        for i, a, b in zip(index, k_r, k_b, strict=True):
+            ev = events[i]
+            events[i] = replace(ev, R=noise.R(ev.range, (a, b)))
+    return events
 
 
 def _dataset_report(

@@ -19,6 +19,7 @@ and |ω| and the commands' lag; `camera_latency_s` is how much older an image is
 
 from __future__ import annotations
 
+import itertools
 import math
 import pathlib
 from dataclasses import asdict, dataclass, field, fields
@@ -53,6 +54,13 @@ class KindNoise:
     inflation_bearing: float
     count: int
     outliers: int
+    # schema /2: the correlation of one pair's normalized residuals against the time between
+    # them (measured at lags `corr_lags_s`), and the filter memory they count over. With them
+    # each measurement gets its own inflation (`neighbour_inflation`) instead of the constant one.
+    corr_lags_s: tuple[float, ...] = ()
+    corr_range: tuple[float, ...] = ()
+    corr_bearing: tuple[float, ...] = ()
+    memory_s: float = 0.0
 
     def bias(self, rho, bearing=0.0):
         """(range, bearing) bias expected at measured range ρ and bearing β (floats or arrays),
@@ -66,13 +74,36 @@ class KindNoise:
         s_b = math.hypot(self.sigma_b, self.sigma_b_offset_m / max(rho, 0.1))
         return s_r, s_b
 
-    def R(self, rho: float) -> np.ndarray:
-        """The inflated 2×2 covariance over (range, bearing) the filter is given at range ρ."""
+    def R(self, rho: float, inflation: tuple[float, float] | None = None) -> np.ndarray:
+        """The inflated 2×2 covariance over (range, bearing) the filter is given at range ρ;
+        `inflation` = (k_r, k_b) of this measurement, or None for the constant factors."""
+        k_r, k_b = inflation or (self.inflation_range, self.inflation_bearing)
         s_r, s_b = self.raw_sigmas(rho)
-        s_r *= math.sqrt(self.inflation_range)
-        s_b *= math.sqrt(self.inflation_bearing)
+        s_r *= math.sqrt(k_r)
+        s_b *= math.sqrt(k_b)
         c = self.corr_rb * s_r * s_b
         return np.array([[s_r**2, c], [c, s_b**2]])
+
+    def neighbour_inflation(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(k_r, k_b) per measurement of one (observer, target) pair at sorted stamps `t`:
+        k_i = 1 + Σ_{j≠i, |t_j − t_i| < memory} ρ̂(|t_j − t_i|), ρ̂ the measured correlation
+        (linear between the lags, its first value below them, 0 beyond the last), at least 1.
+        Σ_j ρ̂_ij is measurement i's share of the variance of the pair's summed errors within
+        the filter's memory: a target seen once gets its raw R, one seen 40 times in the memory
+        an R that counts them as the few independent measurements they are."""
+        out = []
+        for corr in (self.corr_range, self.corr_bearing):
+            k = np.ones(len(t))
+            for lag in range(1, len(t)):  # t sorted: the lag-th neighbour is ever further away
+                d = t[lag:] - t[:-lag]
+                near = d < self.memory_s
+                if not near.any():
+                    break
+                c = np.where(near, np.interp(d, self.corr_lags_s, corr, right=0.0), 0.0)
+                k[lag:] += c
+                k[:-lag] += c
+            out.append(np.maximum(k, 1.0))
+        return out[0], out[1]
 
 
 @dataclass(frozen=True)
@@ -158,6 +189,8 @@ _NONNEGATIVE |= {
 }
 _NONNEGATIVE |= {"var_w_per_m", "var_w_per_rad"}
 _CORRELATIONS = {"corr_rb", "rho_range", "rho_bearing"}
+_NONNEGATIVE |= {"memory_s"}
+V1_CORRELATION = {"corr_lags_s": [], "corr_range": [], "corr_bearing": [], "memory_s": 0.0}
 _INFLATIONS = {"inflation_range", "inflation_bearing"}
 
 
@@ -186,7 +219,9 @@ def from_dict(doc) -> NoiseModel:
     _mapping(doc, "noise")
     schema = doc.get("schema")
     if schema not in (SCHEMA, SCHEMA_1):
-        raise ConfigError("noise.schema", f"{schema!r}; this version reads {SCHEMA!r}, {SCHEMA_1!r}")
+        raise ConfigError(
+            "noise.schema", f"{schema!r}; this version reads {SCHEMA!r}, {SCHEMA_1!r}"
+        )
     v1 = schema == SCHEMA_1
     required = {"schema", "camera_latency_s", "kinds", "odometry", "provenance"}
     _keys(doc, "noise", required=required if v1 else required | {"cameras"})
@@ -200,7 +235,7 @@ def from_dict(doc) -> NoiseModel:
     missing = [k for k in KINDS if k not in kinds_doc]
     if missing:
         raise ConfigError(f"noise.kinds.{missing[0]}", "missing")
-    v1_defaults = {"range_bias_per_m_rad2": 0.0} if v1 else {}
+    v1_defaults = {"range_bias_per_m_rad2": 0.0, **V1_CORRELATION} if v1 else {}
     kinds = {k: _record(KindNoise, kinds_doc[k], f"noise.kinds.{k}", v1_defaults) for k in KINDS}
     cameras = {} if v1 else _cameras(doc["cameras"])
     odometry = None
@@ -231,6 +266,9 @@ def _record(cls, doc, where: str, defaults: dict | None = None):
     values = {}
     for f in fields(cls):
         value, name = doc[f.name], f"{where}.{f.name}"
+        if f.type.startswith("tuple"):
+            values[f.name] = _series(value, name, doc)
+            continue
         if f.type == "int":
             if type(value) is not int:
                 raise ConfigError(name, f"{value!r} is not an integer")
@@ -244,6 +282,23 @@ def _record(cls, doc, where: str, defaults: dict | None = None):
             raise ConfigError(name, f"{value!r}: a variance inflation is at least 1")
         values[f.name] = float(value) if f.type == "float" else value
     return cls(**values)
+
+
+def _series(value, name: str, doc: dict) -> tuple[float, ...]:
+    """A correlation function's lags (≥ 0, increasing) or values (in (−1, 1), one per lag)."""
+    if not isinstance(value, list) or any(
+        type(v) not in (int, float) or not math.isfinite(v) for v in value
+    ):
+        raise ConfigError(name, f"{value!r} is not a list of finite numbers")
+    if name.endswith("corr_lags_s"):
+        if any(v < 0 for v in value) or any(b <= a for a, b in itertools.pairwise(value)):
+            raise ConfigError(name, f"{value!r}: lags must be ≥ 0 and increasing")
+    else:
+        if len(value) != len(doc.get("corr_lags_s", ())):
+            raise ConfigError(name, f"{len(value)} values for {len(doc['corr_lags_s'])} lags")
+        if not all(-1 < v < 1 for v in value):
+            raise ConfigError(name, f"{value!r}: a correlation is in (-1, 1)")
+    return tuple(float(v) for v in value)
 
 
 def _mapping(doc, where: str) -> dict:
