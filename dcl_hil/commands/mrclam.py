@@ -91,13 +91,16 @@ def _fit(args: argparse.Namespace) -> int:
         raise OutputWriteError(f"could not write {path} ({exc.strerror})") from None
     print(
         f"{'kind':9s} {'n':>6s} {'outliers':>8s} {'σ_r(1 m)':>9s} {'σ_r(5 m)':>9s} "
-        f"{'σ_b(3 m)':>9s} {'ρ₁ range':>9s} {'ρ₁ bear.':>9s} {'infl. r':>8s} {'infl. b':>8s}"
+        f"{'σ_b(3 m)':>9s} {'ρ₁ range':>9s} {'ρ₁ bear.':>9s} {'ρ̂ r, b at the longest lag':>26s}"
     )
     for kind, k in model.kinds.items():
+        tail = "none measured"  # too few pairs of measurements at any lag
+        if k.corr_lags_s:
+            tail = f"{k.corr_range[-1]:.2f}, {k.corr_bearing[-1]:.2f} at {k.corr_lags_s[-1]:.1f} s"
         print(
             f"{kind:9s} {k.count:6d} {k.outliers:8d} {k.raw_sigmas(1.0)[0]:9.3f} "
             f"{k.raw_sigmas(5.0)[0]:9.3f} {k.raw_sigmas(3.0)[1]:9.4f} {k.rho_range:9.2f} "
-            f"{k.rho_bearing:9.2f} {k.inflation_range:8.2f} {k.inflation_bearing:8.2f}"
+            f"{k.rho_bearing:9.2f} {tail:>26s}"
         )
     if model.odometry is not None:
         o = model.odometry
