@@ -36,6 +36,10 @@ def add_parser(subparsers) -> None:
                         "--fit-span first-half), write it to FILE (YAML) and stop")  # fmt: skip
     p.add_argument("--fit-span", choices=["all", "first-half"], default="all",
                    help="the part of the span --fit-noise fits on")  # fmt: skip
+    p.add_argument("--score", choices=["all", "second-half"], default="all",
+                   help="score the whole span or only its second half (--noise holdout always "
+                        "scores the second half; with a model fitted by --fit-span first-half "
+                        "this gives the holdout figures again)")  # fmt: skip
     p.add_argument("--eval-dt", type=float, default=0.1, help="evaluation grid step [s]")
     p.add_argument("--quiet", action="store_true", help="no progress bars on stderr")
     p.set_defaults(func=run)
@@ -87,13 +91,16 @@ def _fit(args: argparse.Namespace) -> int:
         raise OutputWriteError(f"could not write {path} ({exc.strerror})") from None
     print(
         f"{'kind':9s} {'n':>6s} {'outliers':>8s} {'σ_r(1 m)':>9s} {'σ_r(5 m)':>9s} "
-        f"{'σ_b(3 m)':>9s} {'ρ₁ range':>9s} {'ρ₁ bear.':>9s} {'infl. r':>8s} {'infl. b':>8s}"
+        f"{'σ_b(3 m)':>9s} {'ρ₁ range':>9s} {'ρ₁ bear.':>9s} {'ρ̂ r, b at the longest lag':>26s}"
     )
     for kind, k in model.kinds.items():
+        tail = "none measured"  # too few pairs of measurements at any lag
+        if k.corr_lags_s:
+            tail = f"{k.corr_range[-1]:.2f}, {k.corr_bearing[-1]:.2f} at {k.corr_lags_s[-1]:.1f} s"
         print(
             f"{kind:9s} {k.count:6d} {k.outliers:8d} {k.raw_sigmas(1.0)[0]:9.3f} "
             f"{k.raw_sigmas(5.0)[0]:9.3f} {k.raw_sigmas(3.0)[1]:9.4f} {k.rho_range:9.2f} "
-            f"{k.rho_bearing:9.2f} {k.inflation_range:8.2f} {k.inflation_bearing:8.2f}"
+            f"{k.rho_bearing:9.2f} {tail:>26s}"
         )
     if model.odometry is not None:
         o = model.odometry
@@ -104,7 +111,11 @@ def _fit(args: argparse.Namespace) -> int:
             f"(over {o.horizon_s:g} s); commands lag {o.command_lag_s:.2f} s"
         )
     print(f"camera latency {model.camera_latency_s * 1e3:.0f} ms")
-    print(f"wrote {path} ({noise_model.SCHEMA}, fitted on {t1 - t0:.0f} s of {data.path.name})")
+    for n, c in model.cameras.items():
+        offset, scale = c.bearing_bias * 1e3, c.bearing_scale
+        print(f"camera of robot {n}: bearing error {offset:+.1f} mrad {scale:+.2%}·β")
+    span = model.provenance["span_s"]
+    print(f"wrote {path} ({noise_model.SCHEMA}, fitted on {span:.0f} s of {data.path.name})")
     return 0
 
 
@@ -146,7 +157,7 @@ def run(args: argparse.Namespace) -> int:
             report = run_mrclam(args.directory, args.regime, methods,
                                 MrclamProtocol(eval_dt=args.eval_dt), noise=noise,
                                 plot_dir=stage.path / "plots" if stage else None,
-                                progress=progress)  # fmt: skip
+                                progress=progress, score=args.score)  # fmt: skip
         except DatasetError as exc:
             raise ConfigError("DIR", str(exc)) from exc
         finally:

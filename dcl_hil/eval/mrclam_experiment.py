@@ -10,8 +10,9 @@ longer than 0.5 s masked. `regime="blind"`: only robots 1 and 2 use landmarks.
 
 `noise="calibrated"` (reported separately, it is tuned on the same data): the noise model of
 `mrclam_calibration`, fitted against ground truth — the commands' lag and the camera's latency
-(applied to the stamps), per kind biases and R(ρ) inflated for the measured correlation of a
-pair's errors within the filter's memory, and input noise densities growing with |V| and |ω|.
+(applied to the stamps), per camera and per kind biases (removed from the measurements), R(ρ)
+and each measurement's inflation for its correlation with the same pair's measurements within
+the filter's memory, and input noise densities growing with |V| and |ω|.
 `noise="holdout"` is the honest version: the model is fitted on the first half of the span only,
 and the metrics score only the second half (the filters still run over the whole span).
 
@@ -25,7 +26,7 @@ from __future__ import annotations
 import pathlib
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.stats import chi2
@@ -33,17 +34,23 @@ from scipy.stats import chi2
 from dcl_hil.datasets import mrclam
 from dcl_hil.errors import ConfigError
 from dcl_hil.estimator import METHODS, create
-from dcl_hil.estimator.events import CHI2_2_99, FilterConfig
+from dcl_hil.estimator.events import (
+    CHI2_2_99,
+    FilterConfig,
+    LandmarkObservation,
+    RobotObservation,
+)
 from dcl_hil.estimator.messages import StateBroadcast
 from dcl_hil.estimator.models import ProcessNoise
 from dcl_hil.eval.metrics import anees_bounds, bandwidth_reduction, method_metrics, nis_summary
-from dcl_hil.eval.mrclam_calibration import FitOptions, fit
+from dcl_hil.eval.mrclam_calibration import FitOptions, calibrated, fit
 from dcl_hil.eval.noise_model import NoiseModel
 from dcl_hil.eval.replay import Replay, replay
 from dcl_hil.eval.trajectory import Trajectory
 
 REGIMES = {"full": None, "blind": frozenset({1, 2})}
 NOISE_MODELS = ("reference", "calibrated", "holdout")
+SCORES = ("all", "second-half")
 
 
 @dataclass(frozen=True)
@@ -73,6 +80,7 @@ def run_mrclam(
     plot_dir=None,
     fit_options: FitOptions | None = None,
     progress=None,
+    score: str = "all",
 ) -> dict:
     """Metrics JSON for `methods` (default: all) on one sub-dataset.
 
@@ -81,9 +89,13 @@ def run_mrclam(
     input noise densities replace the protocol's). `fit_options`: how "calibrated"/"holdout" fit.
     `plot_dir`: if given, write trajectory, error and NEES plots there (eval.mrclam_plots).
     `progress(method, done, total)`: called as each method consumes its events.
+    `score`: "all", or "second-half" (what "holdout" does: so that a model fitted on the first
+    half and saved gives the holdout figures again through `noise=<the loaded model>`).
     """
     if not isinstance(noise, NoiseModel) and noise not in NOISE_MODELS:
         raise ConfigError("noise", f"{noise!r}; choose from {list(NOISE_MODELS)}")
+    if score not in SCORES:
+        raise ConfigError("score", f"{score!r}; choose from {list(SCORES)}")
     if regime not in REGIMES:
         raise ConfigError("regime", f"{regime!r}; choose from {sorted(REGIMES)}")
     methods = list(methods or METHODS)
@@ -95,13 +107,13 @@ def run_mrclam(
     t0, t1 = data.common_span
     if window is not None:
         t0, t1 = t0 + window[0], min(t1, t0 + window[1])
-    split = t0 + 0.5 * (t1 - t0) if noise == "holdout" else None
+    split = t0 + 0.5 * (t1 - t0) if noise == "holdout" or score == "second-half" else None
     label = noise if isinstance(noise, str) else "model"
     if noise in ("calibrated", "holdout"):
-        noise = fit(data, t0, split if split is not None else t1, fit_options)
+        noise = fit(data, t0, split if noise == "holdout" else t1, fit_options)
     model = noise if isinstance(noise, NoiseModel) else None
-    if model is not None:  # the stamps the model was fitted with
-        data = mrclam.retimed(data, model.command_lag_s, model.camera_latency_s)
+    if model is not None:  # the stamps the model was fitted with, its biases removed
+        data = calibrated(mrclam.retimed(data, model.command_lag_s, model.camera_latency_s), model)
     events = _events(data, t0, t1, proto, model)
     noise = ProcessNoise(proto.sigma_v**2, proto.sigma_w**2, proto.sigma_theta_rw**2)
     if model is not None and model.odometry is not None:
@@ -162,7 +174,8 @@ def _replay(method, events: list, grid: np.ndarray, progress) -> dict:
 
 
 def _events(data: mrclam.MrclamDataset, t0: float, t1: float, proto: MrclamProtocol, model):
-    """Estimator events with the protocol's R, or with the model's R(ρ) and bias correction."""
+    """Estimator events with the protocol's R, or with the model's R(ρ) (its biases are already
+    removed from `data`: `calibrated`)."""
     if model is None:
 
         def R(rho: float) -> np.ndarray:
@@ -170,7 +183,30 @@ def _events(data: mrclam.MrclamDataset, t0: float, t1: float, proto: MrclamProto
 
         return mrclam.events(data, t0, t1, R, R, proto.stale_after)
     lm, rb = model.kinds["landmark"], model.kinds["robot"]
-    return mrclam.events(data, t0, t1, lm.R, rb.R, proto.stale_after, lm.bias, rb.bias)
+    events = mrclam.events(data, t0, t1, lm.R, rb.R, proto.stale_after)
+    return _inflated_per_measurement(events, model)
+
+
+def _inflated_per_measurement(events: list, model: NoiseModel) -> list:
+    """`events` with each measurement's R inflated by its own factors (KindNoise.
+    neighbour_inflation over the stamps of its observer–target pair) instead of the kind's
+    constant ones, for the kinds whose model has a correlation function (schema /2)."""
+    pairs: dict = {}
+    for i, ev in enumerate(events):
+        if isinstance(ev, LandmarkObservation):
+            pairs.setdefault(("landmark", ev.robot, ev.landmark), []).append(i)
+        elif isinstance(ev, RobotObservation):
+            pairs.setdefault(("robot", ev.observer, ev.observed), []).append(i)
+    events = list(events)
+    for (kind, _, _), index in pairs.items():
+        noise = model.kinds[kind]
+        if not noise.corr_lags_s:
+            continue
+        k_r, k_b = noise.neighbour_inflation(np.array([events[i].t for i in index]))
+        for i, a, b in zip(index, k_r, k_b, strict=True):
+            ev = events[i]
+            events[i] = replace(ev, R=noise.R(ev.range, (a, b)))
+    return events
 
 
 def _dataset_report(

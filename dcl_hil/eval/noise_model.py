@@ -1,4 +1,4 @@
-"""A fitted measurement- and process-noise model as a versioned YAML file (`dcl_hil.noise/1`).
+"""A fitted measurement- and process-noise model as a versioned YAML file (`dcl_hil.noise/2`).
 
 The file is what `dcl-hil mrclam --fit-noise FILE` writes and `--noise FILE` reads back, so a
 sensor is calibrated once and the model applied to any dataset. Writing uses `yaml.safe_dump`,
@@ -6,8 +6,10 @@ reading `yaml.safe_load`; every field is checked on load and a bad one raises a 
 naming it (`noise.kinds.robot.sigma_b: …`), so the CLI prints one line and exits 2. Unknown keys
 are refused too: a typo must not silently fall back to a default.
 
-Per measurement kind (`landmark`, `robot`) the model holds the range bias b(ρ) = b₀ + b₁·ρ and
-the bearing bias (both subtracted from the measurement), σ_r(ρ) = a + c·ρ, σ_b(ρ) = √(σ_b₀² +
+Per observer (`cameras`) the model holds its camera's bearing error β₀ + k·β (mount yaw and
+focal-length scale). Per measurement kind (`landmark`, `robot`) it holds the range bias
+b(ρ, β) = b₀ + ρ·(b₁ + c₂·β²) (a range from apparent size, shrunk towards the image edges) and
+the bearing bias (all subtracted from the measurement), σ_r(ρ) = a + c·ρ, σ_b(ρ) = √(σ_b₀² +
 (d/ρ)²), the range–bearing correlation, the lag-1 correlation of successive residuals of one
 (observer, target) pair and the variance inflation applied for their correlation in time. What
 `R(ρ)` returns is the inflated covariance the filter is given; the raw σ stay in the file so the
@@ -17,9 +19,10 @@ and |ω| and the commands' lag; `camera_latency_s` is how much older an image is
 
 from __future__ import annotations
 
+import itertools
 import math
 import pathlib
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
 import yaml
@@ -27,7 +30,8 @@ import yaml
 from dcl_hil.errors import ConfigError
 from dcl_hil.estimator.models import ProcessNoise
 
-SCHEMA = "dcl_hil.noise/1"
+SCHEMA = "dcl_hil.noise/2"
+SCHEMA_1 = "dcl_hil.noise/1"  # still read: no camera terms, no bearing-dependent range scale
 KINDS = ("landmark", "robot")
 
 
@@ -37,6 +41,7 @@ class KindNoise:
 
     range_bias: float
     range_bias_per_m: float
+    range_bias_per_m_rad2: float  # c₂: the range scale error grows with bearing² (schema /2)
     bearing_bias: float
     sigma_r: float
     sigma_r_per_m: float
@@ -49,10 +54,19 @@ class KindNoise:
     inflation_bearing: float
     count: int
     outliers: int
+    # schema /2: the correlation of one pair's normalized residuals against the time between
+    # them (measured at lags `corr_lags_s`), and the filter memory they count over. With them
+    # each measurement gets its own inflation (`neighbour_inflation`) instead of the constant one.
+    corr_lags_s: tuple[float, ...] = ()
+    corr_range: tuple[float, ...] = ()
+    corr_bearing: tuple[float, ...] = ()
+    memory_s: float = 0.0
 
-    def bias(self, rho: float) -> tuple[float, float]:
-        """(range, bearing) bias expected at measured range ρ, to subtract from the measurement."""
-        return self.range_bias + self.range_bias_per_m * rho, self.bearing_bias
+    def bias(self, rho, bearing=0.0):
+        """(range, bearing) bias expected at measured range ρ and bearing β (floats or arrays),
+        to subtract from the measurement."""
+        scale = self.range_bias_per_m + self.range_bias_per_m_rad2 * np.square(bearing)
+        return self.range_bias + scale * rho, self.bearing_bias
 
     def raw_sigmas(self, rho: float) -> tuple[float, float]:
         """(σ_r, σ_b) of one measurement at range ρ, before the inflation."""
@@ -60,13 +74,47 @@ class KindNoise:
         s_b = math.hypot(self.sigma_b, self.sigma_b_offset_m / max(rho, 0.1))
         return s_r, s_b
 
-    def R(self, rho: float) -> np.ndarray:
-        """The inflated 2×2 covariance over (range, bearing) the filter is given at range ρ."""
+    def R(self, rho: float, inflation: tuple[float, float] | None = None) -> np.ndarray:
+        """The inflated 2×2 covariance over (range, bearing) the filter is given at range ρ;
+        `inflation` = (k_r, k_b) of this measurement, or None for the constant factors."""
+        k_r, k_b = inflation or (self.inflation_range, self.inflation_bearing)
         s_r, s_b = self.raw_sigmas(rho)
-        s_r *= math.sqrt(self.inflation_range)
-        s_b *= math.sqrt(self.inflation_bearing)
+        s_r *= math.sqrt(k_r)
+        s_b *= math.sqrt(k_b)
         c = self.corr_rb * s_r * s_b
         return np.array([[s_r**2, c], [c, s_b**2]])
+
+    def neighbour_inflation(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(k_r, k_b) per measurement of one (observer, target) pair at sorted stamps `t`:
+        k_i = 1 + Σ_{j≠i, |t_j − t_i| < memory} ρ̂(|t_j − t_i|), ρ̂ the measured correlation
+        (linear between the lags, its first value below them, 0 beyond the last), at least 1.
+        Σ_j ρ̂_ij is measurement i's share of the variance of the pair's summed errors within
+        the filter's memory: a target seen once gets its raw R, one seen 40 times in the memory
+        an R that counts them as the few independent measurements they are."""
+        out = []
+        for corr in (self.corr_range, self.corr_bearing):
+            k = np.ones(len(t))
+            for lag in range(1, len(t)):  # t sorted: the lag-th neighbour is ever further away
+                d = t[lag:] - t[:-lag]
+                near = d < self.memory_s
+                if not near.any():
+                    break
+                c = np.where(near, np.interp(d, self.corr_lags_s, corr, right=0.0), 0.0)
+                k[lag:] += c
+                k[:-lag] += c
+            out.append(np.maximum(k, 1.0))
+        return out[0], out[1]
+
+
+@dataclass(frozen=True)
+class CameraNoise:
+    """One observer's camera: bearing error β₀ + k·β (mount yaw, focal-length scale) [rad]."""
+
+    bearing_bias: float
+    bearing_scale: float
+
+    def bias(self, bearing):
+        return self.bearing_bias + self.bearing_scale * bearing
 
 
 @dataclass(frozen=True)
@@ -99,6 +147,20 @@ class NoiseModel:
     odometry: OdometryNoise | None
     provenance: dict
     camera_latency_s: float = 0.0  # images are taken this much before their stamp
+    cameras: dict[int, CameraNoise] = field(default_factory=dict)  # per observer (schema /2)
+
+    def correct(self, observer: int, is_robot: np.ndarray, rng: np.ndarray, bearing: np.ndarray):
+        """(range, bearing) of `observer`'s measurements with the biases removed: its camera's
+        bearing error first, then each kind's range and bearing bias (at the corrected bearing,
+        as they were fitted)."""
+        if observer in self.cameras:
+            bearing = bearing - self.cameras[observer].bias(bearing)
+        out_r, out_b = np.array(rng, dtype=float), np.array(bearing, dtype=float)
+        for kind, sel in (("robot", is_robot), ("landmark", ~is_robot)):
+            d_r, d_b = self.kinds[kind].bias(out_r[sel], out_b[sel])
+            out_r[sel] -= d_r
+            out_b[sel] -= d_b
+        return out_r, out_b
 
     @property
     def command_lag_s(self) -> float:
@@ -108,6 +170,7 @@ class NoiseModel:
         return {
             "schema": SCHEMA,
             "camera_latency_s": self.camera_latency_s,
+            "cameras": {n: asdict(c) for n, c in sorted(self.cameras.items())},
             "kinds": {k: asdict(v) for k, v in self.kinds.items()},
             "odometry": None if self.odometry is None else asdict(self.odometry),
             "provenance": self.provenance,
@@ -126,6 +189,8 @@ _NONNEGATIVE |= {
 }
 _NONNEGATIVE |= {"var_w_per_m", "var_w_per_rad"}
 _CORRELATIONS = {"corr_rb", "rho_range", "rho_bearing"}
+_NONNEGATIVE |= {"memory_s"}
+V1_CORRELATION = {"corr_lags_s": [], "corr_range": [], "corr_bearing": [], "memory_s": 0.0}
 _INFLATIONS = {"inflation_range", "inflation_bearing"}
 
 
@@ -152,9 +217,14 @@ def load(path: str | pathlib.Path) -> NoiseModel:
 def from_dict(doc) -> NoiseModel:
     """The model in `doc` (a parsed file), every field checked."""
     _mapping(doc, "noise")
-    _keys(doc, "noise", required={"schema", "camera_latency_s", "kinds", "odometry", "provenance"})
-    if doc["schema"] != SCHEMA:
-        raise ConfigError("noise.schema", f"{doc['schema']!r}; this version reads {SCHEMA!r}")
+    schema = doc.get("schema")
+    if schema not in (SCHEMA, SCHEMA_1):
+        raise ConfigError(
+            "noise.schema", f"{schema!r}; this version reads {SCHEMA!r}, {SCHEMA_1!r}"
+        )
+    v1 = schema == SCHEMA_1
+    required = {"schema", "camera_latency_s", "kinds", "odometry", "provenance"}
+    _keys(doc, "noise", required=required if v1 else required | {"cameras"})
     latency = doc["camera_latency_s"]
     if type(latency) not in (int, float) or not math.isfinite(latency):
         raise ConfigError("noise.camera_latency_s", f"{latency!r} is not a finite number")
@@ -165,22 +235,40 @@ def from_dict(doc) -> NoiseModel:
     missing = [k for k in KINDS if k not in kinds_doc]
     if missing:
         raise ConfigError(f"noise.kinds.{missing[0]}", "missing")
-    kinds = {k: _record(KindNoise, kinds_doc[k], f"noise.kinds.{k}") for k in KINDS}
+    v1_defaults = {"range_bias_per_m_rad2": 0.0, **V1_CORRELATION} if v1 else {}
+    kinds = {k: _record(KindNoise, kinds_doc[k], f"noise.kinds.{k}", v1_defaults) for k in KINDS}
+    cameras = {} if v1 else _cameras(doc["cameras"])
     odometry = None
     if doc["odometry"] is not None:
         odometry = _record(OdometryNoise, doc["odometry"], "noise.odometry")
     provenance = _mapping(doc["provenance"], "noise.provenance")
-    return NoiseModel(kinds, odometry, dict(provenance), float(latency))
+    return NoiseModel(kinds, odometry, dict(provenance), float(latency), cameras)
 
 
-def _record(cls, doc, where: str):
-    """An instance of dataclass `cls` from mapping `doc`, every value finite and in range."""
-    _mapping(doc, where)
+def _cameras(doc) -> dict[int, CameraNoise]:
+    """The per-observer camera records; keys are robot ids (YAML writes them as strings)."""
+    out = {}
+    for key, value in _mapping(doc, "noise.cameras").items():
+        try:
+            robot = int(key)
+        except ValueError:
+            raise ConfigError(f"noise.cameras.{key}", "not a robot id") from None
+        out[robot] = _record(CameraNoise, value, f"noise.cameras.{key}")
+    return out
+
+
+def _record(cls, doc, where: str, defaults: dict | None = None):
+    """An instance of dataclass `cls` from mapping `doc`, every value finite and in range;
+    `defaults`: the fields an older schema does not have, and their values."""
+    doc = {**(defaults or {}), **_mapping(doc, where)}
     names = [f.name for f in fields(cls)]
     _keys(doc, where, required=set(names))
     values = {}
     for f in fields(cls):
         value, name = doc[f.name], f"{where}.{f.name}"
+        if f.type.startswith("tuple"):
+            values[f.name] = _series(value, name, doc)
+            continue
         if f.type == "int":
             if type(value) is not int:
                 raise ConfigError(name, f"{value!r} is not an integer")
@@ -194,6 +282,23 @@ def _record(cls, doc, where: str):
             raise ConfigError(name, f"{value!r}: a variance inflation is at least 1")
         values[f.name] = float(value) if f.type == "float" else value
     return cls(**values)
+
+
+def _series(value, name: str, doc: dict) -> tuple[float, ...]:
+    """A correlation function's lags (≥ 0, increasing) or values (in (−1, 1), one per lag)."""
+    if not isinstance(value, list) or any(
+        type(v) not in (int, float) or not math.isfinite(v) for v in value
+    ):
+        raise ConfigError(name, f"{value!r} is not a list of finite numbers")
+    if name.endswith("corr_lags_s"):
+        if any(v < 0 for v in value) or any(b <= a for a, b in itertools.pairwise(value)):
+            raise ConfigError(name, f"{value!r}: lags must be ≥ 0 and increasing")
+    else:
+        if len(value) != len(doc.get("corr_lags_s", ())):
+            raise ConfigError(name, f"{len(value)} values for {len(doc['corr_lags_s'])} lags")
+        if not all(-1 < v < 1 for v in value):
+            raise ConfigError(name, f"{value!r}: a correlation is in (-1, 1)")
+    return tuple(float(v) for v in value)
 
 
 def _mapping(doc, where: str) -> dict:
