@@ -39,9 +39,10 @@ def short_yaml(tmp_path_factory) -> pathlib.Path:
     return path
 
 
-def _metrics_json(scenario, executor) -> str:
+def _metrics_json(scenario, executor, progress=None) -> str:
     metrics = run_experiment(scenario, link=LinkConfig.from_scenario(scenario.link),
-                             executor=executor)  # fmt: skip
+                             executor=executor, progress=progress)  # fmt: skip
+    assert metrics["trials"] == 3 and len(metrics["per_trial"]) == 3
     del metrics["cpu_s"]
     return json.dumps(metrics, sort_keys=True)
 
@@ -53,14 +54,10 @@ def serial_metrics(short_yaml) -> str:
 
 def test_metrics_do_not_depend_on_the_number_of_jobs(short_yaml, serial_metrics):
     scenario = load_scenario(short_yaml)
-    ticks = []
     for jobs in (2, 3):
-        executor = LocalProcesses(jobs)
-        assert _metrics_json(scenario, executor) == serial_metrics, jobs
-    metrics = run_experiment(scenario, link=LinkConfig.from_scenario(scenario.link),
-                             executor=LocalProcesses(2), progress=ticks.append)  # fmt: skip
-    assert ticks == [1, 2, 3]  # one tick per finished trial, wherever it ran
-    assert metrics["trials"] == 3 and len(metrics["per_trial"]) == 3
+        ticks: list[int] = []
+        assert _metrics_json(scenario, LocalProcesses(jobs), ticks.append) == serial_metrics, jobs
+        assert ticks == [1, 2, 3], jobs  # one tick per finished trial, wherever it ran
 
 
 def test_sweep_does_not_depend_on_the_number_of_jobs(short_yaml):

@@ -9,7 +9,6 @@ from dcl_hil.estimator import METHODS
 from dcl_hil.experiment import pipeline
 from dcl_hil.experiment.evaluate import evaluate
 from dcl_hil.experiment.pipeline import run_trial
-from dcl_hil.experiment.trial import record_trial
 from dcl_hil.link import LinkConfig
 from dcl_hil.scenario import load_scenario
 
@@ -18,8 +17,8 @@ LINK = LinkConfig.from_scenario(SCENARIO.link)
 
 
 @pytest.fixture(scope="module")
-def reference():
-    record = record_trial(SCENARIO, 0, seed=1)
+def reference(paper_trial0):
+    _, record = paper_trial0  # of load_scenario("paper-experiment"), like SCENARIO
     return evaluate(record, METHODS, LINK, link_seed=1)
 
 

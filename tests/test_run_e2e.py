@@ -43,9 +43,8 @@ def run_dir(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def trial0():
-    scenario = load_scenario("paper-experiment")
-    return scenario, record_trial(scenario, 0, seed=1)
+def trial0(paper_trial0):
+    return paper_trial0
 
 
 def test_metrics_complete_for_every_method_and_robot(run_dir):
