@@ -104,9 +104,6 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-# `ray start` gives up on its own GCS when starved ("timed out during startup": CI at load 12
-# beside a second xdist worker), so the test runs in the serial realtime phase
-@pytest.mark.realtime
 def test_ray_cluster_gives_the_same_metrics_as_local_processes(short_yaml, serial_metrics,
                                                                tmp_path):  # fmt: skip
     ray_cli = pathlib.Path(sys.executable).with_name("ray")
