@@ -104,6 +104,7 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+@pytest.mark.serial  # a Ray head's start-up times out beside a busy second worker
 def test_ray_cluster_gives_the_same_metrics_as_local_processes(short_yaml, serial_metrics,
                                                                tmp_path):  # fmt: skip
     ray_cli = pathlib.Path(sys.executable).with_name("ray")
