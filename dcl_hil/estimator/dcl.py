@@ -72,13 +72,22 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
-from scipy.linalg.lapack import dgesv
+from scipy.linalg.lapack import dgesv, dpotrf
 from scipy.optimize import minimize_scalar
 
 from dcl_hil.errors import ConfigError
-from dcl_hil.estimator.ekf import ekf_update, inv_sym2, is_pd, joseph, nis2, passes_gate, pose_ok
+from dcl_hil.estimator.ekf import (
+    ekf_update,
+    identity,
+    inv_sym2,
+    joseph,
+    nis2,
+    passes_gate,
+    pose_ok,
+)
 from dcl_hil.estimator.errors import EstimatorError, MessageFormatError
 from dcl_hil.estimator.events import (
     FilterConfig,
@@ -146,13 +155,16 @@ class Factors:
     """An agent's cross-covariance factors σ_ij, stacked (M×3×3) so that the prediction and the
     Λ-scalings are one batched matmul whatever the team size. `arr` holds the ids in slot order
     and `ver` each pair's version: the third-party updates of the pair since its last exchange
-    (exact mode), which both ends count and compare to detect a lost or reordered update."""
+    (exact mode), which both ends count and compare to detect a lost or reordered update.
+    `_slot[id]` is each id's slot (−1: none), a table as long as the largest id + 1 (ids are
+    u16 on the link), so a whole row set is located in one gather."""
 
     def __init__(self) -> None:
         self.ids: dict[int, int] = {}
         self.stack = np.zeros((0, 3, 3))
         self.arr = np.zeros(0, dtype=np.int64)
         self.ver = np.zeros(0, dtype=np.int64)
+        self._slot = np.zeros(0, dtype=np.int64)
 
     def get(self, j: int, default=None):
         k = self.ids.get(j)
@@ -176,12 +188,13 @@ class Factors:
 
     def positions(self, ids: np.ndarray) -> np.ndarray:
         """The slot of each id, −1 where absent (vectorized: no per-id Python)."""
-        if not len(self.arr):
-            return np.full(len(ids), -1, dtype=np.int64)
-        order = np.argsort(self.arr)
-        ranked = self.arr[order]
-        at = np.minimum(np.searchsorted(ranked, ids), len(ranked) - 1)
-        return np.where(ranked[at] == ids, order[at], -1)
+        table = self._slot
+        inside = ids < len(table)
+        if inside.all():
+            return table[ids]
+        pos = np.full(len(ids), -1, dtype=np.int64)
+        pos[inside] = table[ids[inside]]
+        return pos
 
     def ensure(self, ids: np.ndarray) -> np.ndarray:
         """The slots of `ids`, adding the missing ones (factor 0, version 0)."""
@@ -194,24 +207,33 @@ class Factors:
             self.ver = np.concatenate([self.ver, np.zeros(len(added), dtype=np.int64)])
             self.ids.update(zip(added.tolist(), range(start, len(self.arr)), strict=True))
             pos[new] = np.arange(start, len(self.arr))
+            grow = int(added.max()) + 1 - len(self._slot)
+            if grow > 0:
+                self._slot = np.concatenate([self._slot, np.full(grow, -1, dtype=np.int64)])
+            self._slot[added] = pos[new]
         return pos
 
     def left_multiply(self, M: np.ndarray, exclude: tuple[int, ...] = ()) -> None:
-        """σ_ij ← M σ_ij for every j not in `exclude`."""
-        if not self.ids:
-            return
-        if not exclude:
-            self.stack = np.matmul(M, self.stack)
+        """σ_ij ← M σ_ij for every j not in `exclude`.
+
+        One 3×3M product, M [σ_i1 … σ_iM], instead of M batched 3×3 ones: one BLAS call
+        rather than one per factor, the same dot products (bit for bit, tested). The result
+        is kept as the (M, 3, 3) view of that 3×3M product, so the next one needs no copy."""
+        n = len(self.arr)
+        if not n:
             return
         keep = [self.ids[j] for j in exclude if j in self.ids]
-        saved = self.stack[keep].copy()
-        self.stack = np.matmul(M, self.stack)
-        self.stack[keep] = saved
+        saved = self.stack[keep].copy() if keep else None
+        wide = self.stack.transpose(1, 0, 2).reshape(3, 3 * n)
+        self.stack = (M @ wide).reshape(3, n, 3).transpose(1, 0, 2)
+        if keep:
+            self.stack[keep] = saved
 
     def copy(self) -> Factors:
         out = Factors()
         out.ids = dict(self.ids)
         out.stack, out.arr, out.ver = self.stack.copy(), self.arr.copy(), self.ver.copy()
+        out._slot = self._slot.copy()
         return out
 
 
@@ -352,6 +374,7 @@ class DCL(TeamMethod):
             self.peers = frozenset() if local is None else None
         self.agents = {r: Agent(r, *self.initial[r], self.t0, self.config) for r in sorted(hosted)}
         self.robots = sorted(self.agents)
+        self._robot_ids = np.array(self.robots, dtype=np.int64)
         for (a, b), Pab in (cross0 or {}).items():  # Σ_ab = σ_ab σ_baᵀ with σ_ba = I
             if a in self.agents:
                 self.agents[a].sigma[b] = np.array(Pab, dtype=float)
@@ -636,7 +659,7 @@ class DCL(TeamMethod):
             Pij = i.sigma.get(j, np.zeros((3, 3))) @ np.array(msg.sigma).reshape(3, 3).T
         prior = np.empty((6, 6))
         prior[:3, :3], prior[:3, 3:], prior[3:, :3], prior[3:, 3:] = A, Pij, Pij.T, B
-        if not is_pd(prior):
+        if not _is_pd(prior):
             self.accounting.count("robot", "not_pd")
             return False, xj, Pjj, None
         H = np.empty((2, 6))
@@ -658,7 +681,7 @@ class DCL(TeamMethod):
         i.x, i.P = x[:3], post[:3, :3]
         new_ids = None
         if self.third_party == "exact":  # exact also after CI: the rows are linear in the gain
-            new_ids = self._notify_third_parties(i, j, np.eye(6) - K @ H, msg, now)
+            new_ids = self._notify_third_parties(i, j, identity(6) - K @ H, msg, now)
         elif self.third_party != "none":
             i.scale_factors(Pii, exclude=(j,))
         i.sigma[j] = post[:3, 3:].copy()
@@ -727,21 +750,23 @@ class DCL(TeamMethod):
         """A broadcast of Schmidt rows: each hosted third party takes its own row (O(1) work
         per agent; the message is decoded once, as a numpy view)."""
         ids = msg.rows["id"]
-        sel = np.flatnonzero(member(ids, self.robots))
+        sel = np.flatnonzero(member(ids, self._robot_ids))
         if not len(sel):
             return
         T = np.array(msg.gains).reshape(6, 6)
         rows = msg.rows[sel]
-        if not (np.isfinite(T).all() and np.isfinite(rows["s_i"]).all()
-                and np.isfinite(rows["s_j"]).all()):  # fmt: skip
+        s_i, s_j = rows["s_i"], rows["s_j"]
+        if not (np.isfinite(T).all() and np.isfinite(s_i).all() and np.isfinite(s_j).all()):
             self.comm["ignored"] += 1  # corrupt: the versions left behind will show it (gaps)
             return
-        s = np.stack([rows["s_i"], rows["s_j"]], axis=1).swapaxes(-1, -2)  # σ_ikᵀ, σ_jkᵀ
-        for n, k in enumerate(ids[sel].tolist()):
-            row = _Row(now, msg.t, msg.src, msg.partner, int(rows["ver_i"][n]),
-                       int(rows["ver_j"][n]), int(rows["flags"][n]), s[n], T)  # fmt: skip
+        t_joint, src, partner, history = msg.t, msg.src, msg.partner, self.history_s
+        for k, ver_i, ver_j, flags, si, sj in zip(
+            ids[sel].tolist(), rows["ver_i"].tolist(), rows["ver_j"].tolist(),
+            rows["flags"].tolist(), s_i, s_j, strict=True,
+        ):  # fmt: skip
+            row = _Row(now, t_joint, src, partner, ver_i, ver_j, flags, si, sj, T)
             agent = self.agents[k]
-            before = agent.checkpoint() if self.history_s else None
+            before = agent.checkpoint() if history else None
             self._apply_row(agent, row, live=True)
             self._record(agent, "factors", row, None, before)
 
@@ -770,8 +795,10 @@ class DCL(TeamMethod):
                 self.comm[reason] += 1
             k.invalid.update((row.src, row.partner))
             return
-        prior = np.matmul(f.stack[[a, b]], row.s).transpose(1, 0, 2).reshape(3, 6)
-        f.stack[[a, b]] = (prior @ row.T.T).reshape(3, 2, 3).transpose(1, 0, 2)  # [Σ_ki Σ_kj]⁺
+        prior = np.empty((3, 6))
+        prior[:, :3], prior[:, 3:] = f.stack[a] @ row.s_i.T, f.stack[b] @ row.s_j.T
+        post = prior @ row.T.T  # [Σ_ki Σ_kj]⁺
+        f.stack[a], f.stack[b] = post[:, :3], post[:, 3:]
 
     def _on_reply(self, j: Agent, msg: JointReply, now: float) -> None:
         p = j.pending
@@ -808,12 +835,14 @@ class DCL(TeamMethod):
         if new_ids is not None:
             if len(new_ids):
                 f.ensure(np.asarray(new_ids, dtype=np.int64))
-            others = f.arr != observer
-            f.stack[others] = EYE3
-            f.ver[others] += 1
-        elif self.third_party != "none":
-            j.scale_factors(P_prior, exclude=(observer,))
-        j.sigma[observer] = EYE3
+            if observer not in f:
+                f.ensure(np.array([observer]))
+            f.stack[...] = EYE3  # the observer's σ_ji too
+            f.ver += 1
+        else:
+            if self.third_party != "none":
+                j.scale_factors(P_prior, exclude=(observer,))
+            j.sigma[observer] = EYE3
         f.set_version(observer, 0)
         j.invalid.discard(observer)
 
@@ -823,19 +852,25 @@ class DCL(TeamMethod):
         return self.agents[a].sigma.get(b, zero) @ self.agents[b].sigma.get(a, zero).T
 
 
-def member(ids: np.ndarray, pool: Iterable[int]) -> np.ndarray:
-    """`np.isin(ids, pool)` for small integer pools, without isin's fixed overhead."""
-    ref = np.sort(np.fromiter(pool, dtype=np.int64))
-    if not len(ref):
-        return np.zeros(len(ids), dtype=bool)
+def member(ids: np.ndarray, pool: Iterable[int] | np.ndarray) -> np.ndarray:
+    """`np.isin(ids, pool)` for small integer pools, without isin's fixed overhead (`pool`: any
+    ints, or an already sorted int array, used as is)."""
+    ref = pool if isinstance(pool, np.ndarray) else np.sort(np.fromiter(pool, dtype=np.int64))
+    if len(ref) <= 1:
+        return ids == ref[0] if len(ref) else np.zeros(len(ids), dtype=bool)
     return ref[np.minimum(np.searchsorted(ref, ids), len(ref) - 1)] == ids
 
 
-@dataclass(frozen=True)
-class _Row:
+def _is_pd(P: np.ndarray) -> bool:
+    """`ekf.is_pd` (finite, Cholesky-factorizable) through LAPACK's potrf directly: the same
+    factorization as `np.linalg.cholesky` without its per-call checks, which dominate at 6×6."""
+    return bool(np.isfinite(P).all()) and dpotrf(P, clean=0)[1] == 0
+
+
+class _Row(NamedTuple):
     """One third party k's share of a ThirdPartyUpdate, kept as a logged local event (replayed
-    in arrival order `t`): sender i, its partner j, their pair versions, flags, s = (σ_ikᵀ,
-    σ_jkᵀ) and the pair's T = I − KH."""
+    in arrival order `t`): sender i, its partner j, their pair versions, flags, σ_ik, σ_jk and
+    the pair's T = I − KH (a tuple: one is built per row received)."""
 
     t: float
     t_joint: float
@@ -844,7 +879,8 @@ class _Row:
     ver_i: int
     ver_j: int
     flags: int
-    s: np.ndarray
+    s_i: np.ndarray
+    s_j: np.ndarray
     T: np.ndarray
 
 
