@@ -36,9 +36,10 @@ import time
 import numpy as np
 
 from dcl_hil.estimator import METHODS, create
-from dcl_hil.estimator.dcl import DCL, Pending
+from dcl_hil.estimator.dcl import DCL
 from dcl_hil.estimator.events import FilterConfig, OdometryInput, RobotObservation
-from dcl_hil.estimator.messages import FactorSnapshot, decode, from_ns, to_ns, tri
+from dcl_hil.estimator.link import DirectLink
+from dcl_hil.link.hub import LinkHub
 
 DATA = (
     pathlib.Path(__file__).resolve().parents[2] / "shared" / "data" / "mrclam" / "MRCLAM_Dataset6"
@@ -75,33 +76,59 @@ def _team_cost(method, n: int, predicted: int = 1, reps: int = REPS) -> float:
     return (time.perf_counter() - started) / reps
 
 
-def _agent_cost(dcl, n: int) -> float:
-    """Seconds per exchange of the agents' own work: the observer's prediction + joint update
-    (building and encoding the third-party broadcast in exact mode), the observed robot's
-    snapshot (rows encoded, decoded by the observer) and its step 7, and one third party's
-    decode and row update, that third party hosted on its own node as in a deployment."""
+def _nodes(team: DCL, roles: tuple[int, ...]) -> list[DCL]:
+    """One DCL node per robot in `roles` (observer, observed, third party), each on its own
+    endpoint of one zero-latency link and with the product's node defaults (`local={r}`, a
+    link, so a history of `reply_timeout`), holding its agent as the warmed team left it."""
+    hub = LinkHub(DirectLink())
+    nodes = []
+    for r in roles:
+        node = DCL({r: team.initial[r]}, 0.0, team.config, link=hub.endpoint({r}), local={r})
+        node.agents[r] = copy.deepcopy(team.agents[r])
+        nodes.append(node)
+    return nodes
+
+
+def _role_costs(dcl, n: int, reps: int = REPS) -> np.ndarray:
+    """Seconds per filter step spent by each of three nodes, (observer, observed, one third
+    party), while robot 1 measures robot 2 once per step: each node's own prediction plus its
+    part of the exchange through the product's code and messages: the observer's notice, the
+    snapshot's decoding, the joint update, the ThirdPartyUpdate broadcast (exact mode) and the
+    reply; the observed robot's rebuild at t, snapshot and reply; the third party's receive.
+    Each node's `poll` is timed separately (whichever polls first drains the shared link)."""
     t = _warm(dcl, n)
-    i, j = dcl.agents[1], dcl.agents[2]
-    third = DCL({3: dcl.initial[3]}, 0.0, dcl.config, local={3})
-    third.agents[3] = copy.deepcopy(dcl.agents[3])  # its factors and pair versions after _warm
-    t_ns = to_ns(t)
-    started = time.perf_counter()
-    for k in range(REPS):
-        i.propagate(0.01, 0.1, 0.01)
-        version, rows = dcl._snapshot_rows(j, 1)
-        sigma = tuple(j.sigma.get(1, np.zeros((3, 3))).reshape(-1))
-        snap = FactorSnapshot(2, 1, k, t_ns, x=tuple(j.x), P=tri(j.P), sigma=sigma,
-                              version=version, rows=rows)  # fmt: skip
-        snap = decode(snap.to_bytes())
-        pending = Pending("observer", 2, k, from_ns(t_ns), {}, np.array([5.0, 0.1]), R)
-        P_prior = j.P
-        _, xj, Pjj, new_ids = dcl._joint(i, snap, pending, 0.0)
-        j.x, j.P = xj, Pjj
-        dcl._observed_factors(j, 1, P_prior, new_ids)
-        for _, _, _, payload in dcl.link.deliver(np.inf):  # the broadcast, at robot 3's node
-            third._on_third_party(decode(payload), t)
-    assert not any(third.comm[k] for k in ("conflicts", "gaps", "tainted")) and not dcl.comm["ci"]
-    return (time.perf_counter() - started) / REPS
+    nodes = _nodes(dcl, (1, 2, 3))
+    spent = np.zeros(3)
+    clock = time.perf_counter
+    for _ in range(reps):
+        t += 0.01
+        for k, node in enumerate(nodes):
+            started = clock()
+            node.process(OdometryInput(k + 1, t, 0.1, 0.01))
+            spent[k] += clock() - started
+        started = clock()
+        nodes[0].process(RobotObservation(1, 2, t, 5.0, 0.1, R))  # the notice
+        spent[0] += clock() - started
+        for k in (1, 0, 1, 2, 0):  # snapshot, joint + broadcast + reply, reply, rows, own copy
+            started = clock()
+            nodes[k].poll(t)
+            spent[k] += clock() - started
+    stats = [node.comm for node in nodes]
+    assert stats[0]["exchanges"] == reps and not any(
+        c[k] for c in stats for k in ("ci", "conflicts", "gaps", "tainted", "timeouts")
+    ), stats
+    return spent / reps
+
+
+def _agent_cost(dcl, n: int) -> float:
+    """Seconds per filter step of the observer's node: its prediction + its relative update."""
+    return float(_role_costs(dcl, n)[0])
+
+
+def _exchange_cost(dcl, n: int) -> float:
+    """Seconds per filter step of all three roles' nodes together (observer + observed + one
+    third party): the whole exchange's agent work but the other 97 receives."""
+    return float(_role_costs(dcl, n).sum())
 
 
 def _median_ratio(numerator, denominator, rounds: int = ROUNDS) -> float:

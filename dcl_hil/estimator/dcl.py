@@ -83,10 +83,10 @@ from dcl_hil.estimator.ekf import (
     ekf_update,
     identity,
     inv_sym2,
-    joseph,
     nis2,
     passes_gate,
     pose_ok,
+    symmetrize,
 )
 from dcl_hil.estimator.errors import EstimatorError, MessageFormatError
 from dcl_hil.estimator.events import (
@@ -123,7 +123,7 @@ from dcl_hil.estimator.models import (
     innovation,
     landmark_model,
     predict,
-    relative_model,
+    range_bearing,
     wrap,
 )
 from dcl_hil.estimator.team import TIME_EPS, InputClock, TeamMethod
@@ -157,7 +157,8 @@ class Factors:
     and `ver` each pair's version: the third-party updates of the pair since its last exchange
     (exact mode), which both ends count and compare to detect a lost or reordered update.
     `_slot[id]` is each id's slot (−1: none), a table as long as the largest id + 1 (ids are
-    u16 on the link), so a whole row set is located in one gather."""
+    u16 on the link), so a whole row set is located in one gather. `ids`, `arr` and `_slot`
+    are replaced, never written, when ids are added: copies share them."""
 
     def __init__(self) -> None:
         self.ids: dict[int, int] = {}
@@ -205,11 +206,11 @@ class Factors:
             self.arr = np.concatenate([self.arr, added])
             self.stack = np.concatenate([self.stack, np.zeros((len(added), 3, 3))])
             self.ver = np.concatenate([self.ver, np.zeros(len(added), dtype=np.int64)])
-            self.ids.update(zip(added.tolist(), range(start, len(self.arr)), strict=True))
+            slots = range(start, len(self.arr))
+            self.ids = {**self.ids, **dict(zip(added.tolist(), slots, strict=True))}
             pos[new] = np.arange(start, len(self.arr))
-            grow = int(added.max()) + 1 - len(self._slot)
-            if grow > 0:
-                self._slot = np.concatenate([self._slot, np.full(grow, -1, dtype=np.int64)])
+            grow = max(int(added.max()) + 1 - len(self._slot), 0)
+            self._slot = np.concatenate([self._slot, np.full(grow, -1, dtype=np.int64)])
             self._slot[added] = pos[new]
         return pos
 
@@ -230,10 +231,9 @@ class Factors:
             self.stack[keep] = saved
 
     def copy(self) -> Factors:
-        out = Factors()
-        out.ids = dict(self.ids)
-        out.stack, out.arr, out.ver = self.stack.copy(), self.arr.copy(), self.ver.copy()
-        out._slot = self._slot.copy()
+        out = Factors.__new__(Factors)
+        out.ids, out.arr, out._slot = self.ids, self.arr, self._slot  # replaced, not written
+        out.stack, out.ver = self.stack.copy(), self.ver.copy()
         return out
 
 
@@ -580,12 +580,13 @@ class DCL(TeamMethod):
             flags |= BUSY
         else:
             later = [h for h in j.history if h[0] > t + TIME_EPS]
-            base = later[0][4] if later else j.checkpoint()
-            if t < base["clock"].t - TIME_EPS:
+            base = later[0][4] if later else None  # None: the live belief is the one at t
+            if t < (j.clock if base is None else base["clock"]).t - TIME_EPS:
                 flags |= STALE  # t lies before what the history covers
             else:
                 log = [(kind, ev, lm) for _, kind, ev, lm, _ in later]
-                j.restore(base)
+                if base is not None:
+                    j.restore(base)
                 if j.predict_to(t):
                     j.pending = Pending("observed", msg.src, msg.seq, t, j.checkpoint())
                     self._open.append(j)
@@ -618,7 +619,8 @@ class DCL(TeamMethod):
             self.accounting.count("robot", "busy" if msg.flags & BUSY else "late")
             return
         live_log = p.log
-        i.restore(p.checkpoint)
+        if live_log:  # otherwise the live belief is still the checkpoint's
+            i.restore(p.checkpoint)
         applied, xj, Pjj, new_ids = self._joint(i, msg, p, now)
         self._replay(i, live_log)
         i.history.clear()
@@ -638,11 +640,13 @@ class DCL(TeamMethod):
         reported no factor for."""
         j = msg.src
         xj, Pjj = np.array(msg.x), untri(msg.P)
-        model = relative_model(i.x, xj)
+        model = range_bearing(i.x, xj)  # `relative_model`, H = [H1 H2] built in place
         if model is None:
             self.accounting.reject("robot", "geometry")
             return False, xj, Pjj, None
-        z_hat, H1, H2 = model
+        z_hat, H1, H2p = model
+        H = np.zeros((2, 6))
+        H[:, :3], H[:, 3:5] = H1, H2p
         r = innovation(p.z, z_hat)
         R = np.asarray(p.R, dtype=float)
         use_ci = j in i.invalid or not (msg.flags & FACTOR_VALID)
@@ -651,7 +655,7 @@ class DCL(TeamMethod):
             use_ci = True
         Pii = i.P
         if use_ci:
-            w = ci_weight(Pii, Pjj, H1, H2, R)
+            w = ci_weight(Pii, Pjj, H1, H[:, 3:], R)
             A, B, Pij = Pii / w, Pjj / (1.0 - w), np.zeros((3, 3))
             self.comm["ci"] += 1
         else:
@@ -662,8 +666,6 @@ class DCL(TeamMethod):
         if not _is_pd(prior):
             self.accounting.count("robot", "not_pd")
             return False, xj, Pjj, None
-        H = np.empty((2, 6))
-        H[:, :3], H[:, 3:] = H1, H2
         PHt = prior @ H.T
         S_inv = inv_sym2(H @ PHt + R)
         d2 = nis2(r, S_inv)
@@ -672,7 +674,8 @@ class DCL(TeamMethod):
             self.accounting.count("robot", "gated")
             return False, xj, Pjj, None
         K = PHt @ S_inv
-        post = joseph(prior, K, H, R)
+        T = identity(6) - K @ H  # `joseph`, with T kept for the third parties
+        post = symmetrize(T @ prior @ T.T + K @ R @ K.T)
         x = np.concatenate([i.x, xj]) + K @ r
         x[2], x[5] = wrap(x[2]), wrap(x[5])
         if not (pose_ok(x[:3], post[:3, :3]) and pose_ok(x[3:], post[3:, 3:])):
@@ -681,7 +684,7 @@ class DCL(TeamMethod):
         i.x, i.P = x[:3], post[:3, :3]
         new_ids = None
         if self.third_party == "exact":  # exact also after CI: the rows are linear in the gain
-            new_ids = self._notify_third_parties(i, j, identity(6) - K @ H, msg, now)
+            new_ids = self._notify_third_parties(i, j, T, msg, now)
         elif self.third_party != "none":
             i.scale_factors(Pii, exclude=(j,))
         i.sigma[j] = post[:3, 3:].copy()
@@ -699,12 +702,11 @@ class DCL(TeamMethod):
         f = j.sigma
         if self.third_party != "exact":
             return 0, np.zeros(0, SNAPSHOT_ROW)
-        mask = f.arr != observer
-        rows = np.zeros(int(mask.sum()), SNAPSHOT_ROW)
-        rows["id"], rows["ver"], rows["sigma"] = f.arr[mask], f.ver[mask], f.stack[mask]
+        rows = np.zeros(len(f.arr), SNAPSHOT_ROW)
+        rows["id"], rows["ver"], rows["sigma"] = f.arr, f.ver, f.stack
         if j.invalid:
-            rows["flags"][member(rows["id"], j.invalid)] = ROW_INVALID
-        return f.version(observer), rows
+            rows["flags"][member(f.arr, j.invalid)] = ROW_INVALID
+        return f.version(observer), _without(rows, f.ids.get(observer))
 
     def _notify_third_parties(self, i: Agent, j: int, T, msg, now) -> np.ndarray | None:
         """Broadcast the Schmidt rows of i and j for every third party k in one message; i
@@ -722,29 +724,27 @@ class DCL(TeamMethod):
         theirs = msg.rows if isinstance(msg, FactorSnapshot) and len(msg.rows) else None
         if theirs is not None:
             slots_j = f.ensure(theirs["id"])  # zero factors where i had none
-        at = np.flatnonzero(f.arr != j)  # the third parties: i's partners and j's
-        if not len(at):
+        js = f.ids.get(j)
+        if len(f.arr) == (js is not None):  # no third parties
             return None
-        ids = f.arr[at]
-        if theirs is not None:  # j's rows within `ids`: their slots, j's own slot left out
-            js = f.ids.get(j)
-            at_j = slots_j if js is None else slots_j - (slots_j > js)
-        rows = np.zeros(len(ids), UPDATE_ROW)
-        rows["id"], rows["ver_i"], rows["s_i"] = ids, f.ver[at], f.stack[at]
+        rows = np.zeros(len(f.arr), UPDATE_ROW)  # a row per slot, j's dropped below
+        rows["id"], rows["ver_i"], rows["s_i"] = f.arr, f.ver, f.stack
         if theirs is not None:
-            rows["ver_j"][at_j], rows["s_j"][at_j] = theirs["ver"], theirs["sigma"]
-            rows["flags"][at_j] = theirs["flags"]
+            rows["ver_j"][slots_j], rows["s_j"][slots_j] = theirs["ver"], theirs["sigma"]
+            rows["flags"][slots_j] = theirs["flags"]
         if i.invalid:
-            rows["flags"][member(ids, i.invalid)] |= ROW_INVALID
+            rows["flags"][member(f.arr, i.invalid)] |= ROW_INVALID
+        rows = _without(rows, js)
         gains = tuple(T.reshape(-1).tolist())
         self._send(ThirdPartyUpdate(i.id, BROADCAST, msg.seq, msg.t_ns, j, gains, rows), now)
-        f.stack[at] = EYE3
-        f.ver[at] += 1
-        if theirs is None:
-            return ids
-        new = np.ones(len(ids), dtype=bool)
-        new[at_j] = False
-        return ids[new]
+        new = np.ones(len(f.arr), dtype=bool)  # i's partners j reported no factor for
+        if theirs is not None:
+            new[slots_j] = False
+        if js is not None:
+            new[js] = False
+        f.stack[...] = EYE3  # σ_ij and its version too: the caller sets them next
+        f.ver += 1
+        return f.arr[new]
 
     def _on_third_party(self, msg: ThirdPartyUpdate, now: float) -> None:
         """A broadcast of Schmidt rows: each hosted third party takes its own row (O(1) work
@@ -754,8 +754,9 @@ class DCL(TeamMethod):
         if not len(sel):
             return
         T = np.array(msg.gains).reshape(6, 6)
-        rows = msg.rows[sel]
-        s_i, s_j = rows["s_i"], rows["s_j"]
+        first, last = int(sel[0]), int(sel[-1]) + 1
+        rows = msg.rows[first:last] if last - first == len(sel) else msg.rows[sel]
+        s_i, s_j = np.ascontiguousarray(rows["s_i"]), np.ascontiguousarray(rows["s_j"])
         if not (np.isfinite(T).all() and np.isfinite(s_i).all() and np.isfinite(s_j).all()):
             self.comm["ignored"] += 1  # corrupt: the versions left behind will show it (gaps)
             return
@@ -814,7 +815,8 @@ class DCL(TeamMethod):
             j.invalid.add(msg.src)
             return
         live_log = p.log
-        j.restore(p.checkpoint)
+        if live_log:
+            j.restore(p.checkpoint)
         P_prior = j.P
         j.x, j.P = x, P
         new_ids = None
@@ -859,6 +861,15 @@ def member(ids: np.ndarray, pool: Iterable[int] | np.ndarray) -> np.ndarray:
     if len(ref) <= 1:
         return ids == ref[0] if len(ref) else np.zeros(len(ids), dtype=bool)
     return ref[np.minimum(np.searchsorted(ref, ids), len(ref) - 1)] == ids
+
+
+def _without(rows: np.ndarray, slot: int | None) -> np.ndarray:
+    """`rows` less the row at `slot` (None: all of them), read-only: cut from its bytes, which
+    is several times cheaper than any numpy copy of packed records."""
+    if slot is None:
+        return rows
+    data, size = rows.tobytes(), rows.dtype.itemsize
+    return np.frombuffer(data[: slot * size] + data[(slot + 1) * size :], rows.dtype)
 
 
 def _is_pd(P: np.ndarray) -> bool:
