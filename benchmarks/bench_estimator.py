@@ -39,6 +39,7 @@ from dcl_hil.estimator import METHODS, create
 from dcl_hil.estimator.dcl import DCL
 from dcl_hil.estimator.events import FilterConfig, OdometryInput, RobotObservation
 from dcl_hil.estimator.link import DirectLink
+from dcl_hil.estimator.messages import from_ns, to_ns
 from dcl_hil.link.hub import LinkHub
 
 DATA = (
@@ -56,10 +57,16 @@ def _team(n: int):
             for r in range(1, n + 1)}  # fmt: skip
 
 
+def _tick(t: float, dt: float) -> float:
+    """t + dt on the nanosecond grid the link's messages carry (as sensor stamps are): off it,
+    every exchange would add a sub-ns prediction at the observer that the CCL never makes."""
+    return from_ns(to_ns(t + dt))
+
+
 def _warm(method, n: int) -> float:
     t = 0.0
     for k in range(2, n + 1):  # robot 1 meets everyone once
-        t += 1e-3
+        t = _tick(t, 1e-3)
         method.process(RobotObservation(1, k, t, 5.0, 0.1, R))
     return t
 
@@ -69,7 +76,7 @@ def _team_cost(method, n: int, predicted: int = 1, reps: int = REPS) -> float:
     t = _warm(method, n)
     started = time.perf_counter()
     for _ in range(reps):
-        t += 0.01
+        t = _tick(t, 0.01)
         for r in range(1, predicted + 1):
             method.process(OdometryInput(r, t, 0.1, 0.01))
         method.process(RobotObservation(1, 2, t, 5.0, 0.1, R))
@@ -101,7 +108,7 @@ def _role_costs(dcl, n: int, reps: int = REPS) -> np.ndarray:
     spent = np.zeros(3)
     clock = time.perf_counter
     for _ in range(reps):
-        t += 0.01
+        t = _tick(t, 0.01)
         for k, node in enumerate(nodes):
             started = clock()
             node.process(OdometryInput(k + 1, t, 0.1, 0.01))

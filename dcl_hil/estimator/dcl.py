@@ -599,7 +599,7 @@ class DCL(TeamMethod):
                 self._replay(j, log)
         cls = BeliefSnapshot
         if not flags & (BUSY | STALE | REFUSED):
-            values = {"x": tuple(x), "P": tri(P), "sigma": tuple(sigma.reshape(-1))}
+            values = {"x": tuple(x.tolist()), "P": tri(P), "sigma": tuple(sigma.ravel().tolist())}
             if version or len(rows):  # exact mode with third parties (never with two robots)
                 cls, values = FactorSnapshot, {**values, "version": version, "rows": rows}
         else:
@@ -624,13 +624,12 @@ class DCL(TeamMethod):
         applied, xj, Pjj, new_ids = self._joint(i, msg, p, now)
         self._replay(i, live_log)
         i.history.clear()
-        values = {"x": tuple(xj), "P": tri(Pjj), "flags": APPLIED if applied else 0}
+        values = {"x": tuple(xj.tolist()), "P": tri(Pjj), "flags": APPLIED if applied else 0}
         if new_ids is None:
             reply = JointReply(i.id, msg.src, msg.seq, msg.t_ns, **values)
         else:  # third parties notified: j resets its factors and takes i's partners it lacked
             values["flags"] |= NOTIFIED
-            rows = np.zeros(len(new_ids), ID_ROW)
-            rows["id"] = new_ids
+            rows = np.asarray(new_ids, dtype="<u2").view(ID_ROW)
             reply = FactorReply(i.id, msg.src, msg.seq, msg.t_ns, **values, rows=rows)
         self._send(reply, now)
 

@@ -179,7 +179,11 @@ class BeliefSnapshot(_Message):
 
     @classmethod
     def _from_body(cls, head, body):
-        return cls(**head, flags=body[0], x=body[1:4], P=body[4:10], sigma=body[10:19])
+        return cls(**head, **BeliefSnapshot._fields(body))
+
+    @staticmethod
+    def _fields(body: tuple) -> dict:
+        return {"flags": body[0], "x": body[1:4], "P": body[4:10], "sigma": body[10:19]}
 
 
 @dataclass(frozen=True, slots=True)
@@ -224,9 +228,7 @@ class FactorSnapshot(_Rows, BeliefSnapshot):
 
     @classmethod
     def _from_body(cls, head, body, rows):
-        plain = BeliefSnapshot._from_body.__func__(BeliefSnapshot, head, body[:19])
-        return cls(**head, flags=plain.flags, x=plain.x, P=plain.P, sigma=plain.sigma,
-                   version=body[19], rows=rows)  # fmt: skip
+        return cls(**head, **BeliefSnapshot._fields(body), version=body[19], rows=rows)
 
 
 @dataclass(frozen=True, slots=True, eq=False)
