@@ -6,18 +6,24 @@ observer has met every other robot once (99 correlated partners, so the DCL agen
 and the CCL's 300×300 covariance are both at full size), per filter step of the team:
 - CCL centre: the predictions of all 100 robots (each robot's odometry reaches the centre every
   step) + one joint relative update, through `process`;
-- DCL agent: the observer's prediction (`Agent.propagate`, all 99 factors) + its joint update
-  (`DCL._joint`: rebuild Σ_ij, PD check, gate, Joseph, and the third-party step: in the exact
-  mode, the default, building and encoding the one ThirdPartyUpdate broadcast with 98 rows) +
-  the observed robot's snapshot (its 98 factor rows encoded, decoded by the observer) and its
-  step 7 + one third party's decode of the broadcast and row update, on its own node. Luft's
-  mode (`third_party="luft"`) has no rows and no third-party work. It excludes the simulated
-  link, whose cost the team-level figure `dcl_team_sim_vs_ccl_update_speedup_100_robots`
-  includes (the whole team in one process: in the exact mode all 98 third parties' updates).
+- DCL agent: the observer's node (`DCL(local={1})` on its own link endpoint, the product's node
+  defaults) for the same step, through `process` and `poll` as a deployment runs it: its
+  prediction (all 99 factors) + its side of the exchange: the ObservationNotice, the
+  FactorSnapshot's decoding (the observed robot's 98 factor rows), the joint update, in the
+  exact mode (the default) the ThirdPartyUpdate broadcast with 98 rows, the FactorReply, and its
+  own copy of the broadcast. The other two roles run on their own nodes in the same loop, each
+  timed separately: the observed robot (prediction, rebuild at t, snapshot, reply) and one
+  third party (prediction, the broadcast's decoding and its row). Luft's mode
+  (`third_party="luft"`) has no rows and no third-party work.
+`dcl_exchange_vs_ccl_update_speedup_100_robots`: the CCL step over the three roles' nodes
+together (the whole exchange's agent work, one of the 98 receives): what one process would pay
+to host all three roles.
 `dcl_agent_update_growth_100_over_10`: the DCL agent figure at 100 robots over 10 robots (99
 ÷ 9 correlated partners); issue 14 asks ≤ 1.5 (cost independent of the team).
 `dcl_agent_vs_ccl_single_update_speedup_100_robots` charges the CCL with one robot's prediction
 only (the centre's cost per relative measurement, ignoring the other robots' predictions).
+`dcl_team_sim_vs_ccl_update_speedup_100_robots`: the whole team in one in-process `DCL` (no
+link model; in the exact mode all 98 third parties' updates) against that CCL.
 
 `paper_trial_evaluate_over_physics`: wall time of `evaluate` (all seven methods, as the e2e
 benchmark replays them) on trial 0 of paper-experiment, over the physics-only world's wall time
@@ -127,22 +133,6 @@ def _role_costs(dcl, n: int, reps: int = REPS) -> np.ndarray:
     return spent / reps
 
 
-def _agent_cost(dcl, n: int) -> float:
-    """Seconds per filter step of the observer's node: its prediction + its relative update."""
-    return float(_role_costs(dcl, n)[0])
-
-
-def _exchange_cost(dcl, n: int) -> float:
-    """Seconds per filter step of all three roles' nodes together (observer + observed + one
-    third party): the whole exchange's agent work but the other 97 receives."""
-    return float(_role_costs(dcl, n).sum())
-
-
-def _median_ratio(numerator, denominator, rounds: int = ROUNDS) -> float:
-    """Median over alternating rounds of numerator()/denominator(): load hits both sides."""
-    return float(np.median([numerator() / denominator() for _ in range(rounds)]))
-
-
 def _paper_trial(rounds: int = ROUNDS) -> dict[str, float]:
     from benchmarks.bench_emulator import physics_only
     from dcl_hil.experiment.evaluate import evaluate
@@ -175,28 +165,30 @@ def _paper_trial(rounds: int = ROUNDS) -> dict[str, float]:
 
 def run() -> dict[str, float]:
     cfg = FilterConfig(gate=None, input_mode="interval")
-
-    def ccl_step() -> float:
-        return _team_cost(create("CCL", _team(N), 0.0, cfg), N, predicted=N, reps=30)
-
-    def ccl_one() -> float:
-        return _team_cost(create("CCL", _team(N), 0.0, cfg), N, reps=100)
-
-    def dcl_team() -> float:
-        return _team_cost(create("DCL", _team(N), 0.0, cfg), N, reps=100)
-
-    def dcl_agent() -> float:
-        return _agent_cost(create("DCL", _team(N), 0.0, cfg), N)
-
-    def dcl_agent_10() -> float:
-        return _agent_cost(create("DCL", _team(10), 0.0, cfg), 10)
-
-    figures = {
-        "dcl_agent_update_growth_100_over_10": _median_ratio(dcl_agent, dcl_agent_10),
-        "dcl_agent_vs_ccl_update_speedup_100_robots": _median_ratio(ccl_step, dcl_agent),
-        "dcl_agent_vs_ccl_single_update_speedup_100_robots": _median_ratio(ccl_one, dcl_agent),
-        "dcl_team_sim_vs_ccl_update_speedup_100_robots": _median_ratio(ccl_one, dcl_team),
-    }
+    rounds = []
+    for _ in range(ROUNDS):  # alternating, so that load hits every side
+        ccl = _team_cost(create("CCL", _team(N), 0.0, cfg), N, predicted=N, reps=30)
+        roles = _role_costs(create("DCL", _team(N), 0.0, cfg), N)
+        agent_10 = _role_costs(create("DCL", _team(10), 0.0, cfg), 10)[0]
+        ccl_one = _team_cost(create("CCL", _team(N), 0.0, cfg), N, reps=100)
+        team = _team_cost(create("DCL", _team(N), 0.0, cfg), N, reps=100)
+        rounds.append(
+            [
+                roles[0] / agent_10,
+                ccl / roles[0],
+                ccl / roles.sum(),
+                ccl_one / roles[0],
+                ccl_one / team,
+            ]
+        )
+    names = (
+        "dcl_agent_update_growth_100_over_10",
+        "dcl_agent_vs_ccl_update_speedup_100_robots",
+        "dcl_exchange_vs_ccl_update_speedup_100_robots",
+        "dcl_agent_vs_ccl_single_update_speedup_100_robots",
+        "dcl_team_sim_vs_ccl_update_speedup_100_robots",
+    )
+    figures = dict(zip(names, np.median(rounds, axis=0).tolist(), strict=True))
     figures.update(_paper_trial())
     from dcl_hil.eval.mrclam_experiment import run_mrclam
 

@@ -135,17 +135,21 @@ REFUSED = 0x10  # BeliefSnapshot flag: its belief predicted to t would not be he
 THIRD_PARTY = ("exact", "luft", "none")
 EYE3 = np.eye(3)
 EYE3.flags.writeable = False  # DCL(third_party=…), estimation.md §2.1 step 4
+ZERO3 = np.zeros((3, 3))
+ZERO3.flags.writeable = False  # σ_ij of a robot never met
 
 
 @dataclass
 class Pending:
-    """An open exchange: the agent's checkpoint at t and the local events applied since."""
+    """An open exchange: the agent's checkpoint at t and the local events applied since (the
+    checkpoint is taken before the first of them: None while there are none, the live belief
+    is then the one at t)."""
 
     role: str  # "observer" | "observed"
     partner: int
     seq: int
     t: float
-    checkpoint: dict
+    checkpoint: dict | None
     z: np.ndarray | None = None
     R: np.ndarray | None = None
     log: list = field(default_factory=list)
@@ -397,6 +401,13 @@ class DCL(TeamMethod):
             "timeouts": 0, "ignored": 0, "conflicts": 0, "gaps": 0, "tainted": 0,
         }  # fmt: skip
         self.bytes_by_type: dict[str, int] = {}
+        self._handlers = {
+            ObservationNotice: self._on_notice,
+            BeliefSnapshot: self._on_snapshot,
+            FactorSnapshot: self._on_snapshot,
+            JointReply: self._on_reply,
+            FactorReply: self._on_reply,
+        }
 
     def _hosts(self, robot: int) -> bool:
         return robot in self.agents
@@ -434,10 +445,21 @@ class DCL(TeamMethod):
         self._expire(now)
         return handled
 
+    def _before(self, agent: Agent) -> dict | None:
+        """The agent's checkpoint before a local event, if its history or its open exchange
+        (the first event logged since t) needs one."""
+        p = agent.pending
+        if self.history_s > 0.0 or (p is not None and p.checkpoint is None):
+            return agent.checkpoint()
+        return None
+
     def _record(self, agent: Agent, kind: str, ev, landmark, before: dict | None) -> None:
         """Log a local event for replays; `before`: the agent's checkpoint before it."""
-        if agent.pending is not None:
-            agent.pending.log.append((kind, ev, landmark))
+        p = agent.pending
+        if p is not None:
+            if p.checkpoint is None:
+                p.checkpoint = before
+            p.log.append((kind, ev, landmark))
         if self.history_s > 0.0:
             h = agent.history
             h.append((ev.t, kind, ev, landmark, before))
@@ -446,7 +468,7 @@ class DCL(TeamMethod):
 
     def _odometry(self, ev: OdometryInput) -> bool:
         agent = self.agents[ev.robot]
-        before = agent.checkpoint() if self.history_s > 0.0 else None
+        before = self._before(agent)
         if not self._advance(agent.clock, ev, agent.propagate):
             return False  # not applied, so not logged for a replay either
         self._record(agent, "odometry", ev, None, before)
@@ -454,9 +476,7 @@ class DCL(TeamMethod):
 
     def _landmark(self, ev: LandmarkObservation, landmark: np.ndarray) -> None:
         agent = self.agents[ev.robot]
-        self._record(
-            agent, "landmark", ev, landmark, agent.checkpoint() if self.history_s else None
-        )
+        self._record(agent, "landmark", ev, landmark, self._before(agent))
         self._private(agent, ev, landmark, count=True)
 
     def _private(self, agent: Agent, ev, landmark, count: bool) -> None:
@@ -525,13 +545,7 @@ class DCL(TeamMethod):
                     else:
                         self.comm["ignored"] += 1
                     continue
-                handler = {
-                    ObservationNotice: self._on_notice,
-                    BeliefSnapshot: self._on_snapshot,
-                    FactorSnapshot: self._on_snapshot,
-                    JointReply: self._on_reply,
-                    FactorReply: self._on_reply,
-                }.get(type(msg))
+                handler = self._handlers.get(type(msg))
                 if handler is None:  # e.g. a ThirdPartyUpdate addressed to one robot
                     self.comm["ignored"] += 1
                     continue
@@ -569,7 +583,7 @@ class DCL(TeamMethod):
             return
         self._seq = (self._seq + 1) & 0xFFFFFFFF
         z = np.array([ev.range, ev.bearing])
-        i.pending = Pending("observer", ev.observed, self._seq, t, i.checkpoint(), z, ev.R)
+        i.pending = Pending("observer", ev.observed, self._seq, t, None, z, ev.R)
         self._open.append(i)
         self._send(ObservationNotice(i.id, ev.observed, self._seq, t_ns), ev.t)
 
@@ -588,7 +602,8 @@ class DCL(TeamMethod):
                 if base is not None:
                     j.restore(base)
                 if j.predict_to(t):
-                    j.pending = Pending("observed", msg.src, msg.seq, t, j.checkpoint())
+                    cp = j.checkpoint() if log else None  # the replay below moves past t
+                    j.pending = Pending("observed", msg.src, msg.seq, t, cp)
                     self._open.append(j)
                     x, P = j.x.copy(), j.P.copy()
                     sigma = j.sigma.get(msg.src, np.zeros((3, 3))).copy()
@@ -659,7 +674,7 @@ class DCL(TeamMethod):
             self.comm["ci"] += 1
         else:
             A, B = Pii, Pjj
-            Pij = i.sigma.get(j, np.zeros((3, 3))) @ np.array(msg.sigma).reshape(3, 3).T
+            Pij = i.sigma.get(j, ZERO3) @ np.array(msg.sigma).reshape(3, 3).T
         prior = np.empty((6, 6))
         prior[:3, :3], prior[:3, 3:], prior[3:, :3], prior[3:, 3:] = A, Pij, Pij.T, B
         if not _is_pd(prior):
@@ -759,14 +774,14 @@ class DCL(TeamMethod):
         if not (np.isfinite(T).all() and np.isfinite(s_i).all() and np.isfinite(s_j).all()):
             self.comm["ignored"] += 1  # corrupt: the versions left behind will show it (gaps)
             return
-        t_joint, src, partner, history = msg.t, msg.src, msg.partner, self.history_s
+        t_joint, src, partner = msg.t, msg.src, msg.partner
         for k, ver_i, ver_j, flags, si, sj in zip(
             ids[sel].tolist(), rows["ver_i"].tolist(), rows["ver_j"].tolist(),
             rows["flags"].tolist(), s_i, s_j, strict=True,
         ):  # fmt: skip
             row = _Row(now, t_joint, src, partner, ver_i, ver_j, flags, si, sj, T)
             agent = self.agents[k]
-            before = agent.checkpoint() if history else None
+            before = self._before(agent)
             self._apply_row(agent, row, live=True)
             self._record(agent, "factors", row, None, before)
 

@@ -45,7 +45,6 @@ VERSION = 1
 HEADER = struct.Struct("<BBHHIq")
 BROADCAST = 0xFFFF
 CENTRE = 0xFFFE
-_TRI = np.triu_indices(3)
 
 # flags
 FACTOR_VALID = 0x01  # BeliefSnapshot: σ_ji is trustworthy (no lost reply since the last exchange)
@@ -80,7 +79,8 @@ def from_ns(t_ns: int) -> float:
 
 def tri(P: np.ndarray) -> tuple[float, ...]:
     """Upper triangle of a symmetric 3×3, row major: P00 P01 P02 P11 P12 P22."""
-    return tuple(np.asarray(P, dtype=float)[_TRI].tolist())
+    (a, b, c), (_, d, e), (_, _, f) = np.asarray(P, dtype=float).tolist()
+    return (a, b, c, d, e, f)
 
 
 def untri(values) -> np.ndarray:
