@@ -6,18 +6,24 @@ observer has met every other robot once (99 correlated partners, so the DCL agen
 and the CCL's 300×300 covariance are both at full size), per filter step of the team:
 - CCL centre: the predictions of all 100 robots (each robot's odometry reaches the centre every
   step) + one joint relative update, through `process`;
-- DCL agent: the observer's prediction (`Agent.propagate`, all 99 factors) + its joint update
-  (`DCL._joint`: rebuild Σ_ij, PD check, gate, Joseph, and the third-party step: in the exact
-  mode, the default, building and encoding the one ThirdPartyUpdate broadcast with 98 rows) +
-  the observed robot's snapshot (its 98 factor rows encoded, decoded by the observer) and its
-  step 7 + one third party's decode of the broadcast and row update, on its own node. Luft's
-  mode (`third_party="luft"`) has no rows and no third-party work. It excludes the simulated
-  link, whose cost the team-level figure `dcl_team_sim_vs_ccl_update_speedup_100_robots`
-  includes (the whole team in one process: in the exact mode all 98 third parties' updates).
+- DCL agent: the observer's node (`DCL(local={1})` on its own link endpoint, the product's node
+  defaults) for the same step, through `process` and `poll` as a deployment runs it: its
+  prediction (all 99 factors) + its side of the exchange: the ObservationNotice, the
+  FactorSnapshot's decoding (the observed robot's 98 factor rows), the joint update, in the
+  exact mode (the default) the ThirdPartyUpdate broadcast with 98 rows, the FactorReply, and its
+  own copy of the broadcast. The other two roles run on their own nodes in the same loop, each
+  timed separately: the observed robot (prediction, rebuild at t, snapshot, reply) and one
+  third party (prediction, the broadcast's decoding and its row). Luft's mode
+  (`third_party="luft"`) has no rows and no third-party work.
+`dcl_exchange_vs_ccl_update_speedup_100_robots`: the CCL step over the three roles' nodes
+together (the whole exchange's agent work, one of the 98 receives): what one process would pay
+to host all three roles.
 `dcl_agent_update_growth_100_over_10`: the DCL agent figure at 100 robots over 10 robots (99
 ÷ 9 correlated partners); issue 14 asks ≤ 1.5 (cost independent of the team).
 `dcl_agent_vs_ccl_single_update_speedup_100_robots` charges the CCL with one robot's prediction
 only (the centre's cost per relative measurement, ignoring the other robots' predictions).
+`dcl_team_sim_vs_ccl_update_speedup_100_robots`: the whole team in one in-process `DCL` (no
+link model; in the exact mode all 98 third parties' updates) against that CCL.
 
 `paper_trial_evaluate_over_physics`: wall time of `evaluate` (all seven methods, as the e2e
 benchmark replays them) on trial 0 of paper-experiment, over the physics-only world's wall time
@@ -36,9 +42,11 @@ import time
 import numpy as np
 
 from dcl_hil.estimator import METHODS, create
-from dcl_hil.estimator.dcl import DCL, Pending
+from dcl_hil.estimator.dcl import DCL
 from dcl_hil.estimator.events import FilterConfig, OdometryInput, RobotObservation
-from dcl_hil.estimator.messages import FactorSnapshot, decode, from_ns, to_ns, tri
+from dcl_hil.estimator.link import DirectLink
+from dcl_hil.estimator.messages import from_ns, to_ns
+from dcl_hil.link.hub import LinkHub
 
 DATA = (
     pathlib.Path(__file__).resolve().parents[2] / "shared" / "data" / "mrclam" / "MRCLAM_Dataset6"
@@ -55,10 +63,16 @@ def _team(n: int):
             for r in range(1, n + 1)}  # fmt: skip
 
 
+def _tick(t: float, dt: float) -> float:
+    """t + dt on the nanosecond grid the link's messages carry (as sensor stamps are): off it,
+    every exchange would add a sub-ns prediction at the observer that the CCL never makes."""
+    return from_ns(to_ns(t + dt))
+
+
 def _warm(method, n: int) -> float:
     t = 0.0
     for k in range(2, n + 1):  # robot 1 meets everyone once
-        t += 1e-3
+        t = _tick(t, 1e-3)
         method.process(RobotObservation(1, k, t, 5.0, 0.1, R))
     return t
 
@@ -68,45 +82,55 @@ def _team_cost(method, n: int, predicted: int = 1, reps: int = REPS) -> float:
     t = _warm(method, n)
     started = time.perf_counter()
     for _ in range(reps):
-        t += 0.01
+        t = _tick(t, 0.01)
         for r in range(1, predicted + 1):
             method.process(OdometryInput(r, t, 0.1, 0.01))
         method.process(RobotObservation(1, 2, t, 5.0, 0.1, R))
     return (time.perf_counter() - started) / reps
 
 
-def _agent_cost(dcl, n: int) -> float:
-    """Seconds per exchange of the agents' own work: the observer's prediction + joint update
-    (building and encoding the third-party broadcast in exact mode), the observed robot's
-    snapshot (rows encoded, decoded by the observer) and its step 7, and one third party's
-    decode and row update, that third party hosted on its own node as in a deployment."""
+def _nodes(team: DCL, roles: tuple[int, ...]) -> list[DCL]:
+    """One DCL node per robot in `roles` (observer, observed, third party), each on its own
+    endpoint of one zero-latency link and with the product's node defaults (`local={r}`, a
+    link, so a history of `reply_timeout`), holding its agent as the warmed team left it."""
+    hub = LinkHub(DirectLink())
+    nodes = []
+    for r in roles:
+        node = DCL({r: team.initial[r]}, 0.0, team.config, link=hub.endpoint({r}), local={r})
+        node.agents[r] = copy.deepcopy(team.agents[r])
+        nodes.append(node)
+    return nodes
+
+
+def _role_costs(dcl, n: int, reps: int = REPS) -> np.ndarray:
+    """Seconds per filter step spent by each of three nodes, (observer, observed, one third
+    party), while robot 1 measures robot 2 once per step: each node's own prediction plus its
+    part of the exchange through the product's code and messages: the observer's notice, the
+    snapshot's decoding, the joint update, the ThirdPartyUpdate broadcast (exact mode) and the
+    reply; the observed robot's rebuild at t, snapshot and reply; the third party's receive.
+    Each node's `poll` is timed separately (whichever polls first drains the shared link)."""
     t = _warm(dcl, n)
-    i, j = dcl.agents[1], dcl.agents[2]
-    third = DCL({3: dcl.initial[3]}, 0.0, dcl.config, local={3})
-    third.agents[3] = copy.deepcopy(dcl.agents[3])  # its factors and pair versions after _warm
-    t_ns = to_ns(t)
-    started = time.perf_counter()
-    for k in range(REPS):
-        i.propagate(0.01, 0.1, 0.01)
-        version, rows = dcl._snapshot_rows(j, 1)
-        sigma = tuple(j.sigma.get(1, np.zeros((3, 3))).reshape(-1))
-        snap = FactorSnapshot(2, 1, k, t_ns, x=tuple(j.x), P=tri(j.P), sigma=sigma,
-                              version=version, rows=rows)  # fmt: skip
-        snap = decode(snap.to_bytes())
-        pending = Pending("observer", 2, k, from_ns(t_ns), {}, np.array([5.0, 0.1]), R)
-        P_prior = j.P
-        _, xj, Pjj, new_ids = dcl._joint(i, snap, pending, 0.0)
-        j.x, j.P = xj, Pjj
-        dcl._observed_factors(j, 1, P_prior, new_ids)
-        for _, _, _, payload in dcl.link.deliver(np.inf):  # the broadcast, at robot 3's node
-            third._on_third_party(decode(payload), t)
-    assert not any(third.comm[k] for k in ("conflicts", "gaps", "tainted")) and not dcl.comm["ci"]
-    return (time.perf_counter() - started) / REPS
-
-
-def _median_ratio(numerator, denominator, rounds: int = ROUNDS) -> float:
-    """Median over alternating rounds of numerator()/denominator(): load hits both sides."""
-    return float(np.median([numerator() / denominator() for _ in range(rounds)]))
+    nodes = _nodes(dcl, (1, 2, 3))
+    spent = np.zeros(3)
+    clock = time.perf_counter
+    for _ in range(reps):
+        t = _tick(t, 0.01)
+        for k, node in enumerate(nodes):
+            started = clock()
+            node.process(OdometryInput(k + 1, t, 0.1, 0.01))
+            spent[k] += clock() - started
+        started = clock()
+        nodes[0].process(RobotObservation(1, 2, t, 5.0, 0.1, R))  # the notice
+        spent[0] += clock() - started
+        for k in (1, 0, 1, 2, 0):  # snapshot, joint + broadcast + reply, reply, rows, own copy
+            started = clock()
+            nodes[k].poll(t)
+            spent[k] += clock() - started
+    stats = [node.comm for node in nodes]
+    assert stats[0]["exchanges"] == reps and not any(
+        c[k] for c in stats for k in ("ci", "conflicts", "gaps", "tainted", "timeouts")
+    ), stats
+    return spent / reps
 
 
 def _paper_trial(rounds: int = ROUNDS) -> dict[str, float]:
@@ -141,28 +165,30 @@ def _paper_trial(rounds: int = ROUNDS) -> dict[str, float]:
 
 def run() -> dict[str, float]:
     cfg = FilterConfig(gate=None, input_mode="interval")
-
-    def ccl_step() -> float:
-        return _team_cost(create("CCL", _team(N), 0.0, cfg), N, predicted=N, reps=30)
-
-    def ccl_one() -> float:
-        return _team_cost(create("CCL", _team(N), 0.0, cfg), N, reps=100)
-
-    def dcl_team() -> float:
-        return _team_cost(create("DCL", _team(N), 0.0, cfg), N, reps=100)
-
-    def dcl_agent() -> float:
-        return _agent_cost(create("DCL", _team(N), 0.0, cfg), N)
-
-    def dcl_agent_10() -> float:
-        return _agent_cost(create("DCL", _team(10), 0.0, cfg), 10)
-
-    figures = {
-        "dcl_agent_update_growth_100_over_10": _median_ratio(dcl_agent, dcl_agent_10),
-        "dcl_agent_vs_ccl_update_speedup_100_robots": _median_ratio(ccl_step, dcl_agent),
-        "dcl_agent_vs_ccl_single_update_speedup_100_robots": _median_ratio(ccl_one, dcl_agent),
-        "dcl_team_sim_vs_ccl_update_speedup_100_robots": _median_ratio(ccl_one, dcl_team),
-    }
+    rounds = []
+    for _ in range(ROUNDS):  # alternating, so that load hits every side
+        ccl = _team_cost(create("CCL", _team(N), 0.0, cfg), N, predicted=N, reps=30)
+        roles = _role_costs(create("DCL", _team(N), 0.0, cfg), N)
+        agent_10 = _role_costs(create("DCL", _team(10), 0.0, cfg), 10)[0]
+        ccl_one = _team_cost(create("CCL", _team(N), 0.0, cfg), N, reps=100)
+        team = _team_cost(create("DCL", _team(N), 0.0, cfg), N, reps=100)
+        rounds.append(
+            [
+                roles[0] / agent_10,
+                ccl / roles[0],
+                ccl / roles.sum(),
+                ccl_one / roles[0],
+                ccl_one / team,
+            ]
+        )
+    names = (
+        "dcl_agent_update_growth_100_over_10",
+        "dcl_agent_vs_ccl_update_speedup_100_robots",
+        "dcl_exchange_vs_ccl_update_speedup_100_robots",
+        "dcl_agent_vs_ccl_single_update_speedup_100_robots",
+        "dcl_team_sim_vs_ccl_update_speedup_100_robots",
+    )
+    figures = dict(zip(names, np.median(rounds, axis=0).tolist(), strict=True))
     figures.update(_paper_trial())
     from dcl_hil.eval.mrclam_experiment import run_mrclam
 

@@ -72,13 +72,22 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
-from scipy.linalg.lapack import dgesv
+from scipy.linalg.lapack import dgesv, dpotrf
 from scipy.optimize import minimize_scalar
 
 from dcl_hil.errors import ConfigError
-from dcl_hil.estimator.ekf import ekf_update, inv_sym2, is_pd, joseph, nis2, passes_gate, pose_ok
+from dcl_hil.estimator.ekf import (
+    ekf_update,
+    identity,
+    inv_sym2,
+    nis2,
+    passes_gate,
+    pose_ok,
+    symmetrize,
+)
 from dcl_hil.estimator.errors import EstimatorError, MessageFormatError
 from dcl_hil.estimator.events import (
     FilterConfig,
@@ -114,7 +123,7 @@ from dcl_hil.estimator.models import (
     innovation,
     landmark_model,
     predict,
-    relative_model,
+    range_bearing,
     wrap,
 )
 from dcl_hil.estimator.team import TIME_EPS, InputClock, TeamMethod
@@ -126,17 +135,21 @@ REFUSED = 0x10  # BeliefSnapshot flag: its belief predicted to t would not be he
 THIRD_PARTY = ("exact", "luft", "none")
 EYE3 = np.eye(3)
 EYE3.flags.writeable = False  # DCL(third_party=…), estimation.md §2.1 step 4
+ZERO3 = np.zeros((3, 3))
+ZERO3.flags.writeable = False  # σ_ij of a robot never met
 
 
 @dataclass
 class Pending:
-    """An open exchange: the agent's checkpoint at t and the local events applied since."""
+    """An open exchange: the agent's checkpoint at t and the local events applied since (the
+    checkpoint is taken before the first of them: None while there are none, the live belief
+    is then the one at t)."""
 
     role: str  # "observer" | "observed"
     partner: int
     seq: int
     t: float
-    checkpoint: dict
+    checkpoint: dict | None
     z: np.ndarray | None = None
     R: np.ndarray | None = None
     log: list = field(default_factory=list)
@@ -146,13 +159,17 @@ class Factors:
     """An agent's cross-covariance factors σ_ij, stacked (M×3×3) so that the prediction and the
     Λ-scalings are one batched matmul whatever the team size. `arr` holds the ids in slot order
     and `ver` each pair's version: the third-party updates of the pair since its last exchange
-    (exact mode), which both ends count and compare to detect a lost or reordered update."""
+    (exact mode), which both ends count and compare to detect a lost or reordered update.
+    `_slot[id]` is each id's slot (−1: none), a table as long as the largest id + 1 (ids are
+    u16 on the link), so a whole row set is located in one gather. `ids`, `arr` and `_slot`
+    are replaced, never written, when ids are added: copies share them."""
 
     def __init__(self) -> None:
         self.ids: dict[int, int] = {}
         self.stack = np.zeros((0, 3, 3))
         self.arr = np.zeros(0, dtype=np.int64)
         self.ver = np.zeros(0, dtype=np.int64)
+        self._slot = np.zeros(0, dtype=np.int64)
 
     def get(self, j: int, default=None):
         k = self.ids.get(j)
@@ -176,12 +193,13 @@ class Factors:
 
     def positions(self, ids: np.ndarray) -> np.ndarray:
         """The slot of each id, −1 where absent (vectorized: no per-id Python)."""
-        if not len(self.arr):
-            return np.full(len(ids), -1, dtype=np.int64)
-        order = np.argsort(self.arr)
-        ranked = self.arr[order]
-        at = np.minimum(np.searchsorted(ranked, ids), len(ranked) - 1)
-        return np.where(ranked[at] == ids, order[at], -1)
+        table = self._slot
+        inside = ids < len(table)
+        if inside.all():
+            return table[ids]
+        pos = np.full(len(ids), -1, dtype=np.int64)
+        pos[inside] = table[ids[inside]]
+        return pos
 
     def ensure(self, ids: np.ndarray) -> np.ndarray:
         """The slots of `ids`, adding the missing ones (factor 0, version 0)."""
@@ -192,26 +210,34 @@ class Factors:
             self.arr = np.concatenate([self.arr, added])
             self.stack = np.concatenate([self.stack, np.zeros((len(added), 3, 3))])
             self.ver = np.concatenate([self.ver, np.zeros(len(added), dtype=np.int64)])
-            self.ids.update(zip(added.tolist(), range(start, len(self.arr)), strict=True))
+            slots = range(start, len(self.arr))
+            self.ids = {**self.ids, **dict(zip(added.tolist(), slots, strict=True))}
             pos[new] = np.arange(start, len(self.arr))
+            grow = max(int(added.max()) + 1 - len(self._slot), 0)
+            self._slot = np.concatenate([self._slot, np.full(grow, -1, dtype=np.int64)])
+            self._slot[added] = pos[new]
         return pos
 
     def left_multiply(self, M: np.ndarray, exclude: tuple[int, ...] = ()) -> None:
-        """σ_ij ← M σ_ij for every j not in `exclude`."""
-        if not self.ids:
-            return
-        if not exclude:
-            self.stack = np.matmul(M, self.stack)
+        """σ_ij ← M σ_ij for every j not in `exclude`.
+
+        One 3×3M product, M [σ_i1 … σ_iM], instead of M batched 3×3 ones: one BLAS call
+        rather than one per factor, the same dot products (bit for bit, tested). The result
+        is kept as the (M, 3, 3) view of that 3×3M product, so the next one needs no copy."""
+        n = len(self.arr)
+        if not n:
             return
         keep = [self.ids[j] for j in exclude if j in self.ids]
-        saved = self.stack[keep].copy()
-        self.stack = np.matmul(M, self.stack)
-        self.stack[keep] = saved
+        saved = self.stack[keep].copy() if keep else None
+        wide = self.stack.transpose(1, 0, 2).reshape(3, 3 * n)
+        self.stack = (M @ wide).reshape(3, n, 3).transpose(1, 0, 2)
+        if keep:
+            self.stack[keep] = saved
 
     def copy(self) -> Factors:
-        out = Factors()
-        out.ids = dict(self.ids)
-        out.stack, out.arr, out.ver = self.stack.copy(), self.arr.copy(), self.ver.copy()
+        out = Factors.__new__(Factors)
+        out.ids, out.arr, out._slot = self.ids, self.arr, self._slot  # replaced, not written
+        out.stack, out.ver = self.stack.copy(), self.ver.copy()
         return out
 
 
@@ -352,6 +378,7 @@ class DCL(TeamMethod):
             self.peers = frozenset() if local is None else None
         self.agents = {r: Agent(r, *self.initial[r], self.t0, self.config) for r in sorted(hosted)}
         self.robots = sorted(self.agents)
+        self._robot_ids = np.array(self.robots, dtype=np.int64)
         for (a, b), Pab in (cross0 or {}).items():  # Σ_ab = σ_ab σ_baᵀ with σ_ba = I
             if a in self.agents:
                 self.agents[a].sigma[b] = np.array(Pab, dtype=float)
@@ -374,6 +401,13 @@ class DCL(TeamMethod):
             "timeouts": 0, "ignored": 0, "conflicts": 0, "gaps": 0, "tainted": 0,
         }  # fmt: skip
         self.bytes_by_type: dict[str, int] = {}
+        self._handlers = {
+            ObservationNotice: self._on_notice,
+            BeliefSnapshot: self._on_snapshot,
+            FactorSnapshot: self._on_snapshot,
+            JointReply: self._on_reply,
+            FactorReply: self._on_reply,
+        }
 
     def _hosts(self, robot: int) -> bool:
         return robot in self.agents
@@ -411,10 +445,21 @@ class DCL(TeamMethod):
         self._expire(now)
         return handled
 
+    def _before(self, agent: Agent) -> dict | None:
+        """The agent's checkpoint before a local event, if its history or its open exchange
+        (the first event logged since t) needs one."""
+        p = agent.pending
+        if self.history_s > 0.0 or (p is not None and p.checkpoint is None):
+            return agent.checkpoint()
+        return None
+
     def _record(self, agent: Agent, kind: str, ev, landmark, before: dict | None) -> None:
         """Log a local event for replays; `before`: the agent's checkpoint before it."""
-        if agent.pending is not None:
-            agent.pending.log.append((kind, ev, landmark))
+        p = agent.pending
+        if p is not None:
+            if p.checkpoint is None:
+                p.checkpoint = before
+            p.log.append((kind, ev, landmark))
         if self.history_s > 0.0:
             h = agent.history
             h.append((ev.t, kind, ev, landmark, before))
@@ -423,7 +468,7 @@ class DCL(TeamMethod):
 
     def _odometry(self, ev: OdometryInput) -> bool:
         agent = self.agents[ev.robot]
-        before = agent.checkpoint() if self.history_s > 0.0 else None
+        before = self._before(agent)
         if not self._advance(agent.clock, ev, agent.propagate):
             return False  # not applied, so not logged for a replay either
         self._record(agent, "odometry", ev, None, before)
@@ -431,9 +476,7 @@ class DCL(TeamMethod):
 
     def _landmark(self, ev: LandmarkObservation, landmark: np.ndarray) -> None:
         agent = self.agents[ev.robot]
-        self._record(
-            agent, "landmark", ev, landmark, agent.checkpoint() if self.history_s else None
-        )
+        self._record(agent, "landmark", ev, landmark, self._before(agent))
         self._private(agent, ev, landmark, count=True)
 
     def _private(self, agent: Agent, ev, landmark, count: bool) -> None:
@@ -502,13 +545,7 @@ class DCL(TeamMethod):
                     else:
                         self.comm["ignored"] += 1
                     continue
-                handler = {
-                    ObservationNotice: self._on_notice,
-                    BeliefSnapshot: self._on_snapshot,
-                    FactorSnapshot: self._on_snapshot,
-                    JointReply: self._on_reply,
-                    FactorReply: self._on_reply,
-                }.get(type(msg))
+                handler = self._handlers.get(type(msg))
                 if handler is None:  # e.g. a ThirdPartyUpdate addressed to one robot
                     self.comm["ignored"] += 1
                     continue
@@ -546,7 +583,7 @@ class DCL(TeamMethod):
             return
         self._seq = (self._seq + 1) & 0xFFFFFFFF
         z = np.array([ev.range, ev.bearing])
-        i.pending = Pending("observer", ev.observed, self._seq, t, i.checkpoint(), z, ev.R)
+        i.pending = Pending("observer", ev.observed, self._seq, t, None, z, ev.R)
         self._open.append(i)
         self._send(ObservationNotice(i.id, ev.observed, self._seq, t_ns), ev.t)
 
@@ -557,14 +594,16 @@ class DCL(TeamMethod):
             flags |= BUSY
         else:
             later = [h for h in j.history if h[0] > t + TIME_EPS]
-            base = later[0][4] if later else j.checkpoint()
-            if t < base["clock"].t - TIME_EPS:
+            base = later[0][4] if later else None  # None: the live belief is the one at t
+            if t < (j.clock if base is None else base["clock"]).t - TIME_EPS:
                 flags |= STALE  # t lies before what the history covers
             else:
                 log = [(kind, ev, lm) for _, kind, ev, lm, _ in later]
-                j.restore(base)
+                if base is not None:
+                    j.restore(base)
                 if j.predict_to(t):
-                    j.pending = Pending("observed", msg.src, msg.seq, t, j.checkpoint())
+                    cp = j.checkpoint() if log else None  # the replay below moves past t
+                    j.pending = Pending("observed", msg.src, msg.seq, t, cp)
                     self._open.append(j)
                     x, P = j.x.copy(), j.P.copy()
                     sigma = j.sigma.get(msg.src, np.zeros((3, 3))).copy()
@@ -575,7 +614,7 @@ class DCL(TeamMethod):
                 self._replay(j, log)
         cls = BeliefSnapshot
         if not flags & (BUSY | STALE | REFUSED):
-            values = {"x": tuple(x), "P": tri(P), "sigma": tuple(sigma.reshape(-1))}
+            values = {"x": tuple(x.tolist()), "P": tri(P), "sigma": tuple(sigma.ravel().tolist())}
             if version or len(rows):  # exact mode with third parties (never with two robots)
                 cls, values = FactorSnapshot, {**values, "version": version, "rows": rows}
         else:
@@ -595,17 +634,17 @@ class DCL(TeamMethod):
             self.accounting.count("robot", "busy" if msg.flags & BUSY else "late")
             return
         live_log = p.log
-        i.restore(p.checkpoint)
+        if live_log:  # otherwise the live belief is still the checkpoint's
+            i.restore(p.checkpoint)
         applied, xj, Pjj, new_ids = self._joint(i, msg, p, now)
         self._replay(i, live_log)
         i.history.clear()
-        values = {"x": tuple(xj), "P": tri(Pjj), "flags": APPLIED if applied else 0}
+        values = {"x": tuple(xj.tolist()), "P": tri(Pjj), "flags": APPLIED if applied else 0}
         if new_ids is None:
             reply = JointReply(i.id, msg.src, msg.seq, msg.t_ns, **values)
         else:  # third parties notified: j resets its factors and takes i's partners it lacked
             values["flags"] |= NOTIFIED
-            rows = np.zeros(len(new_ids), ID_ROW)
-            rows["id"] = new_ids
+            rows = np.asarray(new_ids, dtype="<u2").view(ID_ROW)
             reply = FactorReply(i.id, msg.src, msg.seq, msg.t_ns, **values, rows=rows)
         self._send(reply, now)
 
@@ -615,11 +654,13 @@ class DCL(TeamMethod):
         reported no factor for."""
         j = msg.src
         xj, Pjj = np.array(msg.x), untri(msg.P)
-        model = relative_model(i.x, xj)
+        model = range_bearing(i.x, xj)  # `relative_model`, H = [H1 H2] built in place
         if model is None:
             self.accounting.reject("robot", "geometry")
             return False, xj, Pjj, None
-        z_hat, H1, H2 = model
+        z_hat, H1, H2p = model
+        H = np.zeros((2, 6))
+        H[:, :3], H[:, 3:5] = H1, H2p
         r = innovation(p.z, z_hat)
         R = np.asarray(p.R, dtype=float)
         use_ci = j in i.invalid or not (msg.flags & FACTOR_VALID)
@@ -628,19 +669,17 @@ class DCL(TeamMethod):
             use_ci = True
         Pii = i.P
         if use_ci:
-            w = ci_weight(Pii, Pjj, H1, H2, R)
+            w = ci_weight(Pii, Pjj, H1, H[:, 3:], R)
             A, B, Pij = Pii / w, Pjj / (1.0 - w), np.zeros((3, 3))
             self.comm["ci"] += 1
         else:
             A, B = Pii, Pjj
-            Pij = i.sigma.get(j, np.zeros((3, 3))) @ np.array(msg.sigma).reshape(3, 3).T
+            Pij = i.sigma.get(j, ZERO3) @ np.array(msg.sigma).reshape(3, 3).T
         prior = np.empty((6, 6))
         prior[:3, :3], prior[:3, 3:], prior[3:, :3], prior[3:, 3:] = A, Pij, Pij.T, B
-        if not is_pd(prior):
+        if not _is_pd(prior):
             self.accounting.count("robot", "not_pd")
             return False, xj, Pjj, None
-        H = np.empty((2, 6))
-        H[:, :3], H[:, 3:] = H1, H2
         PHt = prior @ H.T
         S_inv = inv_sym2(H @ PHt + R)
         d2 = nis2(r, S_inv)
@@ -649,7 +688,8 @@ class DCL(TeamMethod):
             self.accounting.count("robot", "gated")
             return False, xj, Pjj, None
         K = PHt @ S_inv
-        post = joseph(prior, K, H, R)
+        T = identity(6) - K @ H  # `joseph`, with T kept for the third parties
+        post = symmetrize(T @ prior @ T.T + K @ R @ K.T)
         x = np.concatenate([i.x, xj]) + K @ r
         x[2], x[5] = wrap(x[2]), wrap(x[5])
         if not (pose_ok(x[:3], post[:3, :3]) and pose_ok(x[3:], post[3:, 3:])):
@@ -658,7 +698,7 @@ class DCL(TeamMethod):
         i.x, i.P = x[:3], post[:3, :3]
         new_ids = None
         if self.third_party == "exact":  # exact also after CI: the rows are linear in the gain
-            new_ids = self._notify_third_parties(i, j, np.eye(6) - K @ H, msg, now)
+            new_ids = self._notify_third_parties(i, j, T, msg, now)
         elif self.third_party != "none":
             i.scale_factors(Pii, exclude=(j,))
         i.sigma[j] = post[:3, 3:].copy()
@@ -676,12 +716,11 @@ class DCL(TeamMethod):
         f = j.sigma
         if self.third_party != "exact":
             return 0, np.zeros(0, SNAPSHOT_ROW)
-        mask = f.arr != observer
-        rows = np.zeros(int(mask.sum()), SNAPSHOT_ROW)
-        rows["id"], rows["ver"], rows["sigma"] = f.arr[mask], f.ver[mask], f.stack[mask]
+        rows = np.zeros(len(f.arr), SNAPSHOT_ROW)
+        rows["id"], rows["ver"], rows["sigma"] = f.arr, f.ver, f.stack
         if j.invalid:
-            rows["flags"][member(rows["id"], j.invalid)] = ROW_INVALID
-        return f.version(observer), rows
+            rows["flags"][member(f.arr, j.invalid)] = ROW_INVALID
+        return f.version(observer), _without(rows, f.ids.get(observer))
 
     def _notify_third_parties(self, i: Agent, j: int, T, msg, now) -> np.ndarray | None:
         """Broadcast the Schmidt rows of i and j for every third party k in one message; i
@@ -699,49 +738,50 @@ class DCL(TeamMethod):
         theirs = msg.rows if isinstance(msg, FactorSnapshot) and len(msg.rows) else None
         if theirs is not None:
             slots_j = f.ensure(theirs["id"])  # zero factors where i had none
-        at = np.flatnonzero(f.arr != j)  # the third parties: i's partners and j's
-        if not len(at):
+        js = f.ids.get(j)
+        if len(f.arr) == (js is not None):  # no third parties
             return None
-        ids = f.arr[at]
-        if theirs is not None:  # j's rows within `ids`: their slots, j's own slot left out
-            js = f.ids.get(j)
-            at_j = slots_j if js is None else slots_j - (slots_j > js)
-        rows = np.zeros(len(ids), UPDATE_ROW)
-        rows["id"], rows["ver_i"], rows["s_i"] = ids, f.ver[at], f.stack[at]
+        rows = np.zeros(len(f.arr), UPDATE_ROW)  # a row per slot, j's dropped below
+        rows["id"], rows["ver_i"], rows["s_i"] = f.arr, f.ver, f.stack
         if theirs is not None:
-            rows["ver_j"][at_j], rows["s_j"][at_j] = theirs["ver"], theirs["sigma"]
-            rows["flags"][at_j] = theirs["flags"]
+            rows["ver_j"][slots_j], rows["s_j"][slots_j] = theirs["ver"], theirs["sigma"]
+            rows["flags"][slots_j] = theirs["flags"]
         if i.invalid:
-            rows["flags"][member(ids, i.invalid)] |= ROW_INVALID
+            rows["flags"][member(f.arr, i.invalid)] |= ROW_INVALID
+        rows = _without(rows, js)
         gains = tuple(T.reshape(-1).tolist())
         self._send(ThirdPartyUpdate(i.id, BROADCAST, msg.seq, msg.t_ns, j, gains, rows), now)
-        f.stack[at] = EYE3
-        f.ver[at] += 1
-        if theirs is None:
-            return ids
-        new = np.ones(len(ids), dtype=bool)
-        new[at_j] = False
-        return ids[new]
+        new = np.ones(len(f.arr), dtype=bool)  # i's partners j reported no factor for
+        if theirs is not None:
+            new[slots_j] = False
+        if js is not None:
+            new[js] = False
+        f.stack[...] = EYE3  # σ_ij and its version too: the caller sets them next
+        f.ver += 1
+        return f.arr[new]
 
     def _on_third_party(self, msg: ThirdPartyUpdate, now: float) -> None:
         """A broadcast of Schmidt rows: each hosted third party takes its own row (O(1) work
         per agent; the message is decoded once, as a numpy view)."""
         ids = msg.rows["id"]
-        sel = np.flatnonzero(member(ids, self.robots))
+        sel = np.flatnonzero(member(ids, self._robot_ids))
         if not len(sel):
             return
         T = np.array(msg.gains).reshape(6, 6)
-        rows = msg.rows[sel]
-        if not (np.isfinite(T).all() and np.isfinite(rows["s_i"]).all()
-                and np.isfinite(rows["s_j"]).all()):  # fmt: skip
+        first, last = int(sel[0]), int(sel[-1]) + 1
+        rows = msg.rows[first:last] if last - first == len(sel) else msg.rows[sel]
+        s_i, s_j = np.ascontiguousarray(rows["s_i"]), np.ascontiguousarray(rows["s_j"])
+        if not (np.isfinite(T).all() and np.isfinite(s_i).all() and np.isfinite(s_j).all()):
             self.comm["ignored"] += 1  # corrupt: the versions left behind will show it (gaps)
             return
-        s = np.stack([rows["s_i"], rows["s_j"]], axis=1).swapaxes(-1, -2)  # σ_ikᵀ, σ_jkᵀ
-        for n, k in enumerate(ids[sel].tolist()):
-            row = _Row(now, msg.t, msg.src, msg.partner, int(rows["ver_i"][n]),
-                       int(rows["ver_j"][n]), int(rows["flags"][n]), s[n], T)  # fmt: skip
+        t_joint, src, partner = msg.t, msg.src, msg.partner
+        for k, ver_i, ver_j, flags, si, sj in zip(
+            ids[sel].tolist(), rows["ver_i"].tolist(), rows["ver_j"].tolist(),
+            rows["flags"].tolist(), s_i, s_j, strict=True,
+        ):  # fmt: skip
+            row = _Row(now, t_joint, src, partner, ver_i, ver_j, flags, si, sj, T)
             agent = self.agents[k]
-            before = agent.checkpoint() if self.history_s else None
+            before = self._before(agent)
             self._apply_row(agent, row, live=True)
             self._record(agent, "factors", row, None, before)
 
@@ -770,8 +810,10 @@ class DCL(TeamMethod):
                 self.comm[reason] += 1
             k.invalid.update((row.src, row.partner))
             return
-        prior = np.matmul(f.stack[[a, b]], row.s).transpose(1, 0, 2).reshape(3, 6)
-        f.stack[[a, b]] = (prior @ row.T.T).reshape(3, 2, 3).transpose(1, 0, 2)  # [Σ_ki Σ_kj]⁺
+        prior = np.empty((3, 6))
+        prior[:, :3], prior[:, 3:] = f.stack[a] @ row.s_i.T, f.stack[b] @ row.s_j.T
+        post = prior @ row.T.T  # [Σ_ki Σ_kj]⁺
+        f.stack[a], f.stack[b] = post[:, :3], post[:, 3:]
 
     def _on_reply(self, j: Agent, msg: JointReply, now: float) -> None:
         p = j.pending
@@ -787,7 +829,8 @@ class DCL(TeamMethod):
             j.invalid.add(msg.src)
             return
         live_log = p.log
-        j.restore(p.checkpoint)
+        if live_log:
+            j.restore(p.checkpoint)
         P_prior = j.P
         j.x, j.P = x, P
         new_ids = None
@@ -808,12 +851,14 @@ class DCL(TeamMethod):
         if new_ids is not None:
             if len(new_ids):
                 f.ensure(np.asarray(new_ids, dtype=np.int64))
-            others = f.arr != observer
-            f.stack[others] = EYE3
-            f.ver[others] += 1
-        elif self.third_party != "none":
-            j.scale_factors(P_prior, exclude=(observer,))
-        j.sigma[observer] = EYE3
+            if observer not in f:
+                f.ensure(np.array([observer]))
+            f.stack[...] = EYE3  # the observer's σ_ji too
+            f.ver += 1
+        else:
+            if self.third_party != "none":
+                j.scale_factors(P_prior, exclude=(observer,))
+            j.sigma[observer] = EYE3
         f.set_version(observer, 0)
         j.invalid.discard(observer)
 
@@ -823,19 +868,34 @@ class DCL(TeamMethod):
         return self.agents[a].sigma.get(b, zero) @ self.agents[b].sigma.get(a, zero).T
 
 
-def member(ids: np.ndarray, pool: Iterable[int]) -> np.ndarray:
-    """`np.isin(ids, pool)` for small integer pools, without isin's fixed overhead."""
-    ref = np.sort(np.fromiter(pool, dtype=np.int64))
-    if not len(ref):
-        return np.zeros(len(ids), dtype=bool)
+def member(ids: np.ndarray, pool: Iterable[int] | np.ndarray) -> np.ndarray:
+    """`np.isin(ids, pool)` for small integer pools, without isin's fixed overhead (`pool`: any
+    ints, or an already sorted int array, used as is)."""
+    ref = pool if isinstance(pool, np.ndarray) else np.sort(np.fromiter(pool, dtype=np.int64))
+    if len(ref) <= 1:
+        return ids == ref[0] if len(ref) else np.zeros(len(ids), dtype=bool)
     return ref[np.minimum(np.searchsorted(ref, ids), len(ref) - 1)] == ids
 
 
-@dataclass(frozen=True)
-class _Row:
+def _without(rows: np.ndarray, slot: int | None) -> np.ndarray:
+    """`rows` less the row at `slot` (None: all of them), read-only: cut from its bytes, which
+    is several times cheaper than any numpy copy of packed records."""
+    if slot is None:
+        return rows
+    data, size = rows.tobytes(), rows.dtype.itemsize
+    return np.frombuffer(data[: slot * size] + data[(slot + 1) * size :], rows.dtype)
+
+
+def _is_pd(P: np.ndarray) -> bool:
+    """`ekf.is_pd` (finite, Cholesky-factorizable) through LAPACK's potrf directly: the same
+    factorization as `np.linalg.cholesky` without its per-call checks, which dominate at 6×6."""
+    return bool(np.isfinite(P).all()) and dpotrf(P, clean=0)[1] == 0
+
+
+class _Row(NamedTuple):
     """One third party k's share of a ThirdPartyUpdate, kept as a logged local event (replayed
-    in arrival order `t`): sender i, its partner j, their pair versions, flags, s = (σ_ikᵀ,
-    σ_jkᵀ) and the pair's T = I − KH."""
+    in arrival order `t`): sender i, its partner j, their pair versions, flags, σ_ik, σ_jk and
+    the pair's T = I − KH (a tuple: one is built per row received)."""
 
     t: float
     t_joint: float
@@ -844,7 +904,8 @@ class _Row:
     ver_i: int
     ver_j: int
     flags: int
-    s: np.ndarray
+    s_i: np.ndarray
+    s_j: np.ndarray
     T: np.ndarray
 
 

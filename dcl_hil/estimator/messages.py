@@ -45,7 +45,6 @@ VERSION = 1
 HEADER = struct.Struct("<BBHHIq")
 BROADCAST = 0xFFFF
 CENTRE = 0xFFFE
-_TRI = np.triu_indices(3)
 
 # flags
 FACTOR_VALID = 0x01  # BeliefSnapshot: σ_ji is trustworthy (no lost reply since the last exchange)
@@ -80,7 +79,8 @@ def from_ns(t_ns: int) -> float:
 
 def tri(P: np.ndarray) -> tuple[float, ...]:
     """Upper triangle of a symmetric 3×3, row major: P00 P01 P02 P11 P12 P22."""
-    return tuple(np.asarray(P, dtype=float)[_TRI].tolist())
+    (a, b, c), (_, d, e), (_, _, f) = np.asarray(P, dtype=float).tolist()
+    return (a, b, c, d, e, f)
 
 
 def untri(values) -> np.ndarray:
@@ -179,7 +179,11 @@ class BeliefSnapshot(_Message):
 
     @classmethod
     def _from_body(cls, head, body):
-        return cls(**head, flags=body[0], x=body[1:4], P=body[4:10], sigma=body[10:19])
+        return cls(**head, **BeliefSnapshot._fields(body))
+
+    @staticmethod
+    def _fields(body: tuple) -> dict:
+        return {"flags": body[0], "x": body[1:4], "P": body[4:10], "sigma": body[10:19]}
 
 
 @dataclass(frozen=True, slots=True)
@@ -224,9 +228,7 @@ class FactorSnapshot(_Rows, BeliefSnapshot):
 
     @classmethod
     def _from_body(cls, head, body, rows):
-        plain = BeliefSnapshot._from_body.__func__(BeliefSnapshot, head, body[:19])
-        return cls(**head, flags=plain.flags, x=plain.x, P=plain.P, sigma=plain.sigma,
-                   version=body[19], rows=rows)  # fmt: skip
+        return cls(**head, **BeliefSnapshot._fields(body), version=body[19], rows=rows)
 
 
 @dataclass(frozen=True, slots=True, eq=False)
