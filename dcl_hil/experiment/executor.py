@@ -3,8 +3,10 @@
 A trial is a pure function of its arguments (DESIGN.md "Scale"): no state is shared between
 trials, so they may run in any process, in any order, on any machine. The experiment hands an
 executor one module-level function and a list of argument tuples and gets the results back in
-the list's order, whoever ran each; `done()` is called once per finished task, as they finish
-(the progress bar). Nothing else about the executor is visible to the experiment.
+the list's order, whoever ran each; `done(index, result)` is called in this process once per
+finished task, as they finish (the progress bar; `dcl-hil run` writes the first trial's outputs
+from it while the other trials still run). Nothing else about the executor is visible to the
+experiment.
 
 - `InProcess`: one after another, here (`--jobs 1`).
 - `LocalProcesses(jobs)`: a pool of forked processes (spawned where fork is missing), created
@@ -28,6 +30,7 @@ KINDS = ("local", "ray")
 RAY_INSTALL = "pip install -e '.[ray]' (or pip install 'ray[default]')"
 
 Task = Callable[..., Any]
+Done = Callable[[int, Any], None]  # (index of the finished task, its result)
 
 
 def cores() -> int:
@@ -43,7 +46,7 @@ class Executor:
 
     jobs = 1  # tasks that run at once
 
-    def map(self, fn: Task, tasks: Sequence[tuple], done: Callable[[], None] | None = None) -> list:
+    def map(self, fn: Task, tasks: Sequence[tuple], done: Done | None = None) -> list:
         raise NotImplementedError
 
     def close(self) -> None:
@@ -57,12 +60,12 @@ class Executor:
 
 
 class InProcess(Executor):
-    def map(self, fn: Task, tasks: Sequence[tuple], done: Callable[[], None] | None = None):
+    def map(self, fn: Task, tasks: Sequence[tuple], done: Done | None = None):
         out = []
-        for args in tasks:
+        for k, args in enumerate(tasks):
             out.append(fn(*args))
             if done is not None:
-                done()
+                done(k, out[-1])
         return out
 
 
@@ -70,7 +73,7 @@ class LocalProcesses(Executor):
     def __init__(self, jobs: int) -> None:
         self.jobs = jobs
 
-    def map(self, fn: Task, tasks: Sequence[tuple], done: Callable[[], None] | None = None):
+    def map(self, fn: Task, tasks: Sequence[tuple], done: Done | None = None):
         workers = min(self.jobs, len(tasks))
         if workers <= 1:
             return InProcess().map(fn, tasks, done)
@@ -83,9 +86,10 @@ class LocalProcesses(Executor):
                 while pending:
                     finished, _ = wait(pending, return_when=FIRST_COMPLETED)
                     for future in finished:
-                        results[pending.pop(future)] = future.result()
+                        k = pending.pop(future)
+                        results[k] = future.result()
                         if done is not None:
-                            done()
+                            done(k, results[k])
             except BaseException:
                 for future in pending:
                     future.cancel()
@@ -116,15 +120,19 @@ class RayTasks(Executor):
                 raise ConfigError("--ray-address", f"{address!r}: {exc}") from None
         self.jobs = max(1, int(ray.cluster_resources().get("CPU", jobs)))
 
-    def map(self, fn: Task, tasks: Sequence[tuple], done: Callable[[], None] | None = None):
+    def map(self, fn: Task, tasks: Sequence[tuple], done: Done | None = None):
         remote = self._ray.remote(num_cpus=1)(fn)
         refs = [remote.remote(*args) for args in tasks]
+        index = {ref: k for k, ref in enumerate(refs)}
+        results: list = [None] * len(tasks)
         pending = list(refs)
         while pending:
-            _, pending = self._ray.wait(pending, num_returns=1)
+            finished, pending = self._ray.wait(pending, num_returns=1)
+            k = index[finished[0]]
+            results[k] = self._ray.get(finished[0])
             if done is not None:
-                done()
-        return self._ray.get(refs)
+                done(k, results[k])
+        return results
 
     def close(self) -> None:
         self._ray.shutdown()

@@ -5,7 +5,9 @@ created (`afile/sub`, `/proc/x`): `ConfigError`, before a trial has run. The out
 written into a hidden sibling folder on the same file system, which is renamed onto the target
 only when every output is in it: a `--out` folder is either complete or absent. If a write fails
 late (disk full, folder removed), the other outputs are still written and the sibling is kept;
-`OutputWriteError` names what failed and where the rest is.
+`OutputWriteError` names what failed and where the rest is. Some outputs may be written ahead of
+the others (`write`: the first trial's figures while later trials run); whatever goes wrong
+there is reported only after `commit` has written the rest, so it never costs the results.
 """
 
 from __future__ import annotations
@@ -34,6 +36,8 @@ class StagedOutput:
         self._made: list[Path] = []
         path = Path(os.path.abspath(self.target))  # `.` and `x/..` have a real name and parent
         self._final, self._committed = path, False
+        self._failed: list[str] = []  # outputs whose write failed (OSError), for `commit`
+        self._deferred: Exception | None = None  # an unforeseen failure of `write`
         try:
             self._check(path)
             self._make_parents(path.parent)
@@ -82,22 +86,39 @@ class StagedOutput:
             except OSError:
                 return
 
+    def _write(self, name: str, write: Callable[[Path], object]) -> None:
+        try:
+            write(self.path)
+        except OSError as exc:
+            self._failed.append(f"{name} ({exc.strerror or exc})")
+
+    def write(self, writers: Sequence[Writer]) -> None:
+        """Write these outputs now, ahead of `commit` (which reports their failures)."""
+        if self._deferred is not None:
+            return
+        for name, write in writers:
+            try:
+                self._write(name, write)
+            except Exception as exc:  # raised by `commit`, once the other outputs are written
+                self._deferred = exc
+                return
+
     def commit(self, writers: Sequence[Writer], progress: Progress | None = None) -> Path:
-        """Write every output, then move the folder into place; returns the target."""
-        failed = []
+        """Write these outputs, then move the folder into place (unless one of them or of
+        `write`'s failed); returns the target."""
         for k, (name, write) in enumerate(writers):
             if progress is not None:
                 progress(k, len(writers), name)
-            try:
-                write(self.path)
-            except OSError as exc:
-                failed.append(f"{name} ({exc.strerror or exc})")
+            self._write(name, write)
         if progress is not None:
             progress(len(writers), len(writers), "")
         self._committed = True
-        if failed:
+        if self._deferred is not None:
+            self._deferred.add_note(f"dcl-hil: the outputs written so far are in {self.path}/")
+            raise self._deferred
+        if self._failed:
             raise OutputWriteError(
-                f"could not write {', '.join(failed)}; the other outputs are in {self.path}/"
+                f"could not write {', '.join(self._failed)}; the other outputs are in {self.path}/"
             )
         try:
             os.rename(self.path, self._final)

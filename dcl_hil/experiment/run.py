@@ -6,7 +6,9 @@ every method fed the same events (the same results as `record_trial` → `evalua
 pool the evaluation epochs of all trials per robot (the paper's Table I is over its 10 trials);
 `trials` keeps each trial's own figures. Consistency across trials is the ANEES per epoch
 against the two-sided χ² bounds for the number of trials (Bar-Shalom §5.4).
-Outputs of the first trial (plots, bag, TUM files) show one run in full.
+Outputs of the first trial (plots, bag, TUM files) show one run in full; when the trials run
+elsewhere (local processes, Ray), they are written here as soon as the first trial is back, while
+the others still run, and matplotlib and the bag writer load only then (never in a trial's process).
 With `initial_frames="unknown"` the unknown-frames variants run on the same trials and are
 scored beside the known rows (`metrics["unknown_frames"]`, `eval.alignment`).
 """
@@ -25,9 +27,7 @@ import numpy as np
 
 from dcl_hil.estimator import METHODS
 from dcl_hil.estimator.messages import StateBroadcast
-from dcl_hil.eval import plots
 from dcl_hil.eval.alignment import frames_section
-from dcl_hil.eval.bags import RobotRecord, write_run_bag
 from dcl_hil.eval.metrics import anees_bounds, errors, method_metrics, nees
 from dcl_hil.eval.report import comm_section, write_table_md
 from dcl_hil.eval.trajectory import Trajectory
@@ -152,8 +152,10 @@ def _sum_accounting(results: Sequence[TrialResult], method: str) -> dict:
     return {k: dict(v) for k, v in total.items()}
 
 
-def _robot_records(scenario: Scenario, first: TrialResult, truth, estimates) -> list[RobotRecord]:
+def _robot_records(scenario: Scenario, first: TrialResult, truth, estimates) -> list:
     """One bag record per robot of the first trial; a laser mount only where there is a lidar."""
+    from dcl_hil.eval.bags import RobotRecord
+
     records = []
     for k, robot in enumerate(scenario.robots):
         rid = k + 1
@@ -182,10 +184,27 @@ def _robot_records(scenario: Scenario, first: TrialResult, truth, estimates) -> 
 def output_writers(
     scenario: Scenario, results: Sequence[TrialResult], metrics: dict
 ) -> list[Writer]:
-    """metrics.json, table.md, plots, run.mcap bag and TUM files (first trial), in this order:
-    the results first, so a late failure (see `outdir`) costs the least. The figures are drawn
-    in local processes, one per core (matplotlib is most of the writing time)."""
-    first = results[0]
+    """metrics.json, table.md, then the first trial's outputs (`first_trial_writers`): the
+    results first, so a late failure (see `outdir`) costs the least."""
+    return [*result_writers(metrics), *first_trial_writers(scenario, results[0])]
+
+
+def result_writers(metrics: dict) -> list[Writer]:
+    """metrics.json and table.md."""
+    text = json.dumps(metrics, indent=2, sort_keys=True) + "\n"
+    return [
+        ("metrics.json", lambda d: (d / "metrics.json").write_text(text)),
+        ("table.md", lambda d: write_table_md(d / "table.md", metrics)),
+    ]
+
+
+def first_trial_writers(scenario: Scenario, first: TrialResult, pool: bool = True) -> list[Writer]:
+    """Plots, run.mcap bag and TUM files of the first trial. With `pool` the figures are drawn
+    in local processes, one per core (matplotlib is most of the writing time); without, here
+    (while the cores run the other trials)."""
+    from dcl_hil.eval import plots
+    from dcl_hil.eval.bags import write_run_bag
+
     truth, estimates = first.trajectories()
     room = scenario.room
     tf_method = "DCL" if "DCL" in estimates else next(iter(estimates))
@@ -193,15 +212,12 @@ def output_writers(
     for m, per_robot in estimates.items():
         for r, tr in per_robot.items():
             tum[(r, m)] = (tr.t, tr.pose)
-    text = json.dumps(metrics, indent=2, sort_keys=True) + "\n"
     return [
-        ("metrics.json", lambda d: (d / "metrics.json").write_text(text)),
-        ("table.md", lambda d: write_table_md(d / "table.md", metrics)),
         ("plots", lambda d: plots.save_all(
             d,
             truth,
             estimates,
-            pool=LocalProcesses(cores()),
+            pool=LocalProcesses(cores()) if pool else None,
             room=(0.0, 0.0, room.width, room.length),
             obstacles=[(b.x, b.y, b.size_x, b.size_y) for b in room.obstacles],
             landmarks=[(lm.x, lm.y) for lm in scenario.landmarks],
@@ -267,7 +283,9 @@ def run_experiment(
     trial has run. The trials run on `executor` (default: this process), in any order; the
     results are the same whichever runs them. With `parallel`, a trial whose executor leaves a
     core of this machine idle runs its estimators in a worker process beside its bench
-    (`experiment.pipeline`); the results are the same either way."""
+    (`experiment.pipeline`); the results are the same either way. When the trials run
+    elsewhere, the first trial's outputs are written as soon as it is back, beside the others
+    (`cpu_s` leaves that writing out: it is the trials' CPU time)."""
     count = scenario.trial_count(trials)
     executor = executor or InProcess()
     pipeline = parallel and min(executor.jobs, count) < cores()
@@ -281,18 +299,24 @@ def run_experiment(
              pipeline, k == 0, initial_frames)
             for k in range(count)
         ]  # fmt: skip
-        finished = 0
+        finished, ahead, writing = 0, False, 0.0
+        overlap = stage is not None and min(executor.jobs, count) > 1
 
-        def done() -> None:
-            nonlocal finished
+        def done(k: int, result: TrialResult) -> None:
+            nonlocal finished, ahead, writing
             finished += 1
             if progress is not None:
                 progress(finished)
+            if k == 0 and overlap and finished < count:  # the other cores still run trials
+                cpu = _cpu_seconds()
+                stage.write(first_trial_writers(scenario, result, pool=False))
+                ahead, writing = True, _cpu_seconds() - cpu
 
         results = executor.map(trial_task, tasks, done)
         metrics = build_metrics(scenario, results, link, link_name)
         metrics["ccl_late"] = ccl_late
-        metrics["cpu_s"] = _cpu_seconds() - started
+        metrics["cpu_s"] = _cpu_seconds() - started - writing
         if stage is not None:
-            stage.commit(output_writers(scenario, results, metrics), write_progress)
+            rest = result_writers(metrics) if ahead else output_writers(scenario, results, metrics)
+            stage.commit(rest, write_progress)
     return metrics

@@ -78,7 +78,8 @@ def sweep(
         (scenario, k, None if seed is None else seed + k, links, tuple(methods), ccl_late)
         for k in range(trials)
     ]
-    per_trial = (executor or InProcess()).map(sweep_trial, tasks, progress)
+    done = None if progress is None else lambda k, result: progress()
+    per_trial = (executor or InProcess()).map(sweep_trial, tasks, done)
     # the robots another robot measures: where CCL and DCL differ (the paper's robot 2)
     observed = observed_robots(scenario)
     cells = []
