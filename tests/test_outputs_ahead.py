@@ -74,10 +74,14 @@ def test_first_trial_outputs_are_written_while_later_trials_run(tmp_path) -> Non
     path = tmp_path / "short.yaml"
     path.write_text(yaml.safe_dump(data))
     scenario = load_scenario(path)
+    shown = []
     with StagedOutput(tmp_path / "out") as stage:
         executor = _Watched(stage)
         run_experiment(scenario, link=LinkConfig.from_scenario(scenario.link), out=stage,
-                       executor=executor, methods=("DR", "DCL"))  # fmt: skip
+                       executor=executor, methods=("DR", "DCL"),
+                       write_progress=lambda *step: shown.append(step))  # fmt: skip
     assert executor.seen == [[], list(FIRST_TRIAL_FILES)]
+    names = ["plots", "run/run.mcap", "tum/", "metrics.json", "table.md", ""]
+    assert shown == [(k, 5, name) for k, name in enumerate(names)]  # one bar over all outputs
     for name in (*FIRST_TRIAL_FILES, "metrics.json", "table.md", "tum/robot1_dcl.tum"):
         assert (tmp_path / "out" / name).is_file(), name

@@ -38,6 +38,7 @@ class StagedOutput:
         self._final, self._committed = path, False
         self._failed: list[str] = []  # outputs whose write failed (OSError), for `commit`
         self._deferred: Exception | None = None  # an unforeseen failure of `write`
+        self._written = 0  # outputs `write` has handled (for the progress's count)
         try:
             self._check(path)
             self._make_parents(path.parent)
@@ -92,26 +93,33 @@ class StagedOutput:
         except OSError as exc:
             self._failed.append(f"{name} ({exc.strerror or exc})")
 
-    def write(self, writers: Sequence[Writer]) -> None:
-        """Write these outputs now, ahead of `commit` (which reports their failures)."""
-        if self._deferred is not None:
-            return
+    def write(
+        self, writers: Sequence[Writer], progress: Progress | None = None, later: int = 0
+    ) -> None:
+        """Write these outputs now, ahead of `commit` (which reports their failures); `later`
+        outputs will follow in `commit` (the progress counts them all)."""
+        total = self._written + len(writers) + later
         for name, write in writers:
+            if self._deferred is not None:
+                return
+            if progress is not None:
+                progress(self._written, total, name)
             try:
                 self._write(name, write)
             except Exception as exc:  # raised by `commit`, once the other outputs are written
                 self._deferred = exc
-                return
+            self._written += 1
 
     def commit(self, writers: Sequence[Writer], progress: Progress | None = None) -> Path:
         """Write these outputs, then move the folder into place (unless one of them or of
         `write`'s failed); returns the target."""
+        ahead, total = self._written, self._written + len(writers)
         for k, (name, write) in enumerate(writers):
             if progress is not None:
-                progress(k, len(writers), name)
+                progress(ahead + k, total, name)
             self._write(name, write)
         if progress is not None:
-            progress(len(writers), len(writers), "")
+            progress(total, total, "")
         self._committed = True
         if self._deferred is not None:
             self._deferred.add_note(f"dcl-hil: the outputs written so far are in {self.path}/")

@@ -189,6 +189,9 @@ def output_writers(
     return [*result_writers(metrics), *first_trial_writers(scenario, results[0])]
 
 
+RESULT_OUTPUTS = 2  # what `result_writers` writes
+
+
 def result_writers(metrics: dict) -> list[Writer]:
     """metrics.json and table.md."""
     text = json.dumps(metrics, indent=2, sort_keys=True) + "\n"
@@ -309,7 +312,8 @@ def run_experiment(
                 progress(finished)
             if k == 0 and overlap and finished < count:  # the other cores still run trials
                 cpu = _cpu_seconds()
-                stage.write(first_trial_writers(scenario, result, pool=False))
+                first = first_trial_writers(scenario, result, pool=False)
+                stage.write(first, write_progress, later=RESULT_OUTPUTS)
                 ahead, writing = True, _cpu_seconds() - cpu
 
         results = executor.map(trial_task, tasks, done)
