@@ -107,6 +107,7 @@ class RayTasks(Executor):
         if address is None:
             os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
             ray.init(
+                address="local",  # a new cluster, even when one already runs on this machine
                 num_cpus=jobs,
                 include_dashboard=False,
                 _node_ip_address="127.0.0.1",
