@@ -22,6 +22,7 @@ import os
 from collections import Counter
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -38,6 +39,9 @@ from dcl_hil.experiment.outdir import Progress, StagedOutput, Writer
 from dcl_hil.experiment.pipeline import run_trial
 from dcl_hil.link import LinkConfig
 from dcl_hil.scenario import Scenario
+
+if TYPE_CHECKING:  # the bag writer (rosbags) loads only to write the first trial's bag
+    from dcl_hil.eval.bags import RobotRecord
 
 DEFAULT_METHODS: tuple[str, ...] = tuple(METHODS)
 
@@ -152,7 +156,7 @@ def _sum_accounting(results: Sequence[TrialResult], method: str) -> dict:
     return {k: dict(v) for k, v in total.items()}
 
 
-def _robot_records(scenario: Scenario, first: TrialResult, truth, estimates) -> list:
+def _robot_records(scenario: Scenario, first: TrialResult, truth, estimates) -> list[RobotRecord]:
     """One bag record per robot of the first trial; a laser mount only where there is a lidar."""
     from dcl_hil.eval.bags import RobotRecord
 
