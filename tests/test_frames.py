@@ -201,3 +201,89 @@ def test_bootstrap_reads_poses_from_odometry_buffers():
     est = boot.estimate()
     assert est.ready and abs(wrap(est.transform[2] - T[2])) < math.radians(5)
     assert np.allclose(est.transform[:2], T[:2], atol=0.1)
+
+
+PAPER_LIMITS = BootstrapConfig(
+    min_observations=5, max_heading_std=math.radians(15.0), max_position_std=0.5
+)  # the readiness of `node_config.bootstrap_config`: a few fixes, loose σ limits
+
+
+def few_fixes(seed, count):
+    """`count` fixes spread over 4 s of `world_tracks`, in a random frame (returned with T)."""
+    rng = np.random.default_rng(seed)
+    ts, p1, p2 = world_tracks(n=41)
+    T = np.array([rng.uniform(-5, 5), rng.uniform(-5, 5), rng.uniform(-math.pi, math.pi)])
+    picks = np.linspace(0, 40, count).astype(int)
+    keep = set(picks.tolist())
+    fixes = [(t, a, b) for k, (t, a, b) in enumerate(zip(ts, p1, p2, strict=True)) if k in keep]
+    return observe(*zip(*fixes, strict=True), T, rng), T
+
+
+def misassociated(o, shift=(0.0, 0.6)):
+    """The fix as a wrong association makes it: another object `shift` (robot 1's frame) away."""
+    d = o.z[0] * np.array([math.cos(o.z[1]), math.sin(o.z[1])]) + np.asarray(shift)
+    z = np.array([math.hypot(*d), math.atan2(d[1], d[0])])
+    return MutualObservation(o.t, z, o.R, o.pose1, o.pose2, o.cov1, o.cov2)
+
+
+def transform_nees(est, T):
+    e = est.transform - T
+    e[2] = wrap(e[2])
+    return float(e @ np.linalg.solve(est.cov, e))
+
+
+def test_static_robot_2_in_view_is_refused_with_the_paper_limits():
+    """Robot 1 circles a parked robot 2: however many fixes, ψ is unobservable (no spread)."""
+    ts, p1, _ = world_tracks(n=60)
+    parked = [np.array([1.8, 0.6, 2.0])] * len(ts)
+    obs = observe(ts, p1, parked, np.array([1.0, 2.0, 0.5]), np.random.default_rng(5))
+    est = solve_transform(obs, PAPER_LIMITS)
+    assert not est.ready and "spread" in est.reason and est.spread < 1e-9
+
+
+def test_one_wrong_association_among_few_fixes_is_dropped_not_fused():
+    """Six fixes, one of another object 0.6 m from robot 2: its pull on a five-fix fit can push
+    the others past the per-fix gate, and the old fallback then kept them all (ready, transform
+    NEES 34–66). Now the set fails the χ² test and the one fix that explains it is dropped: the
+    wrong fix is never used, and what is accepted is within its covariance."""
+    ready = 0
+    for seed in range(20):
+        obs, T = few_fixes(seed, 6)
+        obs[2] = misassociated(obs[2])
+        est = solve_transform(obs, PAPER_LIMITS)
+        assert 2 not in est.used and not est.inconsistent, (seed, est.used, est.reason)
+        if est.ready:
+            ready += 1
+            assert transform_nees(est, T) < chi2.ppf(0.999, 3), seed
+    assert ready >= 12  # measured 15: the gate may also drop a good fix, leaving too few
+
+
+def test_fixes_no_single_transform_explains_are_refused():
+    """Five fixes, two of them of another object: no one fix explains the misfit, so no transform
+    is accepted (the old fallback kept all five once fewer than two passed the gate)."""
+    refused = 0
+    for seed in range(20):
+        obs, T = few_fixes(seed, 5)
+        obs[1], obs[3] = misassociated(obs[1], (0.0, 0.6)), misassociated(obs[3], (0.5, -0.4))
+        est = solve_transform(obs, PAPER_LIMITS)
+        if est.ready:
+            assert transform_nees(est, T) < chi2.ppf(0.999, 3), (seed, est.used)
+        else:
+            refused += 1
+    assert refused >= 15
+
+
+def test_well_conditioned_few_fixes_align_within_their_covariance():
+    """Consistent five-fix sets pass the χ² test (refused at its 1 % level, up to a few more
+    for the σ limits) and the transform errors are what their covariance says: the tail beyond
+    the χ²₃ 99 % quantile stays small and the mean NEES near 3 (measured 3.35 over 200 sets:
+    five fixes leave the linearized covariance about 10 % optimistic)."""
+    nees = []
+    for seed in range(60):
+        obs, T = few_fixes(1000 + seed, 5)
+        est = solve_transform(obs, PAPER_LIMITS)
+        if est.ready:
+            nees.append(transform_nees(est, T))
+    assert len(nees) >= 56
+    assert np.mean(np.array(nees) > chi2.ppf(0.99, 3)) <= 0.05
+    assert 2.0 <= np.mean(nees) <= 4.0, np.mean(nees)

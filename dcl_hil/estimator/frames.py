@@ -38,12 +38,14 @@ import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+from scipy.stats import chi2
 
 from dcl_hil.errors import ConfigError
 from dcl_hil.estimator.models import wrap
 from dcl_hil.estimator.sync import OdometryBuffer
 
 CHI2_2DOF_99 = 9.210340371976182
+CONSISTENCY_99 = 0.99
 
 
 def rot(a: float) -> np.ndarray:
@@ -60,6 +62,7 @@ class BootstrapConfig:
     max_heading_std: float = math.radians(3.0)
     max_position_std: float = 0.1
     gate: float = CHI2_2DOF_99
+    consistency: float = CONSISTENCY_99
     offset2: tuple[float, float] = (0.0, 0.0)
     iterations: int = 10
     max_observations: int = 500
@@ -71,6 +74,8 @@ class BootstrapConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ConfigError(f"frames.{name}", f"{value!r} must be positive")
+        if not 0.0 < self.consistency < 1.0:
+            raise ConfigError("frames.consistency", f"{self.consistency!r} must be in (0, 1)")
 
 
 @dataclass(frozen=True, slots=True)
@@ -99,6 +104,7 @@ class FrameEstimate:
     spread: float
     reason: str
     used: tuple[int, ...] = ()  # indices of the fixes the fit kept (the gate dropped the others)
+    inconsistent: str = ""  # why the kept fixes do not fit one transform ("" if they do)
 
     def apply(self, pose2: np.ndarray, cov2: np.ndarray | None = None):
         """Robot 2's O2 pose expressed in O1, with covariance (transform's plus the pose's)."""
@@ -219,6 +225,31 @@ def _marginal_d2(o: MutualObservation, T, offset2) -> float:
     return float(res @ np.linalg.solve(s, res))
 
 
+def _select(obs: list[MutualObservation], keep: np.ndarray) -> list[MutualObservation]:
+    return [o for o, k in zip(obs, keep, strict=True) if k]
+
+
+def _gated_fit(obs, keep, T, offset2, cfg):
+    """Gauss–Newton on the kept fixes, dropping those beyond the per-fix gate and refitting."""
+    for _ in range(3):
+        T, info = _gauss_newton(_select(obs, keep), T, offset2, cfg.iterations)
+        new_keep = np.array([_marginal_d2(o, T, offset2) <= cfg.gate for o in obs])
+        if new_keep.sum() < 2 or (new_keep == keep).all():
+            break
+        keep = new_keep
+    return T, info, keep
+
+
+def _consistency(obs, keep, T, offset2, cfg) -> tuple[float, float]:
+    """Σ d²_k of the kept fixes (each against R_k plus its own odometry covariance) and the
+    χ²_{2n−3} quantile at `cfg.consistency`. The fixes' odometry errors are correlated (a
+    random walk) and the common part is absorbed by T̂, so the sum runs below a χ²_{2n−3}: the
+    test is conservative (it refuses only sets that no single transform explains)."""
+    kept = _select(obs, keep)
+    stat = sum(_marginal_d2(o, T, offset2) for o in kept)
+    return stat, float(chi2.ppf(cfg.consistency, max(2 * len(kept) - 3, 1)))
+
+
 def solve_transform(
     obs: list[MutualObservation], config: BootstrapConfig | None = None
 ) -> FrameEstimate:
@@ -231,16 +262,27 @@ def solve_transform(
             np.full(3, np.nan), np.full((3, 3), np.inf), False, len(obs), 0, 0.0, reason
         )
     m, q = _points(obs, offset2)
-    keep = np.ones(len(obs), dtype=bool)
     T = _procrustes(m, q, 1.0 / np.array([o.R[0, 0] + o.z[0] ** 2 * o.R[1, 1] for o in obs]))
-    for _ in range(3):
-        T, info = _gauss_newton(
-            [o for o, k in zip(obs, keep, strict=True) if k], T, offset2, cfg.iterations
-        )
-        new_keep = np.array([_marginal_d2(o, T, offset2) <= cfg.gate for o in obs])
-        if new_keep.sum() < 2 or (new_keep == keep).all():
-            break
-        keep = new_keep
+    keep = np.ones(len(obs), dtype=bool)
+    T, info, keep = _gated_fit(obs, keep, T, offset2, cfg)
+    stat, limit = _consistency(obs, keep, T, offset2, cfg)
+    if stat > limit and keep.sum() > 2:  # one wrong association: drop the fix that explains it
+        tries = []
+        for k in np.flatnonzero(keep):
+            without = keep.copy()
+            without[k] = False
+            t_k, info_k = _gauss_newton(_select(obs, without), T, offset2, cfg.iterations)
+            tries.append((_consistency(obs, without, t_k, offset2, cfg), t_k, info_k, without))
+        (stat_k, limit_k), t_k, info_k, without = min(tries, key=lambda c: c[0][0] / c[0][1])
+        if stat_k <= limit_k:
+            stat, limit, T, info, keep = stat_k, limit_k, t_k, info_k, without
+    dof = 2 * int(keep.sum()) - 3
+    inconsistent = (
+        f"fixes inconsistent with one transform: chi2 {stat:.1f} > {limit:.1f} "
+        f"({dof} dof, {100 * cfg.consistency:g} %)"
+        if stat > limit
+        else ""
+    )
     used = [o for o, k in zip(obs, keep, strict=True) if k]
     eig = np.linalg.eigvalsh(info)
     if eig.min() <= 1e-12 * max(eig.max(), 1e-300):
@@ -255,8 +297,10 @@ def solve_transform(
         reasons.append(f"{n} observations: need >= {cfg.min_observations}")
     if spread < cfg.min_spread:
         reasons.append(f"robot 2 moved {spread:.3f} m (spread): need >= {cfg.min_spread} m")
+    if inconsistent:
+        reasons.append(inconsistent)
     kept = tuple(int(k) for k in np.flatnonzero(keep))
-    estimate = FrameEstimate(T, cov, False, n, len(obs) - n, spread, "", kept)
+    estimate = FrameEstimate(T, cov, False, n, len(obs) - n, spread, "", kept, inconsistent)
     finite = bool(np.isfinite(cov).all())
     heading_std = math.sqrt(max(cov[2, 2], 0.0)) if finite else math.inf
     # t itself depends on where O2's origin is; judge robot 2's mapped position instead
@@ -327,6 +371,8 @@ def relative_readiness(
         reasons.append(
             f"robot 2 moved {estimate.spread:.3f} m (spread): need >= {cfg.min_spread} m"
         )
+    if estimate.inconsistent:
+        reasons.append(estimate.inconsistent)
     joint = np.block([[np.asarray(cov1), cross], [np.asarray(cross).T, np.asarray(cov2)]])
     if not np.isfinite(joint).all():
         return "; ".join([*reasons, "heading unobservable from these fixes"])

@@ -58,12 +58,18 @@ def never_aligned(fixes: int, estimate: FrameEstimate | None, config: BootstrapC
     """Why a robot was never aligned, from its observer's last bootstrap estimate."""
     if fixes == 0 or estimate is None:
         return "no mutual observation"
+    if estimate.n_used < config.min_observations and estimate.n_rejected:
+        total, why = estimate.n_used + estimate.n_rejected, estimate.reason
+        return f"too few consistent fixes, {estimate.n_rejected} of {total} gated out ({why})"
     if estimate.n_used < config.min_observations:
         return f"too few mutual observations ({estimate.reason})"
     if estimate.spread < config.min_spread:
         return f"robot did not move enough between observations ({estimate.reason})"
+    if estimate.inconsistent:
+        return f"inconsistent fixes, no one transform explains them ({estimate.reason})"
     if estimate.n_rejected:
-        return f"inconsistent fixes, {estimate.n_rejected} gated out ({estimate.reason})"
+        n, rejected = estimate.n_used, estimate.n_rejected
+        return f"fit too uncertain from {n} fixes, {rejected} gated out ({estimate.reason})"
     return f"fit too uncertain ({estimate.reason})"
 
 
