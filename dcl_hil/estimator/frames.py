@@ -13,7 +13,11 @@ a 2-D point registration with known correspondences. Method:
    robot 2's own odometry points q_k; any ψ in [−π, π) is found, no initial guess needed;
 2. refinement: Gauss–Newton on the range–bearing residuals weighted by R_k⁻¹; fixes whose
    residual, with their own odometry covariance added, falls beyond the χ²₂ gate are dropped
-   and the fit redone;
+   and the fit redone; then the kept set must pass a χ² test (Σ d²_k ≤ χ²_{2n−3} at
+   `consistency`, 99 %): a set that fails it is explained by no single transform (a wrong
+   association, or fixes that pulled the fit so far that none passes the gate), so the one fix
+   whose removal best explains the misfit is dropped if the rest then pass, else the estimate is
+   marked `inconsistent` and never ready;
 3. covariance: the measurement part (Σ J_kᵀR_k⁻¹J_k)⁻¹ plus the odometry part, propagating both
    robots' dead-reckoning covariances Σa_k, Σb_k (caller-supplied, odometry frames) as a random
    walk, i.e. correlated across fixes (treating them as independent was measured 3× optimistic).
@@ -23,7 +27,7 @@ robot 2's *own* displacement between fixes, seen in both frames. So it needs ≥
 distinct robot-2 odometry positions (robot 2 must translate; robot 1's motion alone does not
 help; robot 2 turning on the spot helps only through a non-zero c2), and ψ's std is about
 σ_point/(spread·√n), spread being the RMS distance of robot 2's odometry positions from their
-mean. `ready` requires n ≥ min_observations, robot-2 spread ≥ min_spread and
+mean. `ready` requires n ≥ min_observations, robot-2 spread ≥ min_spread, consistent fixes and
 std(ψ) and the std of robot 2's mapped position at the latest fix below their limits (t itself
 depends on where O2's origin lies); `reason` says which condition is missing.
 
@@ -55,7 +59,13 @@ def rot(a: float) -> np.ndarray:
 
 @dataclass(frozen=True, slots=True)
 class BootstrapConfig:
-    """Readiness limits and the robot-2 cylinder offset c2 (in robot 2's base_link)."""
+    """Readiness limits and the robot-2 cylinder offset c2 (in robot 2's base_link).
+
+    `gate`: per fix, χ²₂ at 99 % of its residual against R plus its own odometry covariance;
+    `consistency`: the confidence of the χ²_{2n−3} test of the kept fixes as a set (a
+    consistent set is refused with probability 1 − consistency; the correlated odometry makes the
+    sum run below χ²_{2n−3}, so the true rate is lower). Both come from the noise models the fixes
+    carry, not from any data set."""
 
     min_observations: int = 3
     min_spread: float = 0.1
