@@ -50,6 +50,7 @@ from dcl_hil.estimator.sync import OdometryBuffer
 
 CHI2_2DOF_99 = 9.210340371976182
 CONSISTENCY_99 = 0.99
+LEAVE_ONE_OUT = 8  # refits tried for one wrong association: the fixes with the largest d²
 
 
 def rot(a: float) -> np.ndarray:
@@ -250,6 +251,14 @@ def _gated_fit(obs, keep, T, offset2, cfg):
     return T, info, keep
 
 
+def _worst(obs, keep, T, offset2, count: int) -> np.ndarray:
+    """Indices of the `count` kept fixes with the largest d² (a wrong association is among them
+    unless it pulled the fit onto itself, and then the whole set fails anyway)."""
+    kept = np.flatnonzero(keep)
+    d2 = np.array([_marginal_d2(obs[k], T, offset2) for k in kept])
+    return kept[np.argsort(d2)[::-1][:count]]
+
+
 def _consistency(obs, keep, T, offset2, cfg) -> tuple[float, float]:
     """Σ d²_k of the kept fixes (each against R_k plus its own odometry covariance) and the
     χ²_{2n−3} quantile at `cfg.consistency`. The fixes' odometry errors are correlated (a
@@ -278,7 +287,7 @@ def solve_transform(
     stat, limit = _consistency(obs, keep, T, offset2, cfg)
     if stat > limit and keep.sum() > 2:  # one wrong association: drop the fix that explains it
         tries = []
-        for k in np.flatnonzero(keep):
+        for k in _worst(obs, keep, T, offset2, LEAVE_ONE_OUT):
             without = keep.copy()
             without[k] = False
             t_k, info_k = _gauss_newton(_select(obs, without), T, offset2, cfg.iterations)
