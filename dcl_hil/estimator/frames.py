@@ -13,7 +13,11 @@ a 2-D point registration with known correspondences. Method:
    robot 2's own odometry points q_k; any ψ in [−π, π) is found, no initial guess needed;
 2. refinement: Gauss–Newton on the range–bearing residuals weighted by R_k⁻¹; fixes whose
    residual, with their own odometry covariance added, falls beyond the χ²₂ gate are dropped
-   and the fit redone;
+   and the fit redone; then the kept set must pass a χ² test (Σ d²_k ≤ χ²_{2n−3} at
+   `consistency`, 99 %): a set that fails it is explained by no single transform (a wrong
+   association, or fixes that pulled the fit so far that none passes the gate), so the one fix
+   whose removal best explains the misfit is dropped if the rest then pass, else the estimate is
+   marked `inconsistent` and never ready;
 3. covariance: the measurement part (Σ J_kᵀR_k⁻¹J_k)⁻¹ plus the odometry part, propagating both
    robots' dead-reckoning covariances Σa_k, Σb_k (caller-supplied, odometry frames) as a random
    walk, i.e. correlated across fixes (treating them as independent was measured 3× optimistic).
@@ -23,7 +27,7 @@ robot 2's *own* displacement between fixes, seen in both frames. So it needs ≥
 distinct robot-2 odometry positions (robot 2 must translate; robot 1's motion alone does not
 help; robot 2 turning on the spot helps only through a non-zero c2), and ψ's std is about
 σ_point/(spread·√n), spread being the RMS distance of robot 2's odometry positions from their
-mean. `ready` requires n ≥ min_observations, robot-2 spread ≥ min_spread and
+mean. `ready` requires n ≥ min_observations, robot-2 spread ≥ min_spread, consistent fixes and
 std(ψ) and the std of robot 2's mapped position at the latest fix below their limits (t itself
 depends on where O2's origin lies); `reason` says which condition is missing.
 
@@ -38,12 +42,15 @@ import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+from scipy.stats import chi2
 
 from dcl_hil.errors import ConfigError
 from dcl_hil.estimator.models import wrap
 from dcl_hil.estimator.sync import OdometryBuffer
 
 CHI2_2DOF_99 = 9.210340371976182
+CONSISTENCY_99 = 0.99
+LEAVE_ONE_OUT = 8  # refits tried for one wrong association: the fixes with the largest d²
 
 
 def rot(a: float) -> np.ndarray:
@@ -53,13 +60,20 @@ def rot(a: float) -> np.ndarray:
 
 @dataclass(frozen=True, slots=True)
 class BootstrapConfig:
-    """Readiness limits and the robot-2 cylinder offset c2 (in robot 2's base_link)."""
+    """Readiness limits and the robot-2 cylinder offset c2 (in robot 2's base_link).
+
+    `gate`: per fix, χ²₂ at 99 % of its residual against R plus its own odometry covariance;
+    `consistency`: the confidence of the χ²_{2n−3} test of the kept fixes as a set (a
+    consistent set is refused with probability 1 − consistency; the correlated odometry makes the
+    sum run below χ²_{2n−3}, so the true rate is lower). Both come from the noise models the fixes
+    carry, not from any data set."""
 
     min_observations: int = 3
     min_spread: float = 0.1
     max_heading_std: float = math.radians(3.0)
     max_position_std: float = 0.1
     gate: float = CHI2_2DOF_99
+    consistency: float = CONSISTENCY_99
     offset2: tuple[float, float] = (0.0, 0.0)
     iterations: int = 10
     max_observations: int = 500
@@ -71,6 +85,8 @@ class BootstrapConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ConfigError(f"frames.{name}", f"{value!r} must be positive")
+        if not 0.0 < self.consistency < 1.0:
+            raise ConfigError("frames.consistency", f"{self.consistency!r} must be in (0, 1)")
 
 
 @dataclass(frozen=True, slots=True)
@@ -99,6 +115,7 @@ class FrameEstimate:
     spread: float
     reason: str
     used: tuple[int, ...] = ()  # indices of the fixes the fit kept (the gate dropped the others)
+    inconsistent: str = ""  # why the kept fixes do not fit one transform ("" if they do)
 
     def apply(self, pose2: np.ndarray, cov2: np.ndarray | None = None):
         """Robot 2's O2 pose expressed in O1, with covariance (transform's plus the pose's)."""
@@ -219,6 +236,39 @@ def _marginal_d2(o: MutualObservation, T, offset2) -> float:
     return float(res @ np.linalg.solve(s, res))
 
 
+def _select(obs: list[MutualObservation], keep: np.ndarray) -> list[MutualObservation]:
+    return [o for o, k in zip(obs, keep, strict=True) if k]
+
+
+def _gated_fit(obs, keep, T, offset2, cfg):
+    """Gauss–Newton on the kept fixes, dropping those beyond the per-fix gate and refitting."""
+    for _ in range(3):
+        T, info = _gauss_newton(_select(obs, keep), T, offset2, cfg.iterations)
+        new_keep = np.array([_marginal_d2(o, T, offset2) <= cfg.gate for o in obs])
+        if new_keep.sum() < 2 or (new_keep == keep).all():
+            break
+        keep = new_keep
+    return T, info, keep
+
+
+def _worst(obs, keep, T, offset2, count: int) -> np.ndarray:
+    """Indices of the `count` kept fixes with the largest d² (a wrong association is among them
+    unless it pulled the fit onto itself, and then the whole set fails anyway)."""
+    kept = np.flatnonzero(keep)
+    d2 = np.array([_marginal_d2(obs[k], T, offset2) for k in kept])
+    return kept[np.argsort(d2)[::-1][:count]]
+
+
+def _consistency(obs, keep, T, offset2, cfg) -> tuple[float, float]:
+    """Σ d²_k of the kept fixes (each against R_k plus its own odometry covariance) and the
+    χ²_{2n−3} quantile at `cfg.consistency`. The fixes' odometry errors are correlated (a
+    random walk) and the common part is absorbed by T̂, so the sum runs below a χ²_{2n−3}: the
+    test is conservative (it refuses only sets that no single transform explains)."""
+    kept = _select(obs, keep)
+    stat = sum(_marginal_d2(o, T, offset2) for o in kept)
+    return stat, float(chi2.ppf(cfg.consistency, max(2 * len(kept) - 3, 1)))
+
+
 def solve_transform(
     obs: list[MutualObservation], config: BootstrapConfig | None = None
 ) -> FrameEstimate:
@@ -231,16 +281,27 @@ def solve_transform(
             np.full(3, np.nan), np.full((3, 3), np.inf), False, len(obs), 0, 0.0, reason
         )
     m, q = _points(obs, offset2)
-    keep = np.ones(len(obs), dtype=bool)
     T = _procrustes(m, q, 1.0 / np.array([o.R[0, 0] + o.z[0] ** 2 * o.R[1, 1] for o in obs]))
-    for _ in range(3):
-        T, info = _gauss_newton(
-            [o for o, k in zip(obs, keep, strict=True) if k], T, offset2, cfg.iterations
-        )
-        new_keep = np.array([_marginal_d2(o, T, offset2) <= cfg.gate for o in obs])
-        if new_keep.sum() < 2 or (new_keep == keep).all():
-            break
-        keep = new_keep
+    keep = np.ones(len(obs), dtype=bool)
+    T, info, keep = _gated_fit(obs, keep, T, offset2, cfg)
+    stat, limit = _consistency(obs, keep, T, offset2, cfg)
+    if stat > limit and keep.sum() > 2:  # one wrong association: drop the fix that explains it
+        tries = []
+        for k in _worst(obs, keep, T, offset2, LEAVE_ONE_OUT):
+            without = keep.copy()
+            without[k] = False
+            t_k, info_k = _gauss_newton(_select(obs, without), T, offset2, cfg.iterations)
+            tries.append((_consistency(obs, without, t_k, offset2, cfg), t_k, info_k, without))
+        (stat_k, limit_k), t_k, info_k, without = min(tries, key=lambda c: c[0][0] / c[0][1])
+        if stat_k <= limit_k:
+            stat, limit, T, info, keep = stat_k, limit_k, t_k, info_k, without
+    dof = 2 * int(keep.sum()) - 3
+    inconsistent = (
+        f"fixes inconsistent with one transform: chi2 {stat:.1f} > {limit:.1f} "
+        f"({dof} dof, {100 * cfg.consistency:g} %)"
+        if stat > limit
+        else ""
+    )
     used = [o for o, k in zip(obs, keep, strict=True) if k]
     eig = np.linalg.eigvalsh(info)
     if eig.min() <= 1e-12 * max(eig.max(), 1e-300):
@@ -255,8 +316,10 @@ def solve_transform(
         reasons.append(f"{n} observations: need >= {cfg.min_observations}")
     if spread < cfg.min_spread:
         reasons.append(f"robot 2 moved {spread:.3f} m (spread): need >= {cfg.min_spread} m")
+    if inconsistent:
+        reasons.append(inconsistent)
     kept = tuple(int(k) for k in np.flatnonzero(keep))
-    estimate = FrameEstimate(T, cov, False, n, len(obs) - n, spread, "", kept)
+    estimate = FrameEstimate(T, cov, False, n, len(obs) - n, spread, "", kept, inconsistent)
     finite = bool(np.isfinite(cov).all())
     heading_std = math.sqrt(max(cov[2, 2], 0.0)) if finite else math.inf
     # t itself depends on where O2's origin is; judge robot 2's mapped position instead
@@ -327,6 +390,8 @@ def relative_readiness(
         reasons.append(
             f"robot 2 moved {estimate.spread:.3f} m (spread): need >= {cfg.min_spread} m"
         )
+    if estimate.inconsistent:
+        reasons.append(estimate.inconsistent)
     joint = np.block([[np.asarray(cov1), cross], [np.asarray(cross).T, np.asarray(cov2)]])
     if not np.isfinite(joint).all():
         return "; ".join([*reasons, "heading unobservable from these fixes"])
