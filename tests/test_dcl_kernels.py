@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dcl_hil.estimator.dcl import Factors, _is_pd, _without
+from dcl_hil.estimator.dcl import Factors, _without
 from dcl_hil.estimator.ekf import is_pd
 from dcl_hil.estimator.messages import SNAPSHOT_ROW, UPDATE_ROW
 
@@ -64,6 +64,17 @@ def test_without_cuts_one_row(dtype):
     assert _without(rows, None) is rows
 
 
+def _numpy_cholesky_pd(P: np.ndarray) -> bool:
+    """What `is_pd` computed before it called LAPACK directly."""
+    if not np.isfinite(P).all():
+        return False
+    try:
+        np.linalg.cholesky(P)
+    except np.linalg.LinAlgError:
+        return False
+    return True
+
+
 def test_pd_check_agrees_with_numpy_cholesky():
     rng = np.random.default_rng(3)
     A = rng.normal(size=(6, 6))
@@ -73,5 +84,5 @@ def test_pd_check_agrees_with_numpy_cholesky():
     nan = pd.copy()
     nan[0, 5] = nan[5, 0] = np.nan
     for P in (pd, singular, indefinite, nan, np.eye(6), -np.eye(6)):
-        assert _is_pd(P) == is_pd(P)
-    assert _is_pd(pd) and not _is_pd(singular) and not _is_pd(nan)
+        assert is_pd(P) == _numpy_cholesky_pd(P)
+    assert is_pd(pd) and not is_pd(singular) and not is_pd(nan)

@@ -75,7 +75,7 @@ from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
-from scipy.linalg.lapack import dgesv, dpotrf
+from scipy.linalg.lapack import dgesv
 from scipy.optimize import minimize_scalar
 
 from dcl_hil.errors import ConfigError
@@ -83,6 +83,7 @@ from dcl_hil.estimator.ekf import (
     ekf_update,
     identity,
     inv_sym2,
+    is_pd,
     nis2,
     passes_gate,
     pose_ok,
@@ -677,7 +678,7 @@ class DCL(TeamMethod):
             Pij = i.sigma.get(j, ZERO3) @ np.array(msg.sigma).reshape(3, 3).T
         prior = np.empty((6, 6))
         prior[:3, :3], prior[:3, 3:], prior[3:, :3], prior[3:, 3:] = A, Pij, Pij.T, B
-        if not _is_pd(prior):
+        if not is_pd(prior):
             self.accounting.count("robot", "not_pd")
             return False, xj, Pjj, None
         PHt = prior @ H.T
@@ -884,12 +885,6 @@ def _without(rows: np.ndarray, slot: int | None) -> np.ndarray:
         return rows
     data, size = rows.tobytes(), rows.dtype.itemsize
     return np.frombuffer(data[: slot * size] + data[(slot + 1) * size :], rows.dtype)
-
-
-def _is_pd(P: np.ndarray) -> bool:
-    """`ekf.is_pd` (finite, Cholesky-factorizable) through LAPACK's potrf directly: the same
-    factorization as `np.linalg.cholesky` without its per-call checks, which dominate at 6×6."""
-    return bool(np.isfinite(P).all()) and dpotrf(P, clean=0)[1] == 0
 
 
 class _Row(NamedTuple):

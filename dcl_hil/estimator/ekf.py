@@ -15,6 +15,7 @@ from collections import defaultdict
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.linalg.lapack import dpotrf
 
 KINDS = ("odometry", "landmark", "robot")
 OUTCOMES = (
@@ -72,14 +73,11 @@ def symmetrize(P: np.ndarray) -> np.ndarray:
 
 
 def is_pd(P: np.ndarray) -> bool:
-    """Finite and Cholesky-factorizable (LAPACK lets NaN through, so finiteness is checked)."""
-    if not np.isfinite(P).all():
-        return False
-    try:
-        np.linalg.cholesky(P)
-    except np.linalg.LinAlgError:
-        return False
-    return True
+    """Finite and Cholesky-factorizable (LAPACK lets NaN through, so finiteness is checked).
+
+    LAPACK's potrf on the lower triangle, called directly: the factorization
+    `np.linalg.cholesky` runs, without its per-call checks, which dominate at 6×6."""
+    return bool(np.isfinite(P).all()) and dpotrf(P, lower=1, clean=0)[1] == 0
 
 
 # A Cholesky pivot must exceed this fraction of its diagonal entry: the belief is then PD with
