@@ -126,3 +126,14 @@ def test_chi2_quantiles_are_scipy_stats_to_the_bit() -> None:
             assert chi2_ppf(q, dof) == chi2.ppf(q, dof), (q, dof)
     a = (1.0 - 0.95) / 2.0  # as anees_bounds computes it (not exactly 0.025)
     assert anees_bounds(3, 10) == (chi2.ppf(a, 30) / 10, chi2.ppf(1.0 - a, 30) / 10)
+
+
+def test_the_run_command_loads_no_scipy_stats() -> None:
+    """What `chi2_ppf` is for: the frame bootstrap's χ² test once imported `scipy.stats` again,
+    ≈ 0.9 s of every `dcl-hil run`'s start-up."""
+    import subprocess
+    import sys
+
+    code = "import sys, dcl_hil.cli, dcl_hil.experiment.run; print('scipy.stats' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"

@@ -42,9 +42,9 @@ import math
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from scipy.stats import chi2
 
 from dcl_hil.errors import ConfigError
+from dcl_hil.estimator.chi2 import chi2_ppf
 from dcl_hil.estimator.models import wrap
 from dcl_hil.estimator.sync import OdometryBuffer
 
@@ -266,7 +266,7 @@ def _consistency(obs, keep, T, offset2, cfg) -> tuple[float, float]:
     test is conservative (it refuses only sets that no single transform explains)."""
     kept = _select(obs, keep)
     stat = sum(_marginal_d2(o, T, offset2) for o in kept)
-    return stat, float(chi2.ppf(cfg.consistency, max(2 * len(kept) - 3, 1)))
+    return stat, float(chi2_ppf(cfg.consistency, max(2 * len(kept) - 3, 1)))
 
 
 def solve_transform(
@@ -302,7 +302,7 @@ def solve_transform(
         if stat > limit
         else ""
     )
-    used = [o for o, k in zip(obs, keep, strict=True) if k]
+    used = _select(obs, keep)
     eig = np.linalg.eigvalsh(info)
     if eig.min() <= 1e-12 * max(eig.max(), 1e-300):
         cov = np.full((3, 3), np.inf)  # ψ (or more) unobservable from these fixes

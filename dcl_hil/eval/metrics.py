@@ -13,8 +13,8 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 import numpy as np
-from scipy.special import gammaincinv
 
+from dcl_hil.estimator.chi2 import chi2_ppf
 from dcl_hil.estimator.models import wrap_array
 
 
@@ -30,12 +30,6 @@ def nees(e: np.ndarray, P: np.ndarray, dims=(0, 1, 2)) -> np.ndarray:
     ee = e[:, d]
     PP = P[:, d][:, :, d]
     return np.einsum("ki,ki->k", ee, np.linalg.solve(PP, ee[..., None])[..., 0])
-
-
-def chi2_ppf(q: float, dof: float) -> float:
-    """The χ²_dof quantile, as `scipy.stats.chi2.ppf` computes it (2·P⁻¹(dof/2, q), to the bit)
-    without importing `scipy.stats`, which is a fifth of `dcl-hil run`'s start-up."""
-    return 2 * gammaincinv(dof / 2, q)
 
 
 def anees_bounds(n: int, runs: int, p: float = 0.95) -> tuple[float, float]:

@@ -29,11 +29,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
-from scipy.stats import chi2
 
 from dcl_hil.datasets import mrclam
 from dcl_hil.errors import ConfigError
 from dcl_hil.estimator import METHODS, create
+from dcl_hil.estimator.chi2 import chi2_ppf
 from dcl_hil.estimator.events import (
     CHI2_2_99,
     FilterConfig,
@@ -230,7 +230,7 @@ def _dataset_report(
         "protocol": proto.__dict__,
         "scored_from_t": split,
         "nees_bounds_95_single_run": list(anees_bounds(3, 1)),
-        "nees_in_bounds_threshold": float(chi2.ppf(0.95, 3)),
+        "nees_in_bounds_threshold": float(chi2_ppf(0.95, 3)),
         "landmark_robots": sorted(REGIMES[regime] or data.robots),
         "note": "SL of a robot without landmark access is its dead reckoning; CCL/DCL use "
         "robot-robot measurements only, the -LM variants add landmarks (REGIMES).",
