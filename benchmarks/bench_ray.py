@@ -5,12 +5,15 @@ this benchmark starts on 127.0.0.1 (one CPU per core, no dashboard, no usage sta
 trials per second of `LocalProcesses` (forked, one per core), the same trials of a shortened
 `paper-experiment` (`TRIALS` trials of `STEPS` steps, ≈ 5 simulated s, every method, the whole byte
 path) through `run.trial_task`, as `dcl-hil run` hands them out. Each side is timed from the
-`map` call to the last result, on a fresh pool or a freshly started cluster: a Ray worker is a
-new interpreter that imports the trial code and PyBullet before its first trial, a forked
-process inherits what this process imported. The cluster's own start and stop
-(`ray_local_start_s`) are reported apart, and so is a second round on the same, now warm,
-workers (`ray_local_warm_throughput_over_local_executor`), which is what a sweep of many trials
-sees. The local side runs first and last, averaged, so a change in the machine's load hits both.
+`map` call to the last result, on a fresh pool or a freshly started cluster, as a command meets
+them: a Ray worker is a new interpreter that imports the trial code (as Ray starts it, while the
+cluster is still coming up: `executor.PRELOAD`) and PyBullet, a forked process inherits what
+this process imported. The cluster's own start and stop (`ray_local_start_s`) are reported
+apart, and so is a second round on the same, now warm, workers
+(`ray_local_warm_throughput_over_local_executor`), which is what a sweep of many trials sees.
+`ray_local_with_start_throughput_over_local_executor` counts the cluster's start too, so work
+moved from the trials into the start cannot pass for a gain. The local side runs first and last,
+averaged, so a change in the machine's load hits both.
 """
 
 from __future__ import annotations
@@ -65,6 +68,7 @@ def run() -> dict[str, float]:
         "ray_local_trials_per_s": TRIALS / cold,
         "ray_local_throughput_over_local_executor": local_s / cold,
         "ray_local_warm_throughput_over_local_executor": local_s / warm,
+        "ray_local_with_start_throughput_over_local_executor": local_s / (start + cold),
         "ray_local_start_s": start,
         "ray_local_stop_s": stop,
     }

@@ -19,7 +19,14 @@ import yaml
 
 from dcl_hil.cli import main as cli_main
 from dcl_hil.experiment import sweep
-from dcl_hil.experiment.executor import InProcess, LocalProcesses, make_executor
+from dcl_hil.experiment.executor import (
+    PRELOAD,
+    PRELOAD_VAR,
+    InProcess,
+    LocalProcesses,
+    RayTasks,
+    make_executor,
+)
 from dcl_hil.experiment.run import run_experiment
 from dcl_hil.link import LinkConfig
 from dcl_hil.scenario import load_scenario
@@ -109,6 +116,7 @@ def test_ray_cluster_gives_the_same_metrics_as_local_processes(short_yaml, seria
                                                                tmp_path):  # fmt: skip
     ray_cli = pathlib.Path(sys.executable).with_name("ray")
     env = dict(os.environ, PYTHONPATH=str(REPO), RAY_USAGE_STATS_ENABLED="0")
+    env[PRELOAD_VAR] = ",".join(PRELOAD)  # as docs/scale.md has it
     port = _free_port()
     start = [str(ray_cli), "start", "--head", "--node-ip-address", "127.0.0.1",
              "--port", str(port), "--num-cpus", "2", "--include-dashboard=false",
@@ -132,3 +140,18 @@ def test_ray_cluster_gives_the_same_metrics_as_local_processes(short_yaml, seria
     for metrics in (printed, written):
         del metrics["cpu_s"]
         assert json.dumps(metrics, sort_keys=True) == serial_metrics
+
+
+@pytest.mark.serial  # a local Ray cluster of its own; never beside the test above
+def test_a_local_ray_cluster_s_workers_have_the_trial_code_before_their_first_task(monkeypatch):
+    def trial_code_loaded() -> tuple[int, bool]:  # nested: pickled by value, imports nothing
+        import os
+        import sys
+
+        return os.getpid(), all(name in sys.modules for name in PRELOAD)
+
+    monkeypatch.delenv(PRELOAD_VAR, raising=False)
+    with RayTasks(None, 2) as executor:
+        assert PRELOAD_VAR not in os.environ  # only the cluster's own processes got it
+        seen = executor.map(trial_code_loaded, [()] * 4)
+    assert all(loaded for _, loaded in seen), seen

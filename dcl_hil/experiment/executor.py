@@ -13,14 +13,17 @@ experiment.
   per `map` before any PyBullet client exists in this process, so none is ever inherited.
 - `RayTasks(address, jobs)`: one Ray task per trial (each makes and closes its own PyBullet
   DIRECT client in its worker; clients are never shared). Without an address the command starts
-  a local cluster on 127.0.0.1 (no dashboard, no usage stats) and stops it when done.
+  a local cluster on 127.0.0.1 (no dashboard, no usage stats) and stops it when done; that
+  cluster's workers import the trial code (`PRELOAD`) as Ray starts them, while the cluster and
+  the command are still setting up, instead of inside their first trial.
 """
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Any
 
@@ -28,6 +31,10 @@ from dcl_hil.errors import ConfigError
 
 KINDS = ("local", "ray")
 RAY_INSTALL = "pip install -e '.[ray]' (or pip install 'ray[default]')"
+# What every trial task imports (`run.trial_task`; `sweep` imports it too): a forked local process
+# inherits it from the command, a Ray worker is a fresh interpreter that must import it.
+PRELOAD = ("dcl_hil.experiment.run",)
+PRELOAD_VAR = "RAY_preload_python_modules"  # Ray's: modules its raylet's workers import at start
 
 Task = Callable[..., Any]
 Done = Callable[[int, Any], None]  # (index of the finished task, its result)
@@ -97,8 +104,21 @@ class LocalProcesses(Executor):
         return results
 
 
+@contextlib.contextmanager
+def _environ(name: str, value: str) -> Iterator[None]:
+    """`name=value` in this process's environment (inherited by what it starts), unless set."""
+    if not value or name in os.environ:
+        yield
+        return
+    os.environ[name] = value
+    try:
+        yield
+    finally:
+        del os.environ[name]
+
+
 class RayTasks(Executor):
-    def __init__(self, address: str | None, jobs: int) -> None:
+    def __init__(self, address: str | None, jobs: int, preload: Sequence[str] = PRELOAD) -> None:
         try:
             import ray
         except ImportError:
@@ -106,14 +126,18 @@ class RayTasks(Executor):
         self._ray = ray
         if address is None:
             os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-            ray.init(
-                address="local",  # a new cluster, even when one already runs on this machine
-                num_cpus=jobs,
-                include_dashboard=False,
-                _node_ip_address="127.0.0.1",
-                log_to_driver=False,
-                configure_logging=False,
-            )
+            # The raylet starts `jobs` workers when this driver connects and keeps them for every
+            # task; with `preload` they import the trial code right then. (A runtime_env setup
+            # hook would do it too, but Ray starts no workers ahead for a job with a runtime_env.)
+            with _environ(PRELOAD_VAR, ",".join(preload)):
+                ray.init(
+                    address="local",  # a new cluster, even when one already runs on this machine
+                    num_cpus=jobs,
+                    include_dashboard=False,
+                    _node_ip_address="127.0.0.1",
+                    log_to_driver=False,
+                    configure_logging=False,
+                )
         else:
             try:
                 ray.init(address=address, log_to_driver=False, configure_logging=False)
