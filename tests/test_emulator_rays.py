@@ -8,7 +8,9 @@ import math
 import numpy as np
 import pytest
 
+from dcl_hil.emulator.bullet import pybullet as p
 from dcl_hil.emulator.geometry import POST_SIDES
+from dcl_hil.emulator.rays import MAX_RAYS, batch_fractions
 from dcl_hil.emulator.world import World, rotation_matrices
 from dcl_hil.scenario import load_scenario
 
@@ -143,3 +145,35 @@ def test_rotation_matrices_are_the_entrywise_formula_to_the_bit() -> None:
         ]
     ).transpose(2, 0, 1)
     assert np.array_equal(rotation_matrices(q), ref)
+
+
+def test_fractions_are_bullets_and_a_miss_reads_one() -> None:
+    """`batch_fractions` reads Bullet's fraction as it is: Bullet reports a miss as object -1
+    with fraction 1.0 (what the fraction would be tested against otherwise), in both clients,
+    in one batch or over the 16383-ray cap."""
+    s = load_scenario("team", robots=4)
+    world = World(s, s.trial(0))
+    try:
+        drive(world, 30, seed=2)
+        rng = np.random.default_rng(4)
+        n = MAX_RAYS + 500
+        o = np.column_stack([rng.uniform(-6, 6, (n, 2)), rng.uniform(0.05, 1.0, n)])
+        e = o + rng.normal(size=(n, 3)) * [8.0, 8.0, 0.5]
+        world.cast(o[:1], e[:1], world.robots["robot1"].group)  # makes the ray client
+        for client in (world.client, world._rays.client):
+            hits = p.rayTestBatch(o[:MAX_RAYS], e[:MAX_RAYS], numThreads=1, physicsClientId=client)
+            uid = np.array([h[0] for h in hits])
+            fraction = np.array([h[2] for h in hits])
+            assert 0.1 < np.mean(uid < 0) < 0.9  # hits and misses both
+            assert np.all(fraction[uid < 0] == 1.0) and np.all(fraction[uid >= 0] < 1.0)
+            got = batch_fractions(client, o, e, -1)
+            ref = np.concatenate(
+                [
+                    [h[2] if h[0] >= 0 else 1.0 for h in p.rayTestBatch(o[a:b], e[a:b],
+                     numThreads=1, physicsClientId=client)]
+                    for a, b in ((0, MAX_RAYS), (MAX_RAYS, n))
+                ]
+            )  # fmt: skip
+            assert np.array_equal(got, ref)
+    finally:
+        world.close()

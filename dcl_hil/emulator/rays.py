@@ -24,6 +24,8 @@ service cost more than Bullet's BVH test of ten prisms.
 
 from __future__ import annotations
 
+from operator import itemgetter
+
 import numpy as np
 
 from dcl_hil.emulator.bullet import pybullet as p
@@ -34,19 +36,25 @@ MAX_RAYS = 16383  # rayTestBatch returns nothing at 16384 and raises above (pybu
 
 
 def batch_fractions(client: int, origins: np.ndarray, ends: np.ndarray, mask: int) -> np.ndarray:
-    """Bullet's hit fraction along each ray in `client` (1.0 for a miss), in capped batches."""
-    out = np.ones(len(origins))
-    for a in range(0, len(origins), MAX_RAYS):
-        b = min(a + MAX_RAYS, len(origins))
+    """Bullet's hit fraction along each ray in `client` (1.0 for a miss), in capped batches.
+
+    A miss comes back as (-1, -1, 1.0, …): Bullet's fraction of a miss is 1.0, so the fractions
+    are taken as they are (`tests/test_emulator_rays.py` checks it)."""
+    n = len(origins)
+    if n <= MAX_RAYS:  # the usual call: one batch
         hits = p.rayTestBatch(
-            origins[a:b],
-            ends[a:b],
-            numThreads=1,
-            collisionFilterMask=mask,
-            physicsClientId=client,
+            origins, ends, numThreads=1, collisionFilterMask=mask, physicsClientId=client
         )
-        out[a:b] = [h[2] if h[0] >= 0 else 1.0 for h in hits]
-    return out
+        return np.fromiter(map(_FRACTION, hits), float, n)
+    return np.concatenate(
+        [
+            batch_fractions(client, origins[a : a + MAX_RAYS], ends[a : a + MAX_RAYS], mask)
+            for a in range(0, n, MAX_RAYS)
+        ]
+    )
+
+
+_FRACTION = itemgetter(2)  # (object id, link index, hit fraction, hit position, hit normal)
 
 
 class RayScene:

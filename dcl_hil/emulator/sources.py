@@ -76,9 +76,17 @@ class LidarSource:
         n = len(t)
         if n == 0:
             return np.zeros(0), np.zeros(0, np.int64)
-        # One pose per physics step the samples fall in (a call spans one to a few steps).
-        steps, which = np.unique(self.world.steps_at(t), return_inverse=True)
-        pos, quat = self.world.base_poses(self.robot, steps)
+        # One pose per physics step the samples fall in (a call spans one to a few steps): the
+        # step nearest each sample, clamped to the kept history, as an offset into the span.
+        world = self.world
+        k = np.rint(t / world.dt)
+        lo, hi = world.kept_steps()
+        first, last = int(k.min()), int(k.max())
+        if first < lo or last > hi:
+            k = np.clip(k, lo, hi)
+            first, last = min(max(first, lo), hi), min(max(last, lo), hi)
+        which = (k - first).astype(np.intp)
+        pos, quat = world.pose_span(self.robot, first, last)
         rot = rotation_matrices(quat)  # (k, 3, 3) base → world
         origin = (pos + rot @ self._mount)[which]
         bearing = self._mount_yaw - angle_cw  # device angles are clockwise (Slamtec)
@@ -101,13 +109,16 @@ class LidarSource:
         dist = np.where(valid, dist, 0.0)
         return dist, np.where(valid, QUALITY_HIT, 0)
 
-    def _revolution_offsets(self, angle_cw: np.ndarray) -> np.ndarray:
-        """The bearing error of each sample's revolution; a new one is drawn at every wrap."""
+    def _revolution_offsets(self, angle_cw: np.ndarray) -> np.ndarray | float:
+        """The bearing error of each sample's revolution; a new one is drawn at every wrap (the
+        usual batch, within one revolution: the current one, as a scalar)."""
         prev = angle_cw[0] if self._last_angle is None else self._last_angle
-        wraps = np.cumsum(np.diff(angle_cw, prepend=prev) < -math.pi)
         self._last_angle = float(angle_cw[-1])
-        if wraps[-1] == 0:
-            return np.full(len(angle_cw), self._rev_offset)
+        back = angle_cw[1:] - angle_cw[:-1] < -math.pi  # (np.diff)
+        wrapped = angle_cw[0] - prev < -math.pi
+        if not (wrapped or back.any()):
+            return self._rev_offset
+        wraps = np.cumsum(np.concatenate([[wrapped], back]))
         fresh = self._rev_rng.normal(0.0, self._scan_sigma, int(wraps[-1]))
         offsets = np.concatenate([[self._rev_offset], fresh])
         self._rev_offset = float(offsets[-1])
@@ -193,7 +204,7 @@ class EncoderSource:
         self._count()
         world = self.world
         k = t / world.dt
-        lo, hi = max(0, world.steps - world.history_steps + 1), world.steps  # `clamp_steps`
+        lo, hi = max(0, world.steps - world.history_steps + 1), world.steps  # `kept_steps`
         k0 = min(max(math.floor(k), lo), hi)
         k1 = min(max(math.floor(k) + 1, lo), hi)
         n = len(self._counted)

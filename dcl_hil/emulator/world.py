@@ -55,6 +55,7 @@ def _quaternion_terms() -> np.ndarray:
 
 
 _QUAT_TERMS = _quaternion_terms()
+_EYE = np.eye(3).ravel()
 
 
 def rotation_matrices(q: np.ndarray) -> np.ndarray:
@@ -64,7 +65,7 @@ def rotation_matrices(q: np.ndarray) -> np.ndarray:
     every coefficient is ±2 or 0 and each entry sums two terms, so it is exact to the bit the
     entry-by-entry formula (1 − 2(y² + z²), 2(xy − zw), …)."""
     qq = (q[:, :, None] * q[:, None, :]).reshape(-1, 16)
-    return (qq @ _QUAT_TERMS + np.eye(3).ravel()).reshape(-1, 3, 3)
+    return (qq @ _QUAT_TERMS + _EYE).reshape(-1, 3, 3)
 
 
 @dataclass(frozen=True, slots=True)
@@ -214,18 +215,19 @@ class World:
             self.ground_truth.record(self.now, poses)
 
     # -- state at a past step ---------------------------------------------------------------
-    def steps_at(self, t: np.ndarray) -> np.ndarray:
-        """The physics step nearest to each time, clamped to the history that is still kept."""
-        return self.clamp_steps(np.rint(np.asarray(t, float) / self.dt).astype(np.int64))
+    def kept_steps(self) -> tuple[int, int]:
+        """(oldest, newest) step still kept in the history: what a past step is clamped to."""
+        return max(0, self.steps - self.history_steps + 1), self.steps
 
-    def clamp_steps(self, steps: np.ndarray) -> np.ndarray:
-        """Step numbers limited to the kept history (the oldest kept step .. the current one)."""
-        return np.clip(steps, max(0, self.steps - self.history_steps + 1), self.steps)
-
-    def base_poses(self, robot: str, steps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(positions (n, 3), quaternions (n, 4)) of base_link at the given steps."""
-        idx = steps % self.history_steps
-        return self._pos[robot][idx], self._quat[robot][idx]
+    def pose_span(self, robot: str, first: int, last: int) -> tuple[np.ndarray, np.ndarray]:
+        """(positions, quaternions) (last - first + 1, ·) of base_link at the kept steps
+        first..last (views of the history when it does not wrap)."""
+        n = self.history_steps
+        a, b = first % n, last % n
+        pos, quat = self._pos[robot], self._quat[robot]
+        if a <= b:
+            return pos[a : b + 1], quat[a : b + 1]
+        return np.concatenate([pos[a:], pos[: b + 1]]), np.concatenate([quat[a:], quat[: b + 1]])
 
     def wheel_span(self, robot: str, first: int, last: int) -> np.ndarray:
         """Joint angles (last - first + 1, 2) [rad] of the kept steps first..last (a view of the
