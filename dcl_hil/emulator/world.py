@@ -160,11 +160,14 @@ class World:
         self._quat_all = np.zeros((n_hist, len(names), 4))
         self._pos = {n: self._pos_all[:, i] for i, n in enumerate(names)}
         self._quat = {n: self._quat_all[:, i] for i, n in enumerate(names)}
-        self._wheels = {n: np.zeros((n_hist, 2)) for n in names}
+        wheels = np.zeros((n_hist, len(names), 2))
+        self._wheels = {n: wheels[:, i] for i, n in enumerate(names)}
+        # the three as (n_hist, robots · 3|4|2) views: a step's row is written at once
+        self._rows = [a.reshape(n_hist, -1) for a in (self._pos_all, self._quat_all, wheels)]
         self.ground_truth = GroundTruth(names, scenario.physics.ground_truth_hz)
         self._gt_every = round(scenario.physics.rate_hz / scenario.physics.ground_truth_hz)
         self._rays: RayScene | None = None  # made at the first cast: most robots have no lidar
-        bodies = list(self.robots.values())
+        self._bodies = bodies = list(self.robots.values())
         self._carriers = [b for b in bodies if b.target_offset is not None]
         self._others = {b.group: [i for i, o in enumerate(bodies) if o is not b] for b in bodies}
         self._placed_step = -1  # the step the ray client's targets and `_tops` are at
@@ -196,23 +199,19 @@ class World:
         return self.now
 
     def _record(self) -> None:
+        """This step's poses and wheel angles into the history (one row of every robot at once),
+        and the ground truth when it is due."""
         k = self.steps % self.history_steps
-        record_gt = self.steps % self._gt_every == 0
-        poses = {}
-        for name, body in self.robots.items():
-            pos, quat = body.base_pose()
-            self._pos[name][k] = pos
-            self._quat[name][k] = quat
-            self._wheels[name][k] = body.wheel_angles()
-            if record_gt:
-                x, y, z, w = quat
-                poses[name] = (
-                    pos[0],
-                    pos[1],
-                    math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)),
-                )
-        if record_gt:
-            self.ground_truth.record(self.now, poses)
+        bodies = self._bodies
+        poses = [body.base_pose() for body in bodies]
+        self._rows[0][k] = [c for pos, _ in poses for c in pos]  # (flat lists: the cheapest)
+        self._rows[1][k] = [c for _, quat in poses for c in quat]
+        self._rows[2][k] = [q for body in bodies for q in body.wheel_angles()]
+        if self.steps % self._gt_every == 0:
+            gt = {}
+            for name, ((px, py, _), (x, y, z, w)) in zip(self.robots, poses, strict=True):
+                gt[name] = (px, py, math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+            self.ground_truth.record(self.now, gt)
 
     # -- state at a past step ---------------------------------------------------------------
     def kept_steps(self) -> tuple[int, int]:
