@@ -232,3 +232,32 @@ def test_small_and_large_capsule_batches_decode_alike(kind, n, seed, mutations, 
         lazy = _decode_with(data, cuts, 10**6, mp)
         eager = _decode_with(data, cuts, 0, mp)
     assert lazy == eager
+
+
+@FAST
+@given(st.sampled_from([0x82, 0x84]), st.integers(1, 5), st.integers(0, 2**16))
+def test_every_encoded_capsule_carries_the_xor_of_its_bytes(kind, m, seed):
+    """The encoders' checksum nibbles (computed from 32-bit words) are the XOR of bytes 2.. of
+    each capsule written out (§5.1), for a batch of capsules and for the mock's one-row form."""
+    from dcl_hil.drivers.rplidar._records import encode_ultra_rows
+
+    rng = np.random.default_rng(seed)
+    start, flags = rng.integers(0, 23040, m), rng.integers(0, 2, m)
+    if kind == 0x82:
+        raw = P.encode_capsules(
+            start, flags, rng.integers(0, 16384, (m, 32)), rng.integers(0, 64, (m, 32))
+        )
+        size = P.CAPSULE_LEN
+    else:
+        d = rng.integers(0, 16000, (m, 96))
+        raw = P.encode_ultra_capsules(start, flags, d, rng.integers(0, 16000, m))
+        row = np.concatenate([d[0], [d[0, 0]]])
+        one = encode_ultra_rows(start[:1], flags[:1], row, in_range=True)
+        raw += one
+        size = P.ULTRA_CAPSULE_LEN
+    assert len(raw) % size == 0 and len(raw) // size >= m
+    for p in range(0, len(raw), size):
+        c = 0
+        for b in raw[p + 2 : p + size]:
+            c ^= b
+        assert raw[p] == 0xA0 | (c & 0xF) and raw[p + 1] == 0x50 | (c >> 4)

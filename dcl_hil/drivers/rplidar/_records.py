@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from dcl_hil.drivers.rplidar._checksum import xor_spans
 from dcl_hil.drivers.rplidar._constants import (
     CAPSULE_LEN,
     NODE_LEN,
@@ -48,21 +47,24 @@ def encode_nodes(
 
 
 def _with_headers(payload: np.ndarray, start_q6: np.ndarray, start_flag: np.ndarray) -> bytes:
-    """Capsules from their (M, L) payloads (or one (L,) payload): sync nibbles + checksum,
-    start angle and S flag.
+    """Capsules from their (M, L) payloads (or one (L,) payload; L a multiple of 4): sync
+    nibbles + checksum, start angle and S flag.
 
     The checksum is the XOR of bytes 2.. of the capsule: of the payload and of the angle word.
-    A capsule or two per call (the mock's usual), so the headers are built in Python.
+    XOR is associative, so a payload's XOR is that of its 32-bit words, folded to one byte. A
+    capsule or two per call (the mock's usual), so the headers are built in Python.
     """
     raw, n = payload.tobytes(), payload.shape[-1]
     m = len(raw) // n
-    starts = np.arange(m) * n
-    sums = xor_spans(np.frombuffer(raw, np.uint8), starts, starts + n).tolist()
+    words = np.frombuffer(raw, np.uint32).reshape(m, n // 4)
+    sums = np.bitwise_xor.reduce(words, axis=1).tolist()
     out = []
     for i, (angle, s) in enumerate(zip(start_q6, start_flag, strict=True)):
         w = (int(angle) % Q6_FULL) | (int(s) << 15)  # int(): as astype(int64), truncating
         lo, hi = w & 0xFF, (w >> 8) & 0xFF
-        c = sums[i] ^ lo ^ hi
+        x = sums[i]
+        x ^= x >> 16
+        c = (x ^ (x >> 8) ^ lo ^ hi) & 0xFF
         out.append(bytes((0xA0 | (c & 0xF), 0x50 | (c >> 4), lo, hi)))
         out.append(raw[i * n : (i + 1) * n])
     return b"".join(out)
