@@ -55,6 +55,7 @@ def _quaternion_terms() -> np.ndarray:
 
 
 _QUAT_TERMS = _quaternion_terms()
+_EYE = np.eye(3).ravel()
 
 
 def rotation_matrices(q: np.ndarray) -> np.ndarray:
@@ -64,7 +65,7 @@ def rotation_matrices(q: np.ndarray) -> np.ndarray:
     every coefficient is ±2 or 0 and each entry sums two terms, so it is exact to the bit the
     entry-by-entry formula (1 − 2(y² + z²), 2(xy − zw), …)."""
     qq = (q[:, :, None] * q[:, None, :]).reshape(-1, 16)
-    return (qq @ _QUAT_TERMS + np.eye(3).ravel()).reshape(-1, 3, 3)
+    return (qq @ _QUAT_TERMS + _EYE).reshape(-1, 3, 3)
 
 
 @dataclass(frozen=True, slots=True)
@@ -159,11 +160,14 @@ class World:
         self._quat_all = np.zeros((n_hist, len(names), 4))
         self._pos = {n: self._pos_all[:, i] for i, n in enumerate(names)}
         self._quat = {n: self._quat_all[:, i] for i, n in enumerate(names)}
-        self._wheels = {n: np.zeros((n_hist, 2)) for n in names}
+        wheels = np.zeros((n_hist, len(names), 2))
+        self._wheels = {n: wheels[:, i] for i, n in enumerate(names)}
+        # the three as (n_hist, robots · 3|4|2) views: a step's row is written at once
+        self._rows = [a.reshape(n_hist, -1) for a in (self._pos_all, self._quat_all, wheels)]
         self.ground_truth = GroundTruth(names, scenario.physics.ground_truth_hz)
         self._gt_every = round(scenario.physics.rate_hz / scenario.physics.ground_truth_hz)
         self._rays: RayScene | None = None  # made at the first cast: most robots have no lidar
-        bodies = list(self.robots.values())
+        self._bodies = bodies = list(self.robots.values())
         self._carriers = [b for b in bodies if b.target_offset is not None]
         self._others = {b.group: [i for i, o in enumerate(bodies) if o is not b] for b in bodies}
         self._placed_step = -1  # the step the ray client's targets and `_tops` are at
@@ -195,37 +199,34 @@ class World:
         return self.now
 
     def _record(self) -> None:
+        """This step's poses and wheel angles into the history (one row of every robot at once),
+        and the ground truth when it is due."""
         k = self.steps % self.history_steps
-        record_gt = self.steps % self._gt_every == 0
-        poses = {}
-        for name, body in self.robots.items():
-            pos, quat = body.base_pose()
-            self._pos[name][k] = pos
-            self._quat[name][k] = quat
-            self._wheels[name][k] = body.wheel_angles()
-            if record_gt:
-                x, y, z, w = quat
-                poses[name] = (
-                    pos[0],
-                    pos[1],
-                    math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)),
-                )
-        if record_gt:
-            self.ground_truth.record(self.now, poses)
+        bodies = self._bodies
+        poses = [body.base_pose() for body in bodies]
+        self._rows[0][k] = [c for pos, _ in poses for c in pos]  # (flat lists: the cheapest)
+        self._rows[1][k] = [c for _, quat in poses for c in quat]
+        self._rows[2][k] = [q for body in bodies for q in body.wheel_angles()]
+        if self.steps % self._gt_every == 0:
+            gt = {}
+            for name, ((px, py, _), (x, y, z, w)) in zip(self.robots, poses, strict=True):
+                gt[name] = (px, py, math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+            self.ground_truth.record(self.now, gt)
 
     # -- state at a past step ---------------------------------------------------------------
-    def steps_at(self, t: np.ndarray) -> np.ndarray:
-        """The physics step nearest to each time, clamped to the history that is still kept."""
-        return self.clamp_steps(np.rint(np.asarray(t, float) / self.dt).astype(np.int64))
+    def kept_steps(self) -> tuple[int, int]:
+        """(oldest, newest) step still kept in the history: what a past step is clamped to."""
+        return max(0, self.steps - self.history_steps + 1), self.steps
 
-    def clamp_steps(self, steps: np.ndarray) -> np.ndarray:
-        """Step numbers limited to the kept history (the oldest kept step .. the current one)."""
-        return np.clip(steps, max(0, self.steps - self.history_steps + 1), self.steps)
-
-    def base_poses(self, robot: str, steps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(positions (n, 3), quaternions (n, 4)) of base_link at the given steps."""
-        idx = steps % self.history_steps
-        return self._pos[robot][idx], self._quat[robot][idx]
+    def pose_span(self, robot: str, first: int, last: int) -> tuple[np.ndarray, np.ndarray]:
+        """(positions, quaternions) (last - first + 1, ·) of base_link at the kept steps
+        first..last (views of the history when it does not wrap)."""
+        n = self.history_steps
+        a, b = first % n, last % n
+        pos, quat = self._pos[robot], self._quat[robot]
+        if a <= b:
+            return pos[a : b + 1], quat[a : b + 1]
+        return np.concatenate([pos[a:], pos[: b + 1]]), np.concatenate([quat[a:], quat[: b + 1]])
 
     def wheel_span(self, robot: str, first: int, last: int) -> np.ndarray:
         """Joint angles (last - first + 1, 2) [rad] of the kept steps first..last (a view of the
