@@ -72,13 +72,23 @@ class RobotNode:
         self.counts: Counter[str] = Counter()
 
     def start(self, t: float) -> None:
-        """Configure the devices without waiting: MD49 signed mode, lidar scan request."""
+        """Configure the devices: `start_motors`, then `start_lidar`."""
+        self.start_motors(t)
+        self.start_lidar()
+
+    def start_motors(self, t: float) -> None:
+        """Take the MD49 board (signed mode) and schedule the first poll and command at `t`."""
         if self.md49 is not None:
             self.md49.set_mode(1)  # signed speeds, motor 1 = left, motor 2 = right
             self._next_poll = t
+        self._next_command = t
+
+    def start_lidar(self) -> None:
+        """Request the scan. Resolving a mode by name queries the device and blocks on its
+        answers, so a host starting several robots takes every board first (`start_motors`):
+        a board not yet taken keeps driving its profile, and no encoder sample records that."""
         if self.lidar is not None:
             self.lidar.start_scan(self.lidar_mode, check_health=False, wait=False)
-        self._next_command = t
 
     def step(self, t: float) -> NodeOutput:
         """Exchange what is due at host time `t` and return the new samples."""

@@ -227,3 +227,23 @@ def test_beacons_keep_the_newest_count_bad_ones_and_pass_the_rest_on() -> None:
     (xj, Pj), age = one.around(3.0)[2], 1.0
     np.testing.assert_allclose(xj, x + 0.1)
     np.testing.assert_allclose(np.diag(Pj), np.diag(P) + np.array([0.3, 0.3, 0.5]) ** 2 * age**2)
+
+
+def test_no_robot_moves_while_the_hosts_start() -> None:
+    """Each lidar start blocks about 0.16 s of simulated time on the device's answers; a board
+    its host has not taken yet keeps driving the profile, and no encoder sample records that.
+    Every host takes its board before any lidar starts, so the robots stay where every filter
+    begins (ten robots: the last used to have driven 0.3 m and 20° before its first sample)."""
+    from dcl_hil.emulator.bench import Bench
+    from dcl_hil.experiment.trial import Hosts
+
+    s = load_scenario("team", robots=10)
+    with Bench(s, trial=TRIAL) as bench:
+        hosts = Hosts(bench, s, TRIAL, lambda *_: None)
+        assert bench.now > 1.0  # the ten lidar starts took simulated time
+        for name, start in s.trials[TRIAL].initial.items():
+            track = bench.ground_truth.track(name)
+            moved = np.hypot(track.x - start.x, track.y - start.y).max()
+            turned = np.abs(np.unwrap(track.theta) - start.theta).max()
+            assert moved < 0.005 and turned < 0.005, (name, moved, turned)
+        hosts.close()

@@ -160,8 +160,10 @@ class Hosts:
         self.odometry: dict[int, list] = {rid: [] for rid in self.nodes}
         self._next_host = 0.0
         started = bench.now  # one start time for all: a lidar's start request takes sim time
+        for node in self.nodes.values():  # every board before any lidar (`start_lidar`)
+            node.start_motors(started)
         for node in self.nodes.values():
-            node.start(started)
+            node.start_lidar()
         bench.add_host(self.hook)
 
     def hook(self, t: float) -> None:
