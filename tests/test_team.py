@@ -27,6 +27,7 @@ from dcl_hil.estimator.events import RobotObservation
 from dcl_hil.estimator.frontend.detection import Detection, DetectionStatus, ScanDetections
 from dcl_hil.estimator.frontend.observer import Observer
 from dcl_hil.estimator.messages import StateBroadcast
+from dcl_hil.estimator.models import wrap_array
 from dcl_hil.node_config import observer_for
 from dcl_hil.scenario import SCENARIO_DIR, load_scenario, parse_scenario
 
@@ -244,6 +245,6 @@ def test_no_robot_moves_while_the_hosts_start() -> None:
         for name, start in s.trials[TRIAL].initial.items():
             track = bench.ground_truth.track(name)
             moved = np.hypot(track.x - start.x, track.y - start.y).max()
-            turned = np.abs(np.unwrap(track.theta) - start.theta).max()
+            turned = np.abs(wrap_array(track.theta - start.theta)).max()
             assert moved < 0.005 and turned < 0.005, (name, moved, turned)
         hosts.close()
