@@ -15,32 +15,36 @@ from collections.abc import Sequence
 from dcl_hil import __version__
 from dcl_hil.errors import ConfigError, DclHilError
 
-# Top-level command modules, in --help order. Each registers one sub-command.
-COMMAND_MODULES: tuple[str, ...] = (
-    "dcl_hil.commands.run",
-    "dcl_hil.commands.sweep",
-    "dcl_hil.commands.lidar",
-    "dcl_hil.commands.encoders",
-    "dcl_hil.commands.mrclam",
-    "dcl_hil.commands.emulate",
-    "dcl_hil.commands.node",
-    "dcl_hil.commands.conformance",
-)
+# Top-level command modules by the sub-command each registers, in --help order.
+COMMAND_MODULES: dict[str, str] = {
+    "run": "dcl_hil.commands.run",
+    "sweep": "dcl_hil.commands.sweep",
+    "lidar": "dcl_hil.commands.lidar",
+    "encoders": "dcl_hil.commands.encoders",
+    "mrclam": "dcl_hil.commands.mrclam",
+    "emulate": "dcl_hil.commands.emulate",
+    "node": "dcl_hil.commands.node",
+    "conformance": "dcl_hil.commands.conformance",
+}
 
 # `dcl-hil serve TARGET`: modules that register one serve target each.
 SERVE_MODULES: tuple[str, ...] = ("dcl_hil.commands.serve_lidar", "dcl_hil.commands.serve_encoders")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """Every sub-command, or only `command` (a name of `COMMAND_MODULES` or "serve"): a command
+    imports only its own module, not the others' drivers, links and checks (python-can, Zenoh,
+    conformance), which `dcl-hil run` would otherwise load before its first trial."""
     parser = argparse.ArgumentParser(
         prog="dcl-hil",
         description="A hardware-in-the-loop bench for decentralized cooperative localization.",
     )
     parser.add_argument("--version", action="version", version=f"dcl-hil {__version__}")
     commands = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for name in COMMAND_MODULES:
-        importlib.import_module(name).add_parser(commands)
-    if SERVE_MODULES:
+    for name, module in COMMAND_MODULES.items():
+        if command in (None, name):
+            importlib.import_module(module).add_parser(commands)
+    if SERVE_MODULES and command in (None, "serve"):
         serve = commands.add_parser("serve", help="serve emulated devices in real time on OS ports")
         targets = serve.add_subparsers(dest="target", metavar="TARGET", required=True)
         for name in SERVE_MODULES:
@@ -48,8 +52,17 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _command(argv: Sequence[str]) -> str | None:
+    """The sub-command `argv` names first, if it names one (else every command is registered, so
+    `--help`, `--version` and a wrong name read as before)."""
+    if argv and argv[0] in (*COMMAND_MODULES, "serve"):
+        return argv[0]
+    return None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(_command(argv))
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
