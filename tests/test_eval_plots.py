@@ -137,3 +137,24 @@ def test_the_run_command_loads_no_scipy_stats() -> None:
     code = "import sys, dcl_hil.cli, dcl_hil.experiment.run; print('scipy.stats' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_error_figures_drawn_again_on_one_figure_are_the_new_figures_bytes(tmp_path) -> None:
+    """`save_all` draws robot 2's error figure on robot 1's (its panels and ticks are most of the
+    cost): each PNG must be the same as a figure drawn new, for other data limits, and for a
+    robot whose methods differ (then a new figure is made)."""
+    from dcl_hil.eval.plots import plot_errors_each
+
+    truth, every = _run()
+    truth[3] = truth[1]
+    estimates = {m: {**every[m], 3: every[m][1]} for m in ("DCL", "CCL")}
+    for m in estimates:  # robot 2: a tenth of the errors and σ, so other limits than robot 1's
+        e = estimates[m][2]
+        estimates[m][2] = Track(e.t, e.pose - 0.9 * errors(e, truth[2]), e.cov / 100)
+    estimates["SL"] = {1: every["SL"][1], 2: every["SL"][2]}  # robot 3: two methods only
+    paths = plot_errors_each(tmp_path, truth, estimates)
+    assert [p.name for p in paths] == [f"errors_robot{r}.png" for r in (1, 2, 3)]
+    for r, path in zip((1, 2, 3), paths, strict=True):
+        alone = tmp_path / f"alone{r}.png"
+        plot_errors(alone, r, truth[r], {m: e[r] for m, e in estimates.items() if r in e})
+        assert path.read_bytes() == alone.read_bytes(), r

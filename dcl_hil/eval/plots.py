@@ -164,13 +164,21 @@ def plot_errors(
     robot: int,
     truth: Track,
     estimates: Mapping[str, Track],
+    *,
+    reuse: Figure | None = None,
 ) -> Figure:
     """Rows x, y, θ; one column per method: e(t) with ±3σ from the filter; titles give the RMSE
-    and the fraction of epochs inside ±3σ."""
+    and the fraction of epochs inside ±3σ. `reuse`: a figure this function drew for the same
+    methods, emptied and drawn again (the same picture as a new one, without making its 21
+    panels and their tick objects again: most of a figure's cost)."""
     methods = list(estimates)
-    fig = Figure(figsize=(2.8 * len(methods) + 1.0, 7.0))
-    axes = fig.subplots(3, len(methods), squeeze=False, sharex=True, sharey="row")
-    _margins(fig, left=0.85, top=0.65, wspace=0.12, hspace=0.12)
+    if reuse is None:
+        fig = Figure(figsize=(2.8 * len(methods) + 1.0, 7.0))
+        axes = fig.subplots(3, len(methods), squeeze=False, sharex=True, sharey="row")
+        _margins(fig, left=0.85, top=0.65, wspace=0.12, hspace=0.12)
+    else:
+        fig = _emptied(reuse)
+        axes = np.reshape(fig.axes, (3, len(methods)))
     units = ("m", "m", "rad")
     for j, m in enumerate(methods):
         est = estimates[m]
@@ -200,6 +208,33 @@ def plot_errors(
     fig.suptitle(f"Robot {robot}: estimate − ground truth, shaded ±3σ (filter)")
     fig.savefig(path, dpi=DPI)
     return fig
+
+
+def _emptied(fig: Figure) -> Figure:
+    """`fig` with its data and data limits gone, as `plot_errors` makes it new: panels, labels
+    and tick objects kept, the view limits found again from what is drawn next."""
+    for ax in fig.axes:
+        for artist in [*ax.lines, *ax.collections, *ax.texts]:
+            artist.remove()
+        ax.relim()
+    return fig
+
+
+def plot_errors_each(
+    out_dir: str | Path,
+    truth: Mapping[int, Track],
+    estimates: Mapping[str, Mapping[int, Track]],
+) -> list[Path]:
+    """errors_robotN.png for every robot, in `out_dir`: a robot with the same methods as the one
+    before is drawn on its figure again (`plot_errors(reuse=)`)."""
+    paths, fig, drawn_for = [], None, None
+    for r in sorted(truth):
+        per_robot = {m: e[r] for m, e in estimates.items() if r in e}
+        path = Path(out_dir) / f"errors_robot{r}.png"
+        reuse = fig if list(per_robot) == drawn_for else None
+        fig, drawn_for = plot_errors(path, r, truth[r], per_robot, reuse=reuse), list(per_robot)
+        paths.append(path)
+    return paths
 
 
 def nees_bounds(dof: int, n_runs: int = 1) -> tuple[float, float]:
@@ -259,7 +294,12 @@ def plot_nees(
     return fig
 
 
-Figure_ = tuple[Callable[..., Figure], Path, tuple, dict]  # (plot function, path, args, kwargs)
+Figures = tuple[Callable[..., list[Path]], tuple, dict]  # (writes files, args, kwargs)
+
+
+def _one(plot: Callable[..., Figure], path: Path, *args: Any, **kwargs: Any) -> list[Path]:
+    plot(path, *args, **kwargs)
+    return [path]
 
 
 def figures(
@@ -267,25 +307,21 @@ def figures(
     truth: Mapping[int, Track],
     estimates: Mapping[str, Mapping[int, Track]],
     **room_kwargs: object,
-) -> list[Figure_]:
-    """What `save_all` draws, one entry per figure, for `draw` in any process: trajectories.png,
-    errors_robotN.png per robot and nees.png in `out_dir` (created)."""
+) -> list[Figures]:
+    """What `save_all` draws, for `draw` in any process: trajectories.png, errors_robotN.png per
+    robot (one entry: they share a figure) and nees.png in `out_dir` (created)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    todo: list[Figure_] = [
-        (plot_trajectories, out / "trajectories.png", (truth, estimates), room_kwargs)
+    return [
+        (_one, (plot_trajectories, out / "trajectories.png", truth, estimates), room_kwargs),
+        (plot_errors_each, (out, truth, estimates), {}),
+        (_one, (plot_nees, out / "nees.png", truth, estimates), {}),
     ]
-    for r in sorted(truth):
-        per_robot = {m: e[r] for m, e in estimates.items() if r in e}
-        todo.append((plot_errors, out / f"errors_robot{r}.png", (r, truth[r], per_robot), {}))
-    todo.append((plot_nees, out / "nees.png", (truth, estimates), {}))
-    return todo
 
 
-def draw(plot: Callable[..., Figure], path: Path, args: tuple, kwargs: dict) -> Path:
-    """One entry of `figures`, written (the figure itself stays in this process)."""
-    plot(path, *args, **kwargs)
-    return path
+def draw(write: Callable[..., list[Path]], args: tuple, kwargs: dict) -> list[Path]:
+    """One entry of `figures`: the files written (the figures stay in this process)."""
+    return write(*args, **kwargs)
 
 
 def save_all(
@@ -297,11 +333,11 @@ def save_all(
     **room_kwargs: object,
 ) -> list[Path]:
     """trajectories.png, errors_robotN.png per robot and nees.png in `out_dir`; drawn by
-    `pool.map(draw, figures)` when given (an `experiment.executor` executor: one figure per
+    `pool.map(draw, figures)` when given (an `experiment.executor` executor: one entry per
     process), the error figures, the largest, first."""
     todo = figures(out_dir, truth, estimates, **room_kwargs)
     if pool is None:
-        return [draw(*f) for f in todo]
-    order = sorted(range(len(todo)), key=lambda k: todo[k][0] is not plot_errors)
+        return [p for entry in todo for p in draw(*entry)]
+    order = [1, 0, 2]
     drawn = dict(zip(order, pool.map(draw, [todo[k] for k in order]), strict=True))
-    return [drawn[k] for k in range(len(todo))]
+    return [p for k in range(len(todo)) for p in drawn[k]]
