@@ -46,6 +46,7 @@ __all__ = ["BagExistsError", "RobotRecord", "RunBagWriter", "Trajectory", "write
 TYPESTORE = get_typestore(Stores.ROS2_HUMBLE)
 UNKNOWN_VARIANCE = 1e6
 _PLANAR = np.array([0, 1, 5])
+_UNKNOWN6 = np.diag([0.0, 0.0, UNKNOWN_VARIANCE, UNKNOWN_VARIANCE, UNKNOWN_VARIANCE, 0.0])
 _INFINITE = _QosTime(sec=2147483647, nsec=4294967295)
 TF_STATIC_QOS = Qos(
     history=QosHistory.KEEP_LAST,
@@ -130,10 +131,9 @@ def _quat(theta: float) -> Any:
 
 def covariance6(cov3: np.ndarray | None) -> np.ndarray:
     """REP 103 6×6 row-major float64[36] from a planar (x, y, θ) 3×3 covariance."""
-    c = np.zeros((6, 6))
-    c[2, 2] = c[3, 3] = c[4, 4] = UNKNOWN_VARIANCE
+    c = _UNKNOWN6.copy()
     if cov3 is not None:
-        c[np.ix_(_PLANAR, _PLANAR)] = cov3
+        c[_PLANAR[:, None], _PLANAR] = cov3  # one indexing, not np.ix_'s per message
     return c.reshape(36)
 
 

@@ -17,6 +17,8 @@ import numpy as np
 
 from dcl_hil.eval.errors import OutputExistsError
 
+_ROW = " ".join(["%.9f"] * 8)  # one format per line: the same text as each value's f"{v:.9f}"
+
 
 def tum_text(t: np.ndarray, pose: np.ndarray, comment: str | None = None) -> str:
     """The TUM lines for stamps t (K,) [s] and planar poses (K, 3) = x, y, θ."""
@@ -33,7 +35,7 @@ def tum_text(t: np.ndarray, pose: np.ndarray, comment: str | None = None) -> str
     )  # fmt: skip
     lines = [f"# {line}" for line in (comment or "").splitlines()]
     lines.append("# timestamp tx ty tz qx qy qz qw")
-    lines += [" ".join(f"{v:.9f}" for v in row) for row in cols]
+    lines += [_ROW % row for row in map(tuple, cols.tolist())]
     return "\n".join(lines) + "\n"
 
 
