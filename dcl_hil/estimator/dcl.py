@@ -70,6 +70,7 @@ same events and a deterministic link the split team gives the single-instance te
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import NamedTuple
@@ -82,11 +83,10 @@ from dcl_hil.errors import ConfigError
 from dcl_hil.estimator.ekf import (
     ekf_update,
     identity,
-    inv_sym2,
     is_pd,
-    nis2,
     passes_gate,
     pose_ok,
+    sym2_inverse,
     symmetrize,
 )
 from dcl_hil.estimator.errors import EstimatorError, MessageFormatError
@@ -124,7 +124,6 @@ from dcl_hil.estimator.models import (
     innovation,
     landmark_model,
     predict,
-    range_bearing,
     wrap,
 )
 from dcl_hil.estimator.team import TIME_EPS, InputClock, TeamMethod
@@ -640,7 +639,7 @@ class DCL(TeamMethod):
         applied, xj, Pjj, new_ids = self._joint(i, msg, p, now)
         self._replay(i, live_log)
         i.history.clear()
-        values = {"x": tuple(xj.tolist()), "P": tri(Pjj), "flags": APPLIED if applied else 0}
+        values = {"x": xj, "P": Pjj, "flags": APPLIED if applied else 0}
         if new_ids is None:
             reply = JointReply(i.id, msg.src, msg.seq, msg.t_ns, **values)
         else:  # third parties notified: j resets its factors and takes i's partners it lacked
@@ -650,27 +649,41 @@ class DCL(TeamMethod):
         self._send(reply, now)
 
     def _joint(self, i: Agent, msg: BeliefSnapshot, p: Pending, now: float):
-        """Steps 3–5 at the observer; returns (applied, x_j⁺, Σ_jj⁺, new_ids): new_ids is None
-        unless third parties were notified (exact mode), then the ids of i's partners that j
-        reported no factor for."""
+        """Steps 3–5 at the observer; returns (applied, x_j⁺, Σ_jj⁺'s upper triangle, new_ids)
+        as the reply carries them (msg's own values when not applied): new_ids is None unless
+        third parties were notified (exact mode), then the ids of i's partners that j reported
+        no factor for.
+
+        The 6×6 algebra keeps numpy (BLAS) for every matrix product and does the elementwise
+        rest of the 2×2 and pose parts (S + R, S⁻¹, NIS, x + Kr, wrapping) on Python floats:
+        the same IEEE operations on the same values, so the same bits, without ~3 µs of numpy
+        dispatch each.
+        """
         j = msg.src
-        xj, Pjj = np.array(msg.x), untri(msg.P)
-        model = range_bearing(i.x, xj)  # `relative_model`, H = [H1 H2] built in place
-        if model is None:
+        xi0, xi1, xi2 = i.x.tolist()
+        xj0, xj1, xj2 = msg.x
+        dx, dy = xj0 - xi0, xj1 - xi1  # `range_bearing`, with H = [H1 H2] built at once
+        q = dx * dx + dy * dy
+        if q < 1e-18:
             self.accounting.reject("robot", "geometry")
-            return False, xj, Pjj, None
-        z_hat, H1, H2p = model
-        H = np.zeros((2, 6))
-        H[:, :3], H[:, 3:5] = H1, H2p
-        r = innovation(p.z, z_hat)
+            return False, msg.x, msg.P, None
+        rho = math.sqrt(q)
+        H = np.array(
+            [
+                [-dx / rho, -dy / rho, 0.0, dx / rho, dy / rho, 0.0],
+                [dy / q, -dx / q, -1.0, -dy / q, dx / q, 0.0],
+            ]
+        )
+        z0, z1 = p.z.tolist()
+        r0, r1 = z0 - rho, wrap(z1 - wrap(math.atan2(dy, dx) - xi2))  # `innovation`
         R = np.asarray(p.R, dtype=float)
         use_ci = j in i.invalid or not (msg.flags & FACTOR_VALID)
         if i.sigma.version(j) != getattr(msg, "version", 0):  # a third-party update went missing
             self.comm["gaps"] += 1
             use_ci = True
-        Pii = i.P
+        Pii, Pjj = i.P, untri(msg.P)
         if use_ci:
-            w = ci_weight(Pii, Pjj, H1, H[:, 3:], R)
+            w = ci_weight(Pii, Pjj, H[:, :3], H[:, 3:], R)
             A, B, Pij = Pii / w, Pjj / (1.0 - w), np.zeros((3, 3))
             self.comm["ci"] += 1
         else:
@@ -680,36 +693,39 @@ class DCL(TeamMethod):
         prior[:3, :3], prior[:3, 3:], prior[3:, :3], prior[3:, 3:] = A, Pij, Pij.T, B
         if not is_pd(prior):
             self.accounting.count("robot", "not_pd")
-            return False, xj, Pjj, None
+            return False, msg.x, msg.P, None
         PHt = prior @ H.T
-        S_inv = inv_sym2(H @ PHt + R)
-        d2 = nis2(r, S_inv)
+        (s00, s01), (s10, s11) = (H @ PHt).tolist()  # `inv_sym2(H PHᵀ + R)`, `nis2`
+        (q00, q01), (q10, q11) = R.tolist()
+        i00, i01, i11 = sym2_inverse(s00 + q00, s01 + q01, s10 + q10, s11 + q11)
+        d2 = r0 * (i00 * r0 + i01 * r1) + r1 * (i01 * r0 + i11 * r1)
         self.accounting.nis["robot"].append(d2)
         if not passes_gate(d2, self.config.gate):
             self.accounting.count("robot", "gated")
-            return False, xj, Pjj, None
-        K = PHt @ S_inv
+            return False, msg.x, msg.P, None
+        K = PHt @ np.array([[i00, i01], [i01, i11]])
         T = identity(6) - K @ H  # `joseph`, with T kept for the third parties
         post = symmetrize(T @ prior @ T.T + K @ R @ K.T)
-        x = np.concatenate([i.x, xj]) + K @ r
-        x[2], x[5] = wrap(x[2]), wrap(x[5])
-        if not (pose_ok(x[:3], post[:3, :3]) and pose_ok(x[3:], post[3:, 3:])):
+        k0, k1, k2, k3, k4, k5 = (K @ np.array([r0, r1])).tolist()
+        xi = np.array([xi0 + k0, xi1 + k1, wrap(xi2 + k2)])
+        xj = np.array([xj0 + k3, xj1 + k4, wrap(xj2 + k5)])
+        if not (pose_ok(xi, post[:3, :3]) and pose_ok(xj, post[3:, 3:])):
             self.accounting.reject("robot", "covariance")
-            return False, xj, Pjj, None
-        i.x, i.P = x[:3], post[:3, :3]
+            return False, msg.x, msg.P, None
+        i.x, i.P = xi, post[:3, :3]
         new_ids = None
         if self.third_party == "exact":  # exact also after CI: the rows are linear in the gain
             new_ids = self._notify_third_parties(i, j, T, msg, now)
         elif self.third_party != "none":
             i.scale_factors(Pii, exclude=(j,))
-        i.sigma[j] = post[:3, 3:].copy()
+        i.sigma[j] = post[:3, 3:]
         i.sigma.set_version(j, 0)
         i.invalid.discard(j)
         i.last_joint_t = p.t
         self.accounting.count("robot", "fused")
         self.comm["exchanges"] += 1
         i.exchanges += 1
-        return True, x[3:], post[3:, 3:], new_ids
+        return True, tuple(xj.tolist()), tri(post[3:, 3:]), new_ids
 
     # -- exact third-party bookkeeping (third_party="exact") -------------------------------------
     def _snapshot_rows(self, j: Agent, observer: int) -> tuple[int, np.ndarray]:

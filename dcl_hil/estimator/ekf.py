@@ -76,8 +76,10 @@ def is_pd(P: np.ndarray) -> bool:
     """Finite and Cholesky-factorizable (LAPACK lets NaN through, so finiteness is checked).
 
     LAPACK's potrf on the lower triangle, called directly: the factorization
-    `np.linalg.cholesky` runs, without its per-call checks, which dominate at 6×6."""
-    return bool(np.isfinite(P).all()) and dpotrf(P, lower=1, clean=0)[1] == 0
+    `np.linalg.cholesky` runs, without its per-call checks, which dominate at 6×6. The
+    arguments go by position (a, lower=1, clean=0): f2py's keyword parsing costs more than
+    the 6×6 factorization."""
+    return bool(np.isfinite(P).all()) and dpotrf(P, 1, 0)[1] == 0
 
 
 # A Cholesky pivot must exceed this fraction of its diagonal entry: the belief is then PD with
@@ -112,10 +114,15 @@ def inv_sym2(S: np.ndarray) -> np.ndarray:
     several times cheaper than a LAPACK call. The result is exactly symmetric.
     """
     (a, b), (c, d) = S.tolist()
+    i00, off, i11 = sym2_inverse(a, b, c, d)
+    return np.array([[i00, off], [off, i11]])
+
+
+def sym2_inverse(a: float, b: float, c: float, d: float) -> tuple[float, float, float]:
+    """`inv_sym2` of S = [[a, b], [c, d]] on floats: the upper triangle of ½(S + Sᵀ)⁻¹."""
     b = 0.5 * (b + c)
     det = a * d - b * b
-    off = -b / det
-    return np.array([[d / det, off], [off, a / det]])
+    return d / det, -b / det, a / det
 
 
 def nis2(r: np.ndarray, S_inv: np.ndarray) -> float:

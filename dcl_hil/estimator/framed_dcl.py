@@ -45,7 +45,7 @@ from dcl_hil.estimator.frames import (
     into_reference,
     relative_readiness,
 )
-from dcl_hil.estimator.messages import BeliefSnapshot, JointReply, untri
+from dcl_hil.estimator.messages import BeliefSnapshot, JointReply, tri, untri
 
 IN_REFERENCE = 0x20  # BeliefSnapshot flag: the sender's belief is in the reference frame
 FRAME_OUTCOMES = ("aligning", "aligned", "unaligned")
@@ -107,7 +107,7 @@ class FramedDCL(DCL):
         xj, Pjj = np.array(msg.x), untri(msg.P)
         if i.id not in self.aligned_at:
             self.accounting.count("robot", "unaligned")
-            return False, xj, Pjj, None
+            return False, msg.x, msg.P, None
         key = (i.id, msg.src)
         boot = self._boots.setdefault(key, FrameBootstrap(self.bootstrap_config))
         boot.add(MutualObservation(p.t, p.z, np.asarray(p.R, float), i.x.copy(), xj, i.P, Pjj))
@@ -121,13 +121,13 @@ class FramedDCL(DCL):
         self._estimates[key] = replace(estimate, ready=not why, reason=why or "ok")
         if why:
             self.accounting.count("robot", "aligning")
-            return False, xj, Pjj, None
+            return False, msg.x, msg.P, None
         i.sigma[msg.src] = P12
         i.invalid.discard(msg.src)
         self.accounting.count("robot", "aligned")
         self.comm["exchanges"] += 1
         i.exchanges += 1
-        return True, x2, P22, None
+        return True, tuple(x2.tolist()), tri(P22), None
 
     def _on_reply(self, j: Agent, msg: JointReply, now: float) -> None:
         aligning = j.id not in self.aligned_at and j.pending is not None
