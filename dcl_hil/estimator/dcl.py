@@ -70,6 +70,7 @@ same events and a deterministic link the split team gives the single-instance te
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
@@ -192,11 +193,14 @@ class Factors:
         self.stack[k] = value
 
     def positions(self, ids: np.ndarray) -> np.ndarray:
-        """The slot of each id, −1 where absent (vectorized: no per-id Python)."""
+        """The slot of each id, −1 where absent (vectorized: no per-id Python). `ids` is
+        taken as a contiguous int64 copy first: a field of packed message rows is an
+        unaligned strided view, on which every ufunc and the gather take numpy's slow path."""
         table = self._slot
-        inside = ids < len(table)
-        if inside.all():
+        ids = np.array(ids, dtype=np.int64)
+        if not len(ids) or ids.max() < len(table):
             return table[ids]
+        inside = ids < len(table)
         pos = np.full(len(ids), -1, dtype=np.int64)
         pos[inside] = table[ids[inside]]
         return pos
@@ -204,8 +208,8 @@ class Factors:
     def ensure(self, ids: np.ndarray) -> np.ndarray:
         """The slots of `ids`, adding the missing ones (factor 0, version 0)."""
         pos = self.positions(ids)
-        new = pos < 0
-        if new.any():
+        if len(pos) and pos.min() < 0:
+            new = pos < 0
             start, added = len(self.arr), np.asarray(ids, dtype=np.int64)[new]
             self.arr = np.concatenate([self.arr, added])
             self.stack = np.concatenate([self.stack, np.zeros((len(added), 3, 3))])
@@ -756,26 +760,42 @@ class DCL(TeamMethod):
         if theirs is not None:
             slots_j = f.ensure(theirs["id"])  # zero factors where i had none
         js = f.ids.get(j)
-        if len(f.arr) == (js is not None):  # no third parties
+        n = len(f.arr)
+        if n == (js is not None):  # no third parties
             return None
-        rows = np.zeros(len(f.arr), UPDATE_ROW)  # a row per slot, j's dropped below
-        rows["id"], rows["ver_i"], rows["s_i"] = f.arr, f.ver, f.stack
-        if theirs is not None:
-            rows["ver_j"][slots_j], rows["s_j"][slots_j] = theirs["ver"], theirs["sigma"]
-            rows["flags"][slots_j] = theirs["flags"]
-        if i.invalid:
-            rows["flags"][member(f.arr, i.invalid)] |= ROW_INVALID
-        rows = _without(rows, js)
+        others = None if js is None else _all_but(n, js)
+        if theirs is not None and others is not None and slots_j.tobytes() == others[1]:
+            # the usual case: j's rows are i's other slots in i's order, so rows are built
+            # from whole fields (no scatter, nothing to cut out); the same bytes as below
+            keep = others[0]
+            ids = f.arr[keep]
+            rows = np.empty(n - 1, UPDATE_ROW)  # packed: every byte is one of the fields
+            rows["id"], rows["ver_i"], rows["s_i"] = ids, f.ver[keep], f.stack[keep]
+            rows["ver_j"], rows["flags"] = theirs["ver"], theirs["flags"]
+            rows["s_j"] = theirs["sigma"]
+            if i.invalid:
+                rows["flags"][member(ids, i.invalid)] |= ROW_INVALID
+            new = f.arr[:0]
+        else:
+            rows = np.zeros(n, UPDATE_ROW)  # a row per slot, j's dropped below
+            rows["id"], rows["ver_i"], rows["s_i"] = f.arr, f.ver, f.stack
+            if theirs is not None:
+                rows["ver_j"][slots_j], rows["s_j"][slots_j] = theirs["ver"], theirs["sigma"]
+                rows["flags"][slots_j] = theirs["flags"]
+            if i.invalid:
+                rows["flags"][member(f.arr, i.invalid)] |= ROW_INVALID
+            rows = _without(rows, js)
+            lacking = np.ones(n, dtype=bool)  # i's partners j reported no factor for
+            if theirs is not None:
+                lacking[slots_j] = False
+            if js is not None:
+                lacking[js] = False
+            new = f.arr[lacking]
         gains = tuple(T.reshape(-1).tolist())
         self._send(ThirdPartyUpdate(i.id, BROADCAST, msg.seq, msg.t_ns, j, gains, rows), now)
-        new = np.ones(len(f.arr), dtype=bool)  # i's partners j reported no factor for
-        if theirs is not None:
-            new[slots_j] = False
-        if js is not None:
-            new[js] = False
         f.stack[...] = EYE3  # σ_ij and its version too: the caller sets them next
         f.ver += 1
-        return f.arr[new]
+        return new
 
     def _on_third_party(self, msg: ThirdPartyUpdate, now: float) -> None:
         """A broadcast of Schmidt rows: each hosted third party takes its own row (O(1) work
@@ -892,6 +912,14 @@ def member(ids: np.ndarray, pool: Iterable[int] | np.ndarray) -> np.ndarray:
     if len(ref) <= 1:
         return ids == ref[0] if len(ref) else np.zeros(len(ids), dtype=bool)
     return ref[np.minimum(np.searchsorted(ref, ids), len(ref) - 1)] == ids
+
+
+@functools.lru_cache(maxsize=64)
+def _all_but(n: int, slot: int) -> tuple[np.ndarray, bytes]:
+    """The slots 0..n−1 except `slot` (read-only) and their int64 bytes, to compare with."""
+    keep = np.delete(np.arange(n, dtype=np.int64), slot)
+    keep.flags.writeable = False
+    return keep, keep.tobytes()
 
 
 def _without(rows: np.ndarray, slot: int | None) -> np.ndarray:
