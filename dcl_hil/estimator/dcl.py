@@ -130,6 +130,9 @@ from dcl_hil.estimator.models import (
 from dcl_hil.estimator.team import TIME_EPS, InputClock, TeamMethod
 from dcl_hil.estimator.validate import pollable
 
+# The 2-D products go through np.dot: the same BLAS call as `@` (gemm, gemv: bit for bit,
+# tested) with less dispatch around it, which at 6×6 is most of the cost.
+dot = np.dot
 STALE = 0x04  # BeliefSnapshot flag: the observed robot has moved past t and cannot answer
 BUSY = 0x08  # BeliefSnapshot flag: the observed robot has another exchange open
 REFUSED = 0x10  # BeliefSnapshot flag: its belief predicted to t would not be healthy
@@ -234,7 +237,7 @@ class Factors:
         keep = [self.ids[j] for j in exclude if j in self.ids]
         saved = self.stack[keep].copy() if keep else None
         wide = self.stack.transpose(1, 0, 2).reshape(3, 3 * n)
-        self.stack = (M @ wide).reshape(3, n, 3).transpose(1, 0, 2)
+        self.stack = dot(M, wide).reshape(3, n, 3).transpose(1, 0, 2)
         if keep:
             self.stack[keep] = saved
 
@@ -405,6 +408,7 @@ class DCL(TeamMethod):
             "timeouts": 0, "ignored": 0, "conflicts": 0, "gaps": 0, "tainted": 0,
         }  # fmt: skip
         self.bytes_by_type: dict[str, int] = {}
+        self._broadcast: tuple[bytes | None, object] = (None, None)  # the last one sent
         self._handlers = {
             ObservationNotice: self._on_notice,
             BeliefSnapshot: self._on_snapshot,
@@ -522,6 +526,8 @@ class DCL(TeamMethod):
         self.comm["bytes"] += len(payload)
         name = type(msg).__name__
         self.bytes_by_type[name] = self.bytes_by_type.get(name, 0) + len(payload)
+        if msg.dst == BROADCAST:  # its copy comes back to this node too
+            self._broadcast = (payload, msg)
         self.link.send(msg.src, msg.dst, payload, t)
 
     def _pump(self, now: float) -> int:
@@ -538,11 +544,14 @@ class DCL(TeamMethod):
                     )
                 handled += 1
                 self._expire(t_arrival)
-                try:
-                    msg = decode(payload)
-                except MessageFormatError:
-                    self.comm["ignored"] += 1
-                    continue
+                if payload is self._broadcast[0]:  # the very bytes this node sent: no decoding
+                    msg = self._broadcast[1]
+                else:
+                    try:
+                        msg = decode(payload)
+                    except MessageFormatError:
+                        self.comm["ignored"] += 1
+                        continue
                 if dst == BROADCAST:
                     if isinstance(msg, ThirdPartyUpdate):
                         self._on_third_party(msg, t_arrival)
@@ -692,14 +701,14 @@ class DCL(TeamMethod):
             self.comm["ci"] += 1
         else:
             A, B = Pii, Pjj
-            Pij = i.sigma.get(j, ZERO3) @ np.array(msg.sigma).reshape(3, 3).T
+            Pij = dot(i.sigma.get(j, ZERO3), np.array(msg.sigma).reshape(3, 3).T)
         prior = np.empty((6, 6))
         prior[:3, :3], prior[:3, 3:], prior[3:, :3], prior[3:, 3:] = A, Pij, Pij.T, B
         if not is_pd(prior):
             self.accounting.count("robot", "not_pd")
             return False, msg.x, msg.P, None
-        PHt = prior @ H.T
-        (s00, s01), (s10, s11) = (H @ PHt).tolist()  # `inv_sym2(H PHᵀ + R)`, `nis2`
+        PHt = dot(prior, H.T)
+        (s00, s01), (s10, s11) = dot(H, PHt).tolist()  # `inv_sym2(H PHᵀ + R)`, `nis2`
         (q00, q01), (q10, q11) = R.tolist()
         i00, i01, i11 = sym2_inverse(s00 + q00, s01 + q01, s10 + q10, s11 + q11)
         d2 = r0 * (i00 * r0 + i01 * r1) + r1 * (i01 * r0 + i11 * r1)
@@ -707,10 +716,10 @@ class DCL(TeamMethod):
         if not passes_gate(d2, self.config.gate):
             self.accounting.count("robot", "gated")
             return False, msg.x, msg.P, None
-        K = PHt @ np.array([[i00, i01], [i01, i11]])
-        T = identity(6) - K @ H  # `joseph`, with T kept for the third parties
-        post = symmetrize(T @ prior @ T.T + K @ R @ K.T)
-        k0, k1, k2, k3, k4, k5 = (K @ np.array([r0, r1])).tolist()
+        K = dot(PHt, np.array([[i00, i01], [i01, i11]]))
+        T = identity(6) - dot(K, H)  # `joseph`, with T kept for the third parties
+        post = symmetrize(dot(dot(T, prior), T.T) + dot(dot(K, R), K.T))
+        k0, k1, k2, k3, k4, k5 = dot(K, np.array([r0, r1])).tolist()
         xi = np.array([xi0 + k0, xi1 + k1, wrap(xi2 + k2)])
         xj = np.array([xj0 + k3, xj1 + k4, wrap(xj2 + k5)])
         if not (pose_ok(xi, post[:3, :3]) and pose_ok(xj, post[3:, 3:])):
