@@ -773,17 +773,20 @@ class DCL(TeamMethod):
         if n == (js is not None):  # no third parties
             return None
         others = None if js is None else _all_but(n, js)
-        if theirs is not None and others is not None and slots_j.tobytes() == others[1]:
-            # the usual case: j's rows are i's other slots in i's order, so rows are built
-            # from whole fields (no scatter, nothing to cut out); the same bytes as below
-            keep = others[0]
-            ids = f.arr[keep]
-            rows = np.empty(n - 1, UPDATE_ROW)  # packed: every byte is one of the fields
-            rows["id"], rows["ver_i"], rows["s_i"] = ids, f.ver[keep], f.stack[keep]
-            rows["ver_j"], rows["flags"] = theirs["ver"], theirs["flags"]
-            rows["s_j"] = theirs["sigma"]
+        if theirs is not None and others is not None and slots_j.tobytes() == others:
+            # the usual case: j's rows are i's other slots in i's order, so they go in as
+            # two slices around j's slot (numpy gathers and scatters of 3×3 items are slow);
+            # j's row, never written, is cut below: the same bytes as the general case
+            rows = np.empty(n, UPDATE_ROW)  # packed: every byte is one of the fields
+            rows["id"], rows["ver_i"], rows["s_i"] = f.arr, f.ver, f.stack
+            for mine, yours in ((slice(0, js), slice(0, js)), (slice(js + 1, n), slice(js, n))):
+                if mine.start < mine.stop:
+                    part, rows_j = rows[mine], theirs[yours]
+                    part["ver_j"], part["flags"] = rows_j["ver"], rows_j["flags"]
+                    part["s_j"] = rows_j["sigma"]
             if i.invalid:
-                rows["flags"][member(ids, i.invalid)] |= ROW_INVALID
+                rows["flags"][member(f.arr, i.invalid)] |= ROW_INVALID
+            rows = _without(rows, js)
             new = f.arr[:0]
         else:
             rows = np.zeros(n, UPDATE_ROW)  # a row per slot, j's dropped below
@@ -924,11 +927,9 @@ def member(ids: np.ndarray, pool: Iterable[int] | np.ndarray) -> np.ndarray:
 
 
 @functools.lru_cache(maxsize=64)
-def _all_but(n: int, slot: int) -> tuple[np.ndarray, bytes]:
-    """The slots 0..n−1 except `slot` (read-only) and their int64 bytes, to compare with."""
-    keep = np.delete(np.arange(n, dtype=np.int64), slot)
-    keep.flags.writeable = False
-    return keep, keep.tobytes()
+def _all_but(n: int, slot: int) -> bytes:
+    """The int64 bytes of the slots 0..n−1 except `slot` (to compare a slot list with)."""
+    return np.delete(np.arange(n, dtype=np.int64), slot).tobytes()
 
 
 def _without(rows: np.ndarray, slot: int | None) -> np.ndarray:
