@@ -70,6 +70,8 @@ same events and a deterministic link the split team gives the single-instance te
 
 from __future__ import annotations
 
+import functools
+import math
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import NamedTuple
@@ -82,11 +84,10 @@ from dcl_hil.errors import ConfigError
 from dcl_hil.estimator.ekf import (
     ekf_update,
     identity,
-    inv_sym2,
     is_pd,
-    nis2,
     passes_gate,
     pose_ok,
+    sym2_inverse,
     symmetrize,
 )
 from dcl_hil.estimator.errors import EstimatorError, MessageFormatError
@@ -124,12 +125,14 @@ from dcl_hil.estimator.models import (
     innovation,
     landmark_model,
     predict,
-    range_bearing,
     wrap,
 )
 from dcl_hil.estimator.team import TIME_EPS, InputClock, TeamMethod
 from dcl_hil.estimator.validate import pollable
 
+# The 2-D products go through np.dot: the same BLAS call as `@` (gemm, gemv: bit for bit,
+# tested) with less dispatch around it, which at 6×6 is most of the cost.
+dot = np.dot
 STALE = 0x04  # BeliefSnapshot flag: the observed robot has moved past t and cannot answer
 BUSY = 0x08  # BeliefSnapshot flag: the observed robot has another exchange open
 REFUSED = 0x10  # BeliefSnapshot flag: its belief predicted to t would not be healthy
@@ -193,11 +196,14 @@ class Factors:
         self.stack[k] = value
 
     def positions(self, ids: np.ndarray) -> np.ndarray:
-        """The slot of each id, −1 where absent (vectorized: no per-id Python)."""
+        """The slot of each id, −1 where absent (vectorized: no per-id Python). `ids` is
+        taken as a contiguous int64 copy first: a field of packed message rows is an
+        unaligned strided view, on which every ufunc and the gather take numpy's slow path."""
         table = self._slot
-        inside = ids < len(table)
-        if inside.all():
+        ids = np.array(ids, dtype=np.int64)
+        if not len(ids) or ids.max() < len(table):
             return table[ids]
+        inside = ids < len(table)
         pos = np.full(len(ids), -1, dtype=np.int64)
         pos[inside] = table[ids[inside]]
         return pos
@@ -205,8 +211,8 @@ class Factors:
     def ensure(self, ids: np.ndarray) -> np.ndarray:
         """The slots of `ids`, adding the missing ones (factor 0, version 0)."""
         pos = self.positions(ids)
-        new = pos < 0
-        if new.any():
+        if len(pos) and pos.min() < 0:
+            new = pos < 0
             start, added = len(self.arr), np.asarray(ids, dtype=np.int64)[new]
             self.arr = np.concatenate([self.arr, added])
             self.stack = np.concatenate([self.stack, np.zeros((len(added), 3, 3))])
@@ -231,7 +237,7 @@ class Factors:
         keep = [self.ids[j] for j in exclude if j in self.ids]
         saved = self.stack[keep].copy() if keep else None
         wide = self.stack.transpose(1, 0, 2).reshape(3, 3 * n)
-        self.stack = (M @ wide).reshape(3, n, 3).transpose(1, 0, 2)
+        self.stack = dot(M, wide).reshape(3, n, 3).transpose(1, 0, 2)
         if keep:
             self.stack[keep] = saved
 
@@ -402,6 +408,7 @@ class DCL(TeamMethod):
             "timeouts": 0, "ignored": 0, "conflicts": 0, "gaps": 0, "tainted": 0,
         }  # fmt: skip
         self.bytes_by_type: dict[str, int] = {}
+        self._broadcast: tuple[bytes | None, object] = (None, None)  # the last one sent
         self._handlers = {
             ObservationNotice: self._on_notice,
             BeliefSnapshot: self._on_snapshot,
@@ -519,6 +526,8 @@ class DCL(TeamMethod):
         self.comm["bytes"] += len(payload)
         name = type(msg).__name__
         self.bytes_by_type[name] = self.bytes_by_type.get(name, 0) + len(payload)
+        if msg.dst == BROADCAST:  # its copy comes back to this node too
+            self._broadcast = (payload, msg)
         self.link.send(msg.src, msg.dst, payload, t)
 
     def _pump(self, now: float) -> int:
@@ -535,11 +544,14 @@ class DCL(TeamMethod):
                     )
                 handled += 1
                 self._expire(t_arrival)
-                try:
-                    msg = decode(payload)
-                except MessageFormatError:
-                    self.comm["ignored"] += 1
-                    continue
+                if payload is self._broadcast[0]:  # the very bytes this node sent: no decoding
+                    msg = self._broadcast[1]
+                else:
+                    try:
+                        msg = decode(payload)
+                    except MessageFormatError:
+                        self.comm["ignored"] += 1
+                        continue
                 if dst == BROADCAST:
                     if isinstance(msg, ThirdPartyUpdate):
                         self._on_third_party(msg, t_arrival)
@@ -640,7 +652,7 @@ class DCL(TeamMethod):
         applied, xj, Pjj, new_ids = self._joint(i, msg, p, now)
         self._replay(i, live_log)
         i.history.clear()
-        values = {"x": tuple(xj.tolist()), "P": tri(Pjj), "flags": APPLIED if applied else 0}
+        values = {"x": xj, "P": Pjj, "flags": APPLIED if applied else 0}
         if new_ids is None:
             reply = JointReply(i.id, msg.src, msg.seq, msg.t_ns, **values)
         else:  # third parties notified: j resets its factors and takes i's partners it lacked
@@ -650,66 +662,83 @@ class DCL(TeamMethod):
         self._send(reply, now)
 
     def _joint(self, i: Agent, msg: BeliefSnapshot, p: Pending, now: float):
-        """Steps 3–5 at the observer; returns (applied, x_j⁺, Σ_jj⁺, new_ids): new_ids is None
-        unless third parties were notified (exact mode), then the ids of i's partners that j
-        reported no factor for."""
+        """Steps 3–5 at the observer; returns (applied, x_j⁺, Σ_jj⁺'s upper triangle, new_ids)
+        as the reply carries them (msg's own values when not applied): new_ids is None unless
+        third parties were notified (exact mode), then the ids of i's partners that j reported
+        no factor for.
+
+        The 6×6 algebra keeps numpy (BLAS) for every matrix product and does the elementwise
+        rest of the 2×2 and pose parts (S + R, S⁻¹, NIS, x + Kr, wrapping) on Python floats:
+        the same IEEE operations on the same values, so the same bits, without ~3 µs of numpy
+        dispatch each.
+        """
         j = msg.src
-        xj, Pjj = np.array(msg.x), untri(msg.P)
-        model = range_bearing(i.x, xj)  # `relative_model`, H = [H1 H2] built in place
-        if model is None:
+        xi0, xi1, xi2 = i.x.tolist()
+        xj0, xj1, xj2 = msg.x
+        dx, dy = xj0 - xi0, xj1 - xi1  # `range_bearing`, with H = [H1 H2] built at once
+        q = dx * dx + dy * dy
+        if q < 1e-18:
             self.accounting.reject("robot", "geometry")
-            return False, xj, Pjj, None
-        z_hat, H1, H2p = model
-        H = np.zeros((2, 6))
-        H[:, :3], H[:, 3:5] = H1, H2p
-        r = innovation(p.z, z_hat)
+            return False, msg.x, msg.P, None
+        rho = math.sqrt(q)
+        H = np.array(
+            [
+                [-dx / rho, -dy / rho, 0.0, dx / rho, dy / rho, 0.0],
+                [dy / q, -dx / q, -1.0, -dy / q, dx / q, 0.0],
+            ]
+        )
+        z0, z1 = p.z.tolist()
+        r0, r1 = z0 - rho, wrap(z1 - wrap(math.atan2(dy, dx) - xi2))  # `innovation`
         R = np.asarray(p.R, dtype=float)
         use_ci = j in i.invalid or not (msg.flags & FACTOR_VALID)
         if i.sigma.version(j) != getattr(msg, "version", 0):  # a third-party update went missing
             self.comm["gaps"] += 1
             use_ci = True
-        Pii = i.P
+        Pii, Pjj = i.P, untri(msg.P)
         if use_ci:
-            w = ci_weight(Pii, Pjj, H1, H[:, 3:], R)
+            w = ci_weight(Pii, Pjj, H[:, :3], H[:, 3:], R)
             A, B, Pij = Pii / w, Pjj / (1.0 - w), np.zeros((3, 3))
             self.comm["ci"] += 1
         else:
             A, B = Pii, Pjj
-            Pij = i.sigma.get(j, ZERO3) @ np.array(msg.sigma).reshape(3, 3).T
+            Pij = dot(i.sigma.get(j, ZERO3), np.array(msg.sigma).reshape(3, 3).T)
         prior = np.empty((6, 6))
         prior[:3, :3], prior[:3, 3:], prior[3:, :3], prior[3:, 3:] = A, Pij, Pij.T, B
         if not is_pd(prior):
             self.accounting.count("robot", "not_pd")
-            return False, xj, Pjj, None
-        PHt = prior @ H.T
-        S_inv = inv_sym2(H @ PHt + R)
-        d2 = nis2(r, S_inv)
+            return False, msg.x, msg.P, None
+        PHt = dot(prior, H.T)
+        (s00, s01), (s10, s11) = dot(H, PHt).tolist()  # `inv_sym2(H PHᵀ + R)`, `nis2`
+        (q00, q01), (q10, q11) = R.tolist()
+        i00, i01, i11 = sym2_inverse(s00 + q00, s01 + q01, s10 + q10, s11 + q11)
+        d2 = r0 * (i00 * r0 + i01 * r1) + r1 * (i01 * r0 + i11 * r1)
         self.accounting.nis["robot"].append(d2)
         if not passes_gate(d2, self.config.gate):
             self.accounting.count("robot", "gated")
-            return False, xj, Pjj, None
-        K = PHt @ S_inv
-        T = identity(6) - K @ H  # `joseph`, with T kept for the third parties
-        post = symmetrize(T @ prior @ T.T + K @ R @ K.T)
-        x = np.concatenate([i.x, xj]) + K @ r
-        x[2], x[5] = wrap(x[2]), wrap(x[5])
-        if not (pose_ok(x[:3], post[:3, :3]) and pose_ok(x[3:], post[3:, 3:])):
+            return False, msg.x, msg.P, None
+        K = dot(PHt, np.array([[i00, i01], [i01, i11]]))
+        T = identity(6) - dot(K, H)  # `joseph`, with T kept for the third parties
+        post = symmetrize(dot(dot(T, prior), T.T) + dot(dot(K, R), K.T))
+        k0, k1, k2, k3, k4, k5 = dot(K, np.array([r0, r1])).tolist()
+        xi = np.array([xi0 + k0, xi1 + k1, wrap(xi2 + k2)])
+        xj = np.array([xj0 + k3, xj1 + k4, wrap(xj2 + k5)])
+        if not (pose_ok(xi, post[:3, :3]) and pose_ok(xj, post[3:, 3:])):
             self.accounting.reject("robot", "covariance")
-            return False, xj, Pjj, None
-        i.x, i.P = x[:3], post[:3, :3]
+            return False, msg.x, msg.P, None
+        i.x, i.P = xi, post[:3, :3]
         new_ids = None
         if self.third_party == "exact":  # exact also after CI: the rows are linear in the gain
             new_ids = self._notify_third_parties(i, j, T, msg, now)
         elif self.third_party != "none":
             i.scale_factors(Pii, exclude=(j,))
-        i.sigma[j] = post[:3, 3:].copy()
+        i.sigma[j] = post[:3, 3:]
         i.sigma.set_version(j, 0)
         i.invalid.discard(j)
         i.last_joint_t = p.t
         self.accounting.count("robot", "fused")
         self.comm["exchanges"] += 1
         i.exchanges += 1
-        return True, x[3:], post[3:, 3:], new_ids
+        return True, tuple(xj.tolist()), tri(post[3:, 3:]), new_ids
 
     # -- exact third-party bookkeeping (third_party="exact") -------------------------------------
     def _snapshot_rows(self, j: Agent, observer: int) -> tuple[int, np.ndarray]:
@@ -740,26 +769,45 @@ class DCL(TeamMethod):
         if theirs is not None:
             slots_j = f.ensure(theirs["id"])  # zero factors where i had none
         js = f.ids.get(j)
-        if len(f.arr) == (js is not None):  # no third parties
+        n = len(f.arr)
+        if n == (js is not None):  # no third parties
             return None
-        rows = np.zeros(len(f.arr), UPDATE_ROW)  # a row per slot, j's dropped below
-        rows["id"], rows["ver_i"], rows["s_i"] = f.arr, f.ver, f.stack
-        if theirs is not None:
-            rows["ver_j"][slots_j], rows["s_j"][slots_j] = theirs["ver"], theirs["sigma"]
-            rows["flags"][slots_j] = theirs["flags"]
-        if i.invalid:
-            rows["flags"][member(f.arr, i.invalid)] |= ROW_INVALID
-        rows = _without(rows, js)
+        others = None if js is None else _all_but(n, js)
+        if theirs is not None and others is not None and slots_j.tobytes() == others:
+            # the usual case: j's rows are i's other slots in i's order, so they go in as
+            # two slices around j's slot (numpy gathers and scatters of 3×3 items are slow);
+            # j's row, never written, is cut below: the same bytes as the general case
+            rows = np.empty(n, UPDATE_ROW)  # packed: every byte is one of the fields
+            rows["id"], rows["ver_i"], rows["s_i"] = f.arr, f.ver, f.stack
+            for mine, yours in ((slice(0, js), slice(0, js)), (slice(js + 1, n), slice(js, n))):
+                if mine.start < mine.stop:
+                    part, rows_j = rows[mine], theirs[yours]
+                    part["ver_j"], part["flags"] = rows_j["ver"], rows_j["flags"]
+                    part["s_j"] = rows_j["sigma"]
+            if i.invalid:
+                rows["flags"][member(f.arr, i.invalid)] |= ROW_INVALID
+            rows = _without(rows, js)
+            new = f.arr[:0]
+        else:
+            rows = np.zeros(n, UPDATE_ROW)  # a row per slot, j's dropped below
+            rows["id"], rows["ver_i"], rows["s_i"] = f.arr, f.ver, f.stack
+            if theirs is not None:
+                rows["ver_j"][slots_j], rows["s_j"][slots_j] = theirs["ver"], theirs["sigma"]
+                rows["flags"][slots_j] = theirs["flags"]
+            if i.invalid:
+                rows["flags"][member(f.arr, i.invalid)] |= ROW_INVALID
+            rows = _without(rows, js)
+            lacking = np.ones(n, dtype=bool)  # i's partners j reported no factor for
+            if theirs is not None:
+                lacking[slots_j] = False
+            if js is not None:
+                lacking[js] = False
+            new = f.arr[lacking]
         gains = tuple(T.reshape(-1).tolist())
         self._send(ThirdPartyUpdate(i.id, BROADCAST, msg.seq, msg.t_ns, j, gains, rows), now)
-        new = np.ones(len(f.arr), dtype=bool)  # i's partners j reported no factor for
-        if theirs is not None:
-            new[slots_j] = False
-        if js is not None:
-            new[js] = False
         f.stack[...] = EYE3  # σ_ij and its version too: the caller sets them next
         f.ver += 1
-        return f.arr[new]
+        return new
 
     def _on_third_party(self, msg: ThirdPartyUpdate, now: float) -> None:
         """A broadcast of Schmidt rows: each hosted third party takes its own row (O(1) work
@@ -876,6 +924,12 @@ def member(ids: np.ndarray, pool: Iterable[int] | np.ndarray) -> np.ndarray:
     if len(ref) <= 1:
         return ids == ref[0] if len(ref) else np.zeros(len(ids), dtype=bool)
     return ref[np.minimum(np.searchsorted(ref, ids), len(ref) - 1)] == ids
+
+
+@functools.lru_cache(maxsize=64)
+def _all_but(n: int, slot: int) -> bytes:
+    """The int64 bytes of the slots 0..n−1 except `slot` (to compare a slot list with)."""
+    return np.delete(np.arange(n, dtype=np.int64), slot).tobytes()
 
 
 def _without(rows: np.ndarray, slot: int | None) -> np.ndarray:
