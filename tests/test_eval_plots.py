@@ -128,15 +128,19 @@ def test_chi2_quantiles_are_scipy_stats_to_the_bit() -> None:
     assert anees_bounds(3, 10) == (chi2.ppf(a, 30) / 10, chi2.ppf(1.0 - a, 30) / 10)
 
 
-def test_the_run_command_loads_no_scipy_stats() -> None:
+def test_the_run_command_loads_no_scipy_stats_or_optimize() -> None:
     """What `chi2_ppf` is for: the frame bootstrap's χ² test once imported `scipy.stats` again,
-    ≈ 0.9 s of every `dcl-hil run`'s start-up."""
+    ≈ 0.9 s of every `dcl-hil run`'s start-up; `scipy.optimize` (≈ 0.5 s, and a cold Ray
+    worker's first trial) is imported only by the CI weight that needs it."""
     import subprocess
     import sys
 
-    code = "import sys, dcl_hil.cli, dcl_hil.experiment.run; print('scipy.stats' in sys.modules)"
+    code = (
+        "import sys, dcl_hil.cli, dcl_hil.experiment.run, dcl_hil.experiment.pipeline; "
+        "print(sorted(m for m in ('scipy.stats', 'scipy.optimize') if m in sys.modules))"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "False"
+    assert out.stdout.strip() == "[]"
 
 
 def test_error_figures_drawn_again_on_one_figure_are_the_new_figures_bytes(tmp_path) -> None:

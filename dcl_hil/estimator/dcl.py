@@ -78,7 +78,6 @@ from typing import NamedTuple
 
 import numpy as np
 from scipy.linalg.lapack import dgesv
-from scipy.optimize import minimize_scalar
 
 from dcl_hil.errors import ConfigError
 from dcl_hil.estimator.ekf import (
@@ -338,6 +337,8 @@ def ci_weight(Pii, Pjj, H1, H2, R) -> float:
     Both robots take the update, so both posteriors count: minimizing Σ_ii⁺ alone drives ω → 1,
     inflates Σ_jj without bound and lets any outlier through the gate onto robot j.
     """
+    from scipy.optimize import minimize_scalar  # here: its import is ≈ 0.5 s of every start-up
+
     H = np.hstack([H1, H2])
 
     def cost(w: float) -> float:
