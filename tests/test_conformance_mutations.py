@@ -96,6 +96,7 @@ def left_streaming():
     return dev
 
 
+FAULT_AT = 1.72  # s: 0.16 s into the Sensitivity stream's data in the quick run (see below)
 STREAMS = {"lidar.scan.sensitivity", "lidar.scan.standard"}
 RATES = {"lidar.sample_rate.sensitivity", "lidar.sample_rate.standard", "lidar.scan_rate"}
 
@@ -134,10 +135,14 @@ LIDAR_ROWS = [
     Row(
         "slow replies", lambda: RplidarA2(ROOM, reply_delay=0.6), frozenset({"lidar.reply_latency"})
     ),
-    # one row per fault kind of the schedule, placed in the Sensitivity stream (data 1.5-2.35 s
+    # one row per fault kind of the schedule, placed in the Sensitivity stream (data 1.57-2.37 s
     # of the quick run); wire rates low enough that a revolution loses one capsule, not its length
     *(
-        Row(f"fault {e['kind']}", faulty({"at": 1.7, **e}), frozenset({"lidar.scan.sensitivity"}))
+        Row(
+            f"fault {e['kind']}",
+            faulty({"at": FAULT_AT, **e}),
+            frozenset({"lidar.scan.sensitivity"}),
+        )
         for e in (
             {"kind": "corrupt", "duration": 0.4, "rate": 0.0005},
             {"kind": "drop", "duration": 0.4, "rate": 0.0005},
@@ -147,19 +152,19 @@ LIDAR_ROWS = [
     ),
     Row(  # silent for 50 ms: whole records lost, so fewer samples than advertised
         "fault stall",
-        faulty({"at": 1.7, "duration": 0.05, "kind": "stall", "fifo": 0}),
+        faulty({"at": FAULT_AT, "duration": 0.05, "kind": "stall", "fifo": 0}),
         frozenset({"lidar.sample_rate.sensitivity"}),
     ),
     Row(  # slows during Sensitivity, stopped (Protection Stop) for the rest
         "fault motor_stall",
-        faulty({"at": 1.7, "kind": "motor_stall"}),
+        faulty({"at": FAULT_AT, "kind": "motor_stall"}),
         frozenset({"lidar.scan.standard", "lidar.sample_rate.standard", "lidar.scan_rate"})
         | {"lidar.stop", "lidar.request_ends_scan", "lidar.motor_control"},
     ),
     *(
         Row(  # power-on defaults: the motor stays off until a host sets PWM again
             f"fault {kind}",
-            faulty({"at": 1.7, "kind": kind, **extra}),
+            faulty({"at": FAULT_AT, "kind": kind, **extra}),
             frozenset({*STREAMS, *RATES, "lidar.stop", "lidar.request_ends_scan"})
             | {"lidar.motor_control"},
         )

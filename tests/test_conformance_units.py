@@ -4,7 +4,9 @@ report formats and the CLI's argument errors."""
 
 from __future__ import annotations
 
+import collections
 import json
+import math
 import pathlib
 import struct
 import xml.etree.ElementTree as ET
@@ -176,8 +178,9 @@ def test_a_silent_lidar_costs_a_handful_of_exchanges_and_fails_every_check_sayin
     results = drive(
         lidar.PROBES, transcript({}, sent), ctx, ping=lidar.PING, silent_reason=lidar.STOPPED
     )
-    assert len(sent) <= 4  # STOP, GET_INFO, then the cleanup's STOP and PWM 0
-    assert sent[-1] == h("A5 F0 02 00 00 57")
+    requests = [s for s in sent if s]  # (a listen before the first STOP writes nothing)
+    assert len(requests) <= 4  # STOP, GET_INFO, then the cleanup's STOP and PWM 0
+    assert requests[-1] == h("A5 F0 02 00 00 57")
     assert len(results) == 25 and not any(r.passed for r in results)
     assert all("baud rate" in r.detail and "5 V" in r.detail for r in results)
 
@@ -367,3 +370,174 @@ def test_a_stale_a5_5a_neither_ends_the_wait_for_a_stream_nor_dates_its_start():
     res, waited = stop.value.value
     assert res.descriptor == descriptor
     assert waited == pytest.approx(real_at - t0)  # not the stale tail's 1 ms
+
+
+# -- a stream's tail still in flight after STOP ---------------------------------------------
+def chance_descriptor_nodes() -> bytes:
+    """20 standard nodes whose bytes hold `A5 5A 05 00 00 40 81`, the SCAN/FORCE_SCAN
+    descriptor: a distance's high byte A5, a node of quality 22 at 2/64° and 4096 mm, a start
+    node of quality 32. Rare in a real stream, and never to be taken for a stream's start."""
+    from dcl_hil.drivers.rplidar import protocol as P
+
+    start, quality = np.zeros(20, int), np.full(20, 40)
+    angle, dist = np.arange(20) * 1100, np.full(20, 4000)
+    dist[17] = 0xA510
+    quality[18], angle[18], dist[18] = 22, 2, 0x4000
+    quality[19], start[19] = 32, 1
+    return P.encode_nodes(start, quality, angle, dist)
+
+
+class LaggingLidar:
+    """A pyserial-like port on a simulated clock, before a scripted A2 whose bytes reach the
+    host `lag` s after they leave it (a USB adapter's buffer, ser2net over a busy network).
+
+    SCAN and FORCE_SCAN stream `chance_descriptor_nodes` at `rate` of the line; any request
+    (STOP too unless `ignores_stop`) ends the stream at once, but what had left still arrives.
+    Other requests are answered from `replies`, 2 ms later."""
+
+    timeout = 0.005
+
+    def __init__(
+        self, replies=None, *, lag=0.08, burst=0.0, rate=0.85, ignores_stop=False, streaming=False
+    ):
+        from dcl_hil.drivers.rplidar import protocol as P
+
+        self.P, self.replies, self.lag, self.rate = P, replies or {}, lag, rate
+        self.burst = burst
+        self.ignores_stop = ignores_stop
+        self.now, self.queue = 0.0, collections.deque()  # (arrival, bytes, left), in order
+        if streaming:  # left scanning by an earlier host
+            self._stream(-1.0, b"")
+
+    def _stream(self, t: float, descriptor: bytes) -> None:
+        nodes = chance_descriptor_nodes()
+        per = len(nodes) * BT / self.rate
+        self._send(t + 0.002, descriptor)
+        t0 = t + 0.002 + self.lag
+        for k in range(int(3 / per)):
+            self.queue.append((self._at(t0 + (k + 1) * per), nodes, t0 - self.lag + k * per))
+
+    def _at(self, t: float) -> float:
+        """When what reached the adapter at `t` reaches the host: in bursts every `burst` s."""
+        return math.ceil(t / self.burst - 1e-9) * self.burst if self.burst else t
+
+    def _send(self, t_left: float, data: bytes) -> None:
+        if data:
+            self.queue.append((self._at(t_left + self.lag + len(data) * BT), data, t_left))
+
+    @property
+    def in_waiting(self) -> int:
+        return sum(len(d) for t, d, _ in self.queue if t <= self.now)
+
+    def read(self, n: int) -> bytes:
+        if not self.queue or self.queue[0][0] > self.now:  # wait for a byte, up to the timeout
+            self.now = min(self.now + self.timeout, self.queue[0][0] if self.queue else math.inf)
+        out = bytearray()
+        while self.queue and self.queue[0][0] <= self.now and len(out) < n:
+            t, data, left = self.queue.popleft()
+            take = n - len(out)
+            out += data[:take]
+            if len(data) > take:
+                self.queue.appendleft((t, data[take:], left))
+        return bytes(out)
+
+    def write(self, data: bytes) -> None:
+        P, t = self.P, self.now
+        cmd = data[1] if len(data) > 1 else None
+        if not (self.ignores_stop and cmd == P.Command.STOP):
+            self.queue = collections.deque(c for c in self.queue if c[2] <= t)  # what had left
+        if cmd in (P.Command.SCAN, P.Command.FORCE_SCAN):
+            self._stream(t, P.encode_stream_descriptor(P.AnswerType.MEASUREMENT))
+        else:
+            self._send(t + 0.002, self.replies.get(data, b""))
+
+
+def lagging(port: LaggingLidar):
+    """The real `PortLink` over `port`, and the (exchange, capture) pairs it carried."""
+    from dcl_hil.conformance import PortLink
+
+    link, log = PortLink(port, clock=lambda: port.now), []
+
+    def exchange(ex: Exchange) -> Capture:
+        log.append((ex, link.exchange(ex)))
+        return log[-1][1]
+
+    return exchange, log
+
+
+def scan_then_force_scan(ctx):
+    from dcl_hil.drivers.rplidar import protocol as P
+
+    for command in (P.Command.SCAN, P.Command.FORCE_SCAN):
+        yield from lidar._stream(ctx, P.encode_request(command), P.AnswerType.MEASUREMENT, 2, 0.3)
+
+
+@pytest.mark.parametrize("burst", [0.0, 0.016, 0.032])  # paced; FTDI's latency timer; twice
+def test_a_scan_tail_in_flight_after_stop_is_not_taken_for_the_force_scan_stream(burst):
+    """CI's suspect, made deterministic: SCAN, STOP, FORCE_SCAN (the same descriptor), on a link
+    80 ms late that delivers in `burst`s. The SCAN's last bytes arrive after STOP; listened to
+    for a fixed 60 ms, some came after the FORCE_SCAN request, a chance copy of the descriptor
+    among them: taken for the stream's start, the burst behind it was up to 9.6 times what the
+    line carried since the request. Read until the line is quiet (judged on the stream's own
+    pauses, so a burst's gap is not silence), they stay with the SCAN."""
+    from dcl_hil.drivers.rplidar import protocol as P
+
+    descriptor = P.encode_stream_descriptor(P.AnswerType.MEASUREMENT)
+    assert descriptor in chance_descriptor_nodes() * 2
+    exchange, log = lagging(LaggingLidar(lag=0.08, burst=burst))
+    ctx = lidar.LidarContext(byte_time=BT)
+    probe = Probe(lambda c: (), scan_then_force_scan)
+    drive([probe], exchange, ctx, ping=Exchange(), silent_reason="-")
+    assert [share <= lidar.LINE_TOL for _, share in ctx.line_shares] == [True, True], (
+        ctx.line_shares
+    )
+    force = next(cap for ex, cap in log if ex.send == P.encode_request(P.Command.FORCE_SCAN))
+    assert force.data.startswith(descriptor)  # nothing of the SCAN before its descriptor
+    assert ctx.unsettled == []
+
+
+def test_a_stream_faster_than_the_line_is_still_caught_after_a_settled_stop():
+    exchange, _ = lagging(LaggingLidar(lag=0.01, rate=1.5))
+    ctx = lidar.LidarContext(byte_time=BT)
+    drive(
+        [Probe(lambda c: (), scan_then_force_scan)],
+        exchange,
+        ctx,
+        ping=Exchange(),
+        silent_reason="-",
+    )
+    assert [share > 1.2 for _, share in ctx.line_shares] == [True, True], ctx.line_shares
+
+
+@pytest.mark.parametrize("burst", [0.0, 0.032])
+def test_a_stream_left_running_whose_tail_outlasts_the_first_stop_does_not_garble_get_info(burst):
+    """A run starting on a lidar an earlier host left scanning, 150 ms behind its link: its tail
+    (a chance `A5 5A` in it) kept coming after the first STOP's fixed 100 ms, and GET_INFO's
+    reply was looked for from that `A5 5A` on: garbage, and the whole run aborted."""
+    port = LaggingLidar(a2m8_transcript(), lag=0.15, burst=burst, streaming=True)
+    exchange, _ = lagging(port)
+    ctx = lidar.LidarContext(byte_time=BT)
+    results = drive(lidar.PROBES[:1], exchange, ctx, ping=lidar.PING, silent_reason="quiet")
+    assert [r.name for r in results if not r.passed] == []
+    assert ctx.aborted is None and ctx.unsettled == []
+
+
+def test_a_lidar_still_talking_after_a_stream_stop_fails_the_stop_check_naming_that_stream():
+    """A device that ignores STOP: the line never settles after a stream's STOP, which
+    `lidar.stop` names, even where a later request ends the stream (and after it was judged)."""
+    from dcl_hil.drivers.rplidar import protocol as P
+
+    exchange, _ = lagging(LaggingLidar(lag=0.01, ignores_stop=True))
+    ctx = lidar.LidarContext(byte_time=BT)
+    ctx.record("lidar.stop", True, "-", "-")
+    drive(
+        [Probe(lambda c: (), scan_then_force_scan)],
+        exchange,
+        ctx,
+        ping=Exchange(),
+        silent_reason="-",
+    )
+    scan = P.encode_request(P.Command.SCAN).hex(" ").upper()
+    assert len(ctx.unsettled) == 2 and ctx.unsettled[0].startswith(f"stream {scan}: still talking")
+    stop = ctx.results["lidar.stop"]
+    assert not stop.passed and "still talking" in stop.detail

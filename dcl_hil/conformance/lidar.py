@@ -31,6 +31,8 @@ from dcl_hil.conformance.probe import (
     fixed,
     line_share,
     record_latency,
+    settle,
+    settled,
     too_fast,
 )
 from dcl_hil.drivers.rplidar.protocol import (
@@ -66,6 +68,7 @@ SAMPLE_RATE_TOL = 0.05
 SCAN_RATE_HZ, SCAN_RATE_TOL = 10.0, 0.15  # at PWM 660 (§6.4: 660 ≈ 10 Hz, datasheet typical)
 LOW_PWM = 500
 STOP_LIMIT = 0.1  # s from STOP to the last byte (the SDK waits 100 ms, §7.1)
+SETTLE_LIMIT = 0.5  # s a STOP gets for the line to go quiet (the STOP check listens as long)
 LINE_TOL = 1.01  # a stream's bytes since its request over what the line carried (clock rounding)
 BANNER_TIMEOUT = 2.5  # s (A1M8: 0.67 s, §7.2)
 WINDOW, QUICK_WINDOW = 1.0, 0.8  # s of steady stream measured per mode
@@ -120,7 +123,8 @@ CHECKS: dict[str, tuple[str, str]] = {
         "§3.4",
     ),
     "lidar.stop": (
-        "STOP `A5 25` ends the stream: last byte ≤ 100 ms after STOP, then silence",
+        "STOP `A5 25` ends the stream: last byte ≤ 100 ms after STOP, then silence; and the "
+        f"line goes quiet within {SETTLE_LIMIT:g} s after every STOP of the run",
         "§3.2, §7.1",
     ),
     "lidar.request_ends_scan": (
@@ -165,6 +169,7 @@ class LidarContext(Context):
     typical: ScanMode | None = None
     legacy: bool = False  # no GET_LIDAR_CONF: Standard via SCAN, Express via working mode 0
     line_shares: list[tuple[str, float]] = field(default_factory=list)  # stream, share used
+    unsettled: list[str] = field(default_factory=list)  # STOPs after which the line kept busy
     scan_rate_hz: float | None = None
 
 
@@ -275,9 +280,29 @@ def _conf(
     return reply.payload[4:], [], reply
 
 
+def _settle(
+    ctx: LidarContext, what: str, streamed: Capture | None = None
+) -> Generator[Exchange, Capture, Capture]:
+    """STOP what is streaming and read its tail until the line is quiet (`probe.settle`, judged
+    on the pauses of what `streamed`); a line still busy after `SETTLE_LIMIT` s is a device that
+    did not stop, a `lidar.stop` failure."""
+    gap = 0.0 if streamed is None else streamed.longest_gap()
+    ex = settle(encode_request(Command.STOP), ctx.byte_time, SETTLE_LIMIT, gap)
+    cap = yield ex
+    if not settled(cap, ex):
+        note = f"{what}: still talking, {len(cap.data)} bytes in the {SETTLE_LIMIT:g} s after STOP"
+        ctx.unsettled.append(note)
+        stop = ctx.results.get("lidar.stop")
+        if stop is not None:  # judged already: a later STOP fails it too
+            detail = "; ".join(filter(None, [stop.detail if not stop.passed else "", note]))
+            ctx.record("lidar.stop", False, stop.measured, stop.expected, detail)
+    return cap
+
+
 # -- the queries probe ----------------------------------------------------------------------
 def _queries(ctx: LidarContext) -> Generator[Exchange, Capture, None]:
-    yield Exchange(encode_request(Command.STOP), timeout=0.1)  # a stream left running by a host
+    heard = yield Exchange(timeout=0.1)  # a stream left running by a host: how it arrives
+    yield from _settle(ctx, "at the start", heard)
     r = yield from _ask(ctx, encode_request(Command.GET_INFO), "GET_INFO")
     if not r.capture.data:
         ctx.record("lidar.get_info", False, "no reply", _INFO_EXPECTED, SILENT)
@@ -609,7 +634,7 @@ def _stream(
     )
     if first is not None:
         caps.append((yield Exchange(timeout=window, flush=False)))
-    caps.append((yield Exchange(encode_request(Command.STOP), timeout=0.06, flush=False)))
+    caps.append((yield from _settle(ctx, f"stream {_hex(request)}", caps[-1])))
     waited = float("inf") if first is None else first - start.t_write
     res = analyze_stream(caps, ctx.byte_time, t_window, expected)
     if res.descriptor:
@@ -709,13 +734,13 @@ def _stop(ctx: LidarContext) -> Generator[Exchange, Capture, None]:
         ctx.record("lidar.stop", False, "no stream", expected, "could not start a stream to stop")
     else:
         yield Exchange(timeout=0.2, flush=False)
-        cap = yield Exchange(encode_request(Command.STOP), timeout=0.5, flush=False)
+        cap = yield Exchange(encode_request(Command.STOP), timeout=SETTLE_LIMIT, flush=False)
         last = cap.last_arrival()
         after = 0.0 if last is None else last - cap.t_write
         measured = f"{len(cap.data)} bytes in flight, last {after * 1000:.0f} ms after STOP"
-        ok = after <= STOP_LIMIT
-        detail = "" if ok else f"the stream went on: {len(cap.data)} bytes in 0.5 s after STOP"
-        ctx.record("lidar.stop", ok, measured, expected, detail)
+        went_on = f"the stream went on: {len(cap.data)} bytes in {SETTLE_LIMIT:g} s after STOP"
+        problems = ([] if after <= STOP_LIMIT else [went_on]) + ctx.unsettled
+        ctx.record("lidar.stop", not problems, measured, expected, "; ".join(problems))
     expected = "the health reply, then silence"
     if not (yield from _running_stream(ctx)):
         ctx.record("lidar.request_ends_scan", False, "no stream", expected, "no stream to end")
@@ -736,7 +761,7 @@ def _stop(ctx: LidarContext) -> Generator[Exchange, Capture, None]:
         measured, ok = f"reply, then {after} bytes in 0.3 s", after == 0
         detail = "" if ok else "the scan went on after the GET_HEALTH reply"
     ctx.record("lidar.request_ends_scan", ok, measured, expected, detail)
-    yield Exchange(encode_request(Command.STOP), timeout=0.06, flush=False)
+    yield from _settle(ctx, "after GET_HEALTH ended a scan")
 
 
 def _motor(ctx: LidarContext) -> Generator[Exchange, Capture, None]:
@@ -756,7 +781,7 @@ def _motor(ctx: LidarContext) -> Generator[Exchange, Capture, None]:
     last = cap.last_arrival()
     data_after = _after_descriptor(cap.data, encode_stream_descriptor(mode.answer_type))
     quiet = cap.t_end - (cap.t_write if last is None else last)
-    yield Exchange(encode_request(Command.STOP), timeout=0.06, flush=False)
+    yield from _settle(ctx, f"PWM 0, {_hex(_scan_request(ctx, mode))}")
     yield Exchange(encode_motor_pwm(DEFAULT_MOTOR_PWM), timeout=0.05)
     problems = []
     if low is None:

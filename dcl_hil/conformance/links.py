@@ -72,11 +72,13 @@ class PortLink:
             chunks: list[tuple[float, bytes]] = []
             received = bytearray()
             finished = ex.done is None
-            while self.clock() < deadline:
+            last = t_write
+            while (now := self.clock()) < deadline and not (ex.quiet and now - last >= ex.quiet):
                 data = port.read(max(1, port.in_waiting))
                 if not data:
                     continue
-                chunks.append((self._arrival(), data))
+                last = self._arrival()
+                chunks.append((last, data))
                 received += data
                 if not finished and ex.done(bytes(received)):  # type: ignore[misc]
                     finished = True

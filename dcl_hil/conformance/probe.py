@@ -16,6 +16,7 @@ probes do not run and each of their checks fails with the reason.
 
 from __future__ import annotations
 
+import itertools
 import statistics
 from collections.abc import Callable, Generator, Iterable
 from dataclasses import dataclass, field
@@ -26,6 +27,8 @@ from dcl_hil.conformance.report import CheckResult
 
 DEAD_EXCHANGES = 3
 REPLY_WIRE_TOL = 0.95  # a reply is "faster than the line" below 95 % of its bytes' wire time
+QUIET_BYTES = 32  # a settled line: this many byte times without a byte, and at least
+QUIET_MIN = 0.025  # s: above a USB adapter's latency timer (FTDI: 16 ms) plus a read's poll
 
 
 class LinkLost(Exception):
@@ -35,13 +38,15 @@ class LinkLost(Exception):
 @dataclass(frozen=True, slots=True)
 class Exchange:
     """Write `send` (after discarding stale input if `flush`), then collect for up to `timeout` s;
-    once `done(received)` holds, listen `grace` s more (to see bytes that should not be there)."""
+    once `done(received)` holds, listen `grace` s more (to see bytes that should not be there);
+    with `quiet`, stop as soon as no byte has come for `quiet` s (see `settle`)."""
 
     send: bytes = b""
     timeout: float = 1.0
     done: Callable[[bytes], bool] | None = None
     grace: float = 0.0
     flush: bool = True
+    quiet: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -67,6 +72,16 @@ class Capture:
 
     def last_arrival(self) -> float | None:
         return self.chunks[-1][0] if self.chunks else None
+
+    def longest_gap(self) -> float:
+        """The longest pause between two arrivals (0 for fewer than two chunks)."""
+        times = [t for t, _ in self.chunks]
+        return max((b - a for a, b in itertools.pairwise(times)), default=0.0)
+
+    def quiet_at_end(self) -> float:
+        """How long the line had been quiet when listening ended."""
+        last = self.last_arrival()
+        return self.t_end - (self.t_write if last is None else last)
 
 
 Step = Generator[Exchange, Capture, None]
@@ -109,6 +124,30 @@ class Context:
 def fixed(*names: str) -> Callable[[Context], tuple[str, ...]]:
     """The `checks` of a probe that always records the same names."""
     return lambda ctx: names
+
+
+def quiet_time(byte_time: float, gap: float = 0.0) -> float:
+    """How long a line must stay quiet to count as settled: `QUIET_BYTES` byte times, at least
+    `QUIET_MIN`, and twice `gap`, the longest pause seen in what was streaming (a link that
+    delivers in bursts, as a USB adapter's latency timer or ser2net do, is not quiet between)."""
+    return max(QUIET_BYTES * byte_time, QUIET_MIN, 2.0 * gap)
+
+
+def settle(send: bytes, byte_time: float, limit: float, gap: float = 0.0) -> Exchange:
+    """Write `send` (a request that ends what the device is sending) and listen until the line
+    has settled (`quiet_time`), at most `limit` s: a device still talking then did not stop.
+
+    What was still on its way (a UART FIFO, a USB adapter's buffer, ser2net's) is read here with
+    what it ends, not taken by the next request for the start of its reply: counted among that
+    reply's bytes, it would look faster than the line since the request.
+    """
+    quiet = min(quiet_time(byte_time, gap), 0.5 * limit)
+    return Exchange(send, timeout=limit, flush=False, quiet=quiet)
+
+
+def settled(cap: Capture, ex: Exchange) -> bool:
+    """Whether the line of a `settle` exchange `ex` went quiet before its limit."""
+    return cap.quiet_at_end() >= ex.quiet * (1 - 1e-9)
 
 
 def too_fast(ctx: Context) -> tuple[list[str], str]:
