@@ -497,16 +497,16 @@ def test_a_scan_tail_in_flight_after_stop_is_not_taken_for_the_force_scan_stream
 
 
 def test_a_stream_faster_than_the_line_is_still_caught_after_a_settled_stop():
+    """Reading a STOP's tail hides nothing: a device streaming at 1.5 times the line still
+    fails `lidar.line_rate`, for both streams."""
     exchange, _ = lagging(LaggingLidar(lag=0.01, rate=1.5))
     ctx = lidar.LidarContext(byte_time=BT)
-    drive(
-        [Probe(lambda c: (), scan_then_force_scan)],
-        exchange,
-        ctx,
-        ping=Exchange(),
-        silent_reason="-",
-    )
-    assert [share > 1.2 for _, share in ctx.line_shares] == [True, True], ctx.line_shares
+    timing = lidar.PROBES[-2]
+    probes = [Probe(lambda c: (), scan_then_force_scan), timing]
+    results = drive(probes, exchange, ctx, ping=Exchange(), silent_reason="-")
+    line = next(r for r in results if r.name == "lidar.line_rate")
+    assert not line.passed
+    assert "stream A5 20: 1" in line.detail and "stream A5 21: 1" in line.detail, line.detail
 
 
 @pytest.mark.parametrize("burst", [0.0, 0.032])
