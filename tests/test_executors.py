@@ -24,7 +24,6 @@ from dcl_hil.experiment.executor import (
     PRELOAD_VAR,
     InProcess,
     LocalProcesses,
-    RayTasks,
     make_executor,
 )
 from dcl_hil.experiment.run import run_experiment
@@ -142,16 +141,30 @@ def test_ray_cluster_gives_the_same_metrics_as_local_processes(short_yaml, seria
         assert json.dumps(metrics, sort_keys=True) == serial_metrics
 
 
+_PRELOAD_PROBE = """
+import json, os, sys
+from dcl_hil.experiment.executor import PRELOAD, PRELOAD_VAR, RayTasks
+
+def trial_code_loaded():  # defined here, pickled by value: it imports nothing of the trial code
+    import os, sys
+    return os.getpid(), all(name in sys.modules for name in PRELOAD)
+
+with RayTasks(None, 2) as executor:
+    leaked = PRELOAD_VAR in os.environ  # only the cluster's own processes may get it
+    seen = executor.map(trial_code_loaded, [()] * 4)
+print(json.dumps({"leaked": leaked, "seen": seen}))
+"""
+
+
 @pytest.mark.serial  # a local Ray cluster of its own; never beside the test above
-def test_a_local_ray_cluster_s_workers_have_the_trial_code_before_their_first_task(monkeypatch):
-    def trial_code_loaded() -> tuple[int, bool]:  # nested: pickled by value, imports nothing
-        import os
-        import sys
-
-        return os.getpid(), all(name in sys.modules for name in PRELOAD)
-
-    monkeypatch.delenv(PRELOAD_VAR, raising=False)
-    with RayTasks(None, 2) as executor:
-        assert PRELOAD_VAR not in os.environ  # only the cluster's own processes got it
-        seen = executor.map(trial_code_loaded, [()] * 4)
-    assert all(loaded for _, loaded in seen), seen
+def test_a_local_ray_cluster_s_workers_have_the_trial_code_before_their_first_task():
+    """In a process of its own, as `dcl-hil run --executor ray` is: a Ray driver left in the
+    test process would share it with every later test."""
+    env = {k: v for k, v in os.environ.items() if k != PRELOAD_VAR}
+    env.update(PYTHONPATH=str(REPO), RAY_USAGE_STATS_ENABLED="0")
+    done = subprocess.run([sys.executable, "-c", _PRELOAD_PROBE], cwd=REPO, env=env,
+                          capture_output=True, text=True, timeout=RAY_BOUND_S)  # fmt: skip
+    assert done.returncode == 0, done.stderr[-3000:]
+    probe = json.loads(done.stdout.strip().splitlines()[-1])
+    assert not probe["leaked"]
+    assert all(loaded for _, loaded in probe["seen"]), probe["seen"]
