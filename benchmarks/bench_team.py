@@ -92,6 +92,12 @@ def ray_costs(robots: int = 10, services: int = 60) -> tuple[float, float]:
     return fast / n * 1e6, full / n * 1e6
 
 
+def _ratio(a: float, b: float) -> float:
+    """a / b, NaN when b is 0: since the host-start fix the N = 2 robots of the first 6 s never
+    come into sight of each other, so their DCL sends nothing and the growth is undefined."""
+    return a / b if b else math.nan
+
+
 def run() -> dict[str, float]:
     small, large = team_trial(2), team_trial(10)
     fast, full = ray_costs()
@@ -104,8 +110,9 @@ def run() -> dict[str, float]:
         "team_bench_rtf_2_robots": small["rtf"],
         "team_cpu_per_robot_s_2_robots": small["cpu_per_s"] / 2,
         "team_cpu_per_robot_s_10_robots": large["cpu_per_s"] / 10,
-        "dcl_bytes_per_robot_s_growth_10_over_2": large["dcl_bytes_per_robot_s"]
-        / small["dcl_bytes_per_robot_s"],
+        "dcl_bytes_per_robot_s_growth_10_over_2": _ratio(
+            large["dcl_bytes_per_robot_s"], small["dcl_bytes_per_robot_s"]
+        ),
         "dcl_bytes_per_robot_s_2_robots": small["dcl_bytes_per_robot_s"],
         "dcl_bytes_per_robot_s_10_robots": large["dcl_bytes_per_robot_s"],
     }
