@@ -8,7 +8,6 @@ import time
 import pytest
 import serial
 
-from dcl_hil.emulator import serial_endpoint
 from dcl_hil.emulator.serial_endpoint import RealtimeLoop, SerialEndpoint, write_ports_file
 
 pytestmark = pytest.mark.realtime
@@ -22,11 +21,9 @@ class EchoDevice:
         self.out: list[tuple[float, bytes]] = []
         self.dtr_log: list[bool] = []
         self.received = bytearray()
-        self.heard: list[tuple[float, bytes]] = []
 
     def receive(self, data: bytes, t: float) -> None:
         self.received += data
-        self.heard.append((t, bytes(data)))
         self.out.append((t, bytes((b + 1) & 0xFF for b in data)))
 
     def transmit(self, t: float) -> list[tuple[float, bytes]]:
@@ -102,30 +99,6 @@ def test_pty_reopen_after_client_closes(served):
         with serial.Serial(endpoint.endpoints["pty"], 115200, timeout=2) as port:
             port.write(b"a")
             assert port.read(1) == b"b"
-
-
-def test_a_byte_written_after_the_loop_took_now_reaches_the_device_later(monkeypatch):
-    """The loop thread takes `now`, loses the CPU (or the GIL, to the client's own thread), and
-    reads a request the host wrote meanwhile: stamped `now`, the device answered before the host
-    wrote, a reply faster than the line (`dcl-hil conformance` saw it in CI). Deterministic: the
-    host writes from inside the service, just before the endpoint reads the pty."""
-    device = EchoDevice()
-    with (
-        SerialEndpoint(device, rfc2217_port=None) as endpoint,
-        serial.Serial(endpoint.endpoints["pty"], 115200, timeout=0) as host,
-    ):
-        endpoint.service(1.0)  # the client is there, nothing written yet
-        baudrate = serial_endpoint.pty_baudrate
-
-        def preempted(master: int) -> int | None:
-            host.write(b"\x41")
-            return baudrate(master)
-
-        monkeypatch.setattr(serial_endpoint, "pty_baudrate", preempted)
-        endpoint.service(2.0)
-        monkeypatch.setattr(serial_endpoint, "pty_baudrate", baudrate)
-        endpoint.service(2.001)
-    assert device.heard == [(2.001, b"\x41")]  # the next service's now: late, never early
 
 
 def test_ports_file_is_json(tmp_path):

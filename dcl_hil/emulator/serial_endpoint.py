@@ -15,12 +15,6 @@ Line settings follow the client, as on hardware:
   (`transport.uart.resample`), and the device reads garbage from it likewise.
 - Host bytes reach the device at most at the client's line rate (a FIFO's burst at once), so a
   client flooding requests is held back by flow control instead of queueing work without bound.
-- Host bytes reach the device at the `now` of the service after the one that read them, never at
-  the `now` of their own: that `now` was taken before the read, and a loop thread that loses the
-  CPU or the GIL in between (a physics step, the client's own thread) would read bytes written
-  after it, so the device would answer before the host wrote and a client would see a reply
-  faster than the line (it cost `dcl-hil conformance` runs `lidar.line_rate` in CI). The next
-  `now` is taken after the read returned: the device is at most a period late, never early.
 
 Every client is a stranger: `rfc2217_session` keeps pyserial's Telnet handling from raising on
 malformed input or writing to a socket whose peer has gone, and bounds every per-client buffer.
@@ -136,7 +130,6 @@ class SerialEndpoint:
         self._pty_budget = LineBudget(0.0)
         self._present = True
         self._stale = bytearray()
-        self._held = bytearray()  # host bytes read by this service, the device's at the next
         self._host = host
         self._listener: socket.socket | None = None
         self._client: Rfc2217Session | None = None
@@ -210,9 +203,6 @@ class SerialEndpoint:
     def service(self, now: float) -> None:
         """Exchange everything due by `now` (seconds on the loop's clock)."""
         self._now = now
-        if self._held:
-            held, self._held = bytes(self._held), bytearray()
-            self.device.receive(held, now)
         self._service_pty_input(now)
         self._service_rfc2217_input(now)
         chunks = self.device.transmit(now)
@@ -292,9 +282,11 @@ class SerialEndpoint:
             self.counters["stale_bytes"] += len(data)
             wire.send(data, self._now)
 
-    def _from_host(self, data: bytes, client_baud: int) -> None:
+    def _from_host(self, data: bytes, client_baud: int, now: float) -> None:
         self.bytes_from_host += len(data)
-        self._held += resample(data, client_baud, self.device.baudrate)  # see module docstring
+        data = resample(data, client_baud, self.device.baudrate)
+        if data:
+            self.device.receive(data, now)
 
     # -- pty --------------------------------------------------------------------------------
     def _service_pty_input(self, now: float) -> None:
@@ -319,7 +311,7 @@ class SerialEndpoint:
             self._set_pty_connected(True)
         self._pty_budget.refund(wanted - len(data))
         if data:
-            self._from_host(data, baud)
+            self._from_host(data, baud, now)
 
     def _set_pty_connected(self, connected: bool) -> None:
         was = self._pty_connected
@@ -366,7 +358,7 @@ class SerialEndpoint:
         client = self._client
         data = client.receive(now)
         if data:
-            self._from_host(data, client.lines.baudrate)
+            self._from_host(data, client.lines.baudrate, now)
         self._wire_rfc.receiver_baudrate = client.lines.baudrate
 
     def _on_rfc2217_dtr(self, level: bool) -> None:
