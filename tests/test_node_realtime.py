@@ -135,7 +135,11 @@ def test_the_readme_recipe_runs_two_nodes_that_exchange_dcl_messages_and_track(
         out2, _ = nodes[1].communicate(timeout=20)
         results.append((first2 + out2, (tmp_path / "node2.err").read_text()))
         emulator.send_signal(signal.SIGINT)  # the nodes are done: end the bench early
-        emu_out, emu_err = emulator.communicate(timeout=20)
+        try:
+            emu_out, emu_err = emulator.communicate(timeout=20)
+        except subprocess.TimeoutExpired:  # seen in CI late in the realtime run, never alone
+            emulator.send_signal(signal.SIGTERM)  # the loop's own stop (emulator/realtime.py)
+            emu_out, emu_err = emulator.communicate(timeout=20)
     finally:
         for proc in [*nodes, emulator]:
             if proc.poll() is None:
